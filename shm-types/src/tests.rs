@@ -1,0 +1,213 @@
+//! Layout tests: every wire type's size, alignment, type name and field offsets are pinned
+//! here, and the table in `shm-types/README.md` is checked against them, so a C or Python
+//! reader can trust the README. After a deliberate layout change, run
+//! `UPDATE_LAYOUT_TABLE=1 cargo test -p shm-types` to rewrite the table.
+
+use super::*;
+use core::mem::{align_of, offset_of, size_of};
+use iceoryx2::prelude::ZeroCopySend;
+
+struct Field {
+    name: &'static str,
+    offset: usize,
+    size: usize,
+}
+
+struct Layout {
+    rust_name: &'static str,
+    type_name: &'static str,
+    size: usize,
+    align: usize,
+    fields: Vec<Field>,
+}
+
+/// Size of a field, from a projection closure (no value of `T` needed).
+const fn field_size<T, F>(_: fn(&T) -> &F) -> usize {
+    size_of::<F>()
+}
+
+macro_rules! pinned {
+    ($t:ty, size = $size:expr, align = $align:expr, { $($field:ident @ $off:expr),* $(,)? }) => {{
+        assert_eq!(size_of::<$t>(), $size, "size of {}", stringify!($t));
+        assert_eq!(align_of::<$t>(), $align, "alignment of {}", stringify!($t));
+        let mut fields = Vec::new();
+        let mut covered = 0;
+        $(
+            assert_eq!(offset_of!($t, $field), $off, "offset of {}.{}", stringify!($t), stringify!($field));
+            let size = field_size(|v: &$t| &v.$field);
+            assert_eq!($off, covered, "hidden padding before {}.{}", stringify!($t), stringify!($field));
+            covered += size;
+            fields.push(Field { name: stringify!($field), offset: $off, size });
+        )*
+        assert_eq!(covered, $size, "hidden tail padding in {}", stringify!($t));
+        Layout {
+            rust_name: stringify!($t),
+            // SAFETY: type_name() is unsafe only because implementors promise its value
+            // names the layout; it is a plain string here.
+            type_name: unsafe { <$t as ZeroCopySend>::type_name() },
+            size: $size,
+            align: $align,
+            fields,
+        }
+    }};
+}
+
+fn all_layouts() -> Vec<Layout> {
+    vec![
+        pinned!(Trace, size = 40, align = 8, {
+            frame_seq @ 0, frame_capture_ns @ 8, disturbance_id @ 16,
+            disturbance_applied_ns @ 24, sim_tick @ 32,
+        }),
+        pinned!(Header, size = 64, align = 8, {
+            seq @ 0, publish_ns @ 8, sim_time_ns @ 16, trace @ 24,
+        }),
+        pinned!(Pose, size = 56, align = 8, { position_m @ 0, orientation_xyzw @ 24 }),
+        pinned!(ImageHeader, size = 80, align = 8, {
+            header @ 0, width @ 64, height @ 68, encoding @ 72, row_stride_bytes @ 76,
+        }),
+        pinned!(JointState, size = 280, align = 8, {
+            header @ 0, position @ 64, velocity @ 136, effort @ 208,
+        }),
+        pinned!(JointCommand, size = 208, align = 8, {
+            header @ 0, position @ 64, velocity @ 136,
+        }),
+        pinned!(WorldTruth, size = 424, align = 8, {
+            header @ 0, object_pose @ 64, handle_pose @ 288, tcp_pose @ 344,
+            drawer_opening_m @ 400, gripper_opening_m @ 408, object_count @ 416,
+            attached_object @ 420,
+        }),
+        pinned!(PredicateState, size = 608, align = 8, {
+            header @ 0, domain_hash @ 64, truth @ 72, probability @ 88, count @ 600,
+            reserved @ 604,
+        }),
+        pinned!(OperatorCommand, size = 112, align = 8, {
+            header @ 0, domain_hash @ 64, plan_epoch @ 72, operator_index @ 80, status @ 84,
+            args @ 88, arg_count @ 104, reserved @ 108,
+        }),
+        pinned!(Disturbance, size = 144, align = 8, {
+            header @ 0, id @ 64, kind @ 72, object @ 76, pose @ 80, drawer_opening_m @ 136,
+        }),
+        pinned!(EpisodeControl, size = 152, align = 8, {
+            header @ 0, episode @ 64, seed @ 72, command @ 80, task_len @ 84, task @ 88,
+        }),
+    ]
+}
+
+fn render_table(layouts: &[Layout]) -> String {
+    let mut out = String::from("| type | type name | size | align | field | offset | bytes |\n");
+    out.push_str("|---|---|---|---|---|---|---|\n");
+    for l in layouts {
+        for (i, f) in l.fields.iter().enumerate() {
+            if i == 0 {
+                out.push_str(&format!(
+                    "| `{}` | `{}` | {} | {} ",
+                    l.rust_name, l.type_name, l.size, l.align
+                ));
+            } else {
+                out.push_str("| | | | ");
+            }
+            out.push_str(&format!("| `{}` | {} | {} |\n", f.name, f.offset, f.size));
+        }
+    }
+    out
+}
+
+const BEGIN: &str = "<!-- layout-table:begin -->\n";
+const END: &str = "<!-- layout-table:end -->";
+
+#[test]
+fn layouts_are_pinned_and_documented() {
+    let table = render_table(&all_layouts());
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/README.md");
+    let readme = std::fs::read_to_string(path).expect("shm-types/README.md exists");
+    let (head, rest) = readme.split_once(BEGIN).expect("README has the begin marker");
+    let (documented, tail) = rest.split_once(END).expect("README has the end marker");
+    if documented != table {
+        if std::env::var_os("UPDATE_LAYOUT_TABLE").is_some() {
+            std::fs::write(path, format!("{head}{BEGIN}{table}{END}{tail}")).unwrap();
+        } else {
+            panic!(
+                "shm-types/README.md's layout table is out of date; rerun with \
+                 UPDATE_LAYOUT_TABLE=1 after checking the change. Expected:\n{table}"
+            );
+        }
+    }
+}
+
+#[test]
+fn type_names_carry_the_contract_version() {
+    for l in all_layouts() {
+        assert!(
+            l.type_name
+                .starts_with(&format!("dpdl::v{CONTRACT_VERSION}::")),
+            "{} has type name {}",
+            l.rust_name,
+            l.type_name
+        );
+    }
+}
+
+#[test]
+fn service_names_follow_the_prefix() {
+    assert_eq!(
+        service::name("dpdl", service::CAMERA_RGB),
+        "dpdl/camera/rgb"
+    );
+    assert_eq!(
+        service::name("run7/", service::JOINT_COMMAND),
+        "run7/robot/joint_command"
+    );
+    let mut unique = service::ALL.to_vec();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), service::ALL.len(), "service names are distinct");
+}
+
+#[test]
+fn wire_enums_round_trip_and_reject_unknown_values() {
+    for e in [
+        ImageEncoding::Rgb8,
+        ImageEncoding::DepthF32M,
+        ImageEncoding::SegU8,
+        ImageEncoding::SegU16,
+    ] {
+        assert_eq!(ImageEncoding::from_wire(e as u32), Some(e));
+    }
+    assert_eq!(ImageEncoding::from_wire(0), None);
+    assert_eq!(OperatorStatus::from_wire(4), None);
+    assert_eq!(DisturbanceKind::from_wire(0), None);
+    assert_eq!(EpisodeCommand::from_wire(99), None);
+    let h = ImageHeader::packed(640, 480, ImageEncoding::Rgb8);
+    assert_eq!(h.row_stride_bytes, 1920);
+    assert_eq!(h.payload_len(), 640 * 480 * 3);
+}
+
+#[test]
+fn predicate_bits_are_addressed_by_index() {
+    let mut p = PredicateState {
+        count: 100,
+        ..Default::default()
+    };
+    p.set(0, true);
+    p.set(63, true);
+    p.set(64, true);
+    p.set(99, true);
+    assert!(p.get(0) && p.get(63) && p.get(64) && p.get(99));
+    assert!(!p.get(1) && !p.get(65));
+    assert_eq!(p.truth, [1 | (1 << 63), 1 | (1 << 35)]);
+    p.set(63, false);
+    assert!(!p.get(63));
+    p.set(120, true);
+    assert!(!p.get(120), "bits beyond count read as false");
+}
+
+#[test]
+fn episode_task_names_are_bounded() {
+    let c = EpisodeControl::new(EpisodeCommand::Reset, 3, 42, "put-away-both").unwrap();
+    assert_eq!(c.task(), Some("put-away-both"));
+    assert_eq!(c.command(), Some(EpisodeCommand::Reset));
+    assert!(EpisodeControl::new(EpisodeCommand::Reset, 0, 0, &"x".repeat(65)).is_none());
+    let mut bad = c;
+    bad.task_len = 200;
+    assert_eq!(bad.task(), None);
+}
