@@ -521,6 +521,39 @@ impl EpisodeControl {
     }
 }
 
+/// A wire message: anything that starts with a [`Header`]. Publishers stamp `seq` and
+/// `publish_ns` through this just before sending.
+pub trait Message: ZeroCopySend + Copy + core::fmt::Debug + 'static {
+    /// The message's header.
+    fn header(&self) -> &Header;
+    /// The message's header, for stamping.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! impl_message {
+    ($($t:ty),* $(,)?) => {$(
+        impl Message for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    )*};
+}
+
+impl_message!(
+    ImageHeader,
+    JointState,
+    JointCommand,
+    WorldTruth,
+    PredicateState,
+    OperatorCommand,
+    Disturbance,
+    EpisodeControl,
+);
+
 /// Service names, as functions of a pipeline prefix (`<prefix>/camera/rgb`, ...).
 ///
 /// Every publish-subscribe service has an event service of the same name beside it, on

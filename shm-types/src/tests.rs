@@ -120,7 +120,9 @@ fn layouts_are_pinned_and_documented() {
     let table = render_table(&all_layouts());
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/README.md");
     let readme = std::fs::read_to_string(path).expect("shm-types/README.md exists");
-    let (head, rest) = readme.split_once(BEGIN).expect("README has the begin marker");
+    let (head, rest) = readme
+        .split_once(BEGIN)
+        .expect("README has the begin marker");
     let (documented, tail) = rest.split_once(END).expect("README has the end marker");
     if documented != table {
         if std::env::var_os("UPDATE_LAYOUT_TABLE").is_some() {
@@ -160,7 +162,11 @@ fn service_names_follow_the_prefix() {
     let mut unique = service::ALL.to_vec();
     unique.sort();
     unique.dedup();
-    assert_eq!(unique.len(), service::ALL.len(), "service names are distinct");
+    assert_eq!(
+        unique.len(),
+        service::ALL.len(),
+        "service names are distinct"
+    );
 }
 
 #[test]

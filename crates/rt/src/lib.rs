@@ -1,1 +1,28 @@
-pub fn x(){}
+//! DPDL-RT runtime kit: what every process of the pipeline uses.
+//!
+//! - [`Pipeline`]: an iceoryx2 node whose services are all named under one prefix, with
+//!   typed [`Writer`]/[`Reader`] ports (and [`ImageWriter`]/[`ImageReader`] for camera
+//!   slices) that pair each publish-subscribe service with an event service of the same
+//!   name, so readers block on a WaitSet instead of polling;
+//! - [`RateLoop`] on a [`Clock`] ([`MonotonicClock`] for realtime, [`SimClock`] for
+//!   lockstep): absolute deadlines, overruns counted, late ticks skipped;
+//! - [`LatencyHistogram`]: p50/p99/p99.9/max, printed and as JSON;
+//! - [`PipelineConfig`]: `config/pipeline.toml`, with errors that name file, key and
+//!   expectation;
+//! - [`shutdown`]: SIGINT/SIGTERM end loops cleanly, so ports are dropped and their shared
+//!   memory released.
+
+pub mod clock;
+pub mod config;
+mod error;
+pub mod ports;
+pub mod rate;
+pub mod shutdown;
+pub mod stats;
+
+pub use clock::{Clock, MonotonicClock, SimClock, Wake, monotonic_ns};
+pub use config::{ConfigError, Mode, PipelineConfig};
+pub use error::RtError;
+pub use ports::{ImageReader, ImageSample, ImageWriter, Pipeline, Reader, StreamKind, Writer};
+pub use rate::{RateLoop, RateStats, Tick};
+pub use stats::{LatencyHistogram, LatencySummary};

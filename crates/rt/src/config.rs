@@ -1,0 +1,318 @@
+//! `config/pipeline.toml`: the pipeline's prefix, mode, rates and image size.
+//!
+//! Unknown keys are errors (a typo must not silently fall back to a default), and every
+//! error names the file, the line and column, the key, and what was expected.
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// How time advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Every loop keeps its rate against CLOCK_MONOTONIC (latency benchmarks run here).
+    Realtime,
+    /// The sim owns time and advances when the pipeline has answered (deterministic).
+    Lockstep,
+}
+
+/// Loop rates, Hz. Physics must be a multiple of control, control of camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rates {
+    /// Physics steps per second.
+    pub physics_hz: u32,
+    /// Motion's joint command rate.
+    pub control_hz: u32,
+    /// The sim's joint state publish rate.
+    pub joint_state_hz: u32,
+    /// Camera frames per second.
+    pub camera_hz: u32,
+}
+
+/// Camera image size on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImageSize {
+    /// Pixels a row.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+}
+
+/// The whole of `config/pipeline.toml`.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Service name prefix: pipelines with different prefixes do not see each other.
+    pub prefix: String,
+    /// realtime or lockstep.
+    pub mode: Mode,
+    /// Loop rates.
+    pub rates: Rates,
+    /// Camera image size.
+    pub camera: ImageSize,
+}
+
+/// A configuration file that could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// The file.
+        file: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema.
+    #[error("{file}:{line}:{column}: key `{key}`: {message}")]
+    Invalid {
+        /// The file.
+        file: PathBuf,
+        /// 1-based line of the offending text (0 if unknown).
+        line: usize,
+        /// 1-based column (0 if unknown).
+        column: usize,
+        /// Dotted path of the key (`rates.camera_hz`); `.` for the top level.
+        key: String,
+        /// What was wrong and what was expected.
+        message: String,
+    },
+}
+
+impl PipelineConfig {
+    /// Reads and checks a configuration file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks configuration text; `file` is named in errors.
+    pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let config: PipelineConfig = parse_toml(text, file.as_ref())?;
+        config.validate(text, file.as_ref())?;
+        Ok(config)
+    }
+
+    fn validate(&self, text: &str, file: &Path) -> Result<(), ConfigError> {
+        let fail = |key: &str, message: String| {
+            let (line, column) = find_key(text, key);
+            Err(ConfigError::Invalid {
+                file: file.to_path_buf(),
+                line,
+                column,
+                key: key.to_string(),
+                message,
+            })
+        };
+        let r = &self.rates;
+        for (key, hz) in [
+            ("rates.physics_hz", r.physics_hz),
+            ("rates.control_hz", r.control_hz),
+            ("rates.joint_state_hz", r.joint_state_hz),
+            ("rates.camera_hz", r.camera_hz),
+        ] {
+            if hz == 0 {
+                return fail(key, "expected a rate above 0 Hz".into());
+            }
+        }
+        if r.physics_hz % r.control_hz != 0 {
+            return fail(
+                "rates.control_hz",
+                format!(
+                    "expected a divisor of rates.physics_hz ({}), got {}",
+                    r.physics_hz, r.control_hz
+                ),
+            );
+        }
+        if r.physics_hz % r.joint_state_hz != 0 {
+            return fail(
+                "rates.joint_state_hz",
+                format!(
+                    "expected a divisor of rates.physics_hz ({}), got {}",
+                    r.physics_hz, r.joint_state_hz
+                ),
+            );
+        }
+        if r.control_hz % r.camera_hz != 0 {
+            return fail(
+                "rates.camera_hz",
+                format!(
+                    "expected a divisor of rates.control_hz ({}), got {}",
+                    r.control_hz, r.camera_hz
+                ),
+            );
+        }
+        for (key, px) in [
+            ("camera.width", self.camera.width),
+            ("camera.height", self.camera.height),
+        ] {
+            if !(8..=4096).contains(&px) {
+                return fail(key, format!("expected 8..=4096 pixels, got {px}"));
+            }
+        }
+        if self.prefix.is_empty()
+            || !self
+                .prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "_-/".contains(c))
+        {
+            return fail(
+                "prefix",
+                format!(
+                    "expected a non-empty name of letters, digits, '_', '-' or '/', got {:?}",
+                    self.prefix
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Deserializes TOML into `T`, reporting the key path and position of any error.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &Path,
+) -> Result<T, ConfigError> {
+    let invalid = |span: Option<std::ops::Range<usize>>, key: String, message: String| {
+        let (line, column) = span.map_or((0, 0), |s| line_column(text, s.start));
+        ConfigError::Invalid {
+            file: file.to_path_buf(),
+            line,
+            column,
+            key,
+            message,
+        }
+    };
+    let de = toml::de::Deserializer::parse(text)
+        .map_err(|e| invalid(e.span(), ".".into(), e.message().to_string()))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let mut key = e.path().to_string();
+        let inner = e.into_inner();
+        let message = inner.message().to_string();
+        // For a missing key serde reports the enclosing table; name the key itself.
+        if let Some(name) = quoted_name(&message) {
+            if message.starts_with("missing field") && !key.ends_with(&name) {
+                key = if key == "." {
+                    name
+                } else {
+                    format!("{key}.{name}")
+                };
+            }
+        }
+        invalid(inner.span(), key, message)
+    })
+}
+
+fn quoted_name(message: &str) -> Option<String> {
+    let start = message.find('`')? + 1;
+    let len = message[start..].find('`')?;
+    Some(message[start..start + len].to_string())
+}
+
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, column)
+}
+
+/// Line and column of a dotted key's last segment, for errors found after parsing.
+fn find_key(text: &str, dotted: &str) -> (usize, usize) {
+    let name = dotted.rsplit('.').next().unwrap_or(dotted);
+    let mut offset = 0;
+    for line in text.split_inclusive('\n') {
+        let trimmed = line.trim_start();
+        if let Some(rest) = trimmed.strip_prefix(name) {
+            if rest.trim_start().starts_with('=') {
+                return line_column(text, offset + (line.len() - trimmed.len()));
+            }
+        }
+        offset += line.len();
+    }
+    (0, 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+prefix = "dpdl"
+mode = "realtime"
+
+[rates]
+physics_hz = 240
+control_hz = 120
+joint_state_hz = 120
+camera_hz = 30
+
+[camera]
+width = 256
+height = 256
+"#;
+
+    fn err(text: &str) -> String {
+        PipelineConfig::parse(text, "cfg/p.toml")
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn the_shipped_config_loads() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/pipeline.toml");
+        let c = PipelineConfig::load(path).unwrap();
+        assert_eq!(c.rates.physics_hz % c.rates.control_hz, 0);
+        assert_eq!(PipelineConfig::parse(GOOD, "x").unwrap().camera.width, 256);
+    }
+
+    #[test]
+    fn an_unknown_key_is_named_with_file_and_position() {
+        let e = err(&GOOD.replace("camera_hz = 30", "camera_hz = 30\ncamera_fps = 30"));
+        assert!(e.starts_with("cfg/p.toml:10:"), "{e}");
+        assert!(e.contains("key `rates.camera_fps`"), "{e}");
+        assert!(e.contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_key_and_what_was_expected() {
+        let e = err(&GOOD.replace("camera_hz = 30", "camera_hz = \"fast\""));
+        assert!(e.starts_with("cfg/p.toml:9:"), "{e}");
+        assert!(e.contains("key `rates.camera_hz`"), "{e}");
+        assert!(e.contains("u32") || e.contains("integer"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_key_and_a_bad_mode_are_named() {
+        let e = err(&GOOD.replace("joint_state_hz = 120\n", ""));
+        assert!(e.contains("key `rates.joint_state_hz`"), "{e}");
+        assert!(e.contains("missing field"), "{e}");
+        let e = err(&GOOD.replace("\"realtime\"", "\"fast\""));
+        assert!(e.contains("key `mode`") && e.contains("realtime"), "{e}");
+    }
+
+    #[test]
+    fn rates_must_be_integer_multiples() {
+        let e = err(&GOOD.replace("camera_hz = 30", "camera_hz = 50"));
+        assert!(e.starts_with("cfg/p.toml:9:"), "{e}");
+        assert!(
+            e.contains("key `rates.camera_hz`") && e.contains("divisor"),
+            "{e}"
+        );
+        let e = err(&GOOD.replace("width = 256", "width = 0"));
+        assert!(e.contains("key `camera.width`"), "{e}");
+        let e = err(&GOOD.replace("\"dpdl\"", "\"a b\""));
+        assert!(e.contains("key `prefix`"), "{e}");
+    }
+
+    #[test]
+    fn broken_toml_names_the_position() {
+        let e = err("prefix = \n");
+        assert!(e.starts_with("cfg/p.toml:1:"), "{e}");
+    }
+}

@@ -1,0 +1,673 @@
+//! Typed iceoryx2 ports under a pipeline prefix.
+//!
+//! Each publish-subscribe service has an event service of the same name beside it:
+//! writers notify [`event::SAMPLE_SENT`] after each send, readers attach their listener to
+//! a WaitSet and drain on wake-up. State services ([`StreamKind::State`]) keep the last
+//! sample: a reader that connects notifies [`event::SUBSCRIBER_CONNECTED`] and the writer
+//! hands it that sample at once ([`Writer::serve_late_joiners`]).
+//!
+//! Every participant must open a service with the same settings (iceoryx2 refuses a
+//! service whose limits are below what the opener asks for); they are the constants below.
+
+use crate::clock::monotonic_ns;
+use crate::error::RtError;
+use crate::shutdown;
+use core::marker::PhantomData;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use shm_types::{ImageEncoding, ImageHeader, Message, event, service};
+
+/// The iceoryx2 service variant of the pipeline: inter-process.
+pub type Ipc = ipc::Service;
+
+/// Most samples a reader can queue (a service's `subscriber_max_buffer_size`).
+pub const MAX_QUEUE: usize = 16;
+/// Publishers a service accepts (more than one so a restarted process can join while the
+/// dead one is being cleaned up).
+pub const MAX_PUBLISHERS: usize = 4;
+/// Subscribers a service accepts.
+pub const MAX_SUBSCRIBERS: usize = 16;
+/// Nodes a service accepts.
+pub const MAX_NODES: usize = 32;
+/// Samples a reader may hold at once.
+pub const MAX_BORROWED: usize = 4;
+/// Notifiers and listeners an event service accepts.
+pub const MAX_EVENT_PORTS: usize = 32;
+
+/// How a service's samples are kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamKind {
+    /// Only the latest value matters (joint state, world truth, predicates, operator): the
+    /// reader keeps one sample, a newer one replaces it, and late joiners get the last.
+    State,
+    /// Every sample matters: the reader queues up to `n` (<= [`MAX_QUEUE`]); when full,
+    /// the oldest is overwritten (and shows as a gap in `Header::seq`).
+    Queue(usize),
+}
+
+impl StreamKind {
+    fn history(self) -> usize {
+        match self {
+            StreamKind::State => 1,
+            StreamKind::Queue(_) => 0,
+        }
+    }
+
+    fn buffer(self) -> usize {
+        match self {
+            StreamKind::State => 1,
+            StreamKind::Queue(n) => n.clamp(1, MAX_QUEUE),
+        }
+    }
+}
+
+/// One process's membership in a pipeline: an iceoryx2 node plus the service prefix.
+pub struct Pipeline {
+    node: Node<Ipc>,
+    prefix: String,
+}
+
+impl Pipeline {
+    /// Creates the node `node_name` in the pipeline `prefix` and installs the SIGINT/SIGTERM
+    /// handlers of [`shutdown`].
+    pub fn new(prefix: &str, node_name: &str) -> Result<Self, RtError> {
+        set_log_level_from_env_or(LogLevel::Warn);
+        shutdown::install().map_err(|e| RtError::port(node_name, "install signal handlers", e))?;
+        let name = NodeName::new(node_name)
+            .map_err(|e| RtError::port(node_name, "use this as a node name", e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| RtError::port(node_name, "create node", e))?;
+        Ok(Self {
+            node,
+            prefix: prefix.trim_end_matches('/').to_string(),
+        })
+    }
+
+    /// [`Pipeline::new`] with the prefix from the configuration.
+    pub fn from_config(config: &crate::PipelineConfig, node_name: &str) -> Result<Self, RtError> {
+        Self::new(&config.prefix, node_name)
+    }
+
+    /// The service prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The full name of a service of this pipeline (`<prefix>/<service>`).
+    pub fn service_name(&self, service: &str) -> String {
+        service::name(&self.prefix, service)
+    }
+
+    /// The underlying iceoryx2 node.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// A WaitSet that leaves signals to [`shutdown`] (it returns early when one arrives).
+    pub fn waitset(&self) -> Result<WaitSet<Ipc>, RtError> {
+        WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| RtError::port(&self.prefix, "create a WaitSet", e))
+    }
+
+    fn iox_name(&self, full: &str) -> Result<ServiceName, RtError> {
+        ServiceName::new(full).map_err(|e| RtError::port(full, "use this as a service name", e))
+    }
+
+    fn events(
+        &self,
+        full: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, RtError> {
+        self.node
+            .service_builder(&self.iox_name(full)?)
+            .event()
+            .max_notifiers(MAX_EVENT_PORTS)
+            .max_listeners(MAX_EVENT_PORTS)
+            .max_nodes(MAX_NODES)
+            .event_id_max_value(event::MAX_EVENT_ID)
+            .open_or_create()
+            .map_err(|e| RtError::port(full, "open its event service", e))
+    }
+
+    /// A writer of fixed-size messages on `service` (a name from [`shm_types::service`]).
+    pub fn writer<T: Message>(
+        &self,
+        service: &str,
+        kind: StreamKind,
+    ) -> Result<Writer<T>, RtError> {
+        let full = self.service_name(service);
+        let pubsub = self
+            .node
+            .service_builder(&self.iox_name(&full)?)
+            .publish_subscribe::<T>()
+            .history_size(kind.history())
+            .subscriber_max_buffer_size(MAX_QUEUE)
+            .subscriber_max_borrowed_samples(MAX_BORROWED)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| RtError::port(&full, open_action::<T>(), e))?;
+        let publisher = pubsub
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| RtError::port(&full, "create a publisher", e))?;
+        let events = self.events(&full)?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| RtError::port(&full, "create a notifier", e))?;
+        let connect_listener = match kind {
+            StreamKind::State => Some(
+                events
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| RtError::port(&full, "create a listener", e))?,
+            ),
+            StreamKind::Queue(_) => None,
+        };
+        Ok(Writer {
+            name: full,
+            publisher,
+            notifier,
+            connect_listener,
+            seq: 0,
+        })
+    }
+
+    /// A reader of fixed-size messages on `service`.
+    pub fn reader<T: Message>(
+        &self,
+        service: &str,
+        kind: StreamKind,
+    ) -> Result<Reader<T>, RtError> {
+        let full = self.service_name(service);
+        let pubsub = self
+            .node
+            .service_builder(&self.iox_name(&full)?)
+            .publish_subscribe::<T>()
+            .history_size(kind.history())
+            .subscriber_max_buffer_size(MAX_QUEUE)
+            .subscriber_max_borrowed_samples(MAX_BORROWED)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| RtError::port(&full, open_action::<T>(), e))?;
+        let subscriber = pubsub
+            .subscriber_builder()
+            .buffer_size(kind.buffer())
+            .history_request(kind.history())
+            .create()
+            .map_err(|e| RtError::port(&full, "create a subscriber", e))?;
+        let events = self.events(&full)?;
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(|e| RtError::port(&full, "create a listener", e))?;
+        if kind == StreamKind::State {
+            announce_connection(&events, &full)?;
+        }
+        Ok(Reader {
+            name: full,
+            subscriber,
+            listener,
+            last_seq: None,
+            gaps: 0,
+            _payload: PhantomData,
+        })
+    }
+
+    /// A writer of camera images on `service`, sized for `max_bytes` a frame (larger frames
+    /// are still accepted: the writer grows its memory).
+    pub fn image_writer(&self, service: &str, max_bytes: usize) -> Result<ImageWriter, RtError> {
+        let full = self.service_name(service);
+        let pubsub = self
+            .node
+            .service_builder(&self.iox_name(&full)?)
+            .publish_subscribe::<[u8]>()
+            .user_header::<ImageHeader>()
+            .history_size(0)
+            .subscriber_max_buffer_size(MAX_QUEUE)
+            .subscriber_max_borrowed_samples(MAX_BORROWED)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                RtError::port(
+                    &full,
+                    "open as an image service ([u8] + dpdl::v1::ImageHeader)",
+                    e,
+                )
+            })?;
+        let publisher = pubsub
+            .publisher_builder()
+            .initial_max_slice_len(max_bytes.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| RtError::port(&full, "create an image publisher", e))?;
+        let notifier = self
+            .events(&full)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| RtError::port(&full, "create a notifier", e))?;
+        Ok(ImageWriter {
+            name: full,
+            publisher,
+            notifier,
+            seq: 0,
+        })
+    }
+
+    /// A reader of camera images on `service` that queues up to `depth` frames.
+    pub fn image_reader(&self, service: &str, depth: usize) -> Result<ImageReader, RtError> {
+        let full = self.service_name(service);
+        let pubsub = self
+            .node
+            .service_builder(&self.iox_name(&full)?)
+            .publish_subscribe::<[u8]>()
+            .user_header::<ImageHeader>()
+            .history_size(0)
+            .subscriber_max_buffer_size(MAX_QUEUE)
+            .subscriber_max_borrowed_samples(MAX_BORROWED)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                RtError::port(
+                    &full,
+                    "open as an image service ([u8] + dpdl::v1::ImageHeader)",
+                    e,
+                )
+            })?;
+        let subscriber = pubsub
+            .subscriber_builder()
+            .buffer_size(depth.clamp(1, MAX_QUEUE))
+            .create()
+            .map_err(|e| RtError::port(&full, "create an image subscriber", e))?;
+        let listener = self
+            .events(&full)?
+            .listener_builder()
+            .create()
+            .map_err(|e| RtError::port(&full, "create a listener", e))?;
+        Ok(ImageReader {
+            name: full,
+            subscriber,
+            listener,
+        })
+    }
+}
+
+fn open_action<T: Message>() -> String {
+    // SAFETY: type_name() only returns the derive's constant string.
+    format!("open as publish-subscribe of `{}`", unsafe {
+        <T as ZeroCopySend>::type_name()
+    })
+}
+
+fn announce_connection(
+    events: &iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+    full: &str,
+) -> Result<(), RtError> {
+    let notifier = events
+        .notifier_builder()
+        .create()
+        .map_err(|e| RtError::port(full, "create a notifier", e))?;
+    notifier
+        .notify_with_custom_event_id(EventId::new(event::SUBSCRIBER_CONNECTED))
+        .map_err(|e| RtError::io(full, "notify", e))?;
+    Ok(())
+}
+
+/// Drains a listener; true if any event had the id `wanted`.
+fn drain_events(listener: &Listener<Ipc>, name: &str, wanted: usize) -> Result<bool, RtError> {
+    let mut seen = false;
+    listener
+        .try_wait(|e| seen |= e.id == EventId::new(wanted))
+        .map_err(|e| RtError::io(name, "wait on events", e))?;
+    Ok(seen)
+}
+
+/// Publishes fixed-size messages and wakes their readers.
+pub struct Writer<T: Message> {
+    name: String,
+    publisher: Publisher<Ipc, T, ()>,
+    notifier: Notifier<Ipc>,
+    connect_listener: Option<Listener<Ipc>>,
+    seq: u64,
+}
+
+impl<T: Message> Writer<T> {
+    /// Sends `msg`, stamping `header.seq` and `header.publish_ns` in the loaned sample just
+    /// before the send; returns the sequence number used.
+    pub fn publish(&mut self, msg: &T) -> Result<u64, RtError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        sample.payload_mut().write(*msg);
+        // SAFETY: the payload was fully written on the line above.
+        let mut sample = unsafe { sample.assume_init() };
+        let seq = self.seq;
+        let header = sample.payload_mut().header_mut();
+        header.seq = seq;
+        header.publish_ns = monotonic_ns();
+        sample
+            .send()
+            .map_err(|e| RtError::io(&self.name, "send", e))?;
+        self.notifier
+            .notify_with_custom_event_id(EventId::new(event::SAMPLE_SENT))
+            .map_err(|e| RtError::io(&self.name, "notify", e))?;
+        self.seq += 1;
+        Ok(seq)
+    }
+
+    /// For state services: if a reader announced itself since the last call, hands it the
+    /// last sample now (instead of at the next publish). Call it on every loop iteration, or
+    /// attach [`Writer::connect_listener`] to the process's WaitSet and call it on wake-up.
+    /// Returns whether a reader was served.
+    pub fn serve_late_joiners(&self) -> Result<bool, RtError> {
+        let Some(listener) = &self.connect_listener else {
+            return Ok(false);
+        };
+        if !drain_events(listener, &self.name, event::SUBSCRIBER_CONNECTED)? {
+            return Ok(false);
+        }
+        self.publisher
+            .update_connections()
+            .map_err(|e| RtError::io(&self.name, "update connections", e))?;
+        Ok(true)
+    }
+
+    /// The listener that hears readers connect (state services only). It also wakes on
+    /// this service's own sends, which [`Writer::serve_late_joiners`] drains.
+    pub fn connect_listener(&self) -> Option<&Listener<Ipc>> {
+        self.connect_listener.as_ref()
+    }
+
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+
+    /// Sequence number the next message will carry.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// Receives fixed-size messages; attach it to a WaitSet to block until one arrives.
+pub struct Reader<T: Message> {
+    name: String,
+    subscriber: Subscriber<Ipc, T, ()>,
+    listener: Listener<Ipc>,
+    last_seq: Option<u64>,
+    gaps: u64,
+    _payload: PhantomData<T>,
+}
+
+impl<T: Message> Reader<T> {
+    /// Calls `f` with every message received since the last call, oldest first; returns how
+    /// many there were. Never blocks.
+    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> Result<usize, RtError> {
+        drain_events(&self.listener, &self.name, event::SAMPLE_SENT)?;
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| RtError::io(&self.name, "receive", e))?
+        {
+            let msg = sample.payload();
+            self.note_seq(msg.header().seq);
+            f(msg);
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// The newest message received since the last call, if any. Never blocks.
+    pub fn latest(&mut self) -> Result<Option<T>, RtError> {
+        let mut last = None;
+        self.drain(|m| last = Some(*m))?;
+        Ok(last)
+    }
+
+    fn note_seq(&mut self, seq: u64) {
+        if let Some(prev) = self.last_seq {
+            // A smaller seq is a restarted publisher, not a loss.
+            if seq > prev + 1 {
+                self.gaps += seq - prev - 1;
+            }
+        }
+        self.last_seq = Some(seq);
+    }
+
+    /// Messages skipped according to `Header::seq` (expected for state services, where a
+    /// newer value replaces an unread one).
+    pub fn seq_gaps(&self) -> u64 {
+        self.gaps
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl<T: Message> FileDescriptorBased for Reader<T> {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        self.listener.file_descriptor()
+    }
+}
+
+impl<T: Message> SynchronousMultiplexing for Reader<T> {}
+
+impl<T: Message> core::fmt::Debug for Reader<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "Reader({})", self.name)
+    }
+}
+
+/// Publishes camera images, written straight into the loaned shared-memory sample.
+pub struct ImageWriter {
+    name: String,
+    publisher: Publisher<Ipc, [u8], ImageHeader>,
+    notifier: Notifier<Ipc>,
+    seq: u64,
+}
+
+impl ImageWriter {
+    /// Sends an image whose pixels are copied once, from `pixels` into shared memory (e.g.
+    /// from a mapped GPU read-back buffer). `meta` gives size, encoding, stride and trace;
+    /// `seq` and `publish_ns` are stamped here. Returns the sequence number used.
+    pub fn publish_from_slice(
+        &mut self,
+        meta: &ImageHeader,
+        pixels: &[u8],
+    ) -> Result<u64, RtError> {
+        self.check(meta, pixels.len())?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(pixels.len())
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        *sample.user_header_mut() = *meta;
+        let sample = sample.write_from_slice(pixels);
+        self.send(sample)
+    }
+
+    /// Sends an image whose byte `i` is `pixel(i)`, generated in place in shared memory.
+    pub fn publish_from_fn(
+        &mut self,
+        meta: &ImageHeader,
+        pixel: impl FnMut(usize) -> u8,
+    ) -> Result<u64, RtError> {
+        let len = meta.payload_len();
+        self.check(meta, len)?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        *sample.user_header_mut() = *meta;
+        let sample = sample.write_from_fn(pixel);
+        self.send(sample)
+    }
+
+    fn check(&self, meta: &ImageHeader, len: usize) -> Result<(), RtError> {
+        let bad = |reason: String| {
+            Err(RtError::BadImage {
+                service: self.name.clone(),
+                reason,
+            })
+        };
+        let Some(encoding) = meta.encoding() else {
+            return bad(format!("unknown encoding {}", meta.encoding));
+        };
+        if (meta.row_stride_bytes as usize) < meta.width as usize * encoding.bytes_per_pixel() {
+            return bad(format!(
+                "row stride {} is below width {} x {} bytes",
+                meta.row_stride_bytes,
+                meta.width,
+                encoding.bytes_per_pixel()
+            ));
+        }
+        if len != meta.payload_len() {
+            return bad(format!(
+                "{} bytes given, header says {}",
+                len,
+                meta.payload_len()
+            ));
+        }
+        Ok(())
+    }
+
+    fn send(
+        &mut self,
+        mut sample: iceoryx2::sample_mut::SampleMut<Ipc, [u8], ImageHeader>,
+    ) -> Result<u64, RtError> {
+        let seq = self.seq;
+        let header = &mut sample.user_header_mut().header;
+        header.seq = seq;
+        header.publish_ns = monotonic_ns();
+        sample
+            .send()
+            .map_err(|e| RtError::io(&self.name, "send", e))?;
+        self.notifier
+            .notify_with_custom_event_id(EventId::new(event::SAMPLE_SENT))
+            .map_err(|e| RtError::io(&self.name, "notify", e))?;
+        self.seq += 1;
+        Ok(seq)
+    }
+
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+}
+
+/// A received image, still in shared memory (no copy was made).
+pub struct ImageSample {
+    sample: Sample<Ipc, [u8], ImageHeader>,
+}
+
+impl ImageSample {
+    /// Size, encoding, stride and trace.
+    pub fn header(&self) -> &ImageHeader {
+        self.sample.user_header()
+    }
+
+    /// The encoding (checked when the sample was received).
+    pub fn encoding(&self) -> ImageEncoding {
+        self.header().encoding().unwrap_or(ImageEncoding::Rgb8)
+    }
+
+    /// The pixel bytes, `height * row_stride_bytes` of them.
+    pub fn pixels(&self) -> &[u8] {
+        self.sample.payload()
+    }
+}
+
+/// Receives camera images; attach it to a WaitSet to block until one arrives.
+pub struct ImageReader {
+    name: String,
+    subscriber: Subscriber<Ipc, [u8], ImageHeader>,
+    listener: Listener<Ipc>,
+}
+
+impl ImageReader {
+    /// The next queued image, if any, after checking that it matches its header. Never
+    /// blocks.
+    pub fn receive(&self) -> Result<Option<ImageSample>, RtError> {
+        let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| RtError::io(&self.name, "receive", e))?
+        else {
+            return Ok(None);
+        };
+        let h = *sample.user_header();
+        if h.encoding().is_none() {
+            return Err(RtError::BadImage {
+                service: self.name.clone(),
+                reason: format!("unknown encoding {}", h.encoding),
+            });
+        }
+        if sample.payload().len() != h.payload_len() {
+            return Err(RtError::BadImage {
+                service: self.name.clone(),
+                reason: format!(
+                    "{} bytes received, header says {}",
+                    sample.payload().len(),
+                    h.payload_len()
+                ),
+            });
+        }
+        Ok(Some(ImageSample { sample }))
+    }
+
+    /// Clears pending wake-ups; call before draining with [`ImageReader::receive`].
+    pub fn clear_events(&self) -> Result<(), RtError> {
+        drain_events(&self.listener, &self.name, event::SAMPLE_SENT).map(|_| ())
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl FileDescriptorBased for ImageReader {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        self.listener.file_descriptor()
+    }
+}
+
+impl SynchronousMultiplexing for ImageReader {}
+
+impl core::fmt::Debug for ImageReader {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "ImageReader({})", self.name)
+    }
+}
