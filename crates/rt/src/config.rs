@@ -121,7 +121,7 @@ impl PipelineConfig {
                 return fail(key, "expected a rate above 0 Hz".into());
             }
         }
-        if r.physics_hz % r.control_hz != 0 {
+        if !r.physics_hz.is_multiple_of(r.control_hz) {
             return fail(
                 "rates.control_hz",
                 format!(
@@ -130,7 +130,7 @@ impl PipelineConfig {
                 ),
             );
         }
-        if r.physics_hz % r.joint_state_hz != 0 {
+        if !r.physics_hz.is_multiple_of(r.joint_state_hz) {
             return fail(
                 "rates.joint_state_hz",
                 format!(
@@ -139,7 +139,7 @@ impl PipelineConfig {
                 ),
             );
         }
-        if r.control_hz % r.camera_hz != 0 {
+        if !r.control_hz.is_multiple_of(r.camera_hz) {
             return fail(
                 "rates.camera_hz",
                 format!(
@@ -196,14 +196,15 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
         let inner = e.into_inner();
         let message = inner.message().to_string();
         // For a missing key serde reports the enclosing table; name the key itself.
-        if let Some(name) = quoted_name(&message) {
-            if message.starts_with("missing field") && !key.ends_with(&name) {
-                key = if key == "." {
-                    name
-                } else {
-                    format!("{key}.{name}")
-                };
-            }
+        if let Some(name) = quoted_name(&message)
+            && message.starts_with("missing field")
+            && !key.ends_with(&name)
+        {
+            key = if key == "." {
+                name
+            } else {
+                format!("{key}.{name}")
+            };
         }
         invalid(inner.span(), key, message)
     })
@@ -228,10 +229,10 @@ fn find_key(text: &str, dotted: &str) -> (usize, usize) {
     let mut offset = 0;
     for line in text.split_inclusive('\n') {
         let trimmed = line.trim_start();
-        if let Some(rest) = trimmed.strip_prefix(name) {
-            if rest.trim_start().starts_with('=') {
-                return line_column(text, offset + (line.len() - trimmed.len()));
-            }
+        if let Some(rest) = trimmed.strip_prefix(name)
+            && rest.trim_start().starts_with('=')
+        {
+            return line_column(text, offset + (line.len() - trimmed.len()));
         }
         offset += line.len();
     }

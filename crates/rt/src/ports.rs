@@ -12,6 +12,7 @@
 use crate::clock::monotonic_ns;
 use crate::error::RtError;
 use crate::shutdown;
+use core::cell::Cell;
 use core::marker::PhantomData;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -222,8 +223,8 @@ impl Pipeline {
             name: full,
             subscriber,
             listener,
-            last_seq: None,
-            gaps: 0,
+            last_seq: Cell::new(None),
+            gaps: Cell::new(0),
             _payload: PhantomData,
         })
     }
@@ -414,15 +415,16 @@ pub struct Reader<T: Message> {
     name: String,
     subscriber: Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
-    last_seq: Option<u64>,
-    gaps: u64,
+    // Cells so that draining needs only `&self` while the reader is attached to a WaitSet.
+    last_seq: Cell<Option<u64>>,
+    gaps: Cell<u64>,
     _payload: PhantomData<T>,
 }
 
 impl<T: Message> Reader<T> {
     /// Calls `f` with every message received since the last call, oldest first; returns how
     /// many there were. Never blocks.
-    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> Result<usize, RtError> {
+    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, RtError> {
         drain_events(&self.listener, &self.name, event::SAMPLE_SENT)?;
         let mut n = 0;
         while let Some(sample) = self
@@ -439,26 +441,26 @@ impl<T: Message> Reader<T> {
     }
 
     /// The newest message received since the last call, if any. Never blocks.
-    pub fn latest(&mut self) -> Result<Option<T>, RtError> {
+    pub fn latest(&self) -> Result<Option<T>, RtError> {
         let mut last = None;
         self.drain(|m| last = Some(*m))?;
         Ok(last)
     }
 
-    fn note_seq(&mut self, seq: u64) {
-        if let Some(prev) = self.last_seq {
+    fn note_seq(&self, seq: u64) {
+        if let Some(prev) = self.last_seq.get() {
             // A smaller seq is a restarted publisher, not a loss.
             if seq > prev + 1 {
-                self.gaps += seq - prev - 1;
+                self.gaps.set(self.gaps.get() + seq - prev - 1);
             }
         }
-        self.last_seq = Some(seq);
+        self.last_seq.set(Some(seq));
     }
 
     /// Messages skipped according to `Header::seq` (expected for state services, where a
     /// newer value replaces an unread one).
     pub fn seq_gaps(&self) -> u64 {
-        self.gaps
+        self.gaps.get()
     }
 
     /// The listener to attach to a WaitSet.

@@ -1,0 +1,147 @@
+//! The second process of the cross-process tests: it plays one side of a conversation
+//! over real iceoryx2 shared memory, chosen by subcommand, and says on stdout when it is
+//! ready so the test never races it.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use dpdl_rt::{Pipeline, StreamKind, shutdown};
+use iceoryx2::prelude::*;
+use shm_types::{ImageEncoding, ImageHeader, JointCommand, JointState, WorldTruth, service};
+use std::time::Duration;
+
+#[derive(Parser)]
+struct Args {
+    /// Pipeline prefix to join.
+    #[arg(long)]
+    prefix: String,
+    #[command(subcommand)]
+    role: Role,
+}
+
+#[derive(Subcommand)]
+enum Role {
+    /// Answers every JointCommand with a JointState of the same positions and trace, and an
+    /// RGB image of WIDTHxHEIGHT whose byte i is (i + command seq) % 251.
+    Mirror {
+        #[arg(long)]
+        width: u32,
+        #[arg(long)]
+        height: u32,
+        /// Commands to answer before exiting.
+        #[arg(long)]
+        count: u64,
+    },
+    /// Opens the joint-state service with the JointCommand payload type (a mismatch).
+    WrongType,
+    /// Publishes one WorldTruth (drawer opening = VALUE) on the state service, then serves
+    /// late joiners until SIGTERM.
+    HoldState {
+        #[arg(long)]
+        value: f64,
+    },
+    /// Publishes JointState messages at 200 Hz until SIGTERM.
+    Stream,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let pipeline = Pipeline::new(&args.prefix, &format!("test-peer-{}", std::process::id()))?;
+    match args.role {
+        Role::Mirror {
+            width,
+            height,
+            count,
+        } => mirror(&pipeline, width, height, count),
+        Role::WrongType => {
+            let r = pipeline.reader::<JointCommand>(service::JOINT_STATE, StreamKind::Queue(4));
+            match r {
+                Ok(_) => bail!("opening with the wrong type unexpectedly succeeded"),
+                Err(e) => {
+                    eprintln!("{e}");
+                    std::process::exit(3)
+                }
+            }
+        }
+        Role::HoldState { value } => hold_state(&pipeline, value),
+        Role::Stream => stream(&pipeline),
+    }
+}
+
+fn ready() {
+    println!("ready");
+}
+
+fn mirror(pipeline: &Pipeline, width: u32, height: u32, count: u64) -> Result<()> {
+    let commands = pipeline.reader::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
+    let mut states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
+    let meta = ImageHeader::packed(width, height, ImageEncoding::Rgb8);
+    let mut images = pipeline.image_writer(service::CAMERA_RGB, meta.payload_len())?;
+    let waitset = pipeline.waitset()?;
+    let _guard = waitset.attach_notification(&commands)?;
+    ready();
+    let mut answered = 0;
+    while answered < count && !shutdown::requested() {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_secs(10),
+            )
+            .context("waiting for joint commands")?;
+        let mut received = Vec::new();
+        commands.drain(|c| received.push(*c))?;
+        for c in received {
+            let mut s = JointState {
+                position: c.position,
+                ..Default::default()
+            };
+            s.header.trace = c.header.trace;
+            states.publish(&s)?;
+            let mut m = meta;
+            m.header.trace = c.header.trace;
+            let k = c.header.seq as usize;
+            images.publish_from_fn(&m, |i| ((i + k) % 251) as u8)?;
+            answered += 1;
+        }
+    }
+    Ok(())
+}
+
+fn hold_state(pipeline: &Pipeline, value: f64) -> Result<()> {
+    let mut truth = pipeline.writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let msg = WorldTruth {
+        drawer_opening_m: value,
+        ..Default::default()
+    };
+    truth.publish(&msg)?;
+    let waitset = pipeline.waitset()?;
+    let listener = truth
+        .connect_listener()
+        .context("state writers have a connect listener")?;
+    let _guard = waitset.attach_notification(listener)?;
+    ready();
+    while !shutdown::requested() {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_secs(1),
+            )
+            .context("waiting for readers")?;
+        if truth.serve_late_joiners()? {
+            eprintln!("served a late joiner");
+        }
+    }
+    eprintln!("shutting down");
+    Ok(())
+}
+
+fn stream(pipeline: &Pipeline) -> Result<()> {
+    let mut states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
+    let mut rate = dpdl_rt::RateLoop::new(dpdl_rt::MonotonicClock, 200.0)?;
+    ready();
+    while !shutdown::requested() {
+        if rate.wait().is_some() {
+            states.publish(&JointState::default())?;
+        }
+    }
+    Ok(())
+}
