@@ -1,1 +1,38 @@
-fn main() {}
+//! `dpdl-bench`: the benchmarks behind `scripts/bench`.
+//!
+//! `dpdl-bench ipc` measures one-way image latency between two OS processes for several
+//! transports; see `ipc.rs`.
+
+mod ipc;
+
+use anyhow::{Result, bail};
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT benchmarks", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// One-way image latency between two processes: iceoryx2 zero-copy vs a Unix socket.
+    Ipc(ipc::IpcArgs),
+    /// The publishing side of `ipc`, started by it as a second process.
+    #[command(hide = true)]
+    IpcPublisher(ipc::PublisherArgs),
+}
+
+fn main() -> Result<()> {
+    if cfg!(debug_assertions) {
+        bail!(
+            "dpdl-bench was built without optimizations (a debug build): its latencies would \
+             mean nothing. Run it through scripts/bench, which builds it with --release."
+        );
+    }
+    match Cli::parse().command {
+        Command::Ipc(args) => ipc::run(&args),
+        Command::IpcPublisher(args) => ipc::publish(&args),
+    }
+}

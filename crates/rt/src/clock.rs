@@ -17,6 +17,14 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Asks the kernel to wake this thread's timed sleeps on time: by default Linux may
+/// delay a normal thread's timer by up to 50 us ("timer slack") to batch wake-ups, which
+/// shows up directly as loop jitter. Call it on each thread that runs a fixed-rate loop.
+pub fn minimize_timer_slack() {
+    // SAFETY: PR_SET_TIMERSLACK takes a plain integer and affects only this thread.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+}
+
 /// How a [`Clock::sleep_until`] ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake {

@@ -74,10 +74,13 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Creates the node `node_name` in the pipeline `prefix` and installs the SIGINT/SIGTERM
-    /// handlers of [`shutdown`].
+    /// Creates the node `node_name` in the pipeline `prefix`, installs the SIGINT/SIGTERM
+    /// handlers of [`shutdown`] and minimizes the calling thread's timer slack (see
+    /// [`crate::clock::minimize_timer_slack`]). iceoryx2 logs errors only, unless
+    /// `IOX2_LOG_LEVEL` says otherwise.
     pub fn new(prefix: &str, node_name: &str) -> Result<Self, RtError> {
-        set_log_level_from_env_or(LogLevel::Warn);
+        set_log_level_from_env_or(LogLevel::Error);
+        crate::clock::minimize_timer_slack();
         shutdown::install().map_err(|e| RtError::port(node_name, "install signal handlers", e))?;
         let name = NodeName::new(node_name)
             .map_err(|e| RtError::port(node_name, "use this as a node name", e))?;
@@ -581,6 +584,11 @@ impl ImageWriter {
     /// Full service name.
     pub fn service_name(&self) -> &str {
         &self.name
+    }
+
+    /// Sequence number the next image will carry.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
     }
 }
 
