@@ -134,7 +134,7 @@ fn nodes_of(pid: u32) -> (usize, usize) {
 fn fixed_payloads_and_image_slices_make_a_round_trip() {
     let prefix = prefix("roundtrip");
     let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
-    let mut commands = pipeline
+    let commands = pipeline
         .writer::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))
         .unwrap();
     let states = pipeline

@@ -1,9 +1,11 @@
 //! `dpdl-bench`: the benchmarks behind `scripts/bench`.
 //!
 //! `dpdl-bench ipc` measures one-way image latency between two OS processes for several
-//! transports; see `ipc.rs`.
+//! transports; see `ipc.rs`. `dpdl-bench plan` measures planning and operator choice;
+//! see `plan.rs`.
 
 mod ipc;
+mod plan;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -19,6 +21,8 @@ struct Cli {
 enum Command {
     /// One-way image latency between two processes: iceoryx2 zero-copy vs a Unix socket.
     Ipc(ipc::IpcArgs),
+    /// Planning time per task (A* and GBFS) and operator-choice time per tick.
+    Plan(plan::PlanArgs),
     /// The publishing side of `ipc`, started by it as a second process.
     #[command(hide = true)]
     IpcPublisher(ipc::PublisherArgs),
@@ -34,5 +38,6 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Ipc(args) => ipc::run(&args),
         Command::IpcPublisher(args) => ipc::publish(&args),
+        Command::Plan(args) => plan::run(&args),
     }
 }

@@ -40,8 +40,28 @@ pub struct ImageSize {
     pub height: u32,
 }
 
+/// The symbolic arbiter's settings.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArbiterConfig {
+    /// Planning domain, relative to the configuration file's directory.
+    pub domain: PathBuf,
+    /// Directory of task files (`<task>.toml`), relative to the configuration file's directory.
+    pub tasks_dir: PathBuf,
+    /// Task run when none is named on the command line.
+    pub task: String,
+    /// `astar` (optimal plans) or `gbfs` (fast plans).
+    pub search: String,
+    /// A predicate holds for entering an operator at probability >= this.
+    pub enter_threshold: f32,
+    /// A predicate holds for staying in the running operator at probability >= this.
+    pub stay_threshold: f32,
+    /// The operator is republished at this rate when it does not change, Hz.
+    pub heartbeat_hz: f64,
+}
+
 /// The whole of `config/pipeline.toml`.
-#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PipelineConfig {
     /// Service name prefix: pipelines with different prefixes do not see each other.
@@ -52,6 +72,11 @@ pub struct PipelineConfig {
     pub rates: Rates,
     /// Camera image size.
     pub camera: ImageSize,
+    /// The arbiter's settings.
+    pub arbiter: ArbiterConfig,
+    /// Directory of the file this was loaded from (relative paths are resolved against it).
+    #[serde(skip)]
+    pub dir: PathBuf,
 }
 
 /// A configuration file that could not be used.
@@ -82,6 +107,15 @@ pub enum ConfigError {
 }
 
 impl PipelineConfig {
+    /// A path from the configuration, resolved against the configuration file's directory.
+    pub fn resolve(&self, path: &Path) -> PathBuf {
+        if path.is_absolute() {
+            path.to_path_buf()
+        } else {
+            self.dir.join(path)
+        }
+    }
+
     /// Reads and checks a configuration file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
@@ -94,8 +128,13 @@ impl PipelineConfig {
 
     /// Parses and checks configuration text; `file` is named in errors.
     pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Self, ConfigError> {
-        let config: PipelineConfig = parse_toml(text, file.as_ref())?;
+        let mut config: PipelineConfig = parse_toml(text, file.as_ref())?;
         config.validate(text, file.as_ref())?;
+        config.dir = file
+            .as_ref()
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
         Ok(config)
     }
 
@@ -155,6 +194,34 @@ impl PipelineConfig {
             if !(8..=4096).contains(&px) {
                 return fail(key, format!("expected 8..=4096 pixels, got {px}"));
             }
+        }
+        let a = &self.arbiter;
+        if !(0.5..=1.0).contains(&a.enter_threshold) {
+            return fail(
+                "arbiter.enter_threshold",
+                format!("expected 0.5..=1.0, got {}", a.enter_threshold),
+            );
+        }
+        if !(0.5..=a.enter_threshold).contains(&a.stay_threshold) {
+            return fail(
+                "arbiter.stay_threshold",
+                format!(
+                    "expected 0.5..=enter_threshold ({}), got {}",
+                    a.enter_threshold, a.stay_threshold
+                ),
+            );
+        }
+        if !(a.heartbeat_hz.is_finite() && a.heartbeat_hz > 0.0) {
+            return fail(
+                "arbiter.heartbeat_hz",
+                format!("expected a rate above 0 Hz, got {}", a.heartbeat_hz),
+            );
+        }
+        if !["astar", "gbfs"].contains(&a.search.as_str()) {
+            return fail(
+                "arbiter.search",
+                format!("expected \"astar\" or \"gbfs\", got {:?}", a.search),
+            );
         }
         if self.prefix.is_empty()
             || !self
@@ -256,6 +323,15 @@ camera_hz = 30
 [camera]
 width = 256
 height = 256
+
+[arbiter]
+domain = "domain/kitchen.pddl"
+tasks_dir = "tasks"
+task = "put-away-sugar"
+search = "astar"
+enter_threshold = 0.7
+stay_threshold = 0.5
+heartbeat_hz = 10.0
 "#;
 
     fn err(text: &str) -> String {
@@ -269,6 +345,11 @@ height = 256
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/pipeline.toml");
         let c = PipelineConfig::load(path).unwrap();
         assert_eq!(c.rates.physics_hz % c.rates.control_hz, 0);
+        assert!(
+            c.resolve(&c.arbiter.domain).exists(),
+            "{:?}",
+            c.resolve(&c.arbiter.domain)
+        );
         assert_eq!(PipelineConfig::parse(GOOD, "x").unwrap().camera.width, 256);
     }
 
@@ -309,6 +390,13 @@ height = 256
         assert!(e.contains("key `camera.width`"), "{e}");
         let e = err(&GOOD.replace("\"dpdl\"", "\"a b\""));
         assert!(e.contains("key `prefix`"), "{e}");
+        let e = err(&GOOD.replace("stay_threshold = 0.5", "stay_threshold = 0.9"));
+        assert!(
+            e.starts_with("cfg/p.toml:21:") && e.contains("arbiter.stay_threshold"),
+            "{e}"
+        );
+        let e = err(&GOOD.replace("\"astar\"", "\"dijkstra\""));
+        assert!(e.contains("key `arbiter.search`"), "{e}");
     }
 
     #[test]

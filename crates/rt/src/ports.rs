@@ -185,7 +185,7 @@ impl Pipeline {
             publisher,
             notifier,
             connect_listener,
-            seq: 0,
+            seq: Cell::new(0),
         })
     }
 
@@ -351,13 +351,15 @@ pub struct Writer<T: Message> {
     publisher: Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
     connect_listener: Option<Listener<Ipc>>,
-    seq: u64,
+    // A Cell so that publishing needs only `&self` while the writer's listener is attached
+    // to a WaitSet.
+    seq: Cell<u64>,
 }
 
 impl<T: Message> Writer<T> {
     /// Sends `msg`, stamping `header.seq` and `header.publish_ns` in the loaned sample just
     /// before the send; returns the sequence number used.
-    pub fn publish(&mut self, msg: &T) -> Result<u64, RtError> {
+    pub fn publish(&self, msg: &T) -> Result<u64, RtError> {
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -365,7 +367,7 @@ impl<T: Message> Writer<T> {
         sample.payload_mut().write(*msg);
         // SAFETY: the payload was fully written on the line above.
         let mut sample = unsafe { sample.assume_init() };
-        let seq = self.seq;
+        let seq = self.seq.get();
         let header = sample.payload_mut().header_mut();
         header.seq = seq;
         header.publish_ns = monotonic_ns();
@@ -375,7 +377,7 @@ impl<T: Message> Writer<T> {
         self.notifier
             .notify_with_custom_event_id(EventId::new(event::SAMPLE_SENT))
             .map_err(|e| RtError::io(&self.name, "notify", e))?;
-        self.seq += 1;
+        self.seq.set(seq + 1);
         Ok(seq)
     }
 
@@ -409,7 +411,7 @@ impl<T: Message> Writer<T> {
 
     /// Sequence number the next message will carry.
     pub fn next_seq(&self) -> u64 {
-        self.seq
+        self.seq.get()
     }
 }
 

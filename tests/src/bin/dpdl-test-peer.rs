@@ -73,7 +73,7 @@ fn ready() {
 
 fn mirror(pipeline: &Pipeline, width: u32, height: u32, count: u64) -> Result<()> {
     let commands = pipeline.reader::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
-    let mut states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
+    let states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
     let meta = ImageHeader::packed(width, height, ImageEncoding::Rgb8);
     let mut images = pipeline.image_writer(service::CAMERA_RGB, meta.payload_len())?;
     let waitset = pipeline.waitset()?;
@@ -107,7 +107,7 @@ fn mirror(pipeline: &Pipeline, width: u32, height: u32, count: u64) -> Result<()
 }
 
 fn hold_state(pipeline: &Pipeline, value: f64) -> Result<()> {
-    let mut truth = pipeline.writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let truth = pipeline.writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
     let msg = WorldTruth {
         drawer_opening_m: value,
         ..Default::default()
@@ -135,7 +135,7 @@ fn hold_state(pipeline: &Pipeline, value: f64) -> Result<()> {
 }
 
 fn stream(pipeline: &Pipeline) -> Result<()> {
-    let mut states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
+    let states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
     let mut rate = dpdl_rt::RateLoop::new(dpdl_rt::MonotonicClock, 200.0)?;
     ready();
     while !shutdown::requested() {

@@ -1,0 +1,343 @@
+//! `dpdl-arbiter`: symbolic arbitration.
+//!
+//! Run mode: plans the task's goal, then at every `PredicateState` picks the
+//! highest-priority operator that may run (the paper's Algorithm 1) and publishes it as an
+//! `OperatorCommand` at once when the choice changes, and at the heartbeat rate otherwise.
+//!
+//! `plan` mode (no IPC): prints a task's plan and every operator's entry and run
+//! conditions, or plans any PDDL domain/problem of the supported subset.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
+use dpdl_symbolic::{
+    Arbiter, Decision, Domain, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
+    Thresholds, plan,
+};
+use iceoryx2::prelude::*;
+use shm_types::{
+    MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
+    service,
+};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT symbolic arbiter", version)]
+struct Cli {
+    /// Pipeline configuration.
+    #[arg(long, default_value = "config/pipeline.toml", global = true)]
+    config: PathBuf,
+    /// Task to run (a file in the configured tasks directory, without `.toml`).
+    #[arg(long, global = true)]
+    task: Option<String>,
+    /// Search: astar or gbfs (default: the configuration's).
+    #[arg(long, global = true)]
+    search: Option<SearchKind>,
+    /// Write a decision trace (JSON lines) to this file.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print a plan (no IPC): the task's RLDS chain, or with --domain/--problem any PDDL problem.
+    Plan {
+        /// A PDDL domain (with --problem), instead of a task.
+        #[arg(long, requires = "problem")]
+        domain: Option<PathBuf>,
+        /// A PDDL problem for --domain.
+        #[arg(long, requires = "domain")]
+        problem: Option<PathBuf>,
+        /// Also print the ground fact table (the wire order of predicate bits).
+        #[arg(long)]
+        facts: bool,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Some(Command::Plan {
+            domain: Some(d),
+            problem: Some(p),
+            ..
+        }) => plan_pddl(d, p, cli.search.unwrap_or(SearchKind::Astar)),
+        Some(Command::Plan { facts, .. }) => plan_task(&cli, *facts),
+        None => run(&cli),
+    };
+    if let Err(e) = result {
+        eprintln!("dpdl-arbiter: {e:#}");
+        std::process::exit(if e.downcast_ref::<Unsolvable>().is_some() {
+            2
+        } else {
+            1
+        });
+    }
+}
+
+/// Marks "the problem has no plan" (exit status 2), as opposed to bad input or I/O.
+#[derive(Debug)]
+struct Unsolvable;
+
+impl std::fmt::Display for Unsolvable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "the problem is unsolvable")
+    }
+}
+
+impl std::error::Error for Unsolvable {}
+
+fn plan_or_unsolvable(task: &GroundTask, search: SearchKind) -> Result<dpdl_symbolic::Plan> {
+    match plan(task, &task.init, &task.goal, search, Limits::default()) {
+        Ok(p) => Ok(p),
+        Err(e @ dpdl_symbolic::SymbolicError::NoPlan(_)) => {
+            Err(anyhow::Error::new(Unsolvable).context(e.to_string()))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+fn plan_pddl(domain: &Path, problem: &Path, search: SearchKind) -> Result<()> {
+    let d = Domain::load(domain)?;
+    let p = Problem::load(problem, &d)?;
+    let t = GroundTask::new(&d, &p)?;
+    let pl = plan_or_unsolvable(&t, search)?;
+    for &o in &pl.ops {
+        println!("{}", t.ops[o]);
+    }
+    println!("plan length: {}", pl.ops.len());
+    Ok(())
+}
+
+/// Loads the configuration and the task named on the command line (or configured).
+fn load(cli: &Cli) -> Result<(PipelineConfig, Task, GroundTask, SearchKind)> {
+    let config = PipelineConfig::load(&cli.config)?;
+    let a = &config.arbiter;
+    let domain = Domain::load(config.resolve(&a.domain))?;
+    let name = cli.task.clone().unwrap_or_else(|| a.task.clone());
+    let dir = config.resolve(&a.tasks_dir);
+    let path = dir.join(format!("{name}.toml"));
+    if !path.exists() {
+        let mut known: Vec<String> = std::fs::read_dir(&dir)
+            .map(|rd| {
+                rd.filter_map(|e| {
+                    e.ok()?
+                        .path()
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().to_string())
+                })
+                .collect()
+            })
+            .unwrap_or_default();
+        known.sort();
+        bail!(
+            "unknown task `{name}`: no {} (known: {})",
+            path.display(),
+            known.join(", ")
+        );
+    }
+    let task = Task::load(&path, &domain)?;
+    let ground = GroundTask::new(&domain, &task.problem)?;
+    let search = match cli.search {
+        Some(s) => s,
+        None => a.search.parse().map_err(anyhow::Error::msg)?,
+    };
+    Ok((config, task, ground, search))
+}
+
+fn plan_task(cli: &Cli, facts: bool) -> Result<()> {
+    let (_, task, t, search) = load(cli)?;
+    let pl = plan_or_unsolvable(&t, search)?;
+    let chain = RldsChain::regress(&t, &pl.ops, &t.goal)?;
+    println!("task {}: {}", task.name, task.description);
+    println!(
+        "start: {}",
+        t.init
+            .iter()
+            .map(|f| t.facts[f].to_string())
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    println!(
+        "plan ({} operators, {search:?}, {} states expanded), lowest priority first:",
+        pl.ops.len(),
+        pl.expanded
+    );
+    print!("{}", chain.describe(&t));
+    if facts {
+        println!(
+            "ground facts (wire order of PredicateState bits), table hash {:#018x}:",
+            t.table_hash()
+        );
+        print!("{}", t.fact_table());
+    }
+    Ok(())
+}
+
+/// The last decision, as published.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Published {
+    status: OperatorStatus,
+    op: u32,
+    epoch: u64,
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let (config, task, ground, search) = load(cli)?;
+    let a = &config.arbiter;
+    let thresholds = Thresholds {
+        enter: a.enter_threshold,
+        stay: a.stay_threshold,
+    };
+    let hash = ground.table_hash();
+    let facts = ground.num_facts();
+    anyhow::ensure!(
+        facts <= shm_types::MAX_PREDICATES,
+        "the domain has {facts} ground facts; the wire carries at most {}",
+        shm_types::MAX_PREDICATES
+    );
+    let initial = plan_or_unsolvable(&ground, search)?;
+    let mut arbiter =
+        Arbiter::with_plan(ground, &initial.ops, thresholds, search, Limits::default())?;
+    let mut trace = match &cli.trace {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => None,
+    };
+
+    let pipeline = Pipeline::from_config(&config, "arbiter")?;
+    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let operator = pipeline.writer::<OperatorCommand>(service::OPERATOR, StreamKind::State)?;
+    let waitset = pipeline.waitset()?;
+    let _on_predicates = waitset.attach_notification(&predicates)?;
+    let _on_joiner =
+        waitset.attach_notification(operator.connect_listener().context("state writer")?)?;
+    let heartbeat = waitset.attach_interval(Duration::from_secs_f64(1.0 / a.heartbeat_hz))?;
+    eprintln!(
+        "dpdl-arbiter: task {} ({} operators planned), prefix {}, table hash {hash:#018x}",
+        task.name,
+        initial.ops.len(),
+        pipeline.prefix()
+    );
+
+    let mut last: Option<(Published, OperatorCommand)> = None;
+    let mut refused = 0u64;
+    while !shutdown::requested() {
+        let mut beat = false;
+        waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    beat |= id.has_event_from(&heartbeat);
+                    CallbackProgression::Continue
+                },
+                Duration::from_millis(500),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        operator.serve_late_joiners()?;
+        let mut newest = None;
+        predicates.drain(|p| newest = Some(*p))?;
+        if let Some(p) = newest {
+            if p.domain_hash != hash || p.count as usize != facts {
+                refused += 1;
+                if refused.is_power_of_two() {
+                    eprintln!(
+                        "dpdl-arbiter: refusing predicates grounded from another domain (hash {:#018x}, {} facts; expected {hash:#018x}, {facts}); {refused} so far",
+                        p.domain_hash, p.count
+                    );
+                }
+                continue;
+            }
+            let probs = &p.probability[..facts];
+            let decision = arbiter.decide(probs);
+            let (status, op) = match decision {
+                Decision::GoalReached => (OperatorStatus::GoalReached, None),
+                Decision::Run { op, .. } => (OperatorStatus::Running, Some(op)),
+                Decision::NoPlan => (OperatorStatus::NoPlan, None),
+            };
+            let published = Published {
+                status,
+                op: op.map_or(NO_OPERATOR, |o| o as u32),
+                epoch: arbiter.epoch(),
+            };
+            let mut cmd = OperatorCommand {
+                domain_hash: hash,
+                plan_epoch: arbiter.epoch(),
+                operator_index: published.op,
+                status: status as u32,
+                ..Default::default()
+            };
+            cmd.header.trace = p.header.trace;
+            cmd.header.sim_time_ns = p.header.sim_time_ns;
+            if let Some(o) = op {
+                let args = &arbiter.task().ops[o].args;
+                for (slot, name) in cmd.args.iter_mut().zip(args.iter().take(MAX_OPERATOR_ARGS)) {
+                    *slot = arbiter
+                        .task()
+                        .objects
+                        .iter()
+                        .position(|x| &x.name == name)
+                        .map_or(NO_OBJECT, |i| i as u32);
+                }
+                cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
+            }
+            let changed = last.map(|(l, _)| l) != Some(published);
+            if changed {
+                operator.publish(&cmd)?;
+            }
+            if let Some(w) = trace.as_mut() {
+                write_trace(w, &arbiter, &p, probs, decision, changed)?;
+            }
+            last = Some((published, cmd));
+        } else if beat && let Some((_, cmd)) = &last {
+            operator.publish(cmd)?;
+        }
+    }
+    if let Some(mut w) = trace {
+        w.flush()?;
+    }
+    eprintln!("dpdl-arbiter: stopped ({} replans)", arbiter.replans());
+    Ok(())
+}
+
+fn write_trace(
+    w: &mut impl Write,
+    arbiter: &Arbiter,
+    p: &PredicateState,
+    probs: &[f32],
+    d: Decision,
+    changed: bool,
+) -> Result<()> {
+    let t = arbiter.task();
+    let (chosen, step) = match d {
+        Decision::Run { op, step } => {
+            (serde_json::Value::String(t.ops[op].to_string()), Some(step))
+        }
+        Decision::GoalReached => (serde_json::Value::String("goal-reached".into()), None),
+        Decision::NoPlan => (serde_json::Value::String("no-plan".into()), None),
+    };
+    let below = match d {
+        Decision::Run { step, .. } => Some(step),
+        _ => None,
+    };
+    let line = serde_json::json!({
+        "t_ns": monotonic_ns(),
+        "frame_seq": p.header.trace.frame_seq,
+        "predicates_seq": p.header.seq,
+        "true": probs.iter().enumerate().filter(|(_, v)| **v >= 0.5).map(|(f, _)| t.facts[f].to_string()).collect::<Vec<_>>(),
+        "uncertain": probs.iter().enumerate().filter(|(_, v)| **v > 0.0 && **v < 1.0).map(|(f, v)| (t.facts[f].to_string(), *v)).collect::<Vec<_>>(),
+        "chosen": chosen,
+        "step": step,
+        "changed": changed,
+        "epoch": arbiter.epoch(),
+        "replans": arbiter.replans(),
+        "unmet_above": arbiter.unmet_above(below, probs),
+        "replan_error": arbiter.last_error(),
+    });
+    writeln!(w, "{line}")?;
+    Ok(())
+}
