@@ -366,7 +366,9 @@ pub struct OperatorCommand {
     pub operator_index: u32,
     /// An [`OperatorStatus`] as `u32`.
     pub status: u32,
-    /// Object indices of the operator's arguments (unused slots: [`NO_OBJECT`]).
+    /// The operator's arguments, as indices into the planning domain's object table
+    /// (domain constants in declaration order, then problem objects; for the kitchen:
+    /// 0 = sugar_box, 1 = potted_meat_can, 2 = drawer_handle). Unused slots: [`NO_OBJECT`].
     pub args: [u32; MAX_OPERATOR_ARGS],
     /// Arguments in use.
     pub arg_count: u32,

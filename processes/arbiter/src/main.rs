@@ -56,6 +56,13 @@ enum Command {
         #[arg(long)]
         facts: bool,
     },
+    /// Write the task as standard PDDL (domain.pddl without :run-condition, problem.pddl)
+    /// into a directory, for outside planners such as Fast Downward.
+    Export {
+        /// Directory to write into (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() {
@@ -67,6 +74,7 @@ fn main() {
             ..
         }) => plan_pddl(d, p, cli.search.unwrap_or(SearchKind::Astar)),
         Some(Command::Plan { facts, .. }) => plan_task(&cli, *facts),
+        Some(Command::Export { out }) => export(&cli, out),
         None => run(&cli),
     };
     if let Err(e) = result {
@@ -175,6 +183,21 @@ fn plan_task(cli: &Cli, facts: bool) -> Result<()> {
         );
         print!("{}", t.fact_table());
     }
+    Ok(())
+}
+
+fn export(cli: &Cli, out: &Path) -> Result<()> {
+    let config = PipelineConfig::load(&cli.config)?;
+    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
+    let (_, task, _, _) = load(cli)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let write = |name: &str, text: String| {
+        let path = out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+    };
+    write("domain.pddl", domain.to_pddl(false))?;
+    write("problem.pddl", task.problem.to_pddl(&domain))?;
+    println!("wrote {0}/domain.pddl and {0}/problem.pddl", out.display());
     Ok(())
 }
 
