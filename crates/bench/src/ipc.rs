@@ -568,7 +568,9 @@ fn receive_iox(
         }
         polls += 1;
         // Checking the child costs a syscall: do it rarely while polling.
-        if (transport != Transport::Iox2Poll || polls.is_multiple_of(4096)) && child.try_wait()?.is_some() {
+        if (transport != Transport::Iox2Poll || polls.is_multiple_of(4096))
+            && child.try_wait()?.is_some()
+        {
             drain(&mut got)?;
             return Ok(got);
         }

@@ -728,14 +728,27 @@ impl Problem {
 }
 
 fn typed_text(items: &[Typed]) -> String {
-    items.iter().map(|t| format!("{} - {}", t.name, t.ty)).collect::<Vec<_>>().join(" ")
+    items
+        .iter()
+        .map(|t| format!("{} - {}", t.name, t.ty))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn literals_text(lits: &[Literal]) -> String {
-    let one = |l: &Literal| if l.positive { l.atom.to_string() } else { format!("(not {})", l.atom) };
+    let one = |l: &Literal| {
+        if l.positive {
+            l.atom.to_string()
+        } else {
+            format!("(not {})", l.atom)
+        }
+    };
     match lits {
         [l] => one(l),
-        _ => format!("(and {})", lits.iter().map(one).collect::<Vec<_>>().join(" ")),
+        _ => format!(
+            "(and {})",
+            lits.iter().map(one).collect::<Vec<_>>().join(" ")
+        ),
     }
 }
 
@@ -744,9 +757,16 @@ impl Domain {
     /// left out, for planners that only know standard PDDL (e.g. Fast Downward).
     pub fn to_pddl(&self, run_conditions: bool) -> String {
         let mut out = format!("(define (domain {})\n", self.name);
-        out.push_str(&format!("  (:requirements {})\n", self.requirements.join(" ")));
+        out.push_str(&format!(
+            "  (:requirements {})\n",
+            self.requirements.join(" ")
+        ));
         if !self.types.is_empty() {
-            let types: Vec<String> = self.types.iter().map(|(t, p)| format!("{t} - {p}")).collect();
+            let types: Vec<String> = self
+                .types
+                .iter()
+                .map(|(t, p)| format!("{t} - {p}"))
+                .collect();
             out.push_str(&format!("  (:types {})\n", types.join(" ")));
         }
         if !self.constants.is_empty() {
@@ -755,17 +775,35 @@ impl Domain {
         out.push_str("  (:predicates");
         for p in &self.predicates {
             let params = typed_text(&p.params);
-            out.push_str(&format!("\n    ({}{}{})", p.name, if params.is_empty() { "" } else { " " }, params));
+            out.push_str(&format!(
+                "\n    ({}{}{})",
+                p.name,
+                if params.is_empty() { "" } else { " " },
+                params
+            ));
         }
         out.push_str(")\n");
         for a in &self.actions {
-            out.push_str(&format!("  (:action {}\n    :parameters ({})\n", a.name, typed_text(&a.params)));
-            out.push_str(&format!("    :precondition {}\n", literals_text(&a.precondition)));
+            out.push_str(&format!(
+                "  (:action {}\n    :parameters ({})\n",
+                a.name,
+                typed_text(&a.params)
+            ));
+            out.push_str(&format!(
+                "    :precondition {}\n",
+                literals_text(&a.precondition)
+            ));
             let effect: Vec<Literal> = a
                 .add
                 .iter()
-                .map(|x| Literal { atom: x.clone(), positive: true })
-                .chain(a.delete.iter().map(|x| Literal { atom: x.clone(), positive: false }))
+                .map(|x| Literal {
+                    atom: x.clone(),
+                    positive: true,
+                })
+                .chain(a.delete.iter().map(|x| Literal {
+                    atom: x.clone(),
+                    positive: false,
+                }))
                 .collect();
             out.push_str(&format!("    :effect {}", literals_text(&effect)));
             if run_conditions && let Some(r) = &a.run_condition {
@@ -781,7 +819,10 @@ impl Domain {
 impl Problem {
     /// The problem as PDDL text for `domain`.
     pub fn to_pddl(&self, domain: &Domain) -> String {
-        let mut out = format!("(define (problem {})\n  (:domain {})\n", self.name, domain.name);
+        let mut out = format!(
+            "(define (problem {})\n  (:domain {})\n",
+            self.name, domain.name
+        );
         if !self.objects.is_empty() {
             out.push_str(&format!("  (:objects {})\n", typed_text(&self.objects)));
         }

@@ -583,12 +583,21 @@ fn exported_pddl_parses_back_to_the_same_task() {
         assert_eq!(text.contains(":run-condition"), run_conditions);
         let d2 = Domain::parse(&text, "exported.pddl").unwrap();
         let p2 = Problem::parse(&t.problem.to_pddl(&d2), "exported-problem.pddl", &d2).unwrap();
-        let (a, b) = (GroundTask::new(&d, &t.problem).unwrap(), GroundTask::new(&d2, &p2).unwrap());
-        assert_eq!(a.facts.iter().map(|f| f.to_string()).collect::<Vec<_>>(), b.facts.iter().map(|f| f.to_string()).collect::<Vec<_>>());
+        let (a, b) = (
+            GroundTask::new(&d, &t.problem).unwrap(),
+            GroundTask::new(&d2, &p2).unwrap(),
+        );
+        assert_eq!(
+            a.facts.iter().map(|f| f.to_string()).collect::<Vec<_>>(),
+            b.facts.iter().map(|f| f.to_string()).collect::<Vec<_>>()
+        );
         assert_eq!(a.init, b.init);
         assert_eq!(a.goal, b.goal);
         for (x, y) in a.ops.iter().zip(&b.ops) {
-            assert_eq!((x.to_string(), &x.pre, &x.add, &x.del), (y.to_string(), &y.pre, &y.add, &y.del));
+            assert_eq!(
+                (x.to_string(), &x.pre, &x.add, &x.del),
+                (y.to_string(), &y.pre, &y.add, &y.del)
+            );
             if run_conditions {
                 assert_eq!(x.run, y.run);
             }
