@@ -12,20 +12,12 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
-/// The workspace's `dpdl-arbiter`, built by `cargo test --workspace` next to this test.
+/// The `dpdl-arbiter` binary built for these tests.
 fn arbiter_bin() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(|d| d.parent()).unwrap();
-    let bin = dir.join("dpdl-arbiter");
-    assert!(
-        bin.exists(),
-        "{} is missing: run the tests with `cargo test --workspace --release`",
-        bin.display()
-    );
-    bin
+    PathBuf::from(env!("CARGO_BIN_EXE_dpdl-arbiter"))
 }
 
 fn ground(task: &str) -> GroundTask {

@@ -6,15 +6,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 fn arbiter_bin() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    exe.parent()
-        .and_then(|d| d.parent())
-        .unwrap()
-        .join("dpdl-arbiter")
+    PathBuf::from(env!("CARGO_BIN_EXE_dpdl-arbiter"))
 }
 
 /// `(python, fast-downward.py)` from DPDL_FAST_DOWNWARD, or from the script's venv.
