@@ -1,0 +1,41 @@
+//! DPDL-RT kitchen: the scene the other processes share (objects, drawer, camera, seeded
+//! randomization) and the Panda's kinematics from its URDF. Pure: no IPC, no physics.
+
+pub mod panda;
+pub mod scene;
+
+pub use panda::{JointKind, LinkShape, Panda};
+pub use scene::{KitchenConfig, ObjectShape, SceneState};
+
+/// What the kitchen crate can fail at.
+#[derive(Debug, thiserror::Error)]
+pub enum KitchenError {
+    /// The URDF could not be read or lacks what the Panda needs.
+    #[error("{file}: {message}")]
+    Urdf {
+        /// The file.
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The scene file could not be read or is inconsistent.
+    #[error("{file}: {message}")]
+    Config {
+        /// The file (with `:line` where known).
+        file: String,
+        /// What is wrong and what was expected.
+        message: String,
+    },
+    /// A joint value is NaN, infinite or outside its limits.
+    #[error("joint {index}: {value} is outside [{lower}, {upper}] (or not a number)")]
+    JointLimit {
+        /// Wire index of the joint.
+        index: usize,
+        /// The value.
+        value: f64,
+        /// Lower limit.
+        lower: f64,
+        /// Upper limit.
+        upper: f64,
+    },
+}
