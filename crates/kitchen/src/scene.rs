@@ -255,6 +255,44 @@ impl KitchenConfig {
         self.drawer_center(opening_m) - DVec3::X * (d.size_m[0] / 2.0 + d.handle_standoff_m)
     }
 
+    /// The counter as axis-aligned boxes `(centre, full size)` around the drawer's cavity
+    /// (the drawer's shut volume plus `clearance_m`), so that the drawer slides in and out
+    /// of a hole, not through a solid block. Used by the physics and the renderer alike.
+    pub fn counter_boxes(&self, clearance_m: f64) -> Vec<(DVec3, DVec3)> {
+        let c_min =
+            DVec3::from_array(self.counter.center_m) - DVec3::from_array(self.counter.size_m) / 2.0;
+        let c_max =
+            DVec3::from_array(self.counter.center_m) + DVec3::from_array(self.counter.size_m) / 2.0;
+        let d = DVec3::from_array(self.drawer.size_m) / 2.0 + DVec3::splat(clearance_m);
+        let k_min = (self.drawer_center(0.0) - d).max(c_min);
+        let k_max = (self.drawer_center(0.0) + d).min(c_max);
+        let mut out = Vec::new();
+        let mut push = |lo: DVec3, hi: DVec3| {
+            if (hi - lo).min_element() > 1e-6 {
+                out.push(((lo + hi) / 2.0, hi - lo));
+            }
+        };
+        push(c_min, DVec3::new(c_max.x, c_max.y, k_min.z));
+        push(DVec3::new(c_min.x, c_min.y, k_max.z), c_max);
+        push(
+            DVec3::new(c_min.x, c_min.y, k_min.z),
+            DVec3::new(c_max.x, k_min.y, k_max.z),
+        );
+        push(
+            DVec3::new(c_min.x, k_max.y, k_min.z),
+            DVec3::new(c_max.x, c_max.y, k_max.z),
+        );
+        push(
+            DVec3::new(c_min.x, k_min.y, k_min.z),
+            DVec3::new(k_min.x, k_max.y, k_max.z),
+        );
+        push(
+            DVec3::new(k_max.x, k_min.y, k_min.z),
+            DVec3::new(c_max.x, k_max.y, k_max.z),
+        );
+        out
+    }
+
     /// A seeded scene: the same seed always gives the same state.
     pub fn sample(&self, seed: u64) -> SceneState {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -1,0 +1,202 @@
+//! The kitchen physics: determinism, teleports, the drawer's limits, grasping and
+//! releasing, and joint tracking.
+
+use dpdl_kitchen::KitchenConfig;
+use dpdl_world::World;
+use glam::{DAffine3, DQuat, DVec3};
+use std::path::PathBuf;
+
+const RATE_HZ: f64 = 240.0;
+
+fn config() -> KitchenConfig {
+    KitchenConfig::load(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/kitchen.toml"))
+        .unwrap()
+}
+
+/// A world whose robot stands close enough to the counter that its home TCP is above it.
+fn near_counter(seed: u64) -> (KitchenConfig, World) {
+    let mut c = config();
+    // (Off to the side of the drawer, which would hit the pedestal when pulled out.)
+    c.robot.base_xyz_m = [0.25, 0.2, 0.75];
+    c.pedestal.center_m = [0.25, 0.2, 0.375];
+    let mut s = c.sample(seed);
+    s.base = DAffine3::from_translation(DVec3::from_array(c.robot.base_xyz_m));
+    s.joints = c.robot.home;
+    s.drawer_opening_m = 0.0;
+    let w = World::new(&c, &s, RATE_HZ).unwrap();
+    (c, w)
+}
+
+fn run(w: &mut World, steps: usize) {
+    for _ in 0..steps {
+        w.step();
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_world_and_different_seeds_differ() {
+    let c = config();
+    let truth_after = |seed: u64| {
+        let mut w = World::new(&c, &c.sample(seed), RATE_HZ).unwrap();
+        let mut target = c.robot.home;
+        target[0] = 0.4;
+        w.command(&target);
+        run(&mut w, 240);
+        w.truth()
+    };
+    assert_eq!(truth_after(5), truth_after(5), "bit-identical for one seed");
+    assert_ne!(truth_after(5), truth_after(6));
+}
+
+#[test]
+fn a_teleport_lands_exactly_and_at_rest() {
+    let (c, mut w) = near_counter(1);
+    run(&mut w, 10);
+    let target = DAffine3::from_rotation_translation(
+        DQuat::from_rotation_z(0.3),
+        DVec3::new(0.7, 0.2, c.counter_top_m() + 0.2),
+    );
+    w.teleport(1, &target).unwrap();
+    let got = w.truth().objects[1];
+    assert!(
+        (got.translation - target.translation).length() < 1e-6,
+        "{got:?}"
+    );
+    assert!(got.matrix3.abs_diff_eq(target.matrix3, 1e-6));
+    assert_eq!(w.object_speed(1), (0.0, 0.0));
+    assert!(
+        w.teleport(7, &target).is_err(),
+        "an unknown object is refused"
+    );
+    // It falls from there and settles on the counter.
+    run(&mut w, 480);
+    let z = w.truth().objects[1].translation.z;
+    let half = c.objects[1].size_m.map(|s| s / 2.0);
+    assert!(
+        z > c.counter_top_m() + half.iter().cloned().fold(f64::MAX, f64::min) - 1e-3,
+        "{z}"
+    );
+    assert!(
+        z < c.counter_top_m() + half.iter().cloned().fold(0.0, f64::max) + 1e-3,
+        "{z}"
+    );
+    assert!(w.object_speed(1).0 < 0.01);
+}
+
+#[test]
+fn the_drawer_stops_at_its_limits() {
+    let (c, mut w) = near_counter(2);
+    // Pulled out at 0.5 m/s for a second (twice its travel), it stops at the open limit ...
+    for _ in 0..240 {
+        w.kick_drawer(0.5);
+        w.step();
+    }
+    run(&mut w, 60);
+    let open = w.truth().drawer_opening_m;
+    assert!(
+        (open - c.drawer.travel_m).abs() < 1e-3,
+        "pulled out to {open}"
+    );
+    // ... and pushed in as hard, at the shut one.
+    for _ in 0..240 {
+        w.kick_drawer(-0.5);
+        w.step();
+    }
+    run(&mut w, 60);
+    let shut = w.truth().drawer_opening_m;
+    assert!(shut.abs() < 1e-3, "pushed in to {shut}");
+    // Left alone it stays where it is.
+    w.set_drawer(0.1);
+    run(&mut w, 240);
+    assert!((w.truth().drawer_opening_m - 0.1).abs() < 2e-3);
+}
+
+#[test]
+fn grasp_attaches_carries_and_releases_and_the_object_falls_onto_the_counter() {
+    let (c, mut w) = near_counter(3);
+    w.set_gravity(false);
+    let tcp = w.truth().tcp;
+    let closing_axis = tcp.matrix3 * DVec3::Y;
+    let yaw = closing_axis.y.atan2(closing_axis.x);
+    // The fingers hold it 3 cm below its top, so the hand stays clear of it.
+    let center = tcp.translation - DVec3::Z * (c.objects[0].size_m[2] / 2.0 - 0.03);
+    let pose = DAffine3::from_rotation_translation(DQuat::from_rotation_z(yaw), center);
+    w.teleport(0, &pose).unwrap();
+    let mut target = c.robot.home;
+    target[7] = 0.0;
+    target[8] = 0.0;
+    w.command(&target);
+    run(&mut w, 120);
+    let t = w.truth();
+    assert_eq!(t.attached, Some(0), "the sugar box is held");
+    assert!(
+        (t.gripper_opening_m - c.objects[0].size_m[0]).abs() < 1e-3,
+        "fingers stop at the box: {}",
+        t.gripper_opening_m
+    );
+    // Carry it: turn the first joint.
+    target[0] = 0.3;
+    w.command(&target);
+    run(&mut w, 120);
+    let t = w.truth();
+    let offset = t.tcp.inverse().transform_point3(t.objects[0].translation);
+    let grasped_at = tcp.inverse().transform_point3(center);
+    assert!(
+        (offset - grasped_at).length() < 1e-4,
+        "it rides with the hand"
+    );
+    // Open the gripper with gravity back on: it is released and falls onto the counter.
+    w.set_gravity(true);
+    target[7] = 0.04;
+    target[8] = 0.04;
+    w.command(&target);
+    run(&mut w, 5);
+    assert_eq!(w.truth().attached, None);
+    let z0 = w.truth().objects[0].translation.z;
+    run(&mut w, 600);
+    let z = w.truth().objects[0].translation.z;
+    assert!(z < z0 - 0.1, "it fell ({z0} -> {z})");
+    assert!(
+        z > c.counter_top_m(),
+        "onto the counter, not through it ({z})"
+    );
+    assert!(w.object_speed(0).0 < 0.01, "and settled");
+}
+
+#[test]
+fn commanded_joints_are_tracked_exactly_within_velocity_limits() {
+    let (c, mut w) = near_counter(4);
+    let mut target = c.robot.home;
+    target[0] += 0.5;
+    target[3] += 0.3;
+    target[7] = 0.02;
+    w.command(&target);
+    let vmax = w.panda().velocity_limits();
+    for _ in 0..240 {
+        w.step();
+        let t = w.truth();
+        for i in 0..9 {
+            assert!(
+                t.joint_velocities[i].abs() <= vmax[i] + 1e-9,
+                "joint {i} too fast"
+            );
+        }
+    }
+    let q = w.truth().joints;
+    for i in 0..9 {
+        assert!(
+            (q[i] - target[i]).abs() < 1e-12,
+            "joint {i}: {} vs {}",
+            q[i],
+            target[i]
+        );
+    }
+    // Targets beyond the limits are clamped, NaNs ignored.
+    let mut bad = target;
+    bad[3] = 1.0;
+    bad[1] = f64::NAN;
+    w.command(&bad);
+    run(&mut w, 240);
+    let q = w.truth().joints;
+    assert!((q[3] - -0.0698).abs() < 1e-9 && (q[1] - target[1]).abs() < 1e-12);
+}
