@@ -398,26 +398,25 @@ impl World {
                 }
             }
         }
-        for i in 0..9 {
-            let step = vmax[i] * self.dt;
+        for (i, v) in vmax.iter().enumerate() {
+            let step = v * self.dt;
             let target = if i >= 7 {
                 self.q_target[i].max(finger_min)
             } else {
                 self.q_target[i]
             };
             self.q[i] += (target - self.q[i]).clamp(-step, step);
-        }
-        for i in 0..9 {
             self.q_velocity[i] = (self.q[i] - q_before[i]) / self.dt;
         }
         // Grasp when the fingers reached the thing between them; release when opened past it.
         let tcp = self.tcp();
         match self.held {
             None => {
-                if closing && let Some((held, half)) = self.between_fingers(&tcp) {
-                    if self.q[7] <= half + 1e-4 {
-                        self.attach(held);
-                    }
+                if closing
+                    && let Some((held, half)) = self.between_fingers(&tcp)
+                    && self.q[7] <= half + 1e-4
+                {
+                    self.attach(held);
                 }
             }
             Some(_) => {
