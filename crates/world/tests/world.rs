@@ -175,11 +175,8 @@ fn commanded_joints_are_tracked_exactly_within_velocity_limits() {
     for _ in 0..240 {
         w.step();
         let t = w.truth();
-        for i in 0..9 {
-            assert!(
-                t.joint_velocities[i].abs() <= vmax[i] + 1e-9,
-                "joint {i} too fast"
-            );
+        for (i, (v, limit)) in t.joint_velocities.iter().zip(&vmax).enumerate() {
+            assert!(v.abs() <= limit + 1e-9, "joint {i} too fast");
         }
     }
     let q = w.truth().joints;
