@@ -1,0 +1,456 @@
+//! `dpdl-sim`: the kitchen's sim/render process.
+//!
+//! Steps the rapier world at the physics rate, applies joint commands, disturbances and
+//! episode control, and publishes joint state and world truth (joint-state rate) and the
+//! camera's RGB, depth and segmentation (camera rate), every message with its trace.
+//!
+//! Modes:
+//! - realtime: physics steps are paced against CLOCK_MONOTONIC;
+//! - lockstep: time advances one control tick at a time. At tick k the sim publishes
+//!   `JointState` and `WorldTruth` with `trace.sim_tick = k` (and the camera frame when one
+//!   is due), then waits for a `JointCommand` whose `trace.sim_tick` is k; only then does it
+//!   step physics to tick k+1. No answer within `--lockstep-timeout-s` stops the episode
+//!   with an error naming the tick. An episode is thus a pure function of its seed.
+//!
+//! `snapshot` writes what the camera sees of a seeded scene as PNG, with no IPC.
+
+mod png_out;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use dpdl_kitchen::KitchenConfig;
+use dpdl_render::{Renderer, SceneView};
+use dpdl_rt::{
+    ImageWriter, Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, StreamKind,
+    monotonic_ns, shutdown,
+};
+use dpdl_world::{Truth, World};
+use glam::{DAffine3, DQuat, DVec3};
+use iceoryx2::prelude::*;
+use shm_types::{
+    Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, ImageEncoding, ImageHeader,
+    JointCommand, JointState, NO_OBJECT, Pose, Trace, WorldTruth, service,
+};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT kitchen simulator", version)]
+struct Cli {
+    /// Pipeline configuration (prefix, mode, rates, camera size).
+    #[arg(long, default_value = "config/pipeline.toml", global = true)]
+    config: PathBuf,
+    /// Kitchen scene.
+    #[arg(long, default_value = "config/kitchen.toml", global = true)]
+    scene: PathBuf,
+    /// Scene seed of the first episode.
+    #[arg(long, default_value_t = 0, global = true)]
+    seed: u64,
+    /// Override the configured mode.
+    #[arg(long)]
+    mode: Option<String>,
+    /// Lockstep: longest wait for the joint command answering a tick, s.
+    #[arg(long, default_value_t = 5.0)]
+    lockstep_timeout_s: f64,
+    /// Stop after this many control ticks (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    ticks: Option<u64>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write the camera's RGB, depth (false colour) and segmentation of a seeded scene as PNG.
+    Snapshot {
+        /// Directory to write into.
+        #[arg(long)]
+        out: PathBuf,
+        /// Image width (default: the configured camera width).
+        #[arg(long)]
+        width: Option<u32>,
+        /// Image height (default: the configured camera height).
+        #[arg(long)]
+        height: Option<u32>,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Some(Command::Snapshot { out, width, height }) => snapshot(&cli, out, *width, *height),
+        None => run(&cli),
+    };
+    if let Err(e) = result {
+        eprintln!("dpdl-sim: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn snapshot(
+    cli: &Cli,
+    out: &std::path::Path,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> Result<()> {
+    let config = PipelineConfig::load(&cli.config)?;
+    let scene = KitchenConfig::load(&cli.scene)?;
+    let world = World::new(
+        &scene,
+        &scene.sample(cli.seed),
+        config.rates.physics_hz as f64,
+    )?;
+    let (w, h) = (
+        width.unwrap_or(config.camera.width),
+        height.unwrap_or(config.camera.height),
+    );
+    let mut renderer = Renderer::new(&scene, w, h)?;
+    let t = world.truth();
+    let frame = renderer.render(&SceneView {
+        links: &world.link_poses(),
+        objects: &t.objects,
+        drawer_opening_m: t.drawer_opening_m,
+    })?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    png_out::write_rgb(&out.join("rgb.png"), w, h, &frame.rgb)?;
+    png_out::write_rgb(
+        &out.join("depth.png"),
+        w,
+        h,
+        &png_out::depth_false_colour(&frame.depth_m),
+    )?;
+    png_out::write_rgb(
+        &out.join("seg.png"),
+        w,
+        h,
+        &png_out::seg_palette(&frame.seg),
+    )?;
+    println!(
+        "seed {}: wrote rgb.png, depth.png, seg.png ({w}x{h}) to {} using {}",
+        cli.seed,
+        out.display(),
+        renderer.adapter()
+    );
+    Ok(())
+}
+
+fn pose(a: &DAffine3) -> Pose {
+    let (_, r, t) = a.to_scale_rotation_translation();
+    Pose {
+        position_m: t.to_array(),
+        orientation_xyzw: r.to_array(),
+    }
+}
+
+/// The sim's outputs, with their own counters.
+struct Outputs {
+    joint_state: dpdl_rt::Writer<JointState>,
+    truth: dpdl_rt::Writer<WorldTruth>,
+    rgb: ImageWriter,
+    depth: ImageWriter,
+    seg: ImageWriter,
+    frame_seq: u64,
+}
+
+/// The latest disturbance applied, stamped into everything published after it.
+#[derive(Default, Clone, Copy)]
+struct Applied {
+    id: u64,
+    at_ns: u64,
+}
+
+struct Sim {
+    scene: KitchenConfig,
+    world: World,
+    renderer: Renderer,
+    physics_hz: u32,
+    applied: Applied,
+    last_frame: (u64, u64),
+    refused: u64,
+    running: bool,
+}
+
+impl Sim {
+    fn sim_time_ns(&self) -> u64 {
+        (self.world.steps() as f64 * self.world.dt() * 1e9) as u64
+    }
+
+    fn trace(&self, tick: u64) -> Trace {
+        Trace {
+            frame_seq: self.last_frame.0,
+            frame_capture_ns: self.last_frame.1,
+            disturbance_id: self.applied.id,
+            disturbance_applied_ns: self.applied.at_ns,
+            sim_tick: tick,
+        }
+    }
+
+    fn publish_state(&self, out: &Outputs, tick: u64) -> Result<()> {
+        let t: Truth = self.world.truth();
+        let mut js = JointState {
+            position: t.joints,
+            velocity: t.joint_velocities,
+            ..Default::default()
+        };
+        js.header.sim_time_ns = self.sim_time_ns();
+        js.header.trace = self.trace(tick);
+        out.joint_state.publish(&js)?;
+        let mut wt = WorldTruth {
+            handle_pose: pose(&t.handle),
+            tcp_pose: pose(&t.tcp),
+            drawer_opening_m: t.drawer_opening_m,
+            gripper_opening_m: t.gripper_opening_m,
+            object_count: t.objects.len() as u32,
+            attached_object: t.attached.map_or(NO_OBJECT, |a| a as u32),
+            ..Default::default()
+        };
+        for (slot, o) in wt.object_pose.iter_mut().zip(&t.objects) {
+            *slot = pose(o);
+        }
+        wt.header = js.header;
+        out.truth.publish(&wt)?;
+        Ok(())
+    }
+
+    fn publish_frame(&mut self, out: &mut Outputs, tick: u64) -> Result<()> {
+        let t = self.world.truth();
+        let capture_ns = monotonic_ns();
+        let frame = self.renderer.render(&SceneView {
+            links: &self.world.link_poses(),
+            objects: &t.objects,
+            drawer_opening_m: t.drawer_opening_m,
+        })?;
+        self.last_frame = (out.frame_seq, capture_ns);
+        let (w, h) = (frame.width, frame.height);
+        let stamp = |mut m: ImageHeader| {
+            m.header.seq = out.frame_seq;
+            m.header.sim_time_ns = self.sim_time_ns();
+            m.header.trace = self.trace(tick);
+            m
+        };
+        out.rgb.publish_from_slice(
+            &stamp(ImageHeader::packed(w, h, ImageEncoding::Rgb8)),
+            &frame.rgb,
+        )?;
+        let depth_bytes: Vec<u8> = frame.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
+        out.depth.publish_from_slice(
+            &stamp(ImageHeader::packed(w, h, ImageEncoding::DepthF32M)),
+            &depth_bytes,
+        )?;
+        out.seg.publish_from_slice(
+            &stamp(ImageHeader::packed(w, h, ImageEncoding::SegU8)),
+            &frame.seg,
+        )?;
+        out.frame_seq += 1;
+        Ok(())
+    }
+
+    fn apply(&mut self, d: &Disturbance) -> Result<()> {
+        let ok = match d.kind() {
+            Some(DisturbanceKind::Teleport) => {
+                let p = &d.pose;
+                let q = DQuat::from_array(p.orientation_xyzw);
+                let finite = p
+                    .position_m
+                    .iter()
+                    .chain(&p.orientation_xyzw)
+                    .all(|v| v.is_finite())
+                    && q.length() > 0.5;
+                finite
+                    && self
+                        .world
+                        .teleport(
+                            d.object as usize,
+                            &DAffine3::from_rotation_translation(
+                                q.normalize(),
+                                DVec3::from_array(p.position_m),
+                            ),
+                        )
+                        .is_ok()
+            }
+            Some(DisturbanceKind::SetDrawer) if d.drawer_opening_m.is_finite() => {
+                self.world.set_drawer(d.drawer_opening_m);
+                true
+            }
+            Some(DisturbanceKind::DropHeld) => {
+                self.world.release();
+                true
+            }
+            _ => false,
+        };
+        if ok {
+            self.applied = Applied {
+                id: d.id,
+                at_ns: monotonic_ns(),
+            };
+        } else {
+            self.refused += 1;
+            eprintln!(
+                "dpdl-sim: refused disturbance {} (kind {}, object {}): not applicable",
+                d.id, d.kind, d.object
+            );
+        }
+        Ok(())
+    }
+
+    fn episode(&mut self, e: &EpisodeControl) -> Result<()> {
+        match e.command() {
+            Some(EpisodeCommand::Reset) => {
+                self.world = World::new(
+                    &self.scene,
+                    &self.scene.sample(e.seed),
+                    self.physics_hz as f64,
+                )?;
+                self.applied = Applied::default();
+                self.running = false;
+                eprintln!(
+                    "dpdl-sim: episode {} reset (seed {}, task {})",
+                    e.episode,
+                    e.seed,
+                    e.task().unwrap_or("?")
+                );
+            }
+            Some(EpisodeCommand::Start) => self.running = true,
+            Some(EpisodeCommand::Stop) => self.running = false,
+            None => eprintln!("dpdl-sim: ignoring unknown episode command {}", e.command),
+        }
+        Ok(())
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let config = PipelineConfig::load(&cli.config)?;
+    let mode = match cli.mode.as_deref() {
+        None => config.mode,
+        Some("realtime") => Mode::Realtime,
+        Some("lockstep") => Mode::Lockstep,
+        Some(other) => bail!("--mode: expected realtime or lockstep, got {other:?}"),
+    };
+    let scene = KitchenConfig::load(&cli.scene)?;
+    let r = config.rates;
+    let world = World::new(&scene, &scene.sample(cli.seed), r.physics_hz as f64)?;
+    let renderer = Renderer::new(&scene, config.camera.width, config.camera.height)?;
+    let mut sim = Sim {
+        scene,
+        world,
+        renderer,
+        physics_hz: r.physics_hz,
+        applied: Applied::default(),
+        last_frame: (shm_types::NO_FRAME, 0),
+        refused: 0,
+        running: true,
+    };
+
+    let pipeline = Pipeline::from_config(&config, "sim")?;
+    let frame_bytes = (config.camera.width * config.camera.height * 4) as usize;
+    let mut out = Outputs {
+        joint_state: pipeline.writer(service::JOINT_STATE, StreamKind::State)?,
+        truth: pipeline.writer(service::WORLD_TRUTH, StreamKind::State)?,
+        rgb: pipeline.image_writer(service::CAMERA_RGB, frame_bytes)?,
+        depth: pipeline.image_writer(service::CAMERA_DEPTH, frame_bytes)?,
+        seg: pipeline.image_writer(service::CAMERA_SEG, frame_bytes)?,
+        frame_seq: 0,
+    };
+    let commands = pipeline.reader::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
+    let disturbances =
+        pipeline.reader::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?;
+    let episodes = pipeline.reader::<EpisodeControl>(service::EPISODE, StreamKind::Queue(8))?;
+    let waitset = pipeline.waitset()?;
+    let _on_command = waitset.attach_notification(&commands)?;
+    eprintln!(
+        "dpdl-sim: {mode:?}, physics {} Hz, joint state {} Hz, camera {} Hz {}x{}, prefix {}, renderer {}",
+        r.physics_hz,
+        r.joint_state_hz,
+        r.camera_hz,
+        config.camera.width,
+        config.camera.height,
+        pipeline.prefix(),
+        sim.renderer.adapter()
+    );
+
+    let substeps = (r.physics_hz / r.control_hz) as u64;
+    let frame_every = (r.control_hz / r.camera_hz) as u64;
+    let state_every = (r.control_hz / r.joint_state_hz).max(1) as u64;
+    let mut rate = RateLoop::new(MonotonicClock, r.control_hz as f64)?;
+    let mut tick: u64 = 0;
+    while !shutdown::requested() && cli.ticks.is_none_or(|n| tick < n) {
+        // Inputs first: episode control, disturbances.
+        let mut eps = Vec::new();
+        episodes.drain(|e| eps.push(*e))?;
+        for e in eps {
+            sim.episode(&e)?;
+        }
+        let mut ds = Vec::new();
+        disturbances.drain(|d| ds.push(*d))?;
+        for d in ds {
+            sim.apply(&d)?;
+        }
+        // Publish tick k.
+        if tick.is_multiple_of(frame_every) {
+            sim.publish_frame(&mut out, tick)?;
+        }
+        if tick.is_multiple_of(state_every) {
+            sim.publish_state(&out, tick)?;
+        }
+        // The command for tick k: in lockstep the one answering k, in realtime the newest.
+        let command = match mode {
+            Mode::Lockstep => {
+                let deadline = Instant::now() + Duration::from_secs_f64(cli.lockstep_timeout_s);
+                let mut answer = None;
+                while answer.is_none() {
+                    commands.drain(|c| {
+                        if c.header.trace.sim_tick == tick {
+                            answer = Some(*c);
+                        }
+                    })?;
+                    if answer.is_some() || shutdown::requested() {
+                        break;
+                    }
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        bail!(
+                            "lockstep: no joint command answered tick {tick} within {} s",
+                            cli.lockstep_timeout_s
+                        );
+                    }
+                    waitset
+                        .wait_and_process_once_with_timeout(
+                            |_| CallbackProgression::Continue,
+                            left.min(Duration::from_millis(100)),
+                        )
+                        .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+                }
+                answer
+            }
+            Mode::Realtime => {
+                let mut newest = None;
+                commands.drain(|c| newest = Some(*c))?;
+                newest
+            }
+        };
+        if let Some(c) = command {
+            // The wire contract says commands are never NaN; the world ignores NaN entries
+            // all the same, and clamps to the limits.
+            sim.world.command(&c.position);
+        }
+        if sim.running {
+            for _ in 0..substeps {
+                sim.world.step();
+            }
+        }
+        tick += 1;
+        if mode == Mode::Realtime {
+            while rate.wait().is_none() {
+                if shutdown::requested() {
+                    break;
+                }
+            }
+        }
+    }
+    let stats = rate.stats();
+    eprintln!(
+        "dpdl-sim: stopped at tick {tick} ({} frames, {} disturbances refused, {} overruns)",
+        out.frame_seq, sim.refused, stats.overruns
+    );
+    Ok(())
+}
