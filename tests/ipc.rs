@@ -309,3 +309,26 @@ fn a_killed_process_leaves_a_dead_node_that_is_cleaned_up() {
     assert!(wait_for(&pipeline, &r).is_some());
     drop(peer2);
 }
+
+#[test]
+fn state_and_queue_ports_share_a_service_in_either_order() {
+    let prefix = prefix("mixed");
+    let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
+    // A queue reader first (a recorder, say), then the state writer, then a state reader.
+    let queued = pipeline
+        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(8))
+        .unwrap();
+    let writer = pipeline
+        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .unwrap();
+    writer.publish(&WorldTruth::default()).unwrap();
+    let late = pipeline
+        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .unwrap();
+    writer.serve_late_joiners().unwrap();
+    assert_eq!(queued.drain(|_| {}).unwrap(), 1);
+    assert!(
+        wait_for(&pipeline, &late).is_some(),
+        "the late state reader gets the last value"
+    );
+}

@@ -39,6 +39,10 @@ pub const MAX_NODES: usize = 32;
 pub const MAX_BORROWED: usize = 4;
 /// Notifiers and listeners an event service accepts.
 pub const MAX_EVENT_PORTS: usize = 32;
+/// History every fixed-size service keeps, whatever kind of port opened it first: a state
+/// writer needs 1 for late joiners, and iceoryx2 refuses a port that asks for more history
+/// than the service was created with.
+pub const SERVICE_HISTORY: usize = 1;
 
 /// How a service's samples are kept.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -153,7 +157,7 @@ impl Pipeline {
             .node
             .service_builder(&self.iox_name(&full)?)
             .publish_subscribe::<T>()
-            .history_size(kind.history())
+            .history_size(SERVICE_HISTORY)
             .subscriber_max_buffer_size(MAX_QUEUE)
             .subscriber_max_borrowed_samples(MAX_BORROWED)
             .max_publishers(MAX_PUBLISHERS)
@@ -200,7 +204,7 @@ impl Pipeline {
             .node
             .service_builder(&self.iox_name(&full)?)
             .publish_subscribe::<T>()
-            .history_size(kind.history())
+            .history_size(SERVICE_HISTORY)
             .subscriber_max_buffer_size(MAX_QUEUE)
             .subscriber_max_borrowed_samples(MAX_BORROWED)
             .max_publishers(MAX_PUBLISHERS)
