@@ -250,10 +250,13 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         header: Header::default(),
     };
     disturb.publish(&d).unwrap();
-    let mut c = JointCommand {
+    // The first truth's joints with the fingers closed.
+    let mut position = [0.0; 9];
+    position[..7].copy_from_slice(&joints_of(&pipeline));
+    let c = JointCommand {
+        position,
         ..Default::default()
     };
-    c.position = [0.0, -0.7854, 0.0, -2.3562, 0.0, 1.5708, 0.7854, 0.0, 0.0];
     commands.publish(&c).unwrap();
     let mut seen = None;
     while Instant::now() < deadline {
@@ -291,6 +294,23 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         fingers.unwrap_or(1.0) < 0.01,
         "the fingers closed as commanded: {fingers:?}"
     );
+}
+
+/// The arm joints the sim reports now.
+fn joints_of(pipeline: &Pipeline) -> [f64; 7] {
+    let states = pipeline
+        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if let Some(s) = states.latest().unwrap() {
+            let mut q = [0.0; 7];
+            q.copy_from_slice(&s.position[..7]);
+            return q;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("no joint state");
 }
 
 #[test]
