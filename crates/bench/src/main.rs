@@ -6,6 +6,7 @@
 
 mod ipc;
 mod plan;
+mod sim;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
@@ -23,6 +24,8 @@ enum Command {
     Ipc(ipc::IpcArgs),
     /// Planning time per task (A* and GBFS) and operator-choice time per tick.
     Plan(plan::PlanArgs),
+    /// Physics steps/s, camera frames/s and frame publish time of the kitchen simulator.
+    Sim(sim::SimArgs),
     /// The publishing side of `ipc`, started by it as a second process.
     #[command(hide = true)]
     IpcPublisher(ipc::PublisherArgs),
@@ -39,5 +42,6 @@ fn main() -> Result<()> {
         Command::Ipc(args) => ipc::run(&args),
         Command::IpcPublisher(args) => ipc::publish(&args),
         Command::Plan(args) => plan::run(&args),
+        Command::Sim(args) => sim::run(&args),
     }
 }
