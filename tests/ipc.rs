@@ -179,11 +179,26 @@ fn fixed_payloads_and_image_slices_make_a_round_trip() {
         assert_eq!(s.header.seq, k, "the peer's seq counts its messages");
         assert!(s.header.publish_ns > 0);
 
-        images.clear_events().unwrap();
-        let img = images
-            .receive()
-            .unwrap()
-            .expect("the image follows its joint state");
+        // The peer publishes the image after the joint state: wait for it.
+        let waitset = pipeline.waitset().unwrap();
+        let _guard = waitset.attach_notification(&images).unwrap();
+        let deadline = Instant::now() + TIMEOUT;
+        let img = loop {
+            images.clear_events().unwrap();
+            if let Some(img) = images.receive().unwrap() {
+                break img;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the image follows its joint state"
+            );
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(100),
+                )
+                .unwrap();
+        };
         let hd = img.header();
         assert_eq!((hd.width, hd.height, hd.row_stride_bytes), (w, h, w * 3));
         assert_eq!(hd.header.trace, c.header.trace);

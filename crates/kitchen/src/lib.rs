@@ -4,7 +4,7 @@
 pub mod panda;
 pub mod scene;
 
-pub use panda::{JointKind, LinkShape, Panda};
+pub use panda::{IkOptions, JointKind, LinkShape, Panda};
 pub use scene::{KitchenConfig, ObjectShape, SceneState};
 
 /// What the kitchen crate can fail at.

@@ -324,3 +324,124 @@ impl Panda {
         self.hand
     }
 }
+
+/// Settings of [`Panda::inverse_kinematics`].
+#[derive(Debug, Clone, Copy)]
+pub struct IkOptions {
+    /// Iterations at most.
+    pub max_iterations: usize,
+    /// Position tolerance, m.
+    pub position_tolerance_m: f64,
+    /// Orientation tolerance, rad.
+    pub orientation_tolerance_rad: f64,
+    /// Damping of the least-squares step (larger: slower but steadier near singularities).
+    pub damping: f64,
+}
+
+impl Default for IkOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 200,
+            position_tolerance_m: 1e-4,
+            orientation_tolerance_rad: 1e-3,
+            damping: 0.05,
+        }
+    }
+}
+
+/// Twist `(position, rotation-vector)` from `from` to `to`, world frame.
+fn pose_error(from: &DAffine3, to: &DAffine3) -> (DVec3, DVec3) {
+    let dp = to.translation - from.translation;
+    let r_from = DQuat::from_mat3(&from.matrix3);
+    let r_to = DQuat::from_mat3(&to.matrix3);
+    let mut dq = r_to * r_from.inverse();
+    if dq.w < 0.0 {
+        dq = -dq;
+    }
+    let (axis, angle) = dq.to_axis_angle();
+    (dp, axis * angle)
+}
+
+impl Panda {
+    /// Arm joints (the first 7 entries of `seed`; the fingers are kept) that put the TCP at
+    /// `target`, by damped least squares on the geometric Jacobian, within the joint
+    /// limits. Starts from `seed`. `None` if it did not converge (unreachable or stuck).
+    pub fn inverse_kinematics(
+        &self,
+        base: DAffine3,
+        target: &DAffine3,
+        seed: &[f64; 9],
+        opts: IkOptions,
+    ) -> Option<[f64; 9]> {
+        let (lo, hi) = self.position_limits();
+        let mut q = *seed;
+        for (i, v) in q.iter_mut().enumerate() {
+            *v = v.clamp(lo[i], hi[i]);
+        }
+        for _ in 0..opts.max_iterations {
+            let poses = self.link_poses(base, &q);
+            let tcp = poses[self.tcp];
+            let (dp, dr) = pose_error(&tcp, target);
+            if dp.length() < opts.position_tolerance_m
+                && dr.length() < opts.orientation_tolerance_rad
+            {
+                return Some(q);
+            }
+            // Geometric Jacobian columns of the 7 arm joints: (axis x (p_tcp - p_joint), axis).
+            let mut jac = [[0.0f64; 7]; 6];
+            for j in &self.joints {
+                let Some(i) = j.wire_index.filter(|i| *i < 7) else {
+                    continue;
+                };
+                let frame = poses[j.parent] * j.origin;
+                let axis = frame.matrix3 * j.axis;
+                let lin = axis.cross(tcp.translation - frame.translation);
+                for r in 0..3 {
+                    jac[r][i] = lin[r];
+                    jac[r + 3][i] = axis[r];
+                }
+            }
+            // dq = J^T (J J^T + λ² I)^-1 e, with the 6x6 system solved by Gaussian elimination.
+            let e = [dp.x, dp.y, dp.z, dr.x, dr.y, dr.z];
+            let mut a = [[0.0f64; 7]; 6];
+            for r in 0..6 {
+                for c in 0..6 {
+                    a[r][c] = (0..7).map(|k| jac[r][k] * jac[c][k]).sum::<f64>()
+                        + if r == c {
+                            opts.damping * opts.damping
+                        } else {
+                            0.0
+                        };
+                }
+                a[r][6] = e[r];
+            }
+            let y = solve6(a)?;
+            for i in 0..7 {
+                let step: f64 = (0..6).map(|r| jac[r][i] * y[r]).sum();
+                q[i] = (q[i] + step.clamp(-0.3, 0.3)).clamp(lo[i], hi[i]);
+            }
+        }
+        None
+    }
+}
+
+/// Solves a 6x6 linear system given as an augmented matrix (partial pivoting).
+fn solve6(mut a: [[f64; 7]; 6]) -> Option<[f64; 6]> {
+    for col in 0..6 {
+        let pivot = (col..6).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(col, pivot);
+        let pivot_row = a[col];
+        for (row, r) in a.iter_mut().enumerate() {
+            if row != col {
+                let f = r[col] / pivot_row[col];
+                for (x, p) in r.iter_mut().zip(&pivot_row).skip(col) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    Some(std::array::from_fn(|i| a[i][6] / a[i][i]))
+}

@@ -122,3 +122,38 @@ fn a_bad_scene_file_is_refused_with_its_name() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn inverse_kinematics_reaches_poses_the_arm_can_reach() {
+    use dpdl_kitchen::IkOptions;
+    let p = Panda::load(config().urdf_path()).unwrap();
+    let base = DAffine3::from_translation(DVec3::new(0.0, 0.0, 0.75));
+    // Targets: the TCP poses of joint vectors around home; IK starts from home.
+    let mut solved = 0;
+    for k in 0..20 {
+        let mut q = HOME;
+        for (i, v) in q.iter_mut().take(7).enumerate() {
+            *v += 0.4 * (((k * 7 + i) as f64 * 1.618).fract() - 0.5);
+        }
+        let (lo, hi) = p.position_limits();
+        for i in 0..7 {
+            q[i] = q[i].clamp(lo[i] + 0.05, hi[i] - 0.05);
+        }
+        let target = p.tcp_pose(base, &q);
+        let sol = p
+            .inverse_kinematics(base, &target, &HOME, IkOptions::default())
+            .unwrap_or_else(|| panic!("target {k}"));
+        assert!(p.check(&sol).is_ok(), "within limits");
+        let got = p.tcp_pose(base, &sol);
+        assert!((got.translation - target.translation).length() < 1e-4);
+        assert!(got.matrix3.abs_diff_eq(target.matrix3, 2e-3));
+        solved += 1;
+    }
+    assert_eq!(solved, 20);
+    // Far out of reach: no solution.
+    let far = DAffine3::from_translation(DVec3::new(3.0, 0.0, 0.75));
+    assert!(
+        p.inverse_kinematics(base, &far, &HOME, IkOptions::default())
+            .is_none()
+    );
+}

@@ -197,3 +197,96 @@ fn commanded_joints_are_tracked_exactly_within_velocity_limits() {
     let q = w.truth().joints;
     assert!((q[3] - -0.0698).abs() < 1e-9 && (q[1] - target[1]).abs() < 1e-12);
 }
+
+/// Drives the arm to the TCP pose `target` (IK from the current joints) and waits there.
+fn reach(w: &mut World, c: &KitchenConfig, target: &DAffine3, fingers_m: f64) {
+    let t = w.truth();
+    let base = DAffine3::from_translation(DVec3::from_array(c.robot.base_xyz_m));
+    let q = w
+        .panda()
+        .inverse_kinematics(
+            base,
+            target,
+            &t.joints,
+            dpdl_kitchen::IkOptions {
+                max_iterations: 3000,
+                ..Default::default()
+            },
+        )
+        .expect("reachable");
+    let mut cmd = q;
+    cmd[7] = fingers_m;
+    cmd[8] = fingers_m;
+    w.command(&cmd);
+    run(w, 480);
+}
+
+#[test]
+fn pulling_the_grasped_handle_opens_the_drawer_within_its_travel() {
+    let c = config();
+    let mut s = c.sample(11);
+    s.base = DAffine3::from_translation(DVec3::from_array(c.robot.base_xyz_m));
+    s.joints = c.robot.home;
+    s.drawer_opening_m = 0.0;
+    let mut w = World::new(&c, &s, RATE_HZ).unwrap();
+    // From above, pointing down, the fingers closing along x around the bar (along y).
+    let rot = glam::DMat3::from_cols(DVec3::Y, DVec3::X, DVec3::NEG_Z);
+    let handle = c.handle_center(0.0);
+    let at = |p: DVec3| DAffine3::from_mat3_translation(rot, p);
+    reach(&mut w, &c, &at(handle + DVec3::Z * 0.08), 0.04);
+    assert_eq!(w.truth().attached, None);
+    reach(&mut w, &c, &at(handle), 0.04);
+    assert!(
+        (w.truth().tcp.translation - handle).length() < 2e-3,
+        "at the handle"
+    );
+    let mut close = w.truth().joints;
+    close[7] = 0.0;
+    close[8] = 0.0;
+    w.command(&close);
+    run(&mut w, 120);
+    let t = w.truth();
+    assert_eq!(
+        t.attached,
+        Some(c.objects.len()),
+        "the handle is held (index after the objects)"
+    );
+    assert!((t.gripper_opening_m - c.drawer.handle_diameter_m).abs() < 1e-3);
+    // (Coming down from above, the hand's palm brushes the drawer's front wall and may
+    // already have nudged it open a few millimetres.)
+    let opening_at_grasp = t.drawer_opening_m;
+    assert!(opening_at_grasp < 0.02, "{opening_at_grasp}");
+    // Pull 15 cm: the drawer follows.
+    reach(&mut w, &c, &at(handle - DVec3::X * 0.15), 0.0);
+    let open = w.truth().drawer_opening_m;
+    assert!(
+        (open - opening_at_grasp - 0.15).abs() < 2e-3,
+        "opened by {}",
+        open - opening_at_grasp
+    );
+    // Pulling further than its travel stops it at the limit.
+    reach(
+        &mut w,
+        &c,
+        &at(handle - DVec3::X * (c.drawer.travel_m + 0.05)),
+        0.0,
+    );
+    let open = w.truth().drawer_opening_m;
+    assert!((open - c.drawer.travel_m).abs() < 1e-3, "stopped at {open}");
+    // Letting go and lifting the hand away leaves the drawer where it is (the palm may push
+    // it a little on the way), and it stays put.
+    let pulled_to = w.truth().tcp.translation;
+    reach(&mut w, &c, &at(pulled_to + DVec3::Z * 0.12), 0.04);
+    let t = w.truth();
+    assert_eq!(t.attached, None);
+    let left_at = t.drawer_opening_m;
+    assert!(
+        left_at > 0.15 && left_at <= c.drawer.travel_m + 1e-3,
+        "{left_at}"
+    );
+    run(&mut w, 240);
+    assert!(
+        (w.truth().drawer_opening_m - left_at).abs() < 1e-3,
+        "it stays put"
+    );
+}
