@@ -1,10 +1,13 @@
 //! DPDL-RT kitchen: the scene the other processes share (objects, drawer, camera, seeded
-//! randomization) and the Panda's kinematics from its URDF. Pure: no IPC, no physics.
+//! randomization), the Panda's kinematics from its URDF, and the domain's ground-truth
+//! predicates. Pure: no IPC, no physics.
 
 pub mod panda;
+pub mod predicates;
 pub mod scene;
 
 pub use panda::{IkOptions, JointKind, LinkShape, Panda};
+pub use predicates::{Observation, PredicateThresholds};
 pub use scene::{KitchenConfig, ObjectShape, SceneState};
 
 /// What the kitchen crate can fail at.

@@ -143,6 +143,8 @@ pub struct KitchenConfig {
     pub camera: CameraConfig,
     /// Randomization.
     pub randomize: RandomizeConfig,
+    /// Thresholds of the ground-truth predicates.
+    pub predicates: crate::predicates::PredicateThresholds,
     /// Directory of the file (relative paths resolve against it).
     #[serde(skip)]
     pub dir: PathBuf,

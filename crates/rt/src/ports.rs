@@ -26,6 +26,10 @@ use shm_types::{ImageEncoding, ImageHeader, Message, event, service};
 /// The iceoryx2 service variant of the pipeline: inter-process.
 pub type Ipc = ipc::Service;
 
+type FixedService<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+type ImageService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ImageHeader>;
+
 /// Most samples a reader can queue (a service's `subscriber_max_buffer_size`).
 pub const MAX_QUEUE: usize = 16;
 /// Publishers a service accepts (more than one so a restarted process can join while the
@@ -146,16 +150,11 @@ impl Pipeline {
             .map_err(|e| RtError::port(full, "open its event service", e))
     }
 
-    /// A writer of fixed-size messages on `service` (a name from [`shm_types::service`]).
-    pub fn writer<T: Message>(
-        &self,
-        service: &str,
-        kind: StreamKind,
-    ) -> Result<Writer<T>, RtError> {
-        let full = self.service_name(service);
-        let pubsub = self
-            .node
-            .service_builder(&self.iox_name(&full)?)
+    /// The publish-subscribe service of fixed-size messages `full`, with the settings every
+    /// participant uses.
+    fn fixed_service<T: Message>(&self, full: &str) -> Result<FixedService<T>, RtError> {
+        self.node
+            .service_builder(&self.iox_name(full)?)
             .publish_subscribe::<T>()
             .history_size(SERVICE_HISTORY)
             .subscriber_max_buffer_size(MAX_QUEUE)
@@ -164,7 +163,40 @@ impl Pipeline {
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| RtError::port(&full, open_action::<T>(), e))?;
+            .map_err(|e| RtError::port(full, open_action::<T>(), e))
+    }
+
+    /// The image service `full` (`[u8]` slices with an [`ImageHeader`]; no history: frames
+    /// are large and only the next one matters).
+    fn image_service(&self, full: &str) -> Result<ImageService, RtError> {
+        self.node
+            .service_builder(&self.iox_name(full)?)
+            .publish_subscribe::<[u8]>()
+            .user_header::<ImageHeader>()
+            .history_size(0)
+            .subscriber_max_buffer_size(MAX_QUEUE)
+            .subscriber_max_borrowed_samples(MAX_BORROWED)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                RtError::port(
+                    full,
+                    "open as an image service ([u8] + dpdl::v1::ImageHeader)",
+                    e,
+                )
+            })
+    }
+
+    /// A writer of fixed-size messages on `service` (a name from [`shm_types::service`]).
+    pub fn writer<T: Message>(
+        &self,
+        service: &str,
+        kind: StreamKind,
+    ) -> Result<Writer<T>, RtError> {
+        let full = self.service_name(service);
+        let pubsub = self.fixed_service::<T>(&full)?;
         let publisher = pubsub
             .publisher_builder()
             .max_loaned_samples(2)
@@ -200,18 +232,7 @@ impl Pipeline {
         kind: StreamKind,
     ) -> Result<Reader<T>, RtError> {
         let full = self.service_name(service);
-        let pubsub = self
-            .node
-            .service_builder(&self.iox_name(&full)?)
-            .publish_subscribe::<T>()
-            .history_size(SERVICE_HISTORY)
-            .subscriber_max_buffer_size(MAX_QUEUE)
-            .subscriber_max_borrowed_samples(MAX_BORROWED)
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(|e| RtError::port(&full, open_action::<T>(), e))?;
+        let pubsub = self.fixed_service::<T>(&full)?;
         let subscriber = pubsub
             .subscriber_builder()
             .buffer_size(kind.buffer())
@@ -240,25 +261,7 @@ impl Pipeline {
     /// are still accepted: the writer grows its memory).
     pub fn image_writer(&self, service: &str, max_bytes: usize) -> Result<ImageWriter, RtError> {
         let full = self.service_name(service);
-        let pubsub = self
-            .node
-            .service_builder(&self.iox_name(&full)?)
-            .publish_subscribe::<[u8]>()
-            .user_header::<ImageHeader>()
-            .history_size(0)
-            .subscriber_max_buffer_size(MAX_QUEUE)
-            .subscriber_max_borrowed_samples(MAX_BORROWED)
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(|e| {
-                RtError::port(
-                    &full,
-                    "open as an image service ([u8] + dpdl::v1::ImageHeader)",
-                    e,
-                )
-            })?;
+        let pubsub = self.image_service(&full)?;
         let publisher = pubsub
             .publisher_builder()
             .initial_max_slice_len(max_bytes.max(1))
@@ -282,25 +285,7 @@ impl Pipeline {
     /// A reader of camera images on `service` that queues up to `depth` frames.
     pub fn image_reader(&self, service: &str, depth: usize) -> Result<ImageReader, RtError> {
         let full = self.service_name(service);
-        let pubsub = self
-            .node
-            .service_builder(&self.iox_name(&full)?)
-            .publish_subscribe::<[u8]>()
-            .user_header::<ImageHeader>()
-            .history_size(0)
-            .subscriber_max_buffer_size(MAX_QUEUE)
-            .subscriber_max_borrowed_samples(MAX_BORROWED)
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(|e| {
-                RtError::port(
-                    &full,
-                    "open as an image service ([u8] + dpdl::v1::ImageHeader)",
-                    e,
-                )
-            })?;
+        let pubsub = self.image_service(&full)?;
         let subscriber = pubsub
             .subscriber_builder()
             .buffer_size(depth.clamp(1, MAX_QUEUE))
