@@ -1,0 +1,163 @@
+//! `dpdl-perception`: one `PredicateState` for every camera frame.
+//!
+//! For each RGB frame it takes the joint state and world truth of the frame's control tick
+//! (`trace.sim_tick`), runs the backend, and publishes the probabilities and truth bits in
+//! the domain's ground fact order, with the frame's trace and the table hash of the
+//! grounding (so the arbiter can refuse predicates of another domain).
+
+mod backend;
+
+use anyhow::{Context, Result, bail};
+use backend::{Backend, Input, Oracle};
+use clap::Parser;
+use dpdl_kitchen::KitchenConfig;
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use dpdl_symbolic::{Domain, GroundTask, Task};
+use iceoryx2::prelude::*;
+use shm_types::{JointState, MAX_PREDICATES, PredicateState, WorldTruth, service};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT perception", version)]
+struct Cli {
+    /// Pipeline configuration.
+    #[arg(long, default_value = "config/pipeline.toml")]
+    config: PathBuf,
+    /// Kitchen scene (object names and sizes, predicate thresholds).
+    #[arg(long, default_value = "config/kitchen.toml")]
+    scene: PathBuf,
+    /// Backend: `oracle` (ground truth from the sim's privileged world state).
+    #[arg(long, default_value = "oracle")]
+    backend: String,
+}
+
+/// How many ticks of joint states and truths to keep while waiting for their frame.
+const KEEP_TICKS: usize = 64;
+/// Frames held while waiting for their state (below the reader's borrow limit).
+const MAX_HELD_FRAMES: usize = dpdl_rt::ports::MAX_BORROWED - 1;
+
+fn main() {
+    if let Err(e) = run(&Cli::parse()) {
+        eprintln!("dpdl-perception: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let config = PipelineConfig::load(&cli.config)?;
+    let scene = KitchenConfig::load(&cli.scene)?;
+    // The ground facts do not depend on the task (the kitchen's things are domain
+    // constants), so the configured task's grounding gives the wire order.
+    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
+    let task_file = config
+        .resolve(&config.arbiter.tasks_dir)
+        .join(format!("{}.toml", config.arbiter.task));
+    let task = Task::load(&task_file, &domain)?;
+    let ground = GroundTask::new(&domain, &task.problem)?;
+    let facts: Vec<(String, Vec<String>)> = ground
+        .facts
+        .iter()
+        .map(|f| (f.predicate.clone(), f.args.clone()))
+        .collect();
+    if facts.len() > MAX_PREDICATES {
+        bail!(
+            "the domain has {} ground facts; the wire carries at most {MAX_PREDICATES}",
+            facts.len()
+        );
+    }
+    let mut backend: Box<dyn Backend> = match cli.backend.as_str() {
+        "oracle" => Box::new(Oracle::new(scene, facts.clone())?),
+        other => bail!("unknown --backend {other:?} (available: oracle)"),
+    };
+    let hash = ground.table_hash();
+
+    let pipeline = Pipeline::from_config(&config, "perception")?;
+    let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;
+    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
+    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?;
+    let predicates = pipeline.writer::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let waitset = pipeline.waitset()?;
+    let _on_frame = waitset.attach_notification(&frames)?;
+    let _on_truth = waitset.attach_notification(&truths)?;
+    let _on_joiner =
+        waitset.attach_notification(predicates.connect_listener().context("state writer")?)?;
+    eprintln!(
+        "dpdl-perception: backend {}, {} ground facts, table hash {hash:#018x}, prefix {}",
+        backend.name(),
+        facts.len(),
+        pipeline.prefix()
+    );
+
+    let mut by_tick_joints: BTreeMap<u64, JointState> = BTreeMap::new();
+    let mut by_tick_truth: BTreeMap<u64, WorldTruth> = BTreeMap::new();
+    // Frames waiting for their tick's state, still in shared memory (no copy).
+    let mut pending: Vec<dpdl_rt::ImageSample> = Vec::new();
+    let mut published = 0u64;
+    while !shutdown::requested() {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(500),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        predicates.serve_late_joiners()?;
+        joints.drain(|j| {
+            by_tick_joints.insert(j.header.trace.sim_tick, *j);
+        })?;
+        truths.drain(|t| {
+            by_tick_truth.insert(t.header.trace.sim_tick, *t);
+        })?;
+        frames.clear_events()?;
+        while let Some(f) = frames.receive()? {
+            // A reader may hold only a few samples at once: the oldest waiting one goes.
+            if pending.len() >= MAX_HELD_FRAMES {
+                pending.remove(0);
+            }
+            pending.push(f);
+        }
+        // Answer every frame whose tick's state has arrived, oldest first.
+        pending.retain(|f| {
+            let h = *f.header();
+            let tick = h.header.trace.sim_tick;
+            let (Some(j), Some(t)) = (by_tick_joints.get(&tick), by_tick_truth.get(&tick)) else {
+                return true;
+            };
+            let input = Input {
+                rgb: f.pixels(),
+                width: h.width,
+                height: h.height,
+                joints: j,
+                truth: t,
+            };
+            let probs = backend.predicates(&input);
+            let mut msg = PredicateState {
+                domain_hash: hash,
+                count: probs.len() as u32,
+                ..Default::default()
+            };
+            for (i, p) in probs.iter().enumerate() {
+                msg.probability[i] = *p;
+                msg.set(i, *p >= 0.5);
+            }
+            msg.header.sim_time_ns = h.header.sim_time_ns;
+            msg.header.trace = h.header.trace;
+            // The frame's own sequence number and capture time identify what this answers.
+            msg.header.trace.frame_seq = h.header.seq;
+            if let Err(e) = predicates.publish(&msg) {
+                eprintln!("dpdl-perception: {e}");
+            }
+            published += 1;
+            false
+        });
+        while by_tick_joints.len() > KEEP_TICKS {
+            by_tick_joints.pop_first();
+        }
+        while by_tick_truth.len() > KEEP_TICKS {
+            by_tick_truth.pop_first();
+        }
+    }
+    eprintln!("dpdl-perception: stopped ({published} predicate states published)");
+    Ok(())
+}

@@ -1,0 +1,165 @@
+//! `dpdl-perception` as a real process: this test plays the sim (frames, joint states and
+//! world truth over iceoryx2) and reads the predicates it publishes.
+
+use dpdl_kitchen::{KitchenConfig, Panda};
+use dpdl_rt::{Pipeline, StreamKind};
+use dpdl_symbolic::{Domain, GroundTask, Task};
+use iceoryx2::prelude::*;
+use shm_types::{
+    ImageEncoding, ImageHeader, JointState, NO_OBJECT, Pose, PredicateState, WorldTruth, service,
+};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn pose(a: &glam::DAffine3) -> Pose {
+    let (_, r, t) = a.to_scale_rotation_translation();
+    Pose {
+        position_m: t.to_array(),
+        orientation_xyzw: r.to_array(),
+    }
+}
+
+#[test]
+fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
+    let prefix = format!("dpdl-test-{}-perception", std::process::id());
+    let text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
+    let cfg = std::env::temp_dir().join(format!("{prefix}.toml"));
+    let text = text
+        .replace("prefix = \"dpdl\"", &format!("prefix = \"{prefix}\""))
+        .replace(
+            "domain = \"domain/kitchen.pddl\"",
+            &format!(
+                "domain = \"{}\"",
+                root().join("config/domain/kitchen.pddl").display()
+            ),
+        )
+        .replace(
+            "tasks_dir = \"tasks\"",
+            &format!("tasks_dir = \"{}\"", root().join("config/tasks").display()),
+        );
+    std::fs::write(&cfg, text).unwrap();
+
+    let pipeline = Pipeline::new(&prefix, "test-sim").unwrap();
+    let joints = pipeline
+        .writer::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .unwrap();
+    let truths = pipeline
+        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .unwrap();
+    let mut rgb = pipeline
+        .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
+        .unwrap();
+    let predicates = pipeline
+        .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
+        .unwrap();
+    let waitset = pipeline.waitset().unwrap();
+    let _g = waitset.attach_notification(&predicates).unwrap();
+
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--scene")
+        .arg(root().join("config/kitchen.toml"))
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until it listens: its startup line.
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+    assert!(line.contains("backend oracle"), "{line}");
+
+    let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let mut state = scene.sample(0);
+    state.drawer_opening_m = 0.0;
+    for (k, o) in state.objects.iter_mut().enumerate() {
+        // Both objects on the counter.
+        *o = glam::DAffine3::from_translation(glam::DVec3::new(
+            0.6,
+            0.05 + 0.2 * k as f64,
+            scene.counter_top_m() + scene.objects[k].size_m[2] / 2.0,
+        ));
+    }
+    let panda = Panda::load(scene.urdf_path()).unwrap();
+    let tcp = panda.tcp_pose(state.base, &scene.robot.home);
+    let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
+    let t = Task::load(root().join("config/tasks/put-away-sugar.toml"), &d).unwrap();
+    let g = GroundTask::new(&d, &t.problem).unwrap();
+    let fact = |p: &str, a: &[&str]| g.fact(p, a).unwrap();
+
+    let mut answers = Vec::new();
+    for (tick, attached) in [(0u64, NO_OBJECT), (4, 0)] {
+        let mut js = JointState {
+            position: scene.robot.home,
+            ..Default::default()
+        };
+        js.header.trace.sim_tick = tick;
+        let mut wt = WorldTruth {
+            tcp_pose: pose(&tcp),
+            gripper_opening_m: 0.08,
+            object_count: 2,
+            attached_object: attached,
+            ..Default::default()
+        };
+        wt.object_pose[0] = pose(&state.objects[0]);
+        wt.object_pose[1] = pose(&state.objects[1]);
+        wt.header.trace.sim_tick = tick;
+        // The frame first, then the state of its tick: perception must wait for both.
+        let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
+        meta.header.trace.sim_tick = tick;
+        let frame_seq = rgb.publish_from_fn(&meta, |i| i as u8).unwrap();
+        joints.publish(&js).unwrap();
+        truths.publish(&wt).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut got = None;
+        while got.is_none() && Instant::now() < deadline {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(100),
+                )
+                .unwrap();
+            predicates
+                .drain(|p| {
+                    if p.header.trace.frame_seq == frame_seq {
+                        got = Some(*p)
+                    }
+                })
+                .unwrap();
+        }
+        answers.push(got.unwrap_or_else(|| panic!("no predicates for frame {frame_seq}")));
+    }
+    let (a, b) = (answers[0], answers[1]);
+    assert_eq!(
+        a.domain_hash,
+        g.table_hash(),
+        "grounded from the same domain"
+    );
+    assert_eq!(a.count as usize, g.num_facts());
+    for (p, args) in [
+        ("gripper-open", &[][..]),
+        ("arm-free", &[]),
+        ("arm-in-driving-posture", &[]),
+        ("drawer-closed", &[]),
+        ("obj-on-counter", &["sugar_box"]),
+        ("obj-on-counter", &["potted_meat_can"]),
+    ] {
+        assert!(a.get(fact(p, args)), "({p} {args:?}) holds at the start");
+        assert_eq!(a.probability[fact(p, args)], 1.0);
+    }
+    assert!(!a.get(fact("attached", &["sugar_box"])));
+    assert!(
+        b.get(fact("attached", &["sugar_box"])) && !b.get(fact("arm-free", &[])),
+        "the second tick's truth"
+    );
+    assert_eq!(b.header.trace.sim_tick, 4);
+
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+    let _ = std::fs::remove_file(&cfg);
+}
