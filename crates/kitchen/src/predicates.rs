@@ -76,8 +76,10 @@ enum Thing {
     Handle,
 }
 
-/// Half of a box's extent along the unit axis `a`.
-fn half_extent_along(half: DVec3, r: DQuat, a: DVec3) -> f64 {
+/// Half of the extent along the unit axis `a` of a box with half-sizes `half` and rotation
+/// `r` (how far the box reaches from its centre along `a`). Shared with the physics' grasp
+/// test, so "between the fingers" means the same thing in both.
+pub fn half_extent_along(half: DVec3, r: DQuat, a: DVec3) -> f64 {
     (0..3)
         .map(|i| (r * DVec3::AXES[i]).dot(a).abs() * half[i])
         .sum()

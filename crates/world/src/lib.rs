@@ -15,8 +15,9 @@
 //!   counter, held by a zero-velocity motor (friction): it moves when the grasped handle is
 //!   pulled or when the hand pushes its front.
 
+use dpdl_kitchen::predicates::half_extent_along;
 use dpdl_kitchen::{KitchenConfig, KitchenError, LinkShape, ObjectShape, Panda, SceneState};
-use glam::{DAffine3, DQuat, DVec3, Quat, Vec3};
+use glam::{DAffine3, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
 /// What the world can fail at.
@@ -81,13 +82,6 @@ fn to_pose(a: &DAffine3) -> Pose {
 
 fn from_pose(p: &Pose) -> DAffine3 {
     DAffine3::from_rotation_translation(p.rotation.as_dquat(), p.translation.as_dvec3())
-}
-
-/// Extent of a box of half-sizes `half` with rotation `r` along the unit axis `a`.
-fn half_extent_along(half: DVec3, r: DQuat, a: DVec3) -> f64 {
-    (0..3)
-        .map(|i| (r * DVec3::AXES[i]).dot(a).abs() * half[i])
-        .sum()
 }
 
 /// The kitchen world.
