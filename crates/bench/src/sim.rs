@@ -136,7 +136,6 @@ fn publish(frame: &dpdl_render::Frame) -> Result<f64> {
         service::CAMERA_SEG,
     ]
     .map(|s| pipeline.image_reader(s, 2));
-    let depth_bytes: Vec<u8> = frame.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
     let mut hist = LatencyHistogram::new();
     for _ in 0..500 {
         let t0 = monotonic_ns();
@@ -146,7 +145,7 @@ fn publish(frame: &dpdl_render::Frame) -> Result<f64> {
         )?;
         depth.publish_from_slice(
             &ImageHeader::packed(frame.width, frame.height, ImageEncoding::DepthF32M),
-            &depth_bytes,
+            frame.depth_bytes(),
         )?;
         seg.publish_from_slice(
             &ImageHeader::packed(frame.width, frame.height, ImageEncoding::SegU8),

@@ -57,6 +57,15 @@ pub struct Frame {
     pub seg: Vec<u8>,
 }
 
+impl Frame {
+    /// The depth image as the wire carries it (`DepthF32M`: little-endian f32 a pixel),
+    /// without a copy.
+    pub fn depth_bytes(&self) -> &[u8] {
+        // The targets this crate supports are little-endian, so the bytes are the wire's.
+        bytemuck::cast_slice(&self.depth_m)
+    }
+}
+
 /// Where the things of the scene are in one frame.
 #[derive(Debug, Clone)]
 pub struct SceneView<'a> {
@@ -136,7 +145,9 @@ pub struct Renderer {
     meshes: Vec<Mesh>,
     parts: Vec<Part>,
     targets: [wgpu::Texture; 3],
-    depth_test: wgpu::Texture,
+    /// Views of `targets` and of the z-test buffer, made once.
+    target_views: [wgpu::TextureView; 3],
+    depth_view: wgpu::TextureView,
     readback: [wgpu::Buffer; 3],
     width: u32,
     height: u32,
@@ -571,8 +582,11 @@ impl Renderer {
             bind_group,
             meshes,
             parts,
+            target_views: targets
+                .each_ref()
+                .map(|t| t.create_view(&Default::default())),
+            depth_view: depth_test.create_view(&Default::default()),
             targets,
-            depth_test,
             readback,
             width,
             height,
@@ -679,12 +693,6 @@ impl Renderer {
         }
         self.queue.write_buffer(&self.instance_buf, 0, &staging);
 
-        let views: Vec<wgpu::TextureView> = self
-            .targets
-            .iter()
-            .map(|t| t.create_view(&Default::default()))
-            .collect();
-        let depth_view = self.depth_test.create_view(&Default::default());
         let mut enc = self.device.create_command_encoder(&Default::default());
         {
             let clears = [
@@ -697,7 +705,8 @@ impl Renderer {
                 wgpu::Color::TRANSPARENT,
                 wgpu::Color::TRANSPARENT,
             ];
-            let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = views
+            let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = self
+                .target_views
                 .iter()
                 .zip(clears)
                 .map(|(view, clear)| {
@@ -716,7 +725,7 @@ impl Renderer {
                 label: Some("kitchen"),
                 color_attachments: &attachments,
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &depth_view,
+                    view: &self.depth_view,
                     depth_ops: Some(wgpu::Operations {
                         load: wgpu::LoadOp::Clear(1.0),
                         store: wgpu::StoreOp::Discard,

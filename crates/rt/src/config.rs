@@ -160,32 +160,27 @@ impl PipelineConfig {
                 return fail(key, "expected a rate above 0 Hz".into());
             }
         }
-        if !r.physics_hz.is_multiple_of(r.control_hz) {
-            return fail(
-                "rates.control_hz",
-                format!(
-                    "expected a divisor of rates.physics_hz ({}), got {}",
-                    r.physics_hz, r.control_hz
-                ),
-            );
-        }
-        if !r.physics_hz.is_multiple_of(r.joint_state_hz) {
-            return fail(
-                "rates.joint_state_hz",
-                format!(
-                    "expected a divisor of rates.physics_hz ({}), got {}",
-                    r.physics_hz, r.joint_state_hz
-                ),
-            );
-        }
-        if !r.control_hz.is_multiple_of(r.camera_hz) {
-            return fail(
-                "rates.camera_hz",
-                format!(
-                    "expected a divisor of rates.control_hz ({}), got {}",
-                    r.control_hz, r.camera_hz
-                ),
-            );
+        // (rate, the rate it must divide), each named as in the file.
+        for ((key, hz), (of_key, of_hz)) in [
+            (
+                ("rates.control_hz", r.control_hz),
+                ("rates.physics_hz", r.physics_hz),
+            ),
+            (
+                ("rates.joint_state_hz", r.joint_state_hz),
+                ("rates.physics_hz", r.physics_hz),
+            ),
+            (
+                ("rates.camera_hz", r.camera_hz),
+                ("rates.control_hz", r.control_hz),
+            ),
+        ] {
+            if !of_hz.is_multiple_of(hz) {
+                return fail(
+                    key,
+                    format!("expected a divisor of {of_key} ({of_hz}), got {hz}"),
+                );
+            }
         }
         for (key, px) in [
             ("camera.width", self.camera.width),

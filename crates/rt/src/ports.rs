@@ -13,7 +13,6 @@ use crate::clock::monotonic_ns;
 use crate::error::RtError;
 use crate::shutdown;
 use core::cell::Cell;
-use core::marker::PhantomData;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -135,10 +134,7 @@ impl Pipeline {
         ServiceName::new(full).map_err(|e| RtError::port(full, "use this as a service name", e))
     }
 
-    fn events(
-        &self,
-        full: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, RtError> {
+    fn events(&self, full: &str) -> Result<EventService, RtError> {
         self.node
             .service_builder(&self.iox_name(full)?)
             .event()
@@ -203,17 +199,9 @@ impl Pipeline {
             .create()
             .map_err(|e| RtError::port(&full, "create a publisher", e))?;
         let events = self.events(&full)?;
-        let notifier = events
-            .notifier_builder()
-            .create()
-            .map_err(|e| RtError::port(&full, "create a notifier", e))?;
+        let notifier = notifier(&events, &full)?;
         let connect_listener = match kind {
-            StreamKind::State => Some(
-                events
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| RtError::port(&full, "create a listener", e))?,
-            ),
+            StreamKind::State => Some(listener(&events, &full)?),
             StreamKind::Queue(_) => None,
         };
         Ok(Writer {
@@ -240,10 +228,7 @@ impl Pipeline {
             .create()
             .map_err(|e| RtError::port(&full, "create a subscriber", e))?;
         let events = self.events(&full)?;
-        let listener = events
-            .listener_builder()
-            .create()
-            .map_err(|e| RtError::port(&full, "create a listener", e))?;
+        let listener = listener(&events, &full)?;
         if kind == StreamKind::State {
             announce_connection(&events, &full)?;
         }
@@ -253,7 +238,6 @@ impl Pipeline {
             listener,
             last_seq: Cell::new(None),
             gaps: Cell::new(0),
-            _payload: PhantomData,
         })
     }
 
@@ -269,11 +253,7 @@ impl Pipeline {
             .max_loaned_samples(2)
             .create()
             .map_err(|e| RtError::port(&full, "create an image publisher", e))?;
-        let notifier = self
-            .events(&full)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| RtError::port(&full, "create a notifier", e))?;
+        let notifier = notifier(&self.events(&full)?, &full)?;
         Ok(ImageWriter {
             name: full,
             publisher,
@@ -291,11 +271,7 @@ impl Pipeline {
             .buffer_size(depth.clamp(1, MAX_QUEUE))
             .create()
             .map_err(|e| RtError::port(&full, "create an image subscriber", e))?;
-        let listener = self
-            .events(&full)?
-            .listener_builder()
-            .create()
-            .map_err(|e| RtError::port(&full, "create a listener", e))?;
+        let listener = listener(&self.events(&full)?, &full)?;
         Ok(ImageReader {
             name: full,
             subscriber,
@@ -311,15 +287,24 @@ fn open_action<T: Message>() -> String {
     })
 }
 
-fn announce_connection(
-    events: &iceoryx2::service::port_factory::event::PortFactory<Ipc>,
-    full: &str,
-) -> Result<(), RtError> {
-    let notifier = events
+type EventService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
+fn notifier(events: &EventService, full: &str) -> Result<Notifier<Ipc>, RtError> {
+    events
         .notifier_builder()
         .create()
-        .map_err(|e| RtError::port(full, "create a notifier", e))?;
-    notifier
+        .map_err(|e| RtError::port(full, "create a notifier", e))
+}
+
+fn listener(events: &EventService, full: &str) -> Result<Listener<Ipc>, RtError> {
+    events
+        .listener_builder()
+        .create()
+        .map_err(|e| RtError::port(full, "create a listener", e))
+}
+
+fn announce_connection(events: &EventService, full: &str) -> Result<(), RtError> {
+    notifier(events, full)?
         .notify_with_custom_event_id(EventId::new(event::SUBSCRIBER_CONNECTED))
         .map_err(|e| RtError::io(full, "notify", e))?;
     Ok(())
@@ -412,7 +397,6 @@ pub struct Reader<T: Message> {
     // Cells so that draining needs only `&self` while the reader is attached to a WaitSet.
     last_seq: Cell<Option<u64>>,
     gaps: Cell<u64>,
-    _payload: PhantomData<T>,
 }
 
 impl<T: Message> Reader<T> {

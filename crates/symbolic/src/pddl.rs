@@ -299,6 +299,17 @@ impl Ctx<'_> {
         })
     }
 
+    /// A `(:keyword body...)` section: its keyword and body.
+    fn section<'s>(&self, s: &'s Sexpr, what: &str) -> Result<(&'s str, &'s [Sexpr]), ParseError> {
+        let items = self.list(s, what)?;
+        let key = items
+            .first()
+            .map(|k| self.atom(k, "a section keyword"))
+            .transpose()?
+            .unwrap_or("");
+        Ok((key, items.get(1..).unwrap_or(&[])))
+    }
+
     /// A conjunction of literals: `(and L...)`, `()`, or one literal.
     fn conjunction(&self, e: &Sexpr) -> Result<Vec<Literal>, ParseError> {
         match e.list() {
@@ -347,13 +358,7 @@ impl Domain {
             actions: Vec::new(),
         };
         for s in sections {
-            let items = cx.list(s, "a section such as `(:predicates ...)`")?;
-            let key = items
-                .first()
-                .map(|k| cx.atom(k, "a section keyword"))
-                .transpose()?
-                .unwrap_or("");
-            let body = items.get(1..).unwrap_or(&[]);
+            let (key, body) = cx.section(s, "a section such as `(:predicates ...)`")?;
             match key {
                 ":requirements" => {
                     for r in body {
@@ -624,13 +629,7 @@ impl Problem {
         };
         let mut has_goal = false;
         for s in sections {
-            let items = cx.list(s, "a section such as `(:init ...)`")?;
-            let key = items
-                .first()
-                .map(|k| cx.atom(k, "a section keyword"))
-                .transpose()?
-                .unwrap_or("");
-            let body = items.get(1..).unwrap_or(&[]);
+            let (key, body) = cx.section(s, "a section such as `(:init ...)`")?;
             match key {
                 ":domain" => {
                     let d = body

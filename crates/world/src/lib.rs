@@ -96,7 +96,8 @@ pub struct World {
     links: Vec<Option<RigidBodyHandle>>,
     objects: Vec<RigidBodyHandle>,
     drawer: RigidBodyHandle,
-    drawer_joint: ImpulseJointHandle,
+    /// The URDF's joint velocity limits, wire order.
+    velocity_limits: [f64; 9],
     held: Option<Held>,
     dt: f64,
     steps: u64,
@@ -215,7 +216,7 @@ impl World {
             .limits([0.0, d.travel_m as f32])
             .motor_velocity(0.0, 5.0)
             .contacts_enabled(false);
-        let drawer_joint = pw.insert_impulse_joint(cabinet, drawer, rail);
+        pw.insert_impulse_joint(cabinet, drawer, rail);
 
         // Objects.
         let mut objects = Vec::new();
@@ -297,6 +298,7 @@ impl World {
             }
             links.push(Some(body));
         }
+        let velocity_limits = panda.velocity_limits();
         Ok(Self {
             pw,
             scene: scene.clone(),
@@ -308,7 +310,7 @@ impl World {
             links,
             objects,
             drawer,
-            drawer_joint,
+            velocity_limits,
             held: None,
             dt: 1.0 / rate_hz,
             steps: 0,
@@ -377,7 +379,7 @@ impl World {
 
     /// Advances the world by one step.
     pub fn step(&mut self) {
-        let vmax = self.panda.velocity_limits();
+        let vmax = self.velocity_limits;
         let q_before = self.q;
         // Fingers stop at what they hold (or at what is between them while closing).
         let tcp_now = self.tcp();
@@ -402,8 +404,11 @@ impl World {
             self.q[i] += (target - self.q[i]).clamp(-step, step);
             self.q_velocity[i] = (self.q[i] - q_before[i]) / self.dt;
         }
+        // One forward kinematics for the rest of the step: the grasp test, the links, the
+        // held thing.
+        let poses = self.panda.link_poses(self.base, &self.q);
+        let tcp = poses[self.panda.tcp_link()];
         // Grasp when the fingers reached the thing between them; release when opened past it.
-        let tcp = self.tcp();
         match self.held {
             None => {
                 if closing
@@ -420,7 +425,6 @@ impl World {
             }
         }
         // Place the robot's links, then what it holds.
-        let poses = self.panda.link_poses(self.base, &self.q);
         for (h, p) in self.links.iter().zip(&poses) {
             if let Some(h) = h {
                 self.pw.bodies[*h].set_next_kinematic_position(to_pose(p));
@@ -553,10 +557,5 @@ impl World {
             joints: self.q,
             joint_velocities: self.q_velocity,
         }
-    }
-
-    /// The joint that keeps the drawer on its rail.
-    pub fn drawer_joint(&self) -> ImpulseJointHandle {
-        self.drawer_joint
     }
 }

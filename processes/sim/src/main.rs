@@ -232,10 +232,9 @@ impl Sim {
             &stamp(ImageHeader::packed(w, h, ImageEncoding::Rgb8)),
             &frame.rgb,
         )?;
-        let depth_bytes: Vec<u8> = frame.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
         out.depth.publish_from_slice(
             &stamp(ImageHeader::packed(w, h, ImageEncoding::DepthF32M)),
-            &depth_bytes,
+            frame.depth_bytes(),
         )?;
         out.seg.publish_from_slice(
             &stamp(ImageHeader::packed(w, h, ImageEncoding::SegU8)),
