@@ -2,10 +2,12 @@
 //! randomization), the Panda's kinematics from its URDF, and the domain's ground-truth
 //! predicates. Pure: no IPC, no physics.
 
+pub mod expert;
 pub mod panda;
 pub mod predicates;
 pub mod scene;
 
+pub use expert::{ExpertPolicy, PolicyError, Waypoint};
 pub use panda::{IkOptions, JointKind, LinkShape, Panda};
 pub use predicates::{Observation, PredicateThresholds};
 pub use scene::{KitchenConfig, ObjectShape, SceneState};

@@ -27,12 +27,13 @@ pub struct PredicateThresholds {
     pub approach_height_max_m: f64,
     /// ... and at most this far from the object's axis horizontally, m.
     pub approach_lateral_m: f64,
-    /// `arm-in-approach-region drawer_handle`, `arm-in-front-of-drawer`: TCP this far in
-    /// front of the handle (towards the robot), at least, m ...
+    /// `arm-in-approach-region drawer_handle`: TCP this high above the handle, at least,
+    /// m ...
     pub handle_approach_min_m: f64,
-    /// ... and at most, m ...
+    /// ... and at most, m (also how far `arm-in-front-of-drawer` reaches out and up) ...
     pub handle_approach_max_m: f64,
-    /// ... and within this of the handle sideways and in height, m.
+    /// ... and within this of the bar horizontally, m (`arm-in-front-of-drawer`: this far
+    /// sideways, and this far behind the bar's plane or below it).
     pub handle_lateral_m: f64,
     /// `arm-near-handle`: TCP within this of the handle centre, m.
     pub near_handle_m: f64,
@@ -186,11 +187,20 @@ impl KitchenConfig {
         let tcp = obs.tcp.translation;
         let handle = self.handle_center(obs.drawer_opening_m);
         let top = self.counter_top_m();
-        let in_front_of_handle = || {
+        // In front of the drawer: the volume before its front, from the bar's plane out
+        // to `handle_approach_max_m`, from the bar's height up as far, and no wider than
+        // the bar's reach sideways.
+        let in_front_of_drawer = || {
             let dx = handle.x - tcp.x;
-            (th.handle_approach_min_m..=th.handle_approach_max_m).contains(&dx)
+            let dz = tcp.z - handle.z;
+            (-th.handle_lateral_m..=th.handle_approach_max_m).contains(&dx)
+                && (-th.handle_lateral_m..=th.handle_approach_max_m).contains(&dz)
                 && (tcp.y - handle.y).abs() <= th.handle_lateral_m
-                && (tcp.z - handle.z).abs() <= th.handle_lateral_m
+        };
+        // The handle's pre-grasp region: above the bar (it is grasped from above).
+        let above_handle = || {
+            (th.handle_approach_min_m..=th.handle_approach_max_m).contains(&(tcp.z - handle.z))
+                && (tcp - handle).truncate().length() <= th.handle_lateral_m
         };
         let one = |args: &[&str]| match args {
             [a] => self.thing(a),
@@ -211,10 +221,10 @@ impl KitchenConfig {
                 .zip(&self.robot.home[..7])
                 .all(|(q, h)| (q - h).abs() <= th.driving_posture_tolerance_rad),
             ("arm-above-counter", 0) => self.over_counter(tcp) && tcp.z > top,
-            ("arm-in-front-of-drawer", 0) => in_front_of_handle(),
+            ("arm-in-front-of-drawer", 0) => in_front_of_drawer(),
             ("arm-near-handle", 0) => (tcp - handle).length() <= th.near_handle_m,
             ("arm-in-approach-region", 1) => match one(args)? {
-                Thing::Handle => in_front_of_handle(),
+                Thing::Handle => above_handle(),
                 Thing::Object(i) => {
                     let o = obs.objects[i].translation;
                     let above = tcp.z - (o.z + self.objects[i].size_m[2] / 2.0);

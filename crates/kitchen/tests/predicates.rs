@@ -111,6 +111,12 @@ fn states(c: &KitchenConfig, k: usize) -> Vec<(&'static str, State)> {
     s.tcp = DAffine3::from_mat3_translation(down, handle - DVec3::X * 0.08);
     out.push(("in front of the drawer", s));
     let mut s = start();
+    s.tcp = DAffine3::from_mat3_translation(down, handle + DVec3::Z * 0.08);
+    out.push((
+        "above the handle (its pre-grasp region, also in front of the drawer)",
+        s,
+    ));
+    let mut s = start();
     s.tcp = DAffine3::from_mat3_translation(down, handle);
     out.push(("caging the handle", s));
     let mut s = start();

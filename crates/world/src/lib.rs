@@ -12,8 +12,11 @@
 //!   drawer follows the hand along its rail, within its limits. Opening the fingers
 //!   releases it and it is dynamic again: a released object falls and settles.
 //! - **The drawer** is a dynamic body on a prismatic joint (limits 0..travel) to the
-//!   counter, held by a zero-velocity motor (friction): it moves when the grasped handle is
-//!   pulled or when the hand pushes its front.
+//!   counter, held by a zero-velocity motor (friction), and touched only by the objects.
+//!   The hand moves it in two geometric ways, like the grasp: the grasped handle drags it
+//!   along its rail, and the free hand's shut fingers push its front (the bar) in. The
+//!   robot's links pass through it otherwise: a kinematic hand in contact with a jointed
+//!   body pushed it open or shut by centimetres whenever the palm brushed its walls.
 
 use dpdl_kitchen::predicates::half_extent_along;
 use dpdl_kitchen::{KitchenConfig, KitchenError, LinkShape, ObjectShape, Panda, SceneState};
@@ -99,6 +102,8 @@ pub struct World {
     /// The URDF's joint velocity limits, wire order.
     velocity_limits: [f64; 9],
     held: Option<Held>,
+    /// The drawer is being pushed by the hand (kinematic until the push ends).
+    pushing: bool,
     dt: f64,
     steps: u64,
 }
@@ -107,6 +112,12 @@ pub struct World {
 const ROBOT: Group = Group::GROUP_1;
 const STATIC: Group = Group::GROUP_2;
 const MOVABLE: Group = Group::GROUP_3;
+const DRAWER: Group = Group::GROUP_4;
+/// The shut fingers push the drawer's front when they reach it: they reach this far from
+/// the TCP towards the drawer (+x, the rail's shutting direction), m.
+const FINGER_REACH_M: f64 = 0.01;
+/// Fingers count as shut for pushing below this gap, m.
+const PUSH_MAX_GAP_M: f64 = 0.01;
 /// Gap between the shut drawer and the counter's cavity, m.
 const DRAWER_CLEARANCE_M: f64 = 0.004;
 
@@ -127,6 +138,7 @@ impl World {
         let static_groups = groups(STATIC, MOVABLE);
         let movable_groups = groups(MOVABLE, Group::ALL);
         let robot_groups = groups(ROBOT, MOVABLE);
+        let drawer_groups = groups(DRAWER, MOVABLE);
         // The fingers touch nothing: their URDF boxes reach inwards past the pads, and
         // contacts while closing would twist what is between them before the grasp test
         // (which is geometric: `between_fingers`) closes on it.
@@ -208,7 +220,7 @@ impl World {
         pw.insert_collider(
             ColliderBuilder::compound(parts)
                 .density(300.0)
-                .collision_groups(movable_groups),
+                .collision_groups(drawer_groups),
             Some(drawer),
         );
         let cabinet = pw.insert_body(RigidBodyBuilder::fixed().translation(closed.as_vec3()));
@@ -312,6 +324,7 @@ impl World {
             drawer,
             velocity_limits,
             held: None,
+            pushing: false,
             dt: 1.0 / rate_hz,
             steps: 0,
         })
@@ -442,10 +455,42 @@ impl World {
                 self.pw.bodies[self.drawer]
                     .set_next_kinematic_position(Pose::from_translation(c.as_vec3()));
             }
-            None => {}
+            None => self.push_drawer(&tcp),
         }
         self.pw.step();
         self.steps += 1;
+    }
+
+    /// The free hand's shut fingertips push the drawer's front (the bar's face towards the
+    /// robot) in along the rail when they reach it within the drawer's width and height.
+    fn push_drawer(&mut self, tcp: &DAffine3) {
+        let d = &self.scene.drawer;
+        let opening = self.drawer_opening();
+        let tip = tcp.translation + DVec3::X * FINGER_REACH_M;
+        let c = self.scene.drawer_center(opening);
+        let within =
+            (tip.y - c.y).abs() <= d.size_m[1] / 2.0 && (tip.z - c.z).abs() <= d.size_m[2] / 2.0;
+        let shut_face_x = self.scene.handle_center(0.0).x - d.handle_diameter_m / 2.0;
+        // The opening at which the front is where the tips are.
+        let pushed_to = (shut_face_x - tip.x).clamp(0.0, d.travel_m);
+        let shut_fingers = self.q[7] + self.q[8] < PUSH_MAX_GAP_M;
+        let face_x = shut_face_x - opening;
+        if shut_fingers && within && tip.x > face_x && tip.x < face_x + 0.05 && pushed_to < opening
+        {
+            if !self.pushing {
+                self.pw.bodies[self.drawer]
+                    .set_body_type(RigidBodyType::KinematicPositionBased, true);
+                self.pushing = true;
+            }
+            let to = self.scene.drawer_center(pushed_to);
+            self.pw.bodies[self.drawer]
+                .set_next_kinematic_position(Pose::from_translation(to.as_vec3()));
+        } else if self.pushing {
+            let b = &mut self.pw.bodies[self.drawer];
+            b.set_body_type(RigidBodyType::Dynamic, true);
+            b.set_linvel(Vector::ZERO, true);
+            self.pushing = false;
+        }
     }
 
     fn half_width_of_object(&self, i: usize, tcp: &DAffine3) -> f64 {

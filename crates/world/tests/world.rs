@@ -290,3 +290,39 @@ fn pulling_the_grasped_handle_opens_the_drawer_within_its_travel() {
         "it stays put"
     );
 }
+
+#[test]
+fn shut_fingertips_push_the_open_drawer_shut_and_open_fingers_pass_through() {
+    let c = config();
+    let mut s = c.sample(11);
+    s.base = DAffine3::from_translation(DVec3::from_array(c.robot.base_xyz_m));
+    s.joints = c.robot.home;
+    s.drawer_opening_m = 0.2;
+    let mut w = World::new(&c, &s, RATE_HZ).unwrap();
+    let rot = glam::DMat3::from_cols(DVec3::Y, DVec3::X, DVec3::NEG_Z);
+    let at = |p: DVec3| DAffine3::from_mat3_translation(rot, p);
+    let bar = c.handle_center(0.2);
+    let shut_bar = c.handle_center(0.0);
+    // Open fingers through the bar's place: nothing moves (the hand does not touch the drawer).
+    reach(&mut w, &c, &at(bar - DVec3::X * 0.05), 0.04);
+    reach(&mut w, &c, &at(bar + DVec3::X * 0.03), 0.04);
+    assert!((w.truth().drawer_opening_m - 0.2).abs() < 1e-3);
+    reach(
+        &mut w,
+        &c,
+        &at(bar - DVec3::X * 0.05 + DVec3::Z * 0.1),
+        0.04,
+    );
+    // Shut fingers, in from the front to where the bar is when shut: it follows the tips.
+    reach(&mut w, &c, &at(bar - DVec3::X * 0.05), 0.0);
+    reach(&mut w, &c, &at(shut_bar - DVec3::X * 0.04), 0.0);
+    let half_way = w.truth().drawer_opening_m;
+    assert!((half_way - 0.04 + 0.0175).abs() < 3e-3, "{half_way}");
+    reach(&mut w, &c, &at(shut_bar - DVec3::X * 0.012), 0.0);
+    let shut = w.truth().drawer_opening_m;
+    assert!(shut < 0.005, "{shut}");
+    // Backing off leaves it shut.
+    reach(&mut w, &c, &at(shut_bar - DVec3::X * 0.1), 0.0);
+    run(&mut w, 120);
+    assert!((w.truth().drawer_opening_m - shut).abs() < 1e-3);
+}

@@ -1,0 +1,226 @@
+//! Whole episodes without processes: the rapier world, ground-truth predicates, the
+//! symbolic arbiter and the executor over the expert policy, stepped in one loop at the
+//! pipeline's rates (physics 240 Hz, control 120 Hz, decisions at the 30 Hz frame rate).
+//! What the four processes do over shared memory, minus the transport, so that a policy
+//! failure shows here first and deterministically.
+
+use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda};
+use dpdl_motion::{Executor, JointLimits, OperatorKey};
+use dpdl_symbolic::{
+    Arbiter, Decision, Domain, GroundTask, Limits, SearchKind, Task, Thresholds, plan,
+};
+use dpdl_world::World;
+use std::path::PathBuf;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Franka's published joint acceleration limits, rad/s² (fingers m/s²).
+const ACCELERATION: [f64; 9] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0, 1.0, 1.0];
+
+pub struct Outcome {
+    pub success: bool,
+    pub ops: Vec<String>,
+    pub sim_s: f64,
+    pub error: Option<String>,
+}
+
+pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
+    let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let domain = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
+    let task = Task::load(
+        root().join(format!("config/tasks/{task_name}.toml")),
+        &domain,
+    )
+    .unwrap();
+    let ground = GroundTask::new(&domain, &task.problem).unwrap();
+    let facts: Vec<(String, Vec<String>)> = ground
+        .facts
+        .iter()
+        .map(|a| (a.predicate.clone(), a.args.clone()))
+        .collect();
+    let initial = plan(
+        &ground,
+        &ground.init,
+        &ground.goal,
+        SearchKind::Astar,
+        Limits::default(),
+    )
+    .unwrap();
+    let mut arbiter = Arbiter::with_plan(
+        ground,
+        &initial.ops,
+        Thresholds {
+            enter: 0.7,
+            stay: 0.5,
+        },
+        SearchKind::Astar,
+        Limits::default(),
+    )
+    .unwrap();
+    let panda = Panda::load(scene.urdf_path()).unwrap();
+    let (lower, upper) = panda.position_limits();
+    let mut velocity = panda.velocity_limits();
+    for v in &mut velocity[..7] {
+        *v *= 0.5;
+    }
+    let limits = JointLimits {
+        lower,
+        upper,
+        velocity,
+        acceleration: ACCELERATION,
+    };
+    let mut world = World::new(&scene, &scene.sample(seed), 240.0).unwrap();
+    let mut exec = Executor::new(ExpertPolicy::new(scene.clone(), panda), limits);
+    let mut ops: Vec<String> = Vec::new();
+    let mut op: Option<OperatorKey> = None;
+    let mut error = None;
+    let mut last_true = String::new();
+    let ticks = (max_sim_s * 120.0) as u64;
+    for tick in 0..ticks {
+        let t = world.truth();
+        let obs = Observation {
+            objects: &t.objects,
+            tcp: t.tcp,
+            drawer_opening_m: t.drawer_opening_m,
+            gripper_opening_m: t.gripper_opening_m,
+            attached: t.attached,
+            joints: t.joints,
+            joint_velocities: t.joint_velocities,
+        };
+        if tick % 4 == 0 {
+            let probs: Vec<f32> = facts
+                .iter()
+                .map(|(p, a)| {
+                    let a: Vec<&str> = a.iter().map(|s| s.as_str()).collect();
+                    if scene.evaluate(p, &a, &obs, &scene.predicates) == Some(true) {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            last_true = facts
+                .iter()
+                .zip(&probs)
+                .filter(|(_, p)| **p > 0.5)
+                .map(|((p, a), _)| format!("({p} {})", a.join(" ")))
+                .collect::<Vec<_>>()
+                .join(" ");
+            match arbiter.decide(&probs) {
+                Decision::GoalReached => {
+                    return Outcome {
+                        success: true,
+                        ops,
+                        sim_s: tick as f64 / 120.0,
+                        error,
+                    };
+                }
+                Decision::NoPlan => {
+                    op = None;
+                }
+                Decision::Run { op: o, .. } => {
+                    let g = &arbiter.task().ops[o];
+                    let key = OperatorKey {
+                        name: g.name.clone(),
+                        args: g.args.clone(),
+                    };
+                    if op.as_ref() != Some(&key) {
+                        ops.push(format!("{key}@{:.2}", tick as f64 / 120.0));
+                    }
+                    op = Some(key);
+                }
+            }
+        }
+        match exec.step(tick as f64 / 120.0, op.as_ref(), &obs) {
+            Ok(c) => {
+                if std::env::var("DPDL_DEBUG").is_ok() && tick % 15 == 0 {
+                    println!(
+                        "t {:.2} {:?} cmd {:?} drawer {:.3} tcp {:.3?} obj0 {:.3?}",
+                        tick as f64 / 120.0,
+                        c.status,
+                        &c.position[6..],
+                        obs.drawer_opening_m,
+                        obs.tcp.translation,
+                        obs.objects[0].translation
+                    );
+                }
+                world.command(&c.position)
+            }
+            Err(e) => {
+                if error.is_none() {
+                    error = Some(e.to_string());
+                }
+            }
+        }
+        world.step();
+        world.step();
+    }
+    let t = world.truth();
+    error.get_or_insert_with(|| format!("timed out; true: {last_true}; truth: tcp {:?} objects {:?} drawer {:.3} gripper {:.3} attached {:?}", t.tcp.translation, t.objects.iter().map(|o| o.translation).collect::<Vec<_>>(), t.drawer_opening_m, t.gripper_opening_m, t.attached));
+    Outcome {
+        success: false,
+        ops,
+        sim_s: max_sim_s,
+        error,
+    }
+}
+
+fn report(task: &str, seeds: std::ops::Range<u64>) -> usize {
+    let mut ok = 0;
+    for seed in seeds {
+        let o = episode(task, seed, 60.0);
+        println!(
+            "{task} seed {seed}: {} in {:.1} s sim; {}{}",
+            if o.success { "success" } else { "FAILED" },
+            o.sim_s,
+            o.ops.join(" "),
+            o.error.map(|e| format!("; error: {e}")).unwrap_or_default()
+        );
+        ok += o.success as usize;
+    }
+    ok
+}
+
+#[test]
+fn the_expert_picks_the_sugar_box() {
+    assert_eq!(report("pick-sugar", 0..2), 2);
+}
+
+#[test]
+fn the_expert_opens_the_drawer() {
+    assert_eq!(report("open-drawer", 0..2), 2);
+}
+
+#[test]
+fn the_expert_puts_the_sugar_box_away() {
+    assert_eq!(report("put-away-sugar", 0..2), 2);
+}
+
+/// Every task over many seeds: `DPDL_EPISODE_SEEDS=20 cargo test --release -p dpdl-motion
+/// --test episode -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn every_task_over_many_seeds() {
+    let n: u64 = std::env::var("DPDL_EPISODE_SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10);
+    let mut failed = Vec::new();
+    for task in [
+        "open-drawer",
+        "pick-sugar",
+        "pick-spam",
+        "put-away-sugar",
+        "put-away-spam",
+        "put-away-both",
+    ] {
+        let ok = report(task, 0..n);
+        println!("== {task}: {ok}/{n}");
+        if ok < n as usize {
+            failed.push(task);
+        }
+    }
+    assert!(failed.is_empty(), "{failed:?}");
+}
