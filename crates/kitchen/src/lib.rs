@@ -44,3 +44,15 @@ pub enum KitchenError {
         upper: f64,
     },
 }
+
+/// A pose from the wire's position (m) and quaternion (x, y, z, w); the quaternion is
+/// normalized, and a zero one reads as no rotation.
+pub fn pose_from_parts(position_m: [f64; 3], orientation_xyzw: [f64; 4]) -> glam::DAffine3 {
+    let q = glam::DQuat::from_array(orientation_xyzw);
+    let q = if q.length_squared() > 1e-12 {
+        q.normalize()
+    } else {
+        glam::DQuat::IDENTITY
+    };
+    glam::DAffine3::from_rotation_translation(q, glam::DVec3::from_array(position_m))
+}

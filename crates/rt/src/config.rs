@@ -60,6 +60,44 @@ pub struct ArbiterConfig {
     pub heartbeat_hz: f64,
 }
 
+/// Motion execution's settings (processes/motion).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotionConfig {
+    /// Kitchen scene (robot, furniture), relative to the configuration file's directory.
+    pub scene: PathBuf,
+    /// Policy run when none is named on the command line (`expert`).
+    pub policy: String,
+    /// Fraction of the URDF's arm joint velocity limits the trajectories use, (0, 1].
+    pub speed_scale: f64,
+    /// Arm joint acceleration limits, rad/s².
+    pub arm_acceleration_rad_s2: [f64; 7],
+    /// Finger acceleration limit, m/s².
+    pub finger_acceleration_m_s2: f64,
+    /// Hold the arm when the last operator command is older than this, s.
+    pub watchdog_operator_s: f64,
+    /// ... or the last predicate state, s ...
+    pub watchdog_predicates_s: f64,
+    /// ... or the last joint state, s.
+    pub watchdog_joint_state_s: f64,
+}
+
+/// The command that plays each role (`scripts/run-pipeline`). Placeholders in braces are
+/// filled in per run: `{config}`, `{prefix}`, `{mode}`, `{seed}`, `{task}`,
+/// `{perception}`, `{motion}`. Words are split like a shell does (quotes, no expansion).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RolesConfig {
+    /// The sim/render process.
+    pub sim: String,
+    /// Perception.
+    pub perception: String,
+    /// The symbolic arbiter.
+    pub arbiter: String,
+    /// Motion execution.
+    pub motion: String,
+}
+
 /// The whole of `config/pipeline.toml`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -74,6 +112,10 @@ pub struct PipelineConfig {
     pub camera: ImageSize,
     /// The arbiter's settings.
     pub arbiter: ArbiterConfig,
+    /// Motion's settings.
+    pub motion: MotionConfig,
+    /// The command of each role.
+    pub roles: RolesConfig,
     /// Directory of the file this was loaded from (relative paths are resolved against it).
     #[serde(skip)]
     pub dir: PathBuf,
@@ -218,22 +260,58 @@ impl PipelineConfig {
                 format!("expected \"astar\" or \"gbfs\", got {:?}", a.search),
             );
         }
-        if self.prefix.is_empty()
-            || !self
-                .prefix
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "_-/".contains(c))
+        let m = &self.motion;
+        if !(m.speed_scale > 0.0 && m.speed_scale <= 1.0) {
+            return fail(
+                "motion.speed_scale",
+                format!("expected a fraction in (0, 1], got {}", m.speed_scale),
+            );
+        }
+        if !m
+            .arm_acceleration_rad_s2
+            .iter()
+            .chain([&m.finger_acceleration_m_s2])
+            .all(|a| a.is_finite() && *a > 0.0)
         {
             return fail(
-                "prefix",
-                format!(
-                    "expected a non-empty name of letters, digits, '_', '-' or '/', got {:?}",
-                    self.prefix
-                ),
+                "motion.arm_acceleration_rad_s2",
+                "expected accelerations above 0 (and finger_acceleration_m_s2 too)".into(),
             );
+        }
+        for (key, s) in [
+            ("motion.watchdog_operator_s", m.watchdog_operator_s),
+            ("motion.watchdog_predicates_s", m.watchdog_predicates_s),
+            ("motion.watchdog_joint_state_s", m.watchdog_joint_state_s),
+        ] {
+            if !(s.is_finite() && s > 0.0) {
+                return fail(key, format!("expected a limit above 0 s, got {s}"));
+            }
+        }
+        if let Err(message) = check_prefix(&self.prefix) {
+            return fail("prefix", message);
         }
         Ok(())
     }
+
+    /// Replaces the configured prefix (a `--prefix` flag), checked like the file's.
+    pub fn set_prefix(&mut self, prefix: &str) -> Result<(), String> {
+        check_prefix(prefix).map_err(|m| format!("--prefix: {m}"))?;
+        self.prefix = prefix.to_string();
+        Ok(())
+    }
+}
+
+fn check_prefix(prefix: &str) -> Result<(), String> {
+    if prefix.is_empty()
+        || !prefix
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-/".contains(c))
+    {
+        return Err(format!(
+            "expected a non-empty name of letters, digits, '_', '-' or '/', got {prefix:?}"
+        ));
+    }
+    Ok(())
 }
 
 /// Deserializes TOML into `T`, reporting the key path and position of any error.
@@ -327,6 +405,22 @@ search = "astar"
 enter_threshold = 0.7
 stay_threshold = 0.5
 heartbeat_hz = 10.0
+
+[motion]
+scene = "kitchen.toml"
+policy = "expert"
+speed_scale = 0.5
+arm_acceleration_rad_s2 = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
+finger_acceleration_m_s2 = 1.0
+watchdog_operator_s = 0.5
+watchdog_predicates_s = 0.5
+watchdog_joint_state_s = 0.1
+
+[roles]
+sim = "dpdl-sim"
+perception = "dpdl-perception"
+arbiter = "dpdl-arbiter"
+motion = "dpdl-motion"
 "#;
 
     fn err(text: &str) -> String {

@@ -13,6 +13,7 @@ use crate::clock::monotonic_ns;
 use crate::error::RtError;
 use crate::shutdown;
 use core::cell::Cell;
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -89,8 +90,12 @@ impl Pipeline {
         set_log_level_from_env_or(LogLevel::Error);
         crate::clock::minimize_timer_slack();
         shutdown::install().map_err(|e| RtError::port(node_name, "install signal handlers", e))?;
-        let name = NodeName::new(node_name)
-            .map_err(|e| RtError::port(node_name, "use this as a node name", e))?;
+        let prefix = prefix.trim_end_matches('/');
+        // Named `<prefix>/<node>`, so a supervisor can find (and clean up after) the nodes
+        // of one pipeline: `nodes_of`, `remove_dead_nodes`.
+        let full = format!("{prefix}/{node_name}");
+        let name =
+            NodeName::new(&full).map_err(|e| RtError::port(&full, "use this as a node name", e))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -98,8 +103,55 @@ impl Pipeline {
             .map_err(|e| RtError::port(node_name, "create node", e))?;
         Ok(Self {
             node,
-            prefix: prefix.trim_end_matches('/').to_string(),
+            prefix: prefix.to_string(),
         })
+    }
+
+    /// The nodes of pipeline `prefix` in iceoryx2's registry: `(alive, dead)` node names.
+    pub fn nodes_of(prefix: &str) -> Result<(Vec<String>, Vec<String>), RtError> {
+        set_log_level_from_env_or(LogLevel::Error);
+        let mine = format!("{}/", prefix.trim_end_matches('/'));
+        let (mut alive, mut dead) = (Vec::new(), Vec::new());
+        Node::<Ipc>::list(iceoryx2::config::Config::global_config(), |state| {
+            let name = |d: &Option<iceoryx2::node::NodeDetails>| {
+                d.as_ref()
+                    .map(|d| d.name().to_string())
+                    .filter(|n| n.starts_with(&mine))
+            };
+            match &state {
+                NodeState::Alive(v) => alive.extend(name(v.details())),
+                NodeState::Dead(v) => dead.extend(name(v.details())),
+                _ => {}
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| RtError::port(prefix, "list nodes", e))?;
+        Ok((alive, dead))
+    }
+
+    /// Removes what dead nodes of pipeline `prefix` left in shared memory (a process that
+    /// was killed cannot remove its own); returns how many nodes were cleaned.
+    pub fn remove_dead_nodes(prefix: &str) -> Result<usize, RtError> {
+        set_log_level_from_env_or(LogLevel::Error);
+        let mine = format!("{}/", prefix.trim_end_matches('/'));
+        let mut dead = Vec::new();
+        Node::<Ipc>::list(iceoryx2::config::Config::global_config(), |state| {
+            if let NodeState::Dead(v) = state
+                && v.details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().to_string().starts_with(&mine))
+            {
+                dead.push(v);
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| RtError::port(prefix, "list nodes", e))?;
+        let n = dead.len();
+        for v in dead {
+            v.blocking_remove_stale_resources(std::time::Duration::from_secs(2))
+                .map_err(|e| RtError::port(prefix, "remove a dead node's resources", e))?;
+        }
+        Ok(n)
     }
 
     /// [`Pipeline::new`] with the prefix from the configuration.

@@ -35,6 +35,13 @@ struct Cli {
     /// Search: astar or gbfs (default: the configuration's).
     #[arg(long, global = true)]
     search: Option<SearchKind>,
+    /// Override the configured service prefix.
+    #[arg(long, global = true)]
+    prefix: Option<String>,
+    /// Override the configured mode. In lockstep every decision is published (the motion
+    /// process answers each frame's tick only after the decision for that frame).
+    #[arg(long)]
+    mode: Option<String>,
     /// Write a decision trace (JSON lines) to this file.
     #[arg(long)]
     trace: Option<PathBuf>,
@@ -123,7 +130,10 @@ fn plan_pddl(domain: &Path, problem: &Path, search: SearchKind) -> Result<()> {
 
 /// Loads the configuration and the task named on the command line (or configured).
 fn load(cli: &Cli) -> Result<(PipelineConfig, Task, GroundTask, SearchKind)> {
-    let config = PipelineConfig::load(&cli.config)?;
+    let mut config = PipelineConfig::load(&cli.config)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(anyhow::Error::msg)?;
+    }
     let a = &config.arbiter;
     let domain = Domain::load(config.resolve(&a.domain))?;
     let name = cli.task.clone().unwrap_or_else(|| a.task.clone());
@@ -211,6 +221,12 @@ struct Published {
 
 fn run(cli: &Cli) -> Result<()> {
     let (config, task, ground, search) = load(cli)?;
+    let lockstep = match cli.mode.as_deref() {
+        None => config.mode == dpdl_rt::Mode::Lockstep,
+        Some("lockstep") => true,
+        Some("realtime") => false,
+        Some(other) => bail!("--mode: expected realtime or lockstep, got {other:?}"),
+    };
     let a = &config.arbiter;
     let thresholds = Thresholds {
         enter: a.enter_threshold,
@@ -309,7 +325,7 @@ fn run(cli: &Cli) -> Result<()> {
                 cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
             }
             let changed = last.map(|(l, _)| l) != Some(published);
-            if changed {
+            if changed || lockstep {
                 operator.publish(&cmd)?;
             }
             if let Some(w) = trace.as_mut() {

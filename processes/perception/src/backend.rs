@@ -2,7 +2,7 @@
 //! into predicate probabilities. The process does not know which backend it runs.
 
 use dpdl_kitchen::{KitchenConfig, Observation};
-use glam::{DAffine3, DQuat, DVec3};
+use glam::DAffine3;
 use shm_types::{JointState, Pose, WorldTruth};
 
 /// What a backend sees of one camera frame.
@@ -29,10 +29,7 @@ pub trait Backend {
 }
 
 fn affine(p: &Pose) -> DAffine3 {
-    DAffine3::from_rotation_translation(
-        DQuat::from_array(p.orientation_xyzw).normalize(),
-        DVec3::from_array(p.position_m),
-    )
+    dpdl_kitchen::pose_from_parts(p.position_m, p.orientation_xyzw)
 }
 
 /// The paper's oracle: the ground-truth predicates of the frame's world truth, as 0 or 1.

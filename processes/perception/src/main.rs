@@ -28,6 +28,9 @@ struct Cli {
     /// Kitchen scene (object names and sizes, predicate thresholds).
     #[arg(long, default_value = "config/kitchen.toml")]
     scene: PathBuf,
+    /// Override the configured service prefix.
+    #[arg(long)]
+    prefix: Option<String>,
     /// Backend: `oracle` (ground truth from the sim's privileged world state).
     #[arg(long, default_value = "oracle")]
     backend: String,
@@ -46,7 +49,10 @@ fn main() {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let config = PipelineConfig::load(&cli.config)?;
+    let mut config = PipelineConfig::load(&cli.config)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(anyhow::Error::msg)?;
+    }
     let scene = KitchenConfig::load(&cli.scene)?;
     // The ground facts do not depend on the task (the kitchen's things are domain
     // constants), so the configured task's grounding gives the wire order.

@@ -49,6 +49,9 @@ struct Cli {
     /// Override the configured mode.
     #[arg(long)]
     mode: Option<String>,
+    /// Override the configured service prefix.
+    #[arg(long)]
+    prefix: Option<String>,
     /// Lockstep: longest wait for the joint command answering a tick, s.
     #[arg(long, default_value_t = 5.0)]
     lockstep_timeout_s: f64,
@@ -318,7 +321,10 @@ impl Sim {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let config = PipelineConfig::load(&cli.config)?;
+    let mut config = PipelineConfig::load(&cli.config)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(anyhow::Error::msg)?;
+    }
     let mode = match cli.mode.as_deref() {
         None => config.mode,
         Some("realtime") => Mode::Realtime,

@@ -1,0 +1,380 @@
+//! `dpdl-motion`: motion execution.
+//!
+//! Follows the arbiter's `OperatorCommand`: the policy turns the operator into target
+//! joints, the executor drives there within the joint limits, and a `JointCommand` goes out
+//! every control tick carrying the trace of the decision it follows.
+//!
+//! Modes:
+//! - realtime: one tick per control period against CLOCK_MONOTONIC. A watchdog holds the
+//!   arm (and says so) while the operator, predicate or joint-state stream is older than
+//!   its limit in `[motion]`, and lets it go on when they are fresh again.
+//! - lockstep: the sim's tick is the clock. For tick k it waits for the joint state and
+//!   truth of k and, when k has a camera frame, for the decision that answers that frame
+//!   (`trace.sim_tick == k`); then it answers with the command for k. A decision that does
+//!   not come within `--lockstep-timeout-s` is the lockstep watchdog: the arm holds.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda, pose_from_parts};
+use dpdl_motion::{Command, Executor, JointLimits, OperatorKey, Stream, Watchdog};
+use dpdl_rt::{
+    Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, StreamKind, monotonic_ns, shutdown,
+};
+use dpdl_symbolic::{Domain, GroundTask, Task};
+use glam::DAffine3;
+use iceoryx2::prelude::*;
+use shm_types::{
+    JointCommand, JointState, OperatorCommand, OperatorStatus, PredicateState, Trace, WorldTruth,
+    service,
+};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT motion execution", version)]
+struct Cli {
+    /// Pipeline configuration.
+    #[arg(long, default_value = "config/pipeline.toml")]
+    config: PathBuf,
+    /// Override the configured service prefix.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Override the configured mode.
+    #[arg(long)]
+    mode: Option<String>,
+    /// Policy: `expert` (default: the configured one).
+    #[arg(long)]
+    policy: Option<String>,
+    /// Lockstep: longest wait for the decision answering a frame before holding, s
+    /// (keep it below the sim's own lockstep timeout).
+    #[arg(long, default_value_t = 2.0)]
+    lockstep_timeout_s: f64,
+}
+
+fn main() {
+    if let Err(e) = run(&Cli::parse()) {
+        eprintln!("dpdl-motion: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// The newest input of each stream.
+#[derive(Default)]
+struct Latest {
+    joints: Option<JointState>,
+    truth: Option<WorldTruth>,
+    operator: Option<OperatorCommand>,
+}
+
+/// Turns operator commands into operator names, refusing another domain's.
+struct Operators {
+    ground: GroundTask,
+    hash: u64,
+}
+
+impl Operators {
+    fn key(&self, cmd: &OperatorCommand) -> Result<Option<OperatorKey>> {
+        if cmd.domain_hash != self.hash {
+            bail!(
+                "operator command grounded from another domain (hash {:#018x}, expected {:#018x})",
+                cmd.domain_hash,
+                self.hash
+            );
+        }
+        if cmd.status() != Some(OperatorStatus::Running) {
+            return Ok(None);
+        }
+        let op = self
+            .ground
+            .ops
+            .get(cmd.operator_index as usize)
+            .with_context(|| format!("operator index {} out of range", cmd.operator_index))?;
+        Ok(Some(OperatorKey {
+            name: op.name.clone(),
+            args: op.args.clone(),
+        }))
+    }
+}
+
+fn observation<'a>(
+    js: &JointState,
+    wt: &WorldTruth,
+    objects: &'a mut Vec<DAffine3>,
+) -> Observation<'a> {
+    let n = (wt.object_count as usize).min(wt.object_pose.len());
+    objects.clear();
+    objects.extend(
+        wt.object_pose[..n]
+            .iter()
+            .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw)),
+    );
+    Observation {
+        objects,
+        tcp: pose_from_parts(wt.tcp_pose.position_m, wt.tcp_pose.orientation_xyzw),
+        drawer_opening_m: wt.drawer_opening_m,
+        gripper_opening_m: wt.gripper_opening_m,
+        attached: (wt.attached_object != shm_types::NO_OBJECT)
+            .then_some(wt.attached_object as usize),
+        joints: js.position,
+        joint_velocities: js.velocity,
+    }
+}
+
+/// Says what motion does when it changes: the operator it follows, holding, refusals.
+#[derive(Default)]
+struct Reporter {
+    last: String,
+}
+
+impl Reporter {
+    fn say(&mut self, what: String) {
+        if what != self.last {
+            eprintln!("dpdl-motion: {what}");
+            self.last = what;
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let mut config = PipelineConfig::load(&cli.config)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(anyhow::Error::msg)?;
+    }
+    let mode = match cli.mode.as_deref() {
+        None => config.mode,
+        Some("realtime") => Mode::Realtime,
+        Some("lockstep") => Mode::Lockstep,
+        Some(other) => bail!("--mode: expected realtime or lockstep, got {other:?}"),
+    };
+    let m = config.motion.clone();
+    let policy = cli.policy.clone().unwrap_or(m.policy.clone());
+    if policy != "expert" {
+        bail!("unknown --policy {policy:?} (available: expert)");
+    }
+    let scene = KitchenConfig::load(config.resolve(&m.scene))?;
+    let panda = Panda::load(scene.urdf_path())?;
+    let (lower, upper) = panda.position_limits();
+    let mut velocity = panda.velocity_limits();
+    for v in &mut velocity[..7] {
+        *v *= m.speed_scale;
+    }
+    let mut acceleration = [m.finger_acceleration_m_s2; 9];
+    acceleration[..7].copy_from_slice(&m.arm_acceleration_rad_s2);
+    let limits = JointLimits {
+        lower,
+        upper,
+        velocity,
+        acceleration,
+    };
+    let mut executor = Executor::new(ExpertPolicy::new(scene, panda), limits);
+    // The ground operators do not depend on the task (the kitchen's things are domain
+    // constants): the configured task's grounding gives the operator table.
+    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
+    let task_file = config
+        .resolve(&config.arbiter.tasks_dir)
+        .join(format!("{}.toml", config.arbiter.task));
+    let ground = GroundTask::new(&domain, &Task::load(&task_file, &domain)?.problem)?;
+    let operators = Operators {
+        hash: ground.table_hash(),
+        ground,
+    };
+
+    let pipeline = Pipeline::from_config(&config, "motion")?;
+    let joint_states =
+        pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
+    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?;
+    let operator_commands =
+        pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(16))?;
+    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let joint_commands =
+        pipeline.writer::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
+    let waitset = pipeline.waitset()?;
+    let _on_state = waitset.attach_notification(&joint_states)?;
+    let _on_truth = waitset.attach_notification(&truths)?;
+    let _on_operator = waitset.attach_notification(&operator_commands)?;
+    eprintln!(
+        "dpdl-motion: {mode:?}, policy {policy}, {} Hz, speed {:.0} % of the velocity limits, prefix {}",
+        config.rates.control_hz,
+        m.speed_scale * 100.0,
+        pipeline.prefix()
+    );
+
+    let control_hz = config.rates.control_hz as f64;
+    let frame_every = (config.rates.control_hz / config.rates.camera_hz) as u64;
+    let mut watchdog = Watchdog::new(
+        m.watchdog_operator_s,
+        m.watchdog_predicates_s,
+        m.watchdog_joint_state_s,
+    );
+    let mut latest = Latest::default();
+    let mut reporter = Reporter::default();
+    let mut objects = Vec::new();
+    let mut rate = RateLoop::new(MonotonicClock, control_hz)?;
+    let mut sent = 0u64;
+    let start_ns = monotonic_ns();
+    // Lockstep: the tick answered last (any other tick is new, so a restarted sim that
+    // counts from 0 again is answered too).
+    let mut answered: Option<u64> = None;
+    let wait = |timeout: Duration| {
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))
+    };
+    while !shutdown::requested() {
+        let now_ns = monotonic_ns();
+        let drain = |latest: &mut Latest, watchdog: &mut Watchdog| -> Result<()> {
+            joint_states.drain(|j| latest.joints = Some(*j))?;
+            truths.drain(|t| latest.truth = Some(*t))?;
+            let mut got = false;
+            operator_commands.drain(|o| {
+                latest.operator = Some(*o);
+                got = true;
+            })?;
+            if got {
+                watchdog.fed(Stream::Operator, monotonic_ns());
+            }
+            if predicates.latest()?.is_some() {
+                watchdog.fed(Stream::Predicates, monotonic_ns());
+            }
+            Ok(())
+        };
+        let (tick, time_s, hold_reason) = match mode {
+            Mode::Realtime => {
+                let before = latest.joints.map(|j| j.header.seq);
+                drain(&mut latest, &mut watchdog)?;
+                if latest.joints.map(|j| j.header.seq) != before {
+                    watchdog.fed(Stream::JointState, now_ns);
+                }
+                let reason = watchdog.stale(now_ns).map(|(s, age)| match age {
+                    Some(a) => format!("{s} stream is {:.0} ms old", a as f64 / 1e6),
+                    None => format!("no {s} yet"),
+                });
+                let tick = latest.joints.map_or(0, |j| j.header.trace.sim_tick);
+                (tick, (now_ns - start_ns) as f64 / 1e9, reason)
+            }
+            Mode::Lockstep => {
+                // The state of a tick not answered yet.
+                let k = loop {
+                    drain(&mut latest, &mut watchdog)?;
+                    if let (Some(j), Some(t)) = (latest.joints, latest.truth)
+                        && j.header.trace.sim_tick == t.header.trace.sim_tick
+                        && answered != Some(j.header.trace.sim_tick)
+                    {
+                        break Some(j.header.trace.sim_tick);
+                    }
+                    if shutdown::requested() {
+                        break None;
+                    }
+                    wait(Duration::from_millis(100))?;
+                };
+                let Some(k) = k else { break };
+                let mut reason = None;
+                if k.is_multiple_of(frame_every) {
+                    let deadline = Instant::now() + Duration::from_secs_f64(cli.lockstep_timeout_s);
+                    while latest.operator.is_none_or(|o| o.header.trace.sim_tick != k) {
+                        if shutdown::requested() {
+                            break;
+                        }
+                        let left = deadline.saturating_duration_since(Instant::now());
+                        if left.is_zero() {
+                            reason = Some(format!(
+                                "no decision for tick {k} within {} s",
+                                cli.lockstep_timeout_s
+                            ));
+                            latest.operator = None;
+                            break;
+                        }
+                        wait(left.min(Duration::from_millis(100)))?;
+                        drain(&mut latest, &mut watchdog)?;
+                    }
+                }
+                if latest.operator.is_none() && reason.is_none() {
+                    reason = Some("no decision yet".into());
+                }
+                answered = Some(k);
+                (k, k as f64 / control_hz, reason)
+            }
+        };
+        let (Some(js), Some(wt)) = (latest.joints, latest.truth) else {
+            reporter.say("waiting for the sim's joint state and truth".into());
+            if mode == Mode::Realtime {
+                while rate.wait().is_none() && !shutdown::requested() {}
+            }
+            continue;
+        };
+        let obs = observation(&js, &wt, &mut objects);
+        let (op, trace) = match (&hold_reason, &latest.operator) {
+            (None, Some(cmd)) => match operators.key(cmd) {
+                Ok(op) => (op, cmd.header.trace),
+                Err(e) => {
+                    reporter.say(format!("holding: {e:#}"));
+                    (None, cmd.header.trace)
+                }
+            },
+            (Some(reason), _) => {
+                reporter.say(format!("watchdog: holding the arm: {reason}"));
+                (
+                    None,
+                    latest.operator.map_or(Trace::default(), |c| c.header.trace),
+                )
+            }
+            (None, None) => (None, Trace::default()),
+        };
+        let command = match executor.step(time_s, op.as_ref(), &obs) {
+            Ok(c) => {
+                if hold_reason.is_none() {
+                    match &op {
+                        Some(o) => reporter.say(format!("executing {o}")),
+                        None => reporter.say("holding: no operator to run".into()),
+                    }
+                }
+                c
+            }
+            Err(e) => {
+                // Refused targets are never sent: the executor holds where it was.
+                reporter.say(format!("refused: {e}"));
+                match executor.step(time_s, op.as_ref(), &obs) {
+                    Ok(c) => c,
+                    Err(e) => bail!("cannot even hold: {e}"),
+                }
+            }
+        };
+        publish(
+            &joint_commands,
+            &command,
+            trace,
+            tick,
+            js.header.sim_time_ns,
+        )?;
+        sent += 1;
+        if mode == Mode::Realtime {
+            while rate.wait().is_none() && !shutdown::requested() {}
+        }
+    }
+    eprintln!("dpdl-motion: stopped ({sent} joint commands sent)");
+    Ok(())
+}
+
+fn publish(
+    out: &dpdl_rt::Writer<JointCommand>,
+    c: &Command,
+    trace: Trace,
+    tick: u64,
+    sim_time_ns: u64,
+) -> Result<()> {
+    // The last line of defence: the trajectory checked its targets, and samples of a
+    // checked trajectory are finite; a NaN here would be a bug, and it is not sent.
+    if !c.position.iter().chain(&c.velocity).all(|v| v.is_finite()) {
+        bail!("internal error: non-finite joint command {:?}", c.position);
+    }
+    let mut msg = JointCommand {
+        position: c.position,
+        velocity: c.velocity,
+        ..Default::default()
+    };
+    msg.header.trace = trace;
+    msg.header.trace.sim_tick = tick;
+    msg.header.sim_time_ns = sim_time_ns;
+    out.publish(&msg)?;
+    Ok(())
+}

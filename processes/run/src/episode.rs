@@ -1,0 +1,457 @@
+//! One episode: start the four roles, follow the episode over the wire, stop them all.
+
+use anyhow::{Context, Result, bail};
+use dpdl_kitchen::{KitchenConfig, Observation, pose_from_parts};
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use dpdl_symbolic::{Domain, GroundTask, Task};
+use iceoryx2::prelude::*;
+use serde::Serialize;
+use shm_types::{JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, service};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+/// The roles, in the order they are started (the sim last, so that nothing it publishes
+/// in lockstep is missed) and stopped (the sim first).
+pub const ROLES: [&str; 4] = ["perception", "arbiter", "motion", "sim"];
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct Spec {
+    /// The pipeline configuration file.
+    pub config_path: PathBuf,
+    /// Task name (a file in the tasks directory).
+    pub task: String,
+    /// Scene seed.
+    pub seed: u64,
+    /// `realtime` or `lockstep`.
+    pub mode: String,
+    /// Perception backend name.
+    pub perception: String,
+    /// Motion policy name.
+    pub motion: String,
+    /// Service prefix of this run.
+    pub prefix: String,
+    /// Give up after this much wall time, s.
+    pub timeout_s: f64,
+    /// Give up after this much sim time, s.
+    pub max_sim_s: f64,
+    /// Where each role's output goes (`<role>.log`).
+    pub log_dir: PathBuf,
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    /// Task.
+    pub task: String,
+    /// Scene seed.
+    pub seed: u64,
+    /// realtime or lockstep.
+    pub mode: String,
+    /// Perception backend.
+    pub perception: String,
+    /// Motion policy.
+    pub motion: String,
+    /// The arbiter reported the goal and the world's ground truth agrees.
+    pub success: bool,
+    /// Why it ended.
+    pub reason: String,
+    /// Sim time at the end, s.
+    pub sim_time_s: f64,
+    /// Wall time from the first process start to the end, s.
+    pub wall_time_s: f64,
+    /// Operators in the order they were chosen.
+    pub operators: Vec<String>,
+    /// Times the arbiter re-planned.
+    pub replans: u64,
+    /// The service prefix used.
+    pub prefix: String,
+}
+
+/// What the supervisor reports while an episode runs.
+pub trait Progress {
+    /// A new operator (or goal, no plan) was chosen at `sim_s`; `changed` lists the
+    /// predicates that changed since the previous choice (`+fact`, `-fact`).
+    fn decision(&self, sim_s: f64, what: &str, changed: &[String]);
+    /// The live status line.
+    fn status(&self, line: String);
+    /// Something to say once.
+    fn note(&self, line: String);
+}
+
+/// Reports nothing (evaluations run many episodes at once).
+pub struct Quiet;
+
+impl Progress for Quiet {
+    fn decision(&self, _: f64, _: &str, _: &[String]) {}
+    fn status(&self, _: String) {}
+    fn note(&self, _: String) {}
+}
+
+/// The task's goal as ground facts, and how to check it against the world's truth.
+pub struct GoalCheck {
+    scene: KitchenConfig,
+    /// `(predicate, args, must hold)`.
+    literals: Vec<(String, Vec<String>, bool)>,
+    facts: Vec<String>,
+    operators: Vec<String>,
+}
+
+impl GoalCheck {
+    /// Loads the domain, the task and the scene named by `config`.
+    pub fn load(config: &PipelineConfig, task: &str) -> Result<Self> {
+        let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
+        let path = config
+            .resolve(&config.arbiter.tasks_dir)
+            .join(format!("{task}.toml"));
+        let t = Task::load(&path, &domain)?;
+        let g = GroundTask::new(&domain, &t.problem)?;
+        let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+        let literals = g
+            .goal
+            .literals()
+            .map(|(f, positive)| {
+                (
+                    g.facts[f].predicate.clone(),
+                    g.facts[f].args.clone(),
+                    positive,
+                )
+            })
+            .collect();
+        Ok(Self {
+            scene,
+            literals,
+            facts: g.facts.iter().map(|f| f.to_string()).collect(),
+            operators: g.ops.iter().map(|o| o.to_string()).collect(),
+        })
+    }
+
+    /// The goal literals that do not hold in the world's truth.
+    pub fn unmet(&self, wt: &WorldTruth, js: &JointState) -> Vec<String> {
+        let n = (wt.object_count as usize).min(wt.object_pose.len());
+        let objects: Vec<_> = wt.object_pose[..n]
+            .iter()
+            .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw))
+            .collect();
+        let obs = Observation {
+            objects: &objects,
+            tcp: pose_from_parts(wt.tcp_pose.position_m, wt.tcp_pose.orientation_xyzw),
+            drawer_opening_m: wt.drawer_opening_m,
+            gripper_opening_m: wt.gripper_opening_m,
+            attached: (wt.attached_object != shm_types::NO_OBJECT)
+                .then_some(wt.attached_object as usize),
+            joints: js.position,
+            joint_velocities: js.velocity,
+        };
+        self.literals
+            .iter()
+            .filter(|(p, args, positive)| {
+                let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+                self.scene.evaluate(p, &a, &obs, &self.scene.predicates) != Some(*positive)
+            })
+            .map(|(p, args, positive)| {
+                format!(
+                    "{}({p} {})",
+                    if *positive { "" } else { "not " },
+                    args.join(" ")
+                )
+            })
+            .collect()
+    }
+}
+
+/// A started role.
+struct Running {
+    role: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+/// The command line of `role`, placeholders filled in.
+pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<Vec<String>> {
+    let r = &config.roles;
+    let template = match role {
+        "sim" => &r.sim,
+        "perception" => &r.perception,
+        "arbiter" => &r.arbiter,
+        "motion" => &r.motion,
+        other => bail!("no role {other}"),
+    };
+    let words = shell_words::split(template).with_context(|| {
+        format!(
+            "roles.{role} in {}: {template:?}",
+            spec.config_path.display()
+        )
+    })?;
+    let seed = spec.seed.to_string();
+    let config_path = spec.config_path.display().to_string();
+    let fill = |w: &str| {
+        w.replace("{config}", &config_path)
+            .replace("{prefix}", &spec.prefix)
+            .replace("{mode}", &spec.mode)
+            .replace("{seed}", &seed)
+            .replace("{task}", &spec.task)
+            .replace("{perception}", &spec.perception)
+            .replace("{motion}", &spec.motion)
+    };
+    let out: Vec<String> = words.iter().map(|w| fill(w)).collect();
+    if out.is_empty() {
+        bail!("roles.{role} in {} is empty", spec.config_path.display());
+    }
+    Ok(out)
+}
+
+fn start(role: &'static str, argv: &[String], log_dir: &Path) -> Result<Running> {
+    let log = log_dir.join(format!("{role}.log"));
+    let file =
+        std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+    let child = std::process::Command::new(&argv[0])
+        .args(&argv[1..])
+        .stdin(Stdio::null())
+        .stdout(file.try_clone()?)
+        .stderr(file)
+        .spawn()
+        .with_context(|| format!("starting the {role} role: {}", argv.join(" ")))?;
+    Ok(Running { role, child, log })
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+/// Stops every role: SIGTERM (the sim first), then SIGKILL for any still running after
+/// `grace`, then removes what killed ones left in shared memory.
+fn stop_all(running: &mut [Running], prefix: &str, grace: Duration) -> Vec<String> {
+    let mut notes = Vec::new();
+    for r in running.iter_mut().rev() {
+        if r.child.try_wait().ok().flatten().is_none() {
+            // SAFETY: kill(2) on our own child's pid; no memory is involved.
+            unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+        }
+    }
+    let deadline = Instant::now() + grace;
+    for r in running.iter_mut().rev() {
+        loop {
+            match r.child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(10))
+                }
+                _ => {
+                    notes.push(format!("{} did not stop within {grace:?}: killed", r.role));
+                    let _ = r.child.kill();
+                    let _ = r.child.wait();
+                    break;
+                }
+            }
+        }
+    }
+    match Pipeline::remove_dead_nodes(prefix) {
+        Ok(0) => {}
+        Ok(n) => notes.push(format!("removed the shared memory of {n} dead node(s)")),
+        Err(e) => notes.push(format!("cleaning up dead nodes: {e}")),
+    }
+    notes
+}
+
+/// Runs one episode. An `Err` is a setup problem (nothing could be started); a task that
+/// fails is an `Ok` outcome with `success: false`.
+pub fn run(config: &PipelineConfig, spec: &Spec, progress: &dyn Progress) -> Result<Outcome> {
+    let goal = GoalCheck::load(config, &spec.task)?;
+    std::fs::create_dir_all(&spec.log_dir)
+        .with_context(|| format!("creating {}", spec.log_dir.display()))?;
+    // Leftovers of a dead earlier run of this prefix go first; a live one is refused.
+    let cleaned = Pipeline::remove_dead_nodes(&spec.prefix)?;
+    if cleaned > 0 {
+        progress.note(format!(
+            "removed the leftovers of {cleaned} dead node(s) of prefix {}",
+            spec.prefix
+        ));
+    }
+    let (alive, _) = Pipeline::nodes_of(&spec.prefix)?;
+    if !alive.is_empty() {
+        bail!(
+            "another pipeline runs with prefix {:?} (nodes {}); stop it or choose another --prefix",
+            spec.prefix,
+            alive.join(", ")
+        );
+    }
+    let outcome = follow(config, spec, progress, &goal)?;
+    // Every port of this run is gone now; so should be every node of its prefix.
+    let (alive, dead) = Pipeline::nodes_of(&spec.prefix)?;
+    if !alive.is_empty() || !dead.is_empty() {
+        progress.note(format!(
+            "nodes of prefix {} still registered after the run: alive {alive:?}, dead {dead:?}",
+            spec.prefix
+        ));
+    }
+    Ok(outcome)
+}
+
+/// Starts the roles, follows the episode to its end and stops them.
+fn follow(
+    config: &PipelineConfig,
+    spec: &Spec,
+    progress: &dyn Progress,
+    goal: &GoalCheck,
+) -> Result<Outcome> {
+    let pipeline = Pipeline::new(&spec.prefix, "run")?;
+    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
+    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::State)?;
+    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let waitset = pipeline.waitset()?;
+    let _on_operator = waitset.attach_notification(&operators)?;
+
+    let t0 = Instant::now();
+    let mut running = Vec::new();
+    for role in ROLES {
+        let argv = command_line(config, role, spec)?;
+        match start(role, &argv, &spec.log_dir) {
+            Ok(r) => running.push(r),
+            Err(e) => {
+                stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
+                return Err(e);
+            }
+        }
+    }
+
+    let mut outcome = Outcome {
+        task: spec.task.clone(),
+        seed: spec.seed,
+        mode: spec.mode.clone(),
+        perception: spec.perception.clone(),
+        motion: spec.motion.clone(),
+        success: false,
+        reason: String::new(),
+        sim_time_s: 0.0,
+        wall_time_s: 0.0,
+        operators: Vec::new(),
+        replans: 0,
+        prefix: spec.prefix.clone(),
+    };
+    let mut last: Option<(u32, u32)> = None;
+    let mut epoch: Option<u64> = None;
+    let mut truth: Option<WorldTruth> = None;
+    let mut joint: Option<JointState> = None;
+    let mut bits: Option<PredicateState> = None;
+    let mut bits_at_decision: Option<PredicateState> = None;
+    let mut said_disagree = false;
+    let mut goal_claimed = false;
+    let reason = loop {
+        if shutdown::requested() {
+            break "interrupted".to_string();
+        }
+        if let Some(r) = running.iter_mut().find_map(|r| match r.child.try_wait() {
+            Ok(Some(status)) => Some(format!(
+                "the {} role exited ({status}); the end of {}:\n{}",
+                r.role,
+                r.log.display(),
+                tail(&r.log, 8)
+            )),
+            _ => None,
+        }) {
+            break r;
+        }
+        let elapsed = t0.elapsed().as_secs_f64();
+        if elapsed > spec.timeout_s {
+            break format!("timed out after {:.0} s of wall time", spec.timeout_s);
+        }
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(20),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        if let Some(t) = truths.latest()? {
+            truth = Some(t);
+        }
+        if let Some(j) = joints.latest()? {
+            joint = Some(j);
+        }
+        if let Some(p) = predicates.latest()? {
+            bits = Some(p);
+        }
+        let sim_s = truth.map_or(0.0, |t| t.header.sim_time_ns as f64 / 1e9);
+        outcome.sim_time_s = sim_s;
+        if sim_s > spec.max_sim_s {
+            break format!("no success within {:.0} s of sim time", spec.max_sim_s);
+        }
+        let mut cmds = Vec::new();
+        operators.drain(|c| cmds.push(*c))?;
+        for c in cmds {
+            if let Some(e) = epoch
+                && c.plan_epoch > e
+            {
+                outcome.replans += c.plan_epoch - e;
+            }
+            epoch = Some(c.plan_epoch.max(epoch.unwrap_or(0)));
+            let key = (c.status, c.operator_index);
+            if last == Some(key) {
+                continue;
+            }
+            last = Some(key);
+            let what = match c.status() {
+                Some(OperatorStatus::Running) => goal
+                    .operators
+                    .get(c.operator_index as usize)
+                    .cloned()
+                    .unwrap_or_else(|| format!("operator #{}", c.operator_index)),
+                Some(OperatorStatus::GoalReached) => "goal reached".into(),
+                Some(OperatorStatus::NoPlan) => "no plan".into(),
+                Some(OperatorStatus::Idle) => "idle".into(),
+                None => format!("status {}", c.status),
+            };
+            goal_claimed = c.status() == Some(OperatorStatus::GoalReached);
+            if c.status() == Some(OperatorStatus::Running) {
+                outcome.operators.push(what.clone());
+            }
+            let changed = changes(&goal.facts, bits_at_decision.as_ref(), bits.as_ref());
+            bits_at_decision = bits;
+            progress.decision(c.header.sim_time_ns as f64 / 1e9, &what, &changed);
+        }
+        if goal_claimed && let (Some(t), Some(j)) = (&truth, &joint) {
+            let unmet = goal.unmet(t, j);
+            if unmet.is_empty() {
+                outcome.success = true;
+                break "goal reached".into();
+            }
+            if !said_disagree {
+                progress.note(format!(
+                    "the arbiter reports the goal, but the world's truth disagrees: {}",
+                    unmet.join(", ")
+                ));
+                said_disagree = true;
+            }
+        }
+        progress.status(format!(
+            "sim {sim_s:6.2} s  wall {elapsed:5.1} s  {}",
+            outcome.operators.last().map_or("starting", |s| s.as_str())
+        ));
+    };
+    outcome.wall_time_s = t0.elapsed().as_secs_f64();
+    outcome.reason = reason;
+    for n in stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
+        progress.note(n);
+    }
+    Ok(outcome)
+}
+
+/// `+fact` / `-fact` for each fact whose truth bit differs between `before` and `now`.
+fn changes(
+    facts: &[String],
+    before: Option<&PredicateState>,
+    now: Option<&PredicateState>,
+) -> Vec<String> {
+    let Some(now) = now else { return Vec::new() };
+    (0..facts.len().min(now.count as usize))
+        .filter_map(|i| {
+            let was = before.is_some_and(|b| b.get(i));
+            let is = now.get(i);
+            (was != is).then(|| format!("{}{}", if is { "+" } else { "-" }, facts[i]))
+        })
+        .collect()
+}

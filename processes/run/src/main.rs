@@ -1,0 +1,419 @@
+//! `dpdl-run`: the supervisor behind `scripts/run-pipeline` and `scripts/eval`.
+//!
+//! `dpdl-run [--task T --seed N --mode M ...]` runs one episode: it starts the four roles
+//! from `[roles]` of the pipeline configuration (perception, arbiter, motion, then the sim),
+//! shows the operators as the arbiter chooses them with the predicates that changed, and
+//! ends on success (the arbiter reports the goal and the world's ground truth agrees), on
+//! a failure (a role exits, a timeout) or on Ctrl-C, stopping every role and leaving no
+//! shared memory of its prefix behind. Exit status: 0 success, 1 failure, 2 bad arguments.
+//!
+//! `dpdl-run eval` runs every task over seeded scenes in lockstep, several pipelines at a
+//! time with distinct prefixes, and prints the success table.
+
+mod episode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use dpdl_rt::PipelineConfig;
+use episode::{Outcome, Progress, Quiet, Spec};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+/// Perception backends and motion policies the shipped processes offer.
+const PERCEPTION: [&str; 1] = ["oracle"];
+const MOTION: [&str; 1] = ["expert"];
+/// The paper's six tasks, in its table's order.
+const TASKS: [&str; 6] = [
+    "open-drawer",
+    "pick-sugar",
+    "pick-spam",
+    "put-away-sugar",
+    "put-away-spam",
+    "put-away-both",
+];
+
+#[derive(Parser)]
+#[command(
+    about = "DPDL-RT: run the pipeline on a task, or evaluate it over seeds",
+    version
+)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(flatten)]
+    run: RunArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Args, Clone)]
+struct Common {
+    /// Pipeline configuration (roles, rates, prefix).
+    #[arg(long, default_value = "config/pipeline.toml")]
+    config: PathBuf,
+    /// Perception backend.
+    #[arg(long, default_value = "oracle")]
+    perception: String,
+    /// Motion policy.
+    #[arg(long, default_value = "expert")]
+    motion: String,
+    /// Wall-time limit of one episode, s.
+    #[arg(long, default_value_t = 300.0)]
+    timeout: f64,
+    /// Sim-time limit of one episode, s.
+    #[arg(long, default_value_t = 180.0)]
+    max_sim_s: f64,
+}
+
+#[derive(Args, Clone)]
+struct RunArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Task (a file in the configured tasks directory, without `.toml`).
+    #[arg(long, default_value = "put-away-sugar")]
+    task: String,
+    /// Scene seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// realtime or lockstep.
+    #[arg(long, default_value = "realtime", value_parser = ["realtime", "lockstep"])]
+    mode: String,
+    /// Service prefix (default: `dpdl-run-<pid>`).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Write the outcome as JSON here.
+    #[arg(long)]
+    result: Option<PathBuf>,
+    /// Where the roles' logs go (default: target/runs/<prefix>).
+    #[arg(long)]
+    logs: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Every task over seeded scenes, in lockstep.
+    Eval {
+        #[command(flatten)]
+        common: Common,
+        /// Scenes per task (seeds first-seed .. first-seed + seeds).
+        #[arg(long, default_value_t = 20)]
+        seeds: u64,
+        /// First seed.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
+        /// Tasks, comma-separated (default: the paper's six).
+        #[arg(long, value_delimiter = ',')]
+        tasks: Vec<String>,
+        /// Pipelines run at the same time.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Write every outcome and the table as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+/// Bad arguments: exit status 2.
+#[derive(Debug)]
+struct Usage(String);
+
+impl std::fmt::Display for Usage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Usage {}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Some(Command::Eval {
+            common,
+            seeds,
+            first_seed,
+            tasks,
+            jobs,
+            json,
+        }) => eval(&common, seeds, first_seed, tasks, jobs, json),
+        None => run_one(&cli.run),
+    };
+    match result {
+        Ok(true) => {}
+        Ok(false) => std::process::exit(1),
+        Err(e) => {
+            eprintln!("dpdl-run: {e:#}");
+            std::process::exit(if e.downcast_ref::<Usage>().is_some() {
+                2
+            } else {
+                1
+            });
+        }
+    }
+}
+
+/// Loads the configuration and checks the names a run needs, as usage errors.
+fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
+    let config = PipelineConfig::load(&common.config).map_err(|e| Usage(e.to_string()))?;
+    let dir = config.resolve(&config.arbiter.tasks_dir);
+    for t in tasks {
+        if !dir.join(format!("{t}.toml")).exists() {
+            return Err(Usage(format!(
+                "--task: no task {t:?} in {} (known: {})",
+                dir.display(),
+                TASKS.join(", ")
+            ))
+            .into());
+        }
+    }
+    if !PERCEPTION.contains(&common.perception.as_str()) {
+        return Err(Usage(format!(
+            "--perception: expected one of {PERCEPTION:?}, got {:?}",
+            common.perception
+        ))
+        .into());
+    }
+    if !MOTION.contains(&common.motion.as_str()) {
+        return Err(Usage(format!(
+            "--motion: expected one of {MOTION:?}, got {:?}",
+            common.motion
+        ))
+        .into());
+    }
+    if !(common.timeout > 0.0 && common.max_sim_s > 0.0) {
+        return Err(Usage("--timeout and --max-sim-s must be above 0".into()).into());
+    }
+    Ok(config)
+}
+
+/// Live progress of one episode on the terminal (plain lines when it is not one).
+struct Terminal {
+    bar: ProgressBar,
+}
+
+impl Terminal {
+    fn line(&self, line: String) {
+        if self.bar.is_hidden() {
+            println!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+}
+
+impl Progress for Terminal {
+    fn decision(&self, sim_s: f64, what: &str, changed: &[String]) {
+        let mut line = format!("[{sim_s:7.2} s] {what}");
+        if !changed.is_empty() {
+            line.push_str(&format!("   {}", changed.join(" ")));
+        }
+        self.line(line);
+    }
+
+    fn status(&self, line: String) {
+        self.bar.set_message(line);
+    }
+
+    fn note(&self, line: String) {
+        self.line(format!("note: {line}"));
+    }
+}
+
+fn run_one(a: &RunArgs) -> Result<bool> {
+    let config = check(&a.common, std::slice::from_ref(&a.task))?;
+    let prefix = a
+        .prefix
+        .clone()
+        .unwrap_or_else(|| format!("dpdl-run-{}", std::process::id()));
+    config.clone().set_prefix(&prefix).map_err(Usage)?;
+    let spec = Spec {
+        config_path: a.common.config.clone(),
+        task: a.task.clone(),
+        seed: a.seed,
+        mode: a.mode.clone(),
+        perception: a.common.perception.clone(),
+        motion: a.common.motion.clone(),
+        log_dir: a
+            .logs
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("target/runs").join(&prefix)),
+        prefix,
+        timeout_s: a.common.timeout,
+        max_sim_s: a.common.max_sim_s,
+    };
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(ProgressStyle::with_template("{spinner} {msg}").context("progress style")?);
+    bar.enable_steady_tick(Duration::from_millis(200));
+    let progress = Terminal { bar };
+    progress.line(format!(
+        "DPDL-RT: task {} seed {} in {} mode, perception {}, motion {}, prefix {} (logs in {})",
+        spec.task,
+        spec.seed,
+        spec.mode,
+        spec.perception,
+        spec.motion,
+        spec.prefix,
+        spec.log_dir.display()
+    ));
+    let outcome = episode::run(&config, &spec, &progress)?;
+    progress.bar.finish_and_clear();
+    println!(
+        "{}: {} after {:.2} s of sim time, {:.2} s of wall time ({:.1}x real time), {} operators, {} replans",
+        if outcome.success { "SUCCESS" } else { "FAILED" },
+        outcome.reason,
+        outcome.sim_time_s,
+        outcome.wall_time_s,
+        outcome.sim_time_s / outcome.wall_time_s.max(1e-9),
+        outcome.operators.len(),
+        outcome.replans
+    );
+    if let Some(path) = &a.result {
+        write_json(path, &outcome)?;
+    }
+    Ok(outcome.success)
+}
+
+fn write_json(path: &PathBuf, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn eval(
+    common: &Common,
+    seeds: u64,
+    first_seed: u64,
+    tasks: Vec<String>,
+    jobs: usize,
+    json: Option<PathBuf>,
+) -> Result<bool> {
+    let tasks: Vec<String> = if tasks.is_empty() {
+        TASKS.iter().map(|s| s.to_string()).collect()
+    } else {
+        tasks
+    };
+    let config = check(common, &tasks)?;
+    if jobs == 0 || seeds == 0 {
+        return Err(Usage("--jobs and --seeds must be at least 1".into()).into());
+    }
+    let work: Vec<(String, u64)> = tasks
+        .iter()
+        .flat_map(|t| (first_seed..first_seed + seeds).map(move |s| (t.clone(), s)))
+        .collect();
+    let bar = ProgressBar::new(work.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, ~{eta} left  {msg}",
+        )
+        .context("progress style")?,
+    );
+    let next = AtomicUsize::new(0);
+    let outcomes: Mutex<Vec<Outcome>> = Mutex::new(Vec::new());
+    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let pid = std::process::id();
+    std::thread::scope(|s| {
+        for job in 0..jobs {
+            let (work, next, outcomes, errors, bar, config) =
+                (&work, &next, &outcomes, &errors, &bar, &config);
+            s.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some((task, seed)) = work.get(i) else {
+                        break;
+                    };
+                    if dpdl_rt::shutdown::requested() {
+                        break;
+                    }
+                    let prefix = format!("dpdl-eval-{pid}-{job}");
+                    let spec = Spec {
+                        config_path: common.config.clone(),
+                        task: task.clone(),
+                        seed: *seed,
+                        mode: "lockstep".into(),
+                        perception: common.perception.clone(),
+                        motion: common.motion.clone(),
+                        log_dir: PathBuf::from("target/runs")
+                            .join(format!("eval-{pid}"))
+                            .join(format!("{task}-{seed}")),
+                        prefix,
+                        timeout_s: common.timeout,
+                        max_sim_s: common.max_sim_s,
+                    };
+                    match episode::run(config, &spec, &Quiet) {
+                        Ok(o) => {
+                            if !o.success {
+                                bar.println(format!("{task} seed {seed}: FAILED: {}", o.reason));
+                            }
+                            outcomes.lock().expect("no panics while locked").push(o);
+                        }
+                        Err(e) => {
+                            bar.println(format!("{task} seed {seed}: ERROR: {e:#}"));
+                            errors
+                                .lock()
+                                .expect("no panics while locked")
+                                .push(format!("{task} {seed}: {e:#}"));
+                        }
+                    }
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let outcomes = outcomes.into_inner().expect("threads joined");
+    let errors = errors.into_inner().expect("threads joined");
+    if dpdl_rt::shutdown::requested() {
+        bail!("interrupted after {} episodes", outcomes.len());
+    }
+    println!(
+        "Success over {seeds} seeded scenes per task (lockstep, perception {}, motion {}), {} job(s):",
+        common.perception, common.motion, jobs
+    );
+    println!(
+        "{:<16} {:>9} {:>8} {:>12} {:>12} {:>10}",
+        "task", "success", "rate", "sim s (p50)", "wall s (p50)", "x realtime"
+    );
+    let mut rows = Vec::new();
+    let mut all_ok = errors.is_empty();
+    for t in &tasks {
+        let of: Vec<&Outcome> = outcomes.iter().filter(|o| &o.task == t).collect();
+        let ok = of.iter().filter(|o| o.success).count();
+        let sim = median(of.iter().map(|o| o.sim_time_s).collect());
+        let wall = median(of.iter().map(|o| o.wall_time_s).collect());
+        let speed = median(
+            of.iter()
+                .map(|o| o.sim_time_s / o.wall_time_s.max(1e-9))
+                .collect(),
+        );
+        println!(
+            "{t:<16} {:>9} {:>7.0}% {sim:>12.1} {wall:>12.2} {speed:>10.1}",
+            format!("{ok}/{}", of.len()),
+            100.0 * ok as f64 / of.len().max(1) as f64
+        );
+        all_ok &= ok == of.len();
+        rows.push(serde_json::json!({
+            "task": t, "episodes": of.len(), "successes": ok,
+            "sim_time_s_p50": sim, "wall_time_s_p50": wall, "realtime_factor_p50": speed,
+        }));
+    }
+    if let Some(path) = json {
+        write_json(
+            &path,
+            &serde_json::json!({
+                "perception": common.perception, "motion": common.motion, "mode": "lockstep",
+                "seeds": seeds, "first_seed": first_seed, "jobs": jobs,
+                "table": rows, "episodes": outcomes, "errors": errors,
+            }),
+        )?;
+    }
+    Ok(all_ok)
+}
