@@ -1,0 +1,219 @@
+//! The whole pipeline as real OS processes over real iceoryx2 shared memory: episodes in
+//! lockstep through `dpdl-run` (what `scripts/run-pipeline` runs), and motion's watchdog
+//! in real time when the arbiter goes away and comes back.
+
+use dpdl_rt::{Pipeline, StreamKind};
+use shm_types::{JointState, OperatorCommand, OperatorStatus, service};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn bin(name: &str) -> PathBuf {
+    root().join("target/release").join(name)
+}
+
+/// Runs one lockstep episode through `dpdl-run` and returns its result JSON.
+fn episode(task: &str, seed: u64) -> serde_json::Value {
+    let prefix = format!("dpdl-test-{}-{task}", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args([
+            "--mode",
+            "lockstep",
+            "--task",
+            task,
+            "--seed",
+            &seed.to_string(),
+        ])
+        .args(["--prefix", &prefix, "--timeout", "120", "--result"])
+        .arg(&result)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "dpdl-run failed");
+    // A clean shutdown: every process of the run is gone, and so is its shared memory.
+    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
+    assert!(!text.contains("killed"), "a role had to be killed");
+    serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap()
+}
+
+#[test]
+fn pick_sugar_succeeds_in_lockstep_and_shuts_down_cleanly() {
+    let r = episode("pick-sugar", 0);
+    assert_eq!(r["success"], true);
+    let ops: Vec<&str> = r["operators"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        ops,
+        [
+            "(approach-obj sugar_box)",
+            "(cage-obj sugar_box)",
+            "(grasp-obj sugar_box)",
+            "(lift-obj sugar_box)"
+        ]
+    );
+    assert!(r["sim_time_s"].as_f64().unwrap() > 1.0);
+}
+
+#[test]
+fn open_drawer_succeeds_in_lockstep_and_shuts_down_cleanly() {
+    let r = episode("open-drawer", 0);
+    assert_eq!(r["success"], true);
+    let ops = r["operators"].as_array().unwrap();
+    assert_eq!(ops.first().unwrap(), "(approach-drawer)");
+    assert_eq!(ops.last().unwrap(), "(back-off)");
+}
+
+#[test]
+fn bad_arguments_exit_2_and_start_nothing() {
+    for args in [
+        vec!["--task", "no-such-task"],
+        vec!["--mode", "sometimes"],
+        vec!["--perception", "crystal-ball"],
+    ] {
+        let prefix = format!("dpdl-test-{}-bad", std::process::id());
+        let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+            .current_dir(root())
+            .args(&args)
+            .args(["--prefix", &prefix])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(!String::from_utf8_lossy(&out.stderr).is_empty());
+        let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+        assert!(alive.is_empty() && dead.is_empty());
+    }
+}
+
+/// Roles started by hand, so that one of them can be stopped and started again.
+struct Roles {
+    prefix: String,
+    children: Vec<(&'static str, Child)>,
+}
+
+impl Roles {
+    fn log_path(&self, role: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("{}-{role}.log", self.prefix))
+    }
+
+    fn start(&mut self, role: &'static str, program: &str, extra: &[&str]) {
+        let log = std::fs::File::create(self.log_path(role)).unwrap();
+        let child = Command::new(bin(program))
+            .current_dir(root())
+            .args(["--prefix", &self.prefix])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        self.children.push((role, child));
+    }
+
+    fn stop(&mut self, role: &str) {
+        let i = self.children.iter().position(|(r, _)| *r == role).unwrap();
+        let (_, mut c) = self.children.remove(i);
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        assert!(c.wait().unwrap().success(), "{role} stopped cleanly");
+    }
+
+    fn log(&self, role: &str) -> String {
+        std::fs::read_to_string(self.log_path(role)).unwrap()
+    }
+}
+
+impl Drop for Roles {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            // SAFETY: kill(2) on our own child.
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            let _ = c.wait();
+        }
+    }
+}
+
+#[test]
+fn motion_holds_the_arm_while_the_arbiter_is_gone_and_resumes_when_it_is_back() {
+    let prefix = format!("dpdl-test-{}-watchdog", std::process::id());
+    let mut roles = Roles {
+        prefix: prefix.clone(),
+        children: Vec::new(),
+    };
+    let watcher = Pipeline::new(&prefix, "test").unwrap();
+    let joints = watcher
+        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .unwrap();
+    let operators = watcher
+        .reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))
+        .unwrap();
+    let arbiter_args = ["--task", "open-drawer", "--mode", "realtime"];
+    roles.start("perception", "dpdl-perception", &[]);
+    roles.start("arbiter", "dpdl-arbiter", &arbiter_args);
+    roles.start("motion", "dpdl-motion", &["--mode", "realtime"]);
+    roles.start("sim", "dpdl-sim", &["--mode", "realtime", "--seed", "0"]);
+
+    // Wait until the arm is on its way (approaching the drawer takes about 2 s).
+    let end = Instant::now() + Duration::from_secs(20);
+    let mut moving = false;
+    while Instant::now() < end && !moving {
+        if let Some(j) = joints.latest().unwrap() {
+            moving = j.velocity[..7].iter().any(|v| v.abs() > 0.05);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(
+        moving,
+        "the arm never moved; motion log:\n{}",
+        roles.log("motion")
+    );
+    roles.stop("arbiter");
+    // Past the watchdog's 0.5 s (and a smooth stop), the arm is held still ...
+    std::thread::sleep(Duration::from_millis(1200));
+    let held = joints.latest().unwrap().expect("joint states");
+    std::thread::sleep(Duration::from_millis(500));
+    let later = joints.latest().unwrap().expect("joint states");
+    assert!(later.header.seq > held.header.seq, "the sim kept running");
+    let drift = (0..7)
+        .map(|i| (later.position[i] - held.position[i]).abs())
+        .fold(0.0, f64::max);
+    assert!(drift < 1e-9, "the arm moved by {drift} rad while held");
+    let log = roles.log("motion");
+    assert!(
+        log.contains("watchdog: holding the arm: operator stream"),
+        "{log}"
+    );
+    // ... and with the arbiter back, the task goes on to its goal.
+    operators.drain(|_| {}).unwrap();
+    roles.start("arbiter", "dpdl-arbiter", &arbiter_args);
+    let end = Instant::now() + Duration::from_secs(60);
+    let mut reached = false;
+    while Instant::now() < end && !reached {
+        operators
+            .drain(|o| reached |= o.status() == Some(OperatorStatus::GoalReached))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        reached,
+        "no goal after the arbiter came back; motion log:\n{}",
+        roles.log("motion")
+    );
+    for role in ["sim", "motion", "arbiter", "perception"] {
+        roles.stop(role);
+    }
+}
