@@ -137,7 +137,8 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
             Ok(c) => {
                 if std::env::var("DPDL_DEBUG").is_ok() && tick % 15 == 0 {
                     println!(
-                        "t {:.2} {:?} cmd {:?} drawer {:.3} tcp {:.3?} obj0 {:.3?}",
+                        "v {:.3?} t {:.2} {:?} cmd {:?} drawer {:.3} tcp {:.3?} obj0 {:.3?}",
+                        &obs.joint_velocities[..3],
                         tick as f64 / 120.0,
                         c.status,
                         &c.position[6..],

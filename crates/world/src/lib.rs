@@ -96,6 +96,12 @@ pub struct World {
     q: [f64; 9],
     q_target: [f64; 9],
     q_velocity: [f64; 9],
+    /// Joints when the current command came, and steps taken since: the joint velocity is
+    /// the mean over the command period, up to `VELOCITY_WINDOW_STEPS` (within a period the
+    /// arm may reach the command in the first physics step and rest in the next, so a
+    /// per-step velocity flickers to 0), and over the last step after that.
+    q_at_command: [f64; 9],
+    steps_since_command: u32,
     links: Vec<Option<RigidBodyHandle>>,
     objects: Vec<RigidBodyHandle>,
     drawer: RigidBodyHandle,
@@ -113,6 +119,8 @@ const ROBOT: Group = Group::GROUP_1;
 const STATIC: Group = Group::GROUP_2;
 const MOVABLE: Group = Group::GROUP_3;
 const DRAWER: Group = Group::GROUP_4;
+/// Longest command period the joint velocity is averaged over, physics steps.
+const VELOCITY_WINDOW_STEPS: u32 = 4;
 /// The shut fingers push the drawer's front when they reach it: they reach this far from
 /// the TCP towards the drawer (+x, the rail's shutting direction), m.
 const FINGER_REACH_M: f64 = 0.01;
@@ -319,6 +327,8 @@ impl World {
             q: state.joints,
             q_target: state.joints,
             q_velocity: [0.0; 9],
+            q_at_command: state.joints,
+            steps_since_command: 0,
             links,
             objects,
             drawer,
@@ -344,6 +354,8 @@ impl World {
                 self.q_target[i] = target[i].clamp(lo[i], hi[i]);
             }
         }
+        self.q_at_command = self.q;
+        self.steps_since_command = 0;
     }
 
     /// Turns gravity on or off (tests).
@@ -415,8 +427,15 @@ impl World {
                 self.q_target[i]
             };
             self.q[i] += (target - self.q[i]).clamp(-step, step);
-            self.q_velocity[i] = (self.q[i] - q_before[i]) / self.dt;
         }
+        self.steps_since_command += 1;
+        let (from, steps) = if self.steps_since_command <= VELOCITY_WINDOW_STEPS {
+            (self.q_at_command, self.steps_since_command)
+        } else {
+            (q_before, 1)
+        };
+        let period_s = steps as f64 * self.dt;
+        self.q_velocity = std::array::from_fn(|i| (self.q[i] - from[i]) / period_s);
         // One forward kinematics for the rest of the step: the grasp test, the links, the
         // held thing.
         let poses = self.panda.link_poses(self.base, &self.q);

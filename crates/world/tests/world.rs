@@ -326,3 +326,24 @@ fn shut_fingertips_push_the_open_drawer_shut_and_open_fingers_pass_through() {
     run(&mut w, 120);
     assert!((w.truth().drawer_opening_m - shut).abs() < 1e-3);
 }
+
+#[test]
+fn joint_velocity_is_the_mean_over_the_command_period() {
+    let c = config();
+    let s = c.sample(3);
+    let mut w = World::new(&c, &s, RATE_HZ).unwrap();
+    // A ramp at 1 rad/s on joint 0, commanded at 120 Hz: two physics steps per command,
+    // the first of which already reaches it.
+    let mut q = s.joints;
+    for _ in 0..30 {
+        q[0] += 1.0 / 120.0;
+        w.command(&q);
+        w.step();
+        w.step();
+        let v = w.truth().joint_velocities;
+        assert!((v[0] - 1.0).abs() < 1e-6, "{}", v[0]);
+    }
+    // At rest, it is 0 again.
+    run(&mut w, 10);
+    assert_eq!(w.truth().joint_velocities[0], 0.0);
+}
