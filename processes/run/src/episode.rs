@@ -127,6 +127,40 @@ impl GoalCheck {
         })
     }
 
+    /// Whether the goal already holds in the scene of `seed` as sampled (before any physics):
+    /// such a scene tests nothing, so evaluations skip it.
+    pub fn holds_at_start(&self, seed: u64) -> Result<bool> {
+        let s = self.scene.sample(seed);
+        let panda = dpdl_kitchen::Panda::load(self.scene.urdf_path())?;
+        let obs = Observation {
+            objects: &s.objects,
+            tcp: panda.tcp_pose(s.base, &s.joints),
+            drawer_opening_m: s.drawer_opening_m,
+            gripper_opening_m: s.joints[7] + s.joints[8],
+            attached: None,
+            joints: s.joints,
+            joint_velocities: [0.0; 9],
+        };
+        Ok(self.unmet_in(&obs).is_empty())
+    }
+
+    fn unmet_in(&self, obs: &Observation) -> Vec<String> {
+        self.literals
+            .iter()
+            .filter(|(p, args, positive)| {
+                let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+                self.scene.evaluate(p, &a, obs, &self.scene.predicates) != Some(*positive)
+            })
+            .map(|(p, args, positive)| {
+                format!(
+                    "{}({p} {})",
+                    if *positive { "" } else { "not " },
+                    args.join(" ")
+                )
+            })
+            .collect()
+    }
+
     /// The goal literals that do not hold in the world's truth.
     pub fn unmet(&self, wt: &WorldTruth, js: &JointState) -> Vec<String> {
         let n = (wt.object_count as usize).min(wt.object_pose.len());
@@ -144,20 +178,7 @@ impl GoalCheck {
             joints: js.position,
             joint_velocities: js.velocity,
         };
-        self.literals
-            .iter()
-            .filter(|(p, args, positive)| {
-                let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
-                self.scene.evaluate(p, &a, &obs, &self.scene.predicates) != Some(*positive)
-            })
-            .map(|(p, args, positive)| {
-                format!(
-                    "{}({p} {})",
-                    if *positive { "" } else { "not " },
-                    args.join(" ")
-                )
-            })
-            .collect()
+        self.unmet_in(&obs)
     }
 }
 

@@ -260,14 +260,14 @@ fn run_one(a: &RunArgs) -> Result<bool> {
     let outcome = episode::run(&config, &spec, &progress)?;
     progress.bar.finish_and_clear();
     println!(
-        "{}: {} after {:.2} s of sim time, {:.2} s of wall time ({:.1}x real time), {} operators, {} replans",
+        "{} after {:.2} s of sim time, {:.2} s of wall time ({:.1}x real time), {} operators, {} replans: {}",
         if outcome.success { "SUCCESS" } else { "FAILED" },
-        outcome.reason,
         outcome.sim_time_s,
         outcome.wall_time_s,
         outcome.sim_time_s / outcome.wall_time_s.max(1e-9),
         outcome.operators.len(),
-        outcome.replans
+        outcome.replans,
+        outcome.reason
     );
     if let Some(path) = &a.result {
         write_json(path, &outcome)?;
@@ -305,10 +305,25 @@ fn eval(
     if jobs == 0 || seeds == 0 {
         return Err(Usage("--jobs and --seeds must be at least 1".into()).into());
     }
-    let work: Vec<(String, u64)> = tasks
-        .iter()
-        .flat_map(|t| (first_seed..first_seed + seeds).map(move |s| (t.clone(), s)))
-        .collect();
+    // The first `seeds` scenes of each task from `first_seed` on whose sampled start is not
+    // already at the goal (open-drawer's goal holds in every scene sampled with the drawer
+    // open and the arm near its driving posture).
+    let mut work: Vec<(String, u64)> = Vec::new();
+    let mut skipped: Vec<serde_json::Value> = Vec::new();
+    for t in &tasks {
+        let goal = episode::GoalCheck::load(&config, t)?;
+        let mut seed = first_seed;
+        let mut taken = 0;
+        while taken < seeds {
+            if goal.holds_at_start(seed)? {
+                skipped.push(serde_json::json!({"task": t, "seed": seed}));
+            } else {
+                work.push((t.clone(), seed));
+                taken += 1;
+            }
+            seed += 1;
+        }
+    }
     let bar = ProgressBar::new(work.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -378,6 +393,17 @@ fn eval(
         "Success over {seeds} seeded scenes per task (lockstep, perception {}, motion {}), {} job(s):",
         common.perception, common.motion, jobs
     );
+    if !skipped.is_empty() {
+        println!(
+            "({} scenes skipped because their goal already held at the start: {})",
+            skipped.len(),
+            skipped
+                .iter()
+                .map(|s| format!("{} {}", s["task"].as_str().unwrap_or("?"), s["seed"]))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     println!(
         "{:<16} {:>9} {:>8} {:>12} {:>12} {:>10}",
         "task", "success", "rate", "sim s (p50)", "wall s (p50)", "x realtime"
@@ -411,7 +437,7 @@ fn eval(
             &serde_json::json!({
                 "perception": common.perception, "motion": common.motion, "mode": "lockstep",
                 "seeds": seeds, "first_seed": first_seed, "jobs": jobs,
-                "table": rows, "episodes": outcomes, "errors": errors,
+                "table": rows, "episodes": outcomes, "errors": errors, "skipped_at_goal": skipped,
             }),
         )?;
     }

@@ -12,12 +12,23 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// A role's binary, built by `cargo test --workspace --release` (which builds every
+/// binary of the workspace before any test runs).
 fn bin(name: &str) -> PathBuf {
-    root().join("target/release").join(name)
+    let path = root().join("target/release").join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace --release`",
+        path.display()
+    );
+    path
 }
 
 /// Runs one lockstep episode through `dpdl-run` and returns its result JSON.
 fn episode(task: &str, seed: u64) -> serde_json::Value {
+    for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
+        bin(role);
+    }
     let prefix = format!("dpdl-test-{}-{task}", std::process::id());
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
     let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
