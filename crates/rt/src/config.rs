@@ -84,7 +84,8 @@ pub struct MotionConfig {
 
 /// The command that plays each role (`scripts/run-pipeline`). Placeholders in braces are
 /// filled in per run: `{config}`, `{prefix}`, `{mode}`, `{seed}`, `{task}`,
-/// `{perception}`, `{motion}`. Words are split like a shell does (quotes, no expansion).
+/// `{perception}`, `{motion}`, and for `disturb` `{scenario}`. Words are split like a
+/// shell does (quotes, no expansion).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RolesConfig {
@@ -96,6 +97,8 @@ pub struct RolesConfig {
     pub arbiter: String,
     /// Motion execution.
     pub motion: String,
+    /// The disturbance tool running a scenario (started only with `--scenario`).
+    pub disturb: String,
 }
 
 /// The whole of `config/pipeline.toml`.
@@ -421,6 +424,7 @@ sim = "dpdl-sim"
 perception = "dpdl-perception"
 arbiter = "dpdl-arbiter"
 motion = "dpdl-motion"
+disturb = "dpdl-disturb"
 "#;
 
     fn err(text: &str) -> String {

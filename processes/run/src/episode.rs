@@ -38,6 +38,8 @@ pub struct Spec {
     pub max_sim_s: f64,
     /// Where each role's output goes (`<role>.log`).
     pub log_dir: PathBuf,
+    /// A disturbance scenario to run alongside (the `disturb` role).
+    pub scenario: Option<PathBuf>,
 }
 
 /// How an episode ended.
@@ -197,6 +199,7 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
         "perception" => &r.perception,
         "arbiter" => &r.arbiter,
         "motion" => &r.motion,
+        "disturb" => &r.disturb,
         other => bail!("no role {other}"),
     };
     let words = shell_words::split(template).with_context(|| {
@@ -207,6 +210,11 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
     })?;
     let seed = spec.seed.to_string();
     let config_path = spec.config_path.display().to_string();
+    let scenario = spec
+        .scenario
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
     let fill = |w: &str| {
         w.replace("{config}", &config_path)
             .replace("{prefix}", &spec.prefix)
@@ -215,6 +223,7 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
             .replace("{task}", &spec.task)
             .replace("{perception}", &spec.perception)
             .replace("{motion}", &spec.motion)
+            .replace("{scenario}", &scenario)
     };
     let out: Vec<String> = words.iter().map(|w| fill(w)).collect();
     if out.is_empty() {
@@ -329,7 +338,16 @@ fn follow(
 
     let t0 = Instant::now();
     let mut running = Vec::new();
-    for role in ROLES {
+    // The disturbance tool, when there is a scenario, starts before the sim (it waits for
+    // the sim's first world truth) and may end before the episode does.
+    let roles: Vec<&'static str> = ROLES
+        .iter()
+        .flat_map(|r| match (*r, &spec.scenario) {
+            ("sim", Some(_)) => vec!["disturb", "sim"],
+            (r, _) => vec![r],
+        })
+        .collect();
+    for role in roles {
         let argv = command_line(config, role, spec)?;
         match start(role, &argv, &spec.log_dir) {
             Ok(r) => running.push(r),
@@ -367,6 +385,8 @@ fn follow(
             break "interrupted".to_string();
         }
         if let Some(r) = running.iter_mut().find_map(|r| match r.child.try_wait() {
+            // The scenario is over; the episode goes on.
+            Ok(Some(status)) if r.role == "disturb" && status.success() => None,
             Ok(Some(status)) => Some(format!(
                 "the {} role exited ({status}); the end of {}:\n{}",
                 r.role,

@@ -59,6 +59,10 @@ struct Common {
     /// Motion policy.
     #[arg(long, default_value = "expert")]
     motion: String,
+    /// A disturbance scenario: a name in config/scenarios or a file. Its task is the
+    /// default task.
+    #[arg(long)]
+    scenario: Option<String>,
     /// Wall-time limit of one episode, s.
     #[arg(long, default_value_t = 300.0)]
     timeout: f64,
@@ -71,9 +75,10 @@ struct Common {
 struct RunArgs {
     #[command(flatten)]
     common: Common,
-    /// Task (a file in the configured tasks directory, without `.toml`).
-    #[arg(long, default_value = "put-away-sugar")]
-    task: String,
+    /// Task (a file in the configured tasks directory, without `.toml`; default: the
+    /// scenario's, else put-away-sugar).
+    #[arg(long)]
+    task: Option<String>,
     /// Scene seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -154,6 +159,41 @@ fn main() {
     }
 }
 
+/// The scenario file `--scenario` names (a file, or a name in config/scenarios), and the
+/// task it is meant for.
+fn scenario(common: &Common) -> Result<Option<(PathBuf, String)>> {
+    let Some(name) = &common.scenario else {
+        return Ok(None);
+    };
+    let direct = PathBuf::from(name);
+    let path = if direct.is_file() {
+        direct
+    } else {
+        PathBuf::from("config/scenarios").join(format!("{name}.toml"))
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        Usage(format!(
+            "--scenario {name}: cannot read {}: {e}",
+            path.display()
+        ))
+    })?;
+    #[derive(serde::Deserialize)]
+    struct Head {
+        task: String,
+    }
+    let head: Head = toml_task(&text).map_err(|e| Usage(format!("{}: {e}", path.display())))?;
+    Ok(Some((path, head.task)))
+}
+
+fn toml_task<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
+    // Only the `task` key matters here; the disturbance tool checks the rest.
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| e.to_string())?;
+    let task = table.get("task").cloned().ok_or("no `task` key")?;
+    let mut t = toml::Table::new();
+    t.insert("task".into(), task);
+    t.try_into().map_err(|e: toml::de::Error| e.to_string())
+}
+
 /// Loads the configuration and checks the names a run needs, as usage errors.
 fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
     let config = PipelineConfig::load(&common.config).map_err(|e| Usage(e.to_string()))?;
@@ -222,7 +262,13 @@ impl Progress for Terminal {
 }
 
 fn run_one(a: &RunArgs) -> Result<bool> {
-    let config = check(&a.common, std::slice::from_ref(&a.task))?;
+    let scenario = scenario(&a.common)?;
+    let task = a
+        .task
+        .clone()
+        .or_else(|| scenario.as_ref().map(|s| s.1.clone()))
+        .unwrap_or_else(|| "put-away-sugar".into());
+    let config = check(&a.common, std::slice::from_ref(&task))?;
     let prefix = a
         .prefix
         .clone()
@@ -230,7 +276,8 @@ fn run_one(a: &RunArgs) -> Result<bool> {
     config.clone().set_prefix(&prefix).map_err(Usage)?;
     let spec = Spec {
         config_path: a.common.config.clone(),
-        task: a.task.clone(),
+        task,
+        scenario: scenario.map(|s| s.0),
         seed: a.seed,
         mode: a.mode.clone(),
         perception: a.common.perception.clone(),
@@ -296,10 +343,11 @@ fn eval(
     jobs: usize,
     json: Option<PathBuf>,
 ) -> Result<bool> {
-    let tasks: Vec<String> = if tasks.is_empty() {
-        TASKS.iter().map(|s| s.to_string()).collect()
-    } else {
-        tasks
+    let scenario = scenario(common)?;
+    let tasks: Vec<String> = match (&scenario, tasks.is_empty()) {
+        (_, false) => tasks,
+        (Some((_, t)), true) => vec![t.clone()],
+        (None, true) => TASKS.iter().map(|s| s.to_string()).collect(),
     };
     let config = check(common, &tasks)?;
     if jobs == 0 || seeds == 0 {
@@ -337,8 +385,8 @@ fn eval(
     let pid = std::process::id();
     std::thread::scope(|s| {
         for job in 0..jobs {
-            let (work, next, outcomes, errors, bar, config) =
-                (&work, &next, &outcomes, &errors, &bar, &config);
+            let (work, next, outcomes, errors, bar, config, scenario) =
+                (&work, &next, &outcomes, &errors, &bar, &config, &scenario);
             s.spawn(move || {
                 loop {
                     let i = next.fetch_add(1, Ordering::SeqCst);
@@ -352,6 +400,7 @@ fn eval(
                     let spec = Spec {
                         config_path: common.config.clone(),
                         task: task.clone(),
+                        scenario: scenario.as_ref().map(|s| s.0.clone()),
                         seed: *seed,
                         mode: "lockstep".into(),
                         perception: common.perception.clone(),
@@ -390,8 +439,14 @@ fn eval(
         bail!("interrupted after {} episodes", outcomes.len());
     }
     println!(
-        "Success over {seeds} seeded scenes per task (lockstep, perception {}, motion {}), {} job(s):",
-        common.perception, common.motion, jobs
+        "Success over {seeds} seeded scenes per task (lockstep, perception {}, motion {}{}), {} job(s):",
+        common.perception,
+        common.motion,
+        scenario
+            .as_ref()
+            .map(|s| format!(", scenario {}", s.0.display()))
+            .unwrap_or_default(),
+        jobs
     );
     if !skipped.is_empty() {
         println!(
@@ -436,6 +491,7 @@ fn eval(
             &path,
             &serde_json::json!({
                 "perception": common.perception, "motion": common.motion, "mode": "lockstep",
+                "scenario": scenario.as_ref().map(|s| s.0.display().to_string()),
                 "seeds": seeds, "first_seed": first_seed, "jobs": jobs,
                 "table": rows, "episodes": outcomes, "errors": errors, "skipped_at_goal": skipped,
             }),

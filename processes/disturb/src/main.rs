@@ -1,0 +1,352 @@
+//! `dpdl-disturb`: the disturbance injection tool.
+//!
+//! One-shot disturbances (`teleport`, `close-drawer`, `open-drawer`, `drop`) and scripted
+//! scenarios (`scenario FILE`). Every request is checked against the scene before anything
+//! is sent (an unknown object, a pose off the counter, a malformed scenario: a clear error
+//! and exit 2, nothing sent), and is sent only to a sim that is running (it must have
+//! published its world truth); the tool then waits until the sim says it applied it (the
+//! disturbance id in the trace of its world truth).
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use dpdl_disturb::{
+    Action, Resolved, Runner, Scenario, Target, check_teleport, object_index, resolve,
+};
+use dpdl_kitchen::{KitchenConfig, pose_from_parts};
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
+use dpdl_symbolic::{Domain, GroundTask, Task};
+use glam::{DAffine3, DVec3};
+use iceoryx2::prelude::*;
+use rand::SeedableRng;
+use shm_types::{
+    Disturbance, DisturbanceKind, NO_OBJECT, OperatorCommand, OperatorStatus, Pose, WorldTruth,
+    service,
+};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT disturbance injection", version)]
+struct Cli {
+    /// Pipeline configuration.
+    #[arg(long, default_value = "config/pipeline.toml", global = true)]
+    config: PathBuf,
+    /// Override the configured service prefix.
+    #[arg(long, global = true)]
+    prefix: Option<String>,
+    /// Seed for random places.
+    #[arg(long, default_value_t = 0, global = true)]
+    seed: u64,
+    /// How long to wait for the sim (its first world truth, then the confirmation), s.
+    #[arg(long, default_value_t = 5.0, global = true)]
+    wait_s: f64,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Move an object at once (released if held).
+    Teleport {
+        /// Object name, as in the scene (`sugar_box`).
+        #[arg(long)]
+        object: String,
+        /// Centre and optional yaw: X,Y,Z[,YAW] (m, rad).
+        #[arg(
+            long,
+            conflicts_with = "random",
+            value_delimiter = ',',
+            allow_negative_numbers = true
+        )]
+        to: Option<Vec<f64>>,
+        /// A random free place on the counter.
+        #[arg(long)]
+        random: bool,
+    },
+    /// Shut the drawer at once.
+    CloseDrawer,
+    /// Open the drawer at once.
+    OpenDrawer {
+        /// Opening, m (default: its full travel).
+        #[arg(long)]
+        opening: Option<f64>,
+    },
+    /// Release whatever the gripper holds.
+    Drop,
+    /// Run a scripted scenario (config/scenarios/*.toml) until every event has fired.
+    Scenario {
+        /// The scenario file.
+        file: PathBuf,
+    },
+}
+
+/// A request refused before anything was sent (exit status 2, like a usage error).
+#[derive(Debug)]
+struct Refused(String);
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Refused {}
+
+fn main() {
+    if let Err(e) = run(&Cli::parse()) {
+        eprintln!("dpdl-disturb: {e:#}");
+        let refused = e.downcast_ref::<Refused>().is_some()
+            || e.downcast_ref::<dpdl_disturb::DisturbError>().is_some();
+        std::process::exit(if refused { 2 } else { 1 });
+    }
+}
+
+struct Ports {
+    truths: dpdl_rt::Reader<WorldTruth>,
+    operators: dpdl_rt::Reader<OperatorCommand>,
+    out: dpdl_rt::Writer<Disturbance>,
+    waitset: WaitSet<ipc::Service>,
+}
+
+fn objects_of(t: &WorldTruth) -> Vec<DAffine3> {
+    let n = (t.object_count as usize).min(t.object_pose.len());
+    t.object_pose[..n]
+        .iter()
+        .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw))
+        .collect()
+}
+
+fn message(id: u64, r: &Resolved) -> Disturbance {
+    let mut d = Disturbance {
+        header: Default::default(),
+        id,
+        kind: 0,
+        object: NO_OBJECT,
+        pose: Pose::default(),
+        drawer_opening_m: 0.0,
+    };
+    match r {
+        Resolved::Teleport(i, pose) => {
+            let (_, q, t) = pose.to_scale_rotation_translation();
+            d.kind = DisturbanceKind::Teleport as u32;
+            d.object = *i as u32;
+            d.pose = Pose {
+                position_m: t.to_array(),
+                orientation_xyzw: q.to_array(),
+            };
+        }
+        Resolved::SetDrawer(o) => {
+            d.kind = DisturbanceKind::SetDrawer as u32;
+            d.drawer_opening_m = *o;
+        }
+        Resolved::Drop => d.kind = DisturbanceKind::DropHeld as u32,
+    }
+    d
+}
+
+fn describe(scene: &KitchenConfig, r: &Resolved) -> String {
+    match r {
+        Resolved::Teleport(i, p) => format!(
+            "teleport {} to ({:.3}, {:.3}, {:.3})",
+            scene.objects[*i].name, p.translation.x, p.translation.y, p.translation.z
+        ),
+        Resolved::SetDrawer(o) if *o <= 0.0 => "close the drawer".into(),
+        Resolved::SetDrawer(o) => format!("open the drawer to {o:.3} m"),
+        Resolved::Drop => "drop what the gripper holds".into(),
+    }
+}
+
+/// The newest world truth, waiting up to `wait` for one (a sim must be running).
+fn truth(p: &Ports, wait: Duration, prefix: &str) -> Result<WorldTruth> {
+    let deadline = Instant::now() + wait;
+    loop {
+        if let Some(t) = p.truths.latest()? {
+            return Ok(t);
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() || shutdown::requested() {
+            bail!(
+                "no sim is running with prefix {prefix:?} (no world truth within {wait:?}); nothing was sent"
+            );
+        }
+        p.waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                left.min(Duration::from_millis(50)),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+    }
+}
+
+/// Sends one disturbance and waits until the sim has applied it; returns the sim time.
+fn send(p: &Ports, d: &Disturbance, wait: Duration) -> Result<f64> {
+    p.out.publish(d)?;
+    let deadline = Instant::now() + wait;
+    loop {
+        let mut applied = None;
+        p.truths.drain(|t| {
+            if t.header.trace.disturbance_id >= d.id {
+                applied = Some(t.header.sim_time_ns as f64 / 1e9);
+            }
+        })?;
+        if let Some(t) = applied {
+            return Ok(t);
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() || shutdown::requested() {
+            bail!(
+                "the sim did not apply disturbance {} within {wait:?} (its log says why: it refuses what it cannot apply)",
+                d.id
+            );
+        }
+        p.waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                left.min(Duration::from_millis(50)),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let mut config = PipelineConfig::load(&cli.config)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(anyhow::Error::msg)?;
+    }
+    let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+    let wait = Duration::from_secs_f64(cli.wait_s);
+    // Everything is checked before a port is opened.
+    let one_shot = match &cli.command {
+        Command::Teleport { object, to, random } => {
+            let i = object_index(&scene, object, "--object")?;
+            let target = match (to, random) {
+                (Some(v), false) => {
+                    if !(3..=4).contains(&v.len()) {
+                        return Err(Refused(format!(
+                            "--to: expected X,Y,Z[,YAW], got {} numbers",
+                            v.len()
+                        ))
+                        .into());
+                    }
+                    let xyz = DVec3::new(v[0], v[1], v[2]);
+                    check_teleport(&scene, i, xyz, "--to")?;
+                    Target::Pose(xyz, v.get(3).copied().unwrap_or(0.0))
+                }
+                (None, true) => Target::Random,
+                _ => {
+                    return Err(
+                        Refused("teleport needs --to X,Y,Z[,YAW] or --random".into()).into(),
+                    );
+                }
+            };
+            Some(Action::Teleport {
+                object: i,
+                to: target,
+            })
+        }
+        Command::CloseDrawer => Some(Action::SetDrawer(0.0)),
+        Command::OpenDrawer { opening } => {
+            let o = opening.unwrap_or(scene.drawer.travel_m);
+            if !(o.is_finite() && (0.0..=scene.drawer.travel_m).contains(&o)) {
+                return Err(Refused(format!(
+                    "--opening {o}: expected 0..={} m",
+                    scene.drawer.travel_m
+                ))
+                .into());
+            }
+            Some(Action::SetDrawer(o))
+        }
+        Command::Drop => Some(Action::Drop),
+        Command::Scenario { .. } => None,
+    };
+    let scenario = match &cli.command {
+        Command::Scenario { file } => Some(Scenario::load(file, &scene)?),
+        _ => None,
+    };
+
+    let pipeline = Pipeline::from_config(&config, &format!("disturb-{}", std::process::id()))?;
+    let ports = Ports {
+        truths: pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?,
+        operators: pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?,
+        out: pipeline.writer::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?,
+        waitset: pipeline.waitset()?,
+    };
+    let _on_truth = ports.waitset.attach_notification(&ports.truths)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cli.seed);
+    let t = truth(&ports, wait, pipeline.prefix())?;
+    if let Some(action) = one_shot {
+        let r = resolve(&scene, &action, &objects_of(&t), &mut rng);
+        let at = send(&ports, &message(monotonic_ns(), &r), wait)?;
+        println!("{} (applied at sim time {at:.3} s)", describe(&scene, &r));
+        return Ok(());
+    }
+    let Some(scenario) = scenario else {
+        return Ok(());
+    };
+    run_scenario(&config, &scene, scenario, cli.seed, &ports, wait)
+}
+
+fn run_scenario(
+    config: &PipelineConfig,
+    scene: &KitchenConfig,
+    scenario: Scenario,
+    seed: u64,
+    p: &Ports,
+    wait: Duration,
+) -> Result<()> {
+    // Operator indices to names: the domain's ground operators (task-independent).
+    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
+    let task_file = config
+        .resolve(&config.arbiter.tasks_dir)
+        .join(format!("{}.toml", scenario.task));
+    let ground = GroundTask::new(
+        &domain,
+        &Task::load(&task_file, &domain)
+            .context("the scenario's task")?
+            .problem,
+    )?;
+    eprintln!(
+        "dpdl-disturb: scenario {} ({} events): {}",
+        scenario.file.display(),
+        scenario.events.len(),
+        scenario.description
+    );
+    let _on_operator = p.waitset.attach_notification(&p.operators)?;
+    let mut runner = Runner::new(scenario, seed);
+    let mut active: Option<(String, Vec<String>)> = None;
+    while !runner.done() && !shutdown::requested() {
+        p.waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(50),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        p.operators.drain(|c| {
+            active = (c.status() == Some(OperatorStatus::Running)
+                && c.domain_hash == ground.table_hash())
+            .then(|| ground.ops.get(c.operator_index as usize))
+            .flatten()
+            .map(|o| (o.name.clone(), o.args.clone()));
+        })?;
+        let Some(t) = p.truths.latest()? else {
+            continue;
+        };
+        let sim_s = t.header.sim_time_ns as f64 / 1e9;
+        let due = runner.poll(
+            scene,
+            sim_s,
+            active.as_ref().map(|(n, a)| (n.as_str(), a.as_slice())),
+            &objects_of(&t),
+        );
+        for (k, r) in due {
+            let at = send(p, &message(monotonic_ns(), &r), wait)?;
+            eprintln!(
+                "dpdl-disturb: event {}: {} (applied at sim time {at:.3} s)",
+                k + 1,
+                describe(scene, &r)
+            );
+        }
+    }
+    eprintln!("dpdl-disturb: scenario done");
+    Ok(())
+}

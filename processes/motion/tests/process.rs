@@ -1,0 +1,58 @@
+//! `dpdl-motion` as a real process: bad arguments are refused before anything starts, and
+//! it stops cleanly on SIGTERM, leaving nothing of its pipeline behind. (Driving the arm is
+//! tested with the whole pipeline in processes/run/tests.)
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn motion() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_dpdl-motion"));
+    c.current_dir(root());
+    c
+}
+
+#[test]
+fn unknown_policy_mode_and_prefix_are_refused() {
+    for (args, says) in [
+        (vec!["--policy", "crystal-ball"], "unknown --policy"),
+        (vec!["--mode", "sometimes"], "--mode"),
+        (vec!["--prefix", "no spaces"], "--prefix"),
+    ] {
+        let out = motion().args(&args).output().unwrap();
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn it_waits_for_a_sim_and_stops_cleanly_on_sigterm() {
+    let prefix = format!("dpdl-test-{}-motion", std::process::id());
+    let child = motion()
+        .args(["--prefix", &prefix])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < end && dpdl_rt::Pipeline::nodes_of(&prefix).unwrap().0.is_empty() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(
+        dpdl_rt::Pipeline::nodes_of(&prefix).unwrap().0,
+        [format!("{prefix}/motion")]
+    );
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("waiting for the sim's joint state"), "{err}");
+    let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();
+    assert!(alive.is_empty() && dead.is_empty());
+}
