@@ -39,6 +39,7 @@
     (arm-near-handle)              ; observed: the hand is within reach of the handle
     (arm-in-approach-region ?x - graspable) ; location: the hand is in the pre-grasp region of ?x
     (arm-around ?x - graspable)    ; the open or closing fingers surround ?x (caged)
+    (arm-near ?o - item)           ; the hand is over ?o, from its pre-grasp region down to around it
     (arm-around-handle-loose)      ; observed: the fingers surround the handle but are misaligned
     (attached ?x - graspable)      ; ?x is held by the gripper (moves with the hand)
     (arm-clear-above-counter)      ; location: the hand is high above the counter, clear of everything
@@ -71,7 +72,8 @@
                  (not (arm-in-approach-region sugar_box))
                  (not (arm-in-approach-region potted_meat_can))
                  (not (arm-around sugar_box)) (not (arm-around potted_meat_can))
-                 (not (arm-around drawer_handle))))
+                 (not (arm-around drawer_handle))
+                 (not (arm-near sugar_box)) (not (arm-near potted_meat_can))))
 
   ; Brings the open fingers around the handle.
   (:action cage-handle
@@ -114,7 +116,8 @@
                  (not (arm-in-approach-region sugar_box))
                  (not (arm-in-approach-region potted_meat_can))
                  (not (arm-around sugar_box)) (not (arm-around potted_meat_can))
-                 (not (arm-around drawer_handle)))
+                 (not (arm-around drawer_handle))
+                 (not (arm-near sugar_box)) (not (arm-near potted_meat_can)))
     :run-condition (arm-free))
 
   ; Moves the free arm (from wherever it is) to the pre-grasp region of ?o on the counter,
@@ -129,7 +132,8 @@
                  (not (arm-in-approach-region potted_meat_can))
                  (not (arm-around sugar_box)) (not (arm-around potted_meat_can))
                  (not (arm-around drawer_handle))
-                 (arm-in-approach-region ?o) (gripper-open)))
+                 (not (arm-near sugar_box)) (not (arm-near potted_meat_can))
+                 (arm-in-approach-region ?o) (arm-near ?o) (gripper-open)))
 
   ; The same for ?o lying in the open drawer.
   (:action approach-obj-in-drawer
@@ -142,15 +146,18 @@
                  (not (arm-in-approach-region potted_meat_can))
                  (not (arm-around sugar_box)) (not (arm-around potted_meat_can))
                  (not (arm-around drawer_handle))
-                 (arm-in-approach-region ?o) (gripper-open)))
+                 (not (arm-near sugar_box)) (not (arm-near potted_meat_can))
+                 (arm-in-approach-region ?o) (arm-near ?o) (gripper-open)))
 
-  ; Brings the open fingers around ?o, which rests (on the counter or in the drawer).
+  ; Brings the open fingers around ?o, which rests (on the counter or in the drawer). It
+  ; runs only while the hand is still over ?o: an object taken away while it is caged (the
+  ; paper's reactivity test) ends it, and the arbiter falls back to approaching again.
   (:action cage-obj
     :parameters (?o - item)
     :precondition (and (arm-in-approach-region ?o) (arm-free) (gripper-open)
                        (not (obj-clear-above-counter ?o)) (not (obj-over-drawer ?o)))
     :effect (and (arm-around ?o) (not (arm-in-approach-region ?o)))
-    :run-condition (and (arm-free) (gripper-open)
+    :run-condition (and (arm-free) (gripper-open) (arm-near ?o)
                         (not (obj-clear-above-counter ?o)) (not (obj-over-drawer ?o))))
 
   ; Closes the fingers on the caged ?o.

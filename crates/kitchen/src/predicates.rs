@@ -37,6 +37,9 @@ pub struct PredicateThresholds {
     pub handle_lateral_m: f64,
     /// `arm-near-handle`: TCP within this of the handle centre, m.
     pub near_handle_m: f64,
+    /// `arm-near ?o`: TCP within this of the object's vertical axis, m (and between the
+    /// object's centre height and `approach_height_max_m` above its top).
+    pub near_object_m: f64,
     /// `arm-around ?x`: slack around the thing inside the finger region, m.
     pub around_slack_m: f64,
     /// `arm-clear-above-counter`: TCP this high above the counter top, m.
@@ -233,6 +236,15 @@ impl KitchenConfig {
                 }
             },
             ("arm-around", 1) => self.around(one(args)?, obs, th),
+            // Over the object: from its pre-grasp region down to around it.
+            ("arm-near", 1) => {
+                let i = object(args)?;
+                let o = obs.objects[i].translation;
+                let top = o.z + self.objects[i].size_m[2] / 2.0;
+                (tcp - o).truncate().length() <= th.near_object_m
+                    && tcp.z >= o.z
+                    && tcp.z <= top + th.approach_height_max_m
+            }
             ("arm-around-handle-loose", 0) => {
                 // Around the handle, but the fingers close along the bar instead of across it.
                 let close = obs.tcp.matrix3 * DVec3::Y;

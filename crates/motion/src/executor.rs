@@ -9,10 +9,13 @@
 
 use crate::trajectory::{JointLimits, TargetError, Trajectory};
 use dpdl_kitchen::{ExpertPolicy, Observation, PolicyError};
-use glam::DVec3;
+use glam::{DAffine3, DVec3};
 
-/// Re-plan when the operator's target thing moved this far since planning, m.
+/// Re-plan when the operator's target thing moved this far since planning, m ...
 const REPLAN_MOVED_M: f64 = 0.02;
+/// ... or turned this far about the vertical (its grasp side turned; a half turn is the
+/// same grasp), rad.
+const REPLAN_TURNED_RAD: f64 = 0.15;
 
 /// An operator to run: name and arguments, as in the domain.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -73,11 +76,18 @@ pub enum ExecError {
 
 struct Active {
     key: OperatorKey,
-    /// Position of the thing the operator goes to, when planned.
-    anchor: Option<DVec3>,
+    /// Pose of the thing the operator goes to, when planned.
+    anchor: Option<DAffine3>,
     /// Waypoint names, and when each ends (s after `t0_s`).
     names: Vec<(&'static str, f64)>,
     failed: bool,
+}
+
+/// Whether a thing moved or turned enough since `then` that its grasp must be re-planned.
+fn moved_or_turned(then: &DAffine3, now: &DAffine3) -> bool {
+    let side = |p: &DAffine3| (p.matrix3 * DVec3::X).truncate().normalize_or_zero();
+    let cos = side(then).dot(side(now)).abs().min(1.0);
+    then.translation.distance(now.translation) > REPLAN_MOVED_M || cos.acos() > REPLAN_TURNED_RAD
 }
 
 /// The executor.
@@ -110,7 +120,7 @@ impl Executor {
     }
 
     /// The thing `op` goes to, and where it is now.
-    fn anchor(&self, op: &OperatorKey, obs: &Observation) -> Option<DVec3> {
+    fn anchor(&self, op: &OperatorKey, obs: &Observation) -> Option<DAffine3> {
         let scene = self.policy.scene();
         match op.name.as_str() {
             "approach-obj" | "approach-obj-in-drawer" | "cage-obj" => {
@@ -118,9 +128,11 @@ impl Executor {
                     .objects
                     .iter()
                     .position(|o| Some(&o.name) == op.args.first())?;
-                obs.objects.get(i).map(|p| p.translation)
+                obs.objects.get(i).copied()
             }
-            "approach-drawer" | "cage-handle" => Some(scene.handle_center(obs.drawer_opening_m)),
+            "approach-drawer" | "cage-handle" => Some(DAffine3::from_translation(
+                scene.handle_center(obs.drawer_opening_m),
+            )),
             _ => None,
         }
     }
@@ -168,9 +180,9 @@ impl Executor {
             Some(op) => {
                 let anchor = self.anchor(op, obs);
                 let moved = match (&self.active, anchor) {
-                    (Some(a), Some(now)) if a.key == *op && !a.failed => a
-                        .anchor
-                        .is_some_and(|then| then.distance(now) > REPLAN_MOVED_M),
+                    (Some(a), Some(now)) if a.key == *op && !a.failed => {
+                        a.anchor.is_some_and(|then| moved_or_turned(&then, &now))
+                    }
                     _ => false,
                 };
                 let same = self.active.as_ref().is_some_and(|a| a.key == *op);

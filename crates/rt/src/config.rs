@@ -99,6 +99,8 @@ pub struct RolesConfig {
     pub motion: String,
     /// The disturbance tool running a scenario (started only with `--scenario`).
     pub disturb: String,
+    /// Roles that are started again when they crash mid-episode (at most 3 times).
+    pub restart: Vec<String>,
 }
 
 /// The whole of `config/pipeline.toml`.
@@ -290,6 +292,18 @@ impl PipelineConfig {
                 return fail(key, format!("expected a limit above 0 s, got {s}"));
             }
         }
+        if let Some(r) =
+            self.roles.restart.iter().find(|r| {
+                !["sim", "perception", "arbiter", "motion", "disturb"].contains(&r.as_str())
+            })
+        {
+            return fail(
+                "roles.restart",
+                format!(
+                    "expected role names (sim, perception, arbiter, motion, disturb), got {r:?}"
+                ),
+            );
+        }
         if let Err(message) = check_prefix(&self.prefix) {
             return fail("prefix", message);
         }
@@ -425,6 +439,7 @@ perception = "dpdl-perception"
 arbiter = "dpdl-arbiter"
 motion = "dpdl-motion"
 disturb = "dpdl-disturb"
+restart = ["perception", "arbiter", "motion"]
 "#;
 
     fn err(text: &str) -> String {

@@ -78,7 +78,7 @@ fn valid(t: &GroundTask, ops: &[usize]) -> bool {
 #[test]
 fn the_kitchen_domain_grounds_to_the_papers_vocabulary() {
     let t = task("put-away-both");
-    assert_eq!(t.num_facts(), 35, "{}", t.fact_table());
+    assert_eq!(t.num_facts(), 37, "{}", t.fact_table());
     assert!(t.num_facts() <= shm_max_predicates());
     // The papers 21, plus picking from the drawer and setting an object back down, so that
     // every state the operators can reach keeps a way to every goal (see the proptest).

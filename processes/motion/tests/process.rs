@@ -1,5 +1,5 @@
 //! `dpdl-motion` as a real process: bad arguments are refused before anything starts, and
-//! it stops cleanly on SIGTERM, leaving nothing of its pipeline behind. (Driving the arm is
+//! with no sim it sends nothing and stops cleanly on SIGTERM, leaving nothing of its pipeline behind. (Driving the arm is
 //! tested with the whole pipeline in processes/run/tests.)
 
 use std::path::PathBuf;
@@ -50,9 +50,16 @@ fn it_waits_for_a_sim_and_stops_cleanly_on_sigterm() {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("waiting for the sim's joint state"), "{err}");
+    assert!(
+        err.contains("dpdl-motion: stopped (0 joint commands sent)"),
+        "{err}"
+    );
     let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();
     assert!(alive.is_empty() && dead.is_empty());
 }

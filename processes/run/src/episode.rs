@@ -15,6 +15,9 @@ use std::time::{Duration, Instant};
 /// in lockstep is missed) and stopped (the sim first).
 pub const ROLES: [&str; 4] = ["perception", "arbiter", "motion", "sim"];
 
+/// A crashed role is restarted at most this many times in one episode.
+pub const MAX_RESTARTS: usize = 3;
+
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct Spec {
@@ -67,6 +70,8 @@ pub struct Outcome {
     pub operators: Vec<String>,
     /// Times the arbiter re-planned.
     pub replans: u64,
+    /// Roles restarted after they crashed, in order.
+    pub restarts: Vec<String>,
     /// The service prefix used.
     pub prefix: String,
 }
@@ -246,6 +251,26 @@ fn start(role: &'static str, argv: &[String], log_dir: &Path) -> Result<Running>
     Ok(Running { role, child, log })
 }
 
+/// Starts `role` again, its output appended to its log.
+fn start_appending(role: &'static str, argv: &[String], log: &Path) -> Result<Running> {
+    let file = std::fs::OpenOptions::new()
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    let child = std::process::Command::new(&argv[0])
+        .args(&argv[1..])
+        .stdin(Stdio::null())
+        .stdout(file.try_clone()?)
+        .stderr(file)
+        .spawn()
+        .with_context(|| format!("restarting the {role} role: {}", argv.join(" ")))?;
+    Ok(Running {
+        role,
+        child,
+        log: log.to_path_buf(),
+    })
+}
+
 fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let all: Vec<&str> = text.lines().collect();
@@ -370,6 +395,7 @@ fn follow(
         wall_time_s: 0.0,
         operators: Vec::new(),
         replans: 0,
+        restarts: Vec::new(),
         prefix: spec.prefix.clone(),
     };
     let mut last: Option<(u32, u32)> = None;
@@ -384,17 +410,43 @@ fn follow(
         if shutdown::requested() {
             break "interrupted".to_string();
         }
-        if let Some(r) = running.iter_mut().find_map(|r| match r.child.try_wait() {
-            // The scenario is over; the episode goes on.
-            Ok(Some(status)) if r.role == "disturb" && status.success() => None,
-            Ok(Some(status)) => Some(format!(
-                "the {} role exited ({status}); the end of {}:\n{}",
-                r.role,
+        // A role that exited: the finished scenario is fine, a crashed role named in
+        // `roles.restart` is started again (after its dead node's shared memory is
+        // removed), anything else ends the episode.
+        let mut ended = None;
+        for r in running.iter_mut() {
+            let Ok(Some(status)) = r.child.try_wait() else {
+                continue;
+            };
+            let role = r.role;
+            if role == "disturb" && status.success() {
+                continue;
+            }
+            let restarts = outcome
+                .restarts
+                .iter()
+                .filter(|r| r.as_str() == role)
+                .count();
+            if config.roles.restart.iter().any(|r| r == role) && restarts < MAX_RESTARTS {
+                let cleaned = Pipeline::remove_dead_nodes(&spec.prefix).unwrap_or(0);
+                progress.note(format!(
+                    "the {role} role exited ({status}); restarting it ({} of {MAX_RESTARTS}; removed {cleaned} dead node(s))",
+                    restarts + 1
+                ));
+                let log = r.log.clone();
+                let argv = command_line(config, role, spec)?;
+                *r = start_appending(role, &argv, &log)?;
+                outcome.restarts.push(role.to_string());
+                continue;
+            }
+            ended = Some(format!(
+                "the {role} role exited ({status}); the end of {}:\n{}",
                 r.log.display(),
                 tail(&r.log, 8)
-            )),
-            _ => None,
-        }) {
+            ));
+            break;
+        }
+        if let Some(r) = ended {
             break r;
         }
         let elapsed = t0.elapsed().as_secs_f64();

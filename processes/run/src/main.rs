@@ -307,13 +307,14 @@ fn run_one(a: &RunArgs) -> Result<bool> {
     let outcome = episode::run(&config, &spec, &progress)?;
     progress.bar.finish_and_clear();
     println!(
-        "{} after {:.2} s of sim time, {:.2} s of wall time ({:.1}x real time), {} operators, {} replans: {}",
+        "{} after {:.2} s of sim time, {:.2} s of wall time ({:.1}x real time), {} operators, {} replans, {} restarts: {}",
         if outcome.success { "SUCCESS" } else { "FAILED" },
         outcome.sim_time_s,
         outcome.wall_time_s,
         outcome.sim_time_s / outcome.wall_time_s.max(1e-9),
         outcome.operators.len(),
         outcome.replans,
+        outcome.restarts.len(),
         outcome.reason
     );
     if let Some(path) = &a.result {

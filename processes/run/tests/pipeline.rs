@@ -26,6 +26,11 @@ fn bin(name: &str) -> PathBuf {
 
 /// Runs one lockstep episode through `dpdl-run` and returns its result JSON.
 fn episode(task: &str, seed: u64) -> serde_json::Value {
+    episode_with(task, seed, &[])
+}
+
+/// [`episode`] with more `dpdl-run` arguments.
+fn episode_with(task: &str, seed: u64, extra: &[&str]) -> serde_json::Value {
     for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
         bin(role);
     }
@@ -43,6 +48,7 @@ fn episode(task: &str, seed: u64) -> serde_json::Value {
         ])
         .args(["--prefix", &prefix, "--timeout", "120", "--result"])
         .arg(&result)
+        .args(extra)
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
@@ -87,6 +93,30 @@ fn open_drawer_succeeds_in_lockstep_and_shuts_down_cleanly() {
     let ops = r["operators"].as_array().unwrap();
     assert_eq!(ops.first().unwrap(), "(approach-drawer)");
     assert_eq!(ops.last().unwrap(), "(back-off)");
+}
+
+#[test]
+fn a_can_teleported_while_caged_makes_the_arbiter_fall_back_and_the_pick_succeeds() {
+    let r = episode_with("pick-spam", 0, &["--scenario", "reactive-pick"]);
+    assert_eq!(r["success"], true);
+    let ops: Vec<&str> = r["operators"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o.as_str().unwrap())
+        .collect();
+    // Cage, the can is taken away, approach again, cage again, grasp, lift.
+    assert_eq!(
+        ops,
+        [
+            "(approach-obj potted_meat_can)",
+            "(cage-obj potted_meat_can)",
+            "(approach-obj potted_meat_can)",
+            "(cage-obj potted_meat_can)",
+            "(grasp-obj potted_meat_can)",
+            "(lift-obj potted_meat_can)"
+        ]
+    );
 }
 
 #[test]
@@ -227,4 +257,80 @@ fn motion_holds_the_arm_while_the_arbiter_is_gone_and_resumes_when_it_is_back() 
     for role in ["sim", "motion", "arbiter", "perception"] {
         roles.stop(role);
     }
+}
+
+#[test]
+fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
+    let prefix = format!("dpdl-test-{}-crash", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
+        bin(role);
+    }
+    let run = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args([
+            "--task",
+            "open-drawer",
+            "--seed",
+            "0",
+            "--prefix",
+            &prefix,
+            "--result",
+        ])
+        .arg(&result)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once the run is up (it refuses to start beside live nodes of its prefix), watch it;
+    // once the arm moves (realtime), kill -9 the motion process of this run.
+    let end = Instant::now() + Duration::from_secs(10);
+    let run_node = format!("{prefix}/run");
+    while Instant::now() < end && !Pipeline::nodes_of(&prefix).unwrap().0.contains(&run_node) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let watcher = Pipeline::new(&prefix, "test").unwrap();
+    let joints = watcher
+        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(30);
+    let mut moving = false;
+    while Instant::now() < end && !moving {
+        moving = joints
+            .latest()
+            .unwrap()
+            .is_some_and(|j| j.velocity[..7].iter().any(|v| v.abs() > 0.05));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(moving, "the arm never moved");
+    let pgrep = Command::new("pgrep")
+        .args(["-f", &format!("dpdl-motion .*--prefix {prefix} ")])
+        .output()
+        .unwrap();
+    let pid: i32 = String::from_utf8_lossy(&pgrep.stdout)
+        .split_whitespace()
+        .next()
+        .expect("the motion process")
+        .parse()
+        .unwrap();
+    // SAFETY: kill(2) on a process of this test's own pipeline.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    drop(joints);
+    drop(watcher);
+    let out = run.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0));
+    assert!(
+        text.contains("the motion role exited (signal: 9 (SIGKILL)); restarting it"),
+        "{text}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    assert_eq!(r["restarts"], serde_json::json!(["motion"]));
+    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
 }
