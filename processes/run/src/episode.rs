@@ -66,6 +66,9 @@ pub struct Outcome {
     pub sim_time_s: f64,
     /// Wall time from the first process start to the end, s.
     pub wall_time_s: f64,
+    /// Wall time from the first process start to the sim's first world truth (starting
+    /// the processes), s.
+    pub startup_s: f64,
     /// Operators in the order they were chosen.
     pub operators: Vec<String>,
     /// Times the arbiter re-planned.
@@ -393,6 +396,7 @@ fn follow(
         reason: String::new(),
         sim_time_s: 0.0,
         wall_time_s: 0.0,
+        startup_s: 0.0,
         operators: Vec::new(),
         replans: 0,
         restarts: Vec::new(),
@@ -460,6 +464,9 @@ fn follow(
             )
             .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         if let Some(t) = truths.latest()? {
+            if truth.is_none() {
+                outcome.startup_s = t0.elapsed().as_secs_f64();
+            }
             truth = Some(t);
         }
         if let Some(j) = joints.latest()? {

@@ -94,6 +94,10 @@ struct RunArgs {
     /// Where the roles' logs go (default: target/runs/<prefix>).
     #[arg(long)]
     logs: Option<PathBuf>,
+    /// Check this machine instead of running: shared memory, leftovers of dead runs, the
+    /// role binaries, the render adapter. Exit 0 when everything is usable.
+    #[arg(long)]
+    check: bool,
 }
 
 #[derive(Subcommand)]
@@ -262,6 +266,9 @@ impl Progress for Terminal {
 }
 
 fn run_one(a: &RunArgs) -> Result<bool> {
+    if a.check {
+        return preflight(a);
+    }
     let scenario = scenario(&a.common)?;
     let task = a
         .task
@@ -321,6 +328,147 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         write_json(path, &outcome)?;
     }
     Ok(outcome.success)
+}
+
+/// `--check`: what a run needs from this machine, each item OK or a problem with its fix.
+fn preflight(a: &RunArgs) -> Result<bool> {
+    let config = PipelineConfig::load(&a.common.config).map_err(|e| Usage(e.to_string()))?;
+    let mut ok = true;
+    let mut report = |good: bool, what: String| {
+        println!("{} {what}", if good { "ok     " } else { "PROBLEM" });
+        ok &= good;
+    };
+    // Shared memory: iceoryx2 keeps every service's data in /dev/shm.
+    let shm = std::path::Path::new("/dev/shm");
+    let probe = shm.join(format!("dpdl-check-{}", std::process::id()));
+    match std::fs::write(&probe, b"x").and_then(|_| std::fs::remove_file(&probe)) {
+        Ok(()) => report(true, "/dev/shm is writable".into()),
+        Err(e) => report(
+            false,
+            format!("/dev/shm is not writable ({e}): iceoryx2 cannot create services"),
+        ),
+    }
+    let frame = (config.camera.width * config.camera.height * 4) as u64;
+    // Camera (3 images) with a few samples in flight, plus the small services.
+    let need = 3 * frame * 8 + (16 << 20);
+    match free_bytes(shm) {
+        Some(free) => report(
+            free >= need,
+            format!(
+                "/dev/shm has {} MiB free (a pipeline at {}x{} needs about {} MiB)",
+                free >> 20,
+                config.camera.width,
+                config.camera.height,
+                need >> 20
+            ),
+        ),
+        None => report(false, "cannot read the free space of /dev/shm".into()),
+    }
+    // Leftovers: dead nodes are cleaned by the next run of their prefix, but say so.
+    let prefix = a.prefix.clone().unwrap_or_else(|| config.prefix.clone());
+    let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix)?;
+    report(
+        alive.is_empty(),
+        if alive.is_empty() {
+            format!("no live pipeline uses prefix {prefix:?}")
+        } else {
+            format!(
+                "a live pipeline uses prefix {prefix:?} ({}): stop it or pass another --prefix",
+                alive.join(", ")
+            )
+        },
+    );
+    if !dead.is_empty() {
+        println!(
+            "note    {} dead node(s) of prefix {prefix:?} ({}); the next run removes them",
+            dead.len(),
+            dead.join(", ")
+        );
+    }
+    // The role binaries (the roles' first words).
+    let spec = Spec {
+        config_path: a.common.config.clone(),
+        task: "put-away-sugar".into(),
+        seed: 0,
+        mode: "realtime".into(),
+        perception: a.common.perception.clone(),
+        motion: a.common.motion.clone(),
+        prefix: prefix.clone(),
+        timeout_s: 1.0,
+        max_sim_s: 1.0,
+        log_dir: PathBuf::new(),
+        scenario: None,
+    };
+    for role in episode::ROLES {
+        let argv = episode::command_line(&config, role, &spec)?;
+        let exists = which(&argv[0]);
+        report(
+            exists,
+            format!(
+                "roles.{role}: {}{}",
+                argv[0],
+                if exists {
+                    ""
+                } else {
+                    " not found (scripts/run-pipeline builds it)"
+                }
+            ),
+        );
+    }
+    // The camera's adapter, from the sim itself.
+    let sim = episode::command_line(&config, "sim", &spec)?;
+    match std::process::Command::new(&sim[0]).arg("adapter").output() {
+        Ok(out) if out.status.success() => {
+            let name = String::from_utf8_lossy(&out.stdout).trim().to_string();
+            let software =
+                name.contains("llvmpipe") || name.contains("lavapipe") || name.contains("Cpu");
+            report(
+                true,
+                format!(
+                    "render adapter: {name}{}",
+                    if software {
+                        " (software rendering: no GPU found; fine for 256x256 at 30 Hz)"
+                    } else {
+                        ""
+                    }
+                ),
+            );
+        }
+        Ok(out) => report(
+            false,
+            format!(
+                "no render adapter: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            ),
+        ),
+        Err(e) => report(false, format!("cannot run {} adapter: {e}", sim[0])),
+    }
+    println!(
+        "{}",
+        if ok {
+            "ready"
+        } else {
+            "NOT READY: fix the problems above"
+        }
+    );
+    Ok(ok)
+}
+
+fn which(program: &str) -> bool {
+    let p = std::path::Path::new(program);
+    if p.components().count() > 1 {
+        return p.is_file();
+    }
+    std::env::var_os("PATH")
+        .is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(program).is_file()))
+}
+
+fn free_bytes(path: &std::path::Path) -> Option<u64> {
+    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).ok()?;
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: statvfs(3) with a valid C string and a zeroed struct it fills in.
+    (unsafe { libc::statvfs(c.as_ptr(), &mut s) } == 0)
+        .then(|| s.f_bavail as u64 * s.f_frsize as u64)
 }
 
 fn write_json(path: &PathBuf, value: &impl serde::Serialize) -> Result<()> {
@@ -461,8 +609,8 @@ fn eval(
         );
     }
     println!(
-        "{:<16} {:>9} {:>8} {:>12} {:>12} {:>10}",
-        "task", "success", "rate", "sim s (p50)", "wall s (p50)", "x realtime"
+        "{:<16} {:>9} {:>8} {:>12} {:>12} {:>11} {:>12}",
+        "task", "success", "rate", "sim s (p50)", "wall s (p50)", "x realtime", "x stepping"
     );
     let mut rows = Vec::new();
     let mut all_ok = errors.is_empty();
@@ -476,8 +624,14 @@ fn eval(
                 .map(|o| o.sim_time_s / o.wall_time_s.max(1e-9))
                 .collect(),
         );
+        // Stepping alone: without the start of the four processes.
+        let stepping = median(
+            of.iter()
+                .map(|o| o.sim_time_s / (o.wall_time_s - o.startup_s).max(1e-9))
+                .collect(),
+        );
         println!(
-            "{t:<16} {:>9} {:>7.0}% {sim:>12.1} {wall:>12.2} {speed:>10.1}",
+            "{t:<16} {:>9} {:>7.0}% {sim:>12.1} {wall:>12.2} {speed:>11.1} {stepping:>12.1}",
             format!("{ok}/{}", of.len()),
             100.0 * ok as f64 / of.len().max(1) as f64
         );
@@ -485,6 +639,7 @@ fn eval(
         rows.push(serde_json::json!({
             "task": t, "episodes": of.len(), "successes": ok,
             "sim_time_s_p50": sim, "wall_time_s_p50": wall, "realtime_factor_p50": speed,
+            "stepping_realtime_factor_p50": stepping,
         }));
     }
     if let Some(path) = json {

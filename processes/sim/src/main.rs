@@ -64,6 +64,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Print the render adapter the camera gets here (and fail if there is none).
+    Adapter,
     /// Write the camera's RGB, depth (false colour) and segmentation of a seeded scene as PNG.
     Snapshot {
         /// Directory to write into.
@@ -82,6 +84,10 @@ fn main() {
     let cli = Cli::parse();
     let result = match &cli.command {
         Some(Command::Snapshot { out, width, height }) => snapshot(&cli, out, *width, *height),
+        Some(Command::Adapter) => KitchenConfig::load(&cli.scene)
+            .map_err(anyhow::Error::from)
+            .and_then(|scene| Ok(Renderer::new(&scene, 64, 64)?))
+            .map(|r| println!("{}", r.adapter())),
         None => run(&cli),
     };
     if let Err(e) = result {
