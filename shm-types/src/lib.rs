@@ -290,8 +290,9 @@ pub struct PredicateState {
     pub probability: [f32; MAX_PREDICATES],
     /// Predicates in use (<= [`MAX_PREDICATES`]).
     pub count: u32,
-    /// Explicit padding (keep 0) so the layout has no hidden holes.
-    pub reserved: u32,
+    /// How long the perception backend computed these predicates, us (0 if unknown): what
+    /// the reaction benchmark subtracts to find the pipeline's own overhead.
+    pub compute_us: u32,
 }
 
 impl PredicateState {
@@ -319,7 +320,7 @@ impl Default for PredicateState {
             truth: [0; MAX_PREDICATES / 64],
             probability: [0.0; MAX_PREDICATES],
             count: 0,
-            reserved: 0,
+            compute_us: 0,
         }
     }
 }

@@ -78,7 +78,7 @@ fn all_layouts() -> Vec<Layout> {
         }),
         pinned!(PredicateState, size = 608, align = 8, {
             header @ 0, domain_hash @ 64, truth @ 72, probability @ 88, count @ 600,
-            reserved @ 604,
+            compute_us @ 604,
         }),
         pinned!(OperatorCommand, size = 112, align = 8, {
             header @ 0, domain_hash @ 64, plan_epoch @ 72, operator_index @ 80, status @ 84,

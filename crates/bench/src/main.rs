@@ -2,10 +2,12 @@
 //!
 //! `dpdl-bench ipc` measures one-way image latency between two OS processes for several
 //! transports; see `ipc.rs`. `dpdl-bench plan` measures planning and operator choice;
-//! see `plan.rs`.
+//! see `plan.rs`. `sim`: the simulator (`sim.rs`); `reaction`: disturbance to reaction
+//! through the whole pipeline (`reaction.rs`).
 
 mod ipc;
 mod plan;
+mod reaction;
 mod sim;
 
 use anyhow::{Result, bail};
@@ -26,6 +28,8 @@ enum Command {
     Plan(plan::PlanArgs),
     /// Physics steps/s, camera frames/s and frame publish time of the kitchen simulator.
     Sim(sim::SimArgs),
+    /// Disturbance-to-reaction latency of the whole pipeline in real time, per stage.
+    Reaction(reaction::ReactionArgs),
     /// The publishing side of `ipc`, started by it as a second process.
     #[command(hide = true)]
     IpcPublisher(ipc::PublisherArgs),
@@ -43,5 +47,6 @@ fn main() -> Result<()> {
         Command::IpcPublisher(args) => ipc::publish(&args),
         Command::Plan(args) => plan::run(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Reaction(args) => reaction::run(&args),
     }
 }

@@ -73,3 +73,51 @@ fn ipc_quick_run_writes_a_row_per_transport_and_size() {
         }
     }
 }
+
+#[test]
+fn reaction_quick_run_follows_each_teleport_through_every_stage() {
+    if cfg!(debug_assertions) {
+        return;
+    }
+    let dir = std::env::temp_dir();
+    let json = dir.join(format!("dpdl-bench-reaction-{}.json", std::process::id()));
+    let plot = dir.join(format!("dpdl-bench-reaction-{}.svg", std::process::id()));
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let out = Command::new(BENCH)
+        .current_dir(&root)
+        .args(["reaction", "--count", "3", "--gap-s", "0.3,0.5", "--json"])
+        .arg(&json)
+        .arg("--plot")
+        .arg(&plot)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "dpdl-bench reaction failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["samples"], 3);
+    assert_eq!(v["camera_hz"], 30);
+    for stage in [
+        "frame",
+        "perception",
+        "arbiter",
+        "motion",
+        "total",
+        "overhead",
+    ] {
+        let s = &v["stages"][stage];
+        let (p50, max) = (s["p50_us"].as_f64().unwrap(), s["max_us"].as_f64().unwrap());
+        assert!(p50 > 0.0 && p50 <= max, "{stage}: {s}");
+    }
+    // Each teleport's stages add up to its total, so the worst total is at most the sum of
+    // the worst stages (within the histograms' 0.1 % resolution).
+    let sum: f64 = ["frame", "perception", "arbiter", "motion"]
+        .iter()
+        .map(|s| v["stages"][s]["max_us"].as_f64().unwrap())
+        .sum();
+    assert!(v["stages"]["total"]["max_us"].as_f64().unwrap() <= sum * 1.005);
+    assert!(std::fs::read_to_string(&plot).unwrap().starts_with("<svg"));
+}

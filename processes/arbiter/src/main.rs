@@ -324,8 +324,13 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
             }
+            // A new disturbance is announced at once even when the choice stays the same,
+            // so everything downstream (and the reaction benchmark) sees when it was seen.
+            let new_disturbance = last.is_none_or(|(_, c)| {
+                c.header.trace.disturbance_id != p.header.trace.disturbance_id
+            });
             let changed = last.map(|(l, _)| l) != Some(published);
-            if changed || lockstep {
+            if changed || lockstep || new_disturbance {
                 operator.publish(&cmd)?;
             }
             if let Some(w) = trace.as_mut() {

@@ -5,9 +5,11 @@
 //! every control tick carrying the trace of the decision it follows.
 //!
 //! Modes:
-//! - realtime: one tick per control period against CLOCK_MONOTONIC. A watchdog holds the
-//!   arm (and says so) while the operator, predicate or joint-state stream is older than
-//!   its limit in `[motion]`, and lets it go on when they are fresh again.
+//! - realtime: one tick per control period against CLOCK_MONOTONIC, and one more at once
+//!   when a new decision arrives between ticks (a disturbance is acted on without waiting
+//!   for the next tick). A watchdog holds the arm (and says so) while the operator,
+//!   predicate or joint-state stream is older than its limit in `[motion]`, and lets it go
+//!   on when they are fresh again.
 //! - lockstep: the sim's tick is the clock. For tick k it waits for the joint state and
 //!   truth of k and, when k has a camera frame, for the decision that answers that frame
 //!   (`trace.sim_tick == k`); then it answers with the command for k. A decision that does
@@ -17,9 +19,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda, pose_from_parts};
 use dpdl_motion::{Command, Executor, JointLimits, OperatorKey, Stream, Watchdog};
-use dpdl_rt::{
-    Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, StreamKind, monotonic_ns, shutdown,
-};
+use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use glam::DAffine3;
 use iceoryx2::prelude::*;
@@ -209,9 +209,22 @@ fn run(cli: &Cli) -> Result<()> {
     let mut latest = Latest::default();
     let mut reporter = Reporter::default();
     let mut objects = Vec::new();
-    let mut rate = RateLoop::new(MonotonicClock, control_hz)?;
     let mut sent = 0u64;
     let start_ns = monotonic_ns();
+    // Realtime: control ticks on absolute deadlines (late ones are skipped, not replayed);
+    // between them a new decision is acted on at once, not at the next tick.
+    let period_ns = (1e9 / control_hz) as u64;
+    let mut next_ns = start_ns;
+    let decision = |o: &Option<OperatorCommand>| {
+        o.map(|c| {
+            (
+                c.status,
+                c.operator_index,
+                c.plan_epoch,
+                c.header.trace.disturbance_id,
+            )
+        })
+    };
     // Lockstep: the tick answered last (any other tick is new, so a restarted sim that
     // counts from 0 again is answered too).
     let mut answered: Option<u64> = None;
@@ -298,7 +311,11 @@ fn run(cli: &Cli) -> Result<()> {
         let (Some(js), Some(wt)) = (latest.joints, latest.truth) else {
             reporter.say("waiting for the sim's joint state and truth".into());
             if mode == Mode::Realtime {
-                while rate.wait().is_none() && !shutdown::requested() {}
+                next_ns += period_ns;
+                let now = monotonic_ns();
+                if next_ns > now {
+                    wait(Duration::from_nanos(next_ns - now))?;
+                }
             }
             continue;
         };
@@ -347,8 +364,22 @@ fn run(cli: &Cli) -> Result<()> {
             js.header.sim_time_ns,
         )?;
         sent += 1;
+        let acted_on = decision(&latest.operator);
         if mode == Mode::Realtime {
-            while rate.wait().is_none() && !shutdown::requested() {}
+            while next_ns <= monotonic_ns() {
+                next_ns += period_ns;
+            }
+            loop {
+                let now = monotonic_ns();
+                if now >= next_ns || shutdown::requested() {
+                    break;
+                }
+                wait(Duration::from_nanos(next_ns - now))?;
+                drain(&mut latest, &mut watchdog)?;
+                if decision(&latest.operator) != acted_on {
+                    break;
+                }
+            }
         }
     }
     eprintln!("dpdl-motion: stopped ({sent} joint commands sent)");

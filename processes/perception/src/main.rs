@@ -137,10 +137,12 @@ fn run(cli: &Cli) -> Result<()> {
                 joints: j,
                 truth: t,
             };
+            let started = std::time::Instant::now();
             let probs = backend.predicates(&input);
             let mut msg = PredicateState {
                 domain_hash: hash,
                 count: probs.len() as u32,
+                compute_us: started.elapsed().as_micros().min(u32::MAX as u128) as u32,
                 ..Default::default()
             };
             for (i, p) in probs.iter().enumerate() {

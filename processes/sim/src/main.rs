@@ -396,12 +396,13 @@ fn run(cli: &Cli) -> Result<()> {
         for d in ds {
             sim.apply(&d)?;
         }
-        // Publish tick k.
-        if tick.is_multiple_of(frame_every) {
-            sim.publish_frame(&mut out, tick)?;
-        }
+        // Publish tick k: the state first, so that perception already has the state of
+        // the frame's tick when the frame arrives (one wake-up less on the reaction path).
         if tick.is_multiple_of(state_every) {
             sim.publish_state(&out, tick)?;
+        }
+        if tick.is_multiple_of(frame_every) {
+            sim.publish_frame(&mut out, tick)?;
         }
         // The command for tick k: in lockstep the one answering k, in realtime the newest.
         let command = match mode {
