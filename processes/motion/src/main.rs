@@ -236,7 +236,9 @@ fn run(cli: &Cli) -> Result<()> {
     while !shutdown::requested() {
         let now_ns = monotonic_ns();
         let drain = |latest: &mut Latest, watchdog: &mut Watchdog| -> Result<()> {
-            joint_states.drain(|j| latest.joints = Some(*j))?;
+            if joint_states.drain(|j| latest.joints = Some(*j))? > 0 {
+                watchdog.fed(Stream::JointState, monotonic_ns());
+            }
             truths.drain(|t| latest.truth = Some(*t))?;
             let mut got = false;
             operator_commands.drain(|o| {
@@ -253,11 +255,7 @@ fn run(cli: &Cli) -> Result<()> {
         };
         let (tick, time_s, hold_reason) = match mode {
             Mode::Realtime => {
-                let before = latest.joints.map(|j| j.header.seq);
                 drain(&mut latest, &mut watchdog)?;
-                if latest.joints.map(|j| j.header.seq) != before {
-                    watchdog.fed(Stream::JointState, now_ns);
-                }
                 let reason = watchdog.stale(now_ns).map(|(s, age)| match age {
                     Some(a) => format!("{s} stream is {:.0} ms old", a as f64 / 1e6),
                     None => format!("no {s} yet"),
