@@ -75,6 +75,8 @@ pub struct Outcome {
     pub replans: u64,
     /// Roles restarted after they crashed, in order.
     pub restarts: Vec<String>,
+    /// Live swaps, in order (`role: command`).
+    pub swaps: Vec<String>,
     /// The service prefix used.
     pub prefix: String,
 }
@@ -199,6 +201,28 @@ struct Running {
     log: PathBuf,
 }
 
+/// One word of a role's command with the run's placeholders filled in.
+pub fn fill(w: &str, spec: &Spec) -> String {
+    let scenario = spec
+        .scenario
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
+    w.replace("{config}", &spec.config_path.display().to_string())
+        .replace("{prefix}", &spec.prefix)
+        .replace("{mode}", &spec.mode)
+        .replace("{seed}", &spec.seed.to_string())
+        .replace("{task}", &spec.task)
+        .replace("{perception}", &spec.perception)
+        .replace("{motion}", &spec.motion)
+        .replace("{scenario}", &scenario)
+}
+
+/// Where `scripts/swap` leaves a request to swap `role` of the run logging into `log_dir`.
+pub fn swap_request_path(log_dir: &Path, role: &str) -> PathBuf {
+    log_dir.join(format!("swap-{role}.json"))
+}
+
 /// The command line of `role`, placeholders filled in.
 pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<Vec<String>> {
     let r = &config.roles;
@@ -216,24 +240,7 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
             spec.config_path.display()
         )
     })?;
-    let seed = spec.seed.to_string();
-    let config_path = spec.config_path.display().to_string();
-    let scenario = spec
-        .scenario
-        .as_ref()
-        .map(|p| p.display().to_string())
-        .unwrap_or_default();
-    let fill = |w: &str| {
-        w.replace("{config}", &config_path)
-            .replace("{prefix}", &spec.prefix)
-            .replace("{mode}", &spec.mode)
-            .replace("{seed}", &seed)
-            .replace("{task}", &spec.task)
-            .replace("{perception}", &spec.perception)
-            .replace("{motion}", &spec.motion)
-            .replace("{scenario}", &scenario)
-    };
-    let out: Vec<String> = words.iter().map(|w| fill(w)).collect();
+    let out: Vec<String> = words.iter().map(|w| fill(w, spec)).collect();
     if out.is_empty() {
         bail!("roles.{role} in {} is empty", spec.config_path.display());
     }
@@ -400,6 +407,7 @@ fn follow(
         operators: Vec::new(),
         replans: 0,
         restarts: Vec::new(),
+        swaps: Vec::new(),
         prefix: spec.prefix.clone(),
     };
     let mut last: Option<(u32, u32)> = None;
@@ -413,6 +421,47 @@ fn follow(
     let reason = loop {
         if shutdown::requested() {
             break "interrupted".to_string();
+        }
+        // A live swap (`scripts/swap ROLE -- COMMAND...`): stop the role, start the new
+        // command in its place; everything else keeps running.
+        for r in running.iter_mut() {
+            let request = swap_request_path(&spec.log_dir, r.role);
+            let Ok(text) = std::fs::read_to_string(&request) else {
+                continue;
+            };
+            let _ = std::fs::remove_file(&request);
+            let words: Vec<String> = match serde_json::from_str::<Vec<String>>(&text) {
+                Ok(w) if !w.is_empty() => w,
+                _ => {
+                    progress.note(format!(
+                        "ignoring a malformed swap request for {}: {text:?}",
+                        r.role
+                    ));
+                    continue;
+                }
+            };
+            let argv: Vec<String> = words.iter().map(|w| fill(w, spec)).collect();
+            // SAFETY: kill(2) on our own child.
+            unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+            let end = Instant::now() + Duration::from_secs(3);
+            while r.child.try_wait().ok().flatten().is_none() && Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if r.child.try_wait().ok().flatten().is_none() {
+                let _ = r.child.kill();
+                let _ = r.child.wait();
+            }
+            let cleaned = Pipeline::remove_dead_nodes(&spec.prefix).unwrap_or(0);
+            let log = r.log.clone();
+            *r = start_appending(r.role, &argv, &log)?;
+            outcome
+                .swaps
+                .push(format!("{}: {}", r.role, argv.join(" ")));
+            progress.note(format!(
+                "swapped the {} role for: {} (removed {cleaned} dead node(s))",
+                r.role,
+                argv.join(" ")
+            ));
         }
         // A role that exited: the finished scenario is fine, a crashed role named in
         // `roles.restart` is started again (after its dead node's shared memory is

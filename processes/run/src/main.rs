@@ -102,6 +102,20 @@ struct RunArgs {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Swap one role of a running pipeline for another command (scripts/swap).
+    Swap {
+        /// The role: sim, perception, arbiter or motion.
+        role: String,
+        /// The run's prefix (default: the one run that is going on).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// The run's log directory (default: target/runs/<prefix>).
+        #[arg(long)]
+        logs: Option<PathBuf>,
+        /// The new command; placeholders as in `[roles]` ({config} {prefix} ...).
+        #[arg(last = true, required = true)]
+        command: Vec<String>,
+    },
     /// Every task over seeded scenes, in lockstep.
     Eval {
         #[command(flatten)]
@@ -139,6 +153,12 @@ impl std::error::Error for Usage {}
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Some(Command::Swap {
+            role,
+            prefix,
+            logs,
+            command,
+        }) => swap(&role, prefix, logs, command),
         Some(Command::Eval {
             common,
             seeds,
@@ -328,6 +348,69 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         write_json(path, &outcome)?;
     }
     Ok(outcome.success)
+}
+
+/// Leaves a swap request where the run with `prefix` looks for it, and waits until the run
+/// has taken it.
+fn swap(
+    role: &str,
+    prefix: Option<String>,
+    logs: Option<PathBuf>,
+    command: Vec<String>,
+) -> Result<bool> {
+    if !episode::ROLES.contains(&role) {
+        return Err(Usage(format!(
+            "no role {role:?} (roles: {})",
+            episode::ROLES.join(", ")
+        ))
+        .into());
+    }
+    let runs = PathBuf::from("target/runs");
+    let prefix = match prefix {
+        Some(p) => p,
+        None => {
+            // The runs going on: a log directory whose prefix has a live `run` node.
+            let mut live = Vec::new();
+            for e in std::fs::read_dir(&runs).into_iter().flatten().flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if dpdl_rt::Pipeline::nodes_of(&name)
+                    .is_ok_and(|(alive, _)| alive.contains(&format!("{name}/run")))
+                {
+                    live.push(name);
+                }
+            }
+            match live.as_slice() {
+                [one] => one.clone(),
+                [] => bail!(
+                    "no pipeline run is going on (none under {})",
+                    runs.display()
+                ),
+                many => {
+                    return Err(Usage(format!(
+                        "several runs are going on ({}): pass --prefix",
+                        many.join(", ")
+                    ))
+                    .into());
+                }
+            }
+        }
+    };
+    let dir = logs.unwrap_or_else(|| runs.join(&prefix));
+    let request = episode::swap_request_path(&dir, role);
+    std::fs::write(&request, serde_json::to_string(&command)?)
+        .with_context(|| format!("writing {}", request.display()))?;
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    while request.exists() {
+        if std::time::Instant::now() > end {
+            let _ = std::fs::remove_file(&request);
+            bail!(
+                "the run with prefix {prefix:?} did not take the request within 10 s (is it running?)"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    println!("swapped {role} of {prefix} for: {}", command.join(" "));
+    Ok(true)
 }
 
 /// `--check`: what a run needs from this machine, each item OK or a problem with its fix.

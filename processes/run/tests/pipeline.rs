@@ -334,3 +334,83 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
         "left: {alive:?} {dead:?}"
     );
 }
+
+#[test]
+fn perception_swapped_live_mid_episode_and_the_task_completes() {
+    let prefix = format!("dpdl-test-{}-swap", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
+        bin(role);
+    }
+    let run = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args([
+            "--task",
+            "open-drawer",
+            "--seed",
+            "0",
+            "--prefix",
+            &prefix,
+            "--result",
+        ])
+        .arg(&result)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    let run_node = format!("{prefix}/run");
+    while Instant::now() < end && !Pipeline::nodes_of(&prefix).unwrap().0.contains(&run_node) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let watcher = Pipeline::new(&prefix, "test").unwrap();
+    let joints = watcher
+        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(30);
+    let mut moving = false;
+    while Instant::now() < end && !moving {
+        moving = joints
+            .latest()
+            .unwrap()
+            .is_some_and(|j| j.velocity[..7].iter().any(|v| v.abs() > 0.05));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(moving, "the arm never moved");
+    drop(joints);
+    drop(watcher);
+    let swap = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args(["swap", "perception", "--prefix", &prefix, "--"])
+        .args([
+            "target/release/dpdl-perception",
+            "--config",
+            "{config}",
+            "--prefix",
+            "{prefix}",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        swap.status.success(),
+        "{}",
+        String::from_utf8_lossy(&swap.stderr)
+    );
+    let out = run.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0));
+    assert!(
+        text.contains("swapped the perception role for: target/release/dpdl-perception"),
+        "{text}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    assert_eq!(r["swaps"].as_array().unwrap().len(), 1);
+    assert_eq!(r["restarts"], serde_json::json!([]));
+    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
+}
