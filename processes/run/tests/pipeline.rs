@@ -140,6 +140,51 @@ fn bad_arguments_exit_2_and_start_nothing() {
     }
 }
 
+/// Starts a realtime open-drawer run through `dpdl-run` and returns it once the arm moves
+/// (the run refuses to start beside live nodes of its prefix, so the watching node joins
+/// only once the run's own node is up, and leaves before returning).
+fn realtime_run_once_moving(prefix: &str, result: &std::path::Path) -> Child {
+    for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
+        bin(role);
+    }
+    let run = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args([
+            "--task",
+            "open-drawer",
+            "--seed",
+            "0",
+            "--prefix",
+            prefix,
+            "--result",
+        ])
+        .arg(result)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    let run_node = format!("{prefix}/run");
+    while Instant::now() < end && !Pipeline::nodes_of(prefix).unwrap().0.contains(&run_node) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let watcher = Pipeline::new(prefix, "test").unwrap();
+    let joints = watcher
+        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(30);
+    let mut moving = false;
+    while Instant::now() < end && !moving {
+        moving = joints
+            .latest()
+            .unwrap()
+            .is_some_and(|j| j.velocity[..7].iter().any(|v| v.abs() > 0.05));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(moving, "the arm never moved");
+    run
+}
+
 /// Roles started by hand, so that one of them can be stopped and started again.
 struct Roles {
     prefix: String,
@@ -263,46 +308,8 @@ fn motion_holds_the_arm_while_the_arbiter_is_gone_and_resumes_when_it_is_back() 
 fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
     let prefix = format!("dpdl-test-{}-crash", std::process::id());
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
-    for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
-        bin(role);
-    }
-    let run = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
-        .current_dir(root())
-        .args([
-            "--task",
-            "open-drawer",
-            "--seed",
-            "0",
-            "--prefix",
-            &prefix,
-            "--result",
-        ])
-        .arg(&result)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Once the run is up (it refuses to start beside live nodes of its prefix), watch it;
-    // once the arm moves (realtime), kill -9 the motion process of this run.
-    let end = Instant::now() + Duration::from_secs(10);
-    let run_node = format!("{prefix}/run");
-    while Instant::now() < end && !Pipeline::nodes_of(&prefix).unwrap().0.contains(&run_node) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let watcher = Pipeline::new(&prefix, "test").unwrap();
-    let joints = watcher
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
-        .unwrap();
-    let end = Instant::now() + Duration::from_secs(30);
-    let mut moving = false;
-    while Instant::now() < end && !moving {
-        moving = joints
-            .latest()
-            .unwrap()
-            .is_some_and(|j| j.velocity[..7].iter().any(|v| v.abs() > 0.05));
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    assert!(moving, "the arm never moved");
+    // Once the arm moves, kill -9 the motion process of this run.
+    let run = realtime_run_once_moving(&prefix, &result);
     let pgrep = Command::new("pgrep")
         .args(["-f", &format!("dpdl-motion .*--prefix {prefix} ")])
         .output()
@@ -315,8 +322,6 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
         .unwrap();
     // SAFETY: kill(2) on a process of this test's own pipeline.
     unsafe { libc::kill(pid, libc::SIGKILL) };
-    drop(joints);
-    drop(watcher);
     let out = run.wait_with_output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     println!("{text}{}", String::from_utf8_lossy(&out.stderr));
@@ -339,46 +344,7 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
 fn perception_swapped_live_mid_episode_and_the_task_completes() {
     let prefix = format!("dpdl-test-{}-swap", std::process::id());
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
-    for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
-        bin(role);
-    }
-    let run = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
-        .current_dir(root())
-        .args([
-            "--task",
-            "open-drawer",
-            "--seed",
-            "0",
-            "--prefix",
-            &prefix,
-            "--result",
-        ])
-        .arg(&result)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let end = Instant::now() + Duration::from_secs(10);
-    let run_node = format!("{prefix}/run");
-    while Instant::now() < end && !Pipeline::nodes_of(&prefix).unwrap().0.contains(&run_node) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let watcher = Pipeline::new(&prefix, "test").unwrap();
-    let joints = watcher
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
-        .unwrap();
-    let end = Instant::now() + Duration::from_secs(30);
-    let mut moving = false;
-    while Instant::now() < end && !moving {
-        moving = joints
-            .latest()
-            .unwrap()
-            .is_some_and(|j| j.velocity[..7].iter().any(|v| v.abs() > 0.05));
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    assert!(moving, "the arm never moved");
-    drop(joints);
-    drop(watcher);
+    let run = realtime_run_once_moving(&prefix, &result);
     let swap = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
         .current_dir(root())
         .args(["swap", "perception", "--prefix", &prefix, "--"])
