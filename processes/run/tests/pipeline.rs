@@ -310,16 +310,26 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
     // Once the arm moves, kill -9 the motion process of this run.
     let run = realtime_run_once_moving(&prefix, &result);
-    let pgrep = Command::new("pgrep")
-        .args(["-f", &format!("dpdl-motion .*--prefix {prefix} ")])
-        .output()
-        .unwrap();
-    let pid: i32 = String::from_utf8_lossy(&pgrep.stdout)
-        .split_whitespace()
+    // The motion process of this run, by its command line in /proc.
+    let wanted = ["dpdl-motion", "--prefix", prefix.as_str()];
+    let pid: i32 = std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| {
+            let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+            let words: Vec<String> = cmdline
+                .split(|b| *b == 0)
+                .map(|w| String::from_utf8_lossy(w).to_string())
+                .collect();
+            let is_motion = words.first().is_some_and(|w| w.ends_with(wanted[0]))
+                && words
+                    .windows(2)
+                    .any(|w| w[0] == wanted[1] && w[1] == wanted[2]);
+            is_motion.then_some(pid)
+        })
         .next()
-        .expect("the motion process")
-        .parse()
-        .unwrap();
+        .expect("the motion process of this run");
     // SAFETY: kill(2) on a process of this test's own pipeline.
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let out = run.wait_with_output().unwrap();
