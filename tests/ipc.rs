@@ -315,6 +315,13 @@ fn a_killed_process_leaves_a_dead_node_that_is_cleaned_up() {
     // Anyone may clean up; a new node of the pipeline does.
     let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
     pipeline.node().try_cleanup_dead_nodes();
+    // Another process's new node may be cleaning it up at this moment (every node creation
+    // does by default, and the other tests start processes in parallel): then this try
+    // leaves it to that one, which finishes shortly.
+    let end = Instant::now() + TIMEOUT;
+    while nodes_of(pid) != (0, 0) && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     assert_eq!(nodes_of(pid), (0, 0), "its resources are gone");
     // And the service works again with a new publisher.
     let r = pipeline

@@ -14,11 +14,10 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use dpdl_disturb::random_counter_pose;
-use dpdl_kitchen::{KitchenConfig, pose_from_parts};
+use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{
     LatencyHistogram, LatencySummary, Pipeline, PipelineConfig, StreamKind, monotonic_ns,
 };
-use glam::DAffine3;
 use iceoryx2::prelude::*;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
@@ -228,11 +227,7 @@ pub fn run(args: &ReactionArgs) -> Result<()> {
                 s.applied.get_or_insert(at);
             }
             if started && sent < args.count && Instant::now() >= next_at {
-                let objects: Vec<DAffine3> = t.object_pose
-                    [..(t.object_count as usize).min(t.object_pose.len())]
-                    .iter()
-                    .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw))
-                    .collect();
+                let objects = dpdl_kitchen::wire::objects(&t);
                 let i = rng.random_range(0..objects.len());
                 let others: Vec<_> = objects
                     .iter()

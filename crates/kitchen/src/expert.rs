@@ -12,7 +12,7 @@
 //! x). Pushing the drawer shut uses the hand's side. Every distance is a constant below,
 //! with its reason.
 
-use crate::predicates::{Observation, half_extent_along};
+use crate::predicates::Observation;
 use crate::scene::KitchenConfig;
 use crate::{IkOptions, Panda};
 use glam::{DAffine3, DMat3, DVec3};
@@ -145,16 +145,6 @@ impl ExpertPolicy {
             })
     }
 
-    /// Top of object `i`, m.
-    fn top_m(&self, i: usize, obs: &Observation) -> f64 {
-        let (_, r, c) = obs.objects[i].to_scale_rotation_translation();
-        c.z + half_extent_along(
-            DVec3::from_array(self.scene.objects[i].size_m) / 2.0,
-            r,
-            DVec3::Z,
-        )
-    }
-
     /// The grasp orientation for object `i`: closing across its x side, turned the way
     /// that needs the least wrist rotation from the current hand.
     fn grasp_rotation(&self, i: usize, obs: &Observation) -> DMat3 {
@@ -178,15 +168,6 @@ impl ExpertPolicy {
         let half_x = self.scene.objects[i].size_m[0] / 2.0;
         let x = c.x.min(counter_front_x - half_x - SLOT_CLEARANCE_M);
         DVec3::new(x, c.y + slot * (d.size_m[1] - 2.0 * d.wall_m), 0.0)
-    }
-
-    fn drawer_top_m(&self, opening_m: f64) -> f64 {
-        self.scene.drawer_center(opening_m).z + self.scene.drawer.size_m[2] / 2.0
-    }
-
-    fn drawer_floor_m(&self, opening_m: f64) -> f64 {
-        self.scene.drawer_center(opening_m).z - self.scene.drawer.size_m[2] / 2.0
-            + self.scene.drawer.wall_m
     }
 
     /// Transit from wherever the hand is to `end`: up to a safe height, across, down.
@@ -331,7 +312,7 @@ impl ExpertPolicy {
             }
             "approach-obj" | "approach-obj-in-drawer" => {
                 let i = self.object(op, args.first())?;
-                let top = self.top_m(i, obs);
+                let top = self.scene.top_m(i, obs);
                 let o = obs.objects[i].translation;
                 self.transit(
                     obs,
@@ -345,7 +326,7 @@ impl ExpertPolicy {
             }
             "cage-obj" => {
                 let i = self.object(op, args.first())?;
-                let top = self.top_m(i, obs);
+                let top = self.scene.top_m(i, obs);
                 let o = obs.objects[i].translation;
                 vec![Goal {
                     tcp: Some(at(
@@ -361,7 +342,7 @@ impl ExpertPolicy {
                 let o = obs.objects[i].translation;
                 let lift_z = self.scene.counter_top_m() + LIFT_TCP_ABOVE_COUNTER_M;
                 let r = obs.tcp.matrix3;
-                let in_drawer = !self.over_counter_top(o);
+                let in_drawer = !self.scene.over_counter(o);
                 let mut goals = Vec::new();
                 let mut xy = DVec3::new(o.x, o.y, 0.0) + (obs.tcp.translation - o).with_z(0.0);
                 if in_drawer {
@@ -381,7 +362,7 @@ impl ExpertPolicy {
             }
             "place-obj-on-counter" => {
                 let i = self.object(op, args.first())?;
-                let offset = obs.tcp.translation.z - self.bottom_m(i, obs);
+                let offset = obs.tcp.translation.z - self.scene.bottom_m(i, obs);
                 let z = self.scene.counter_top_m() + SET_DOWN_GAP_M + offset;
                 vec![Goal {
                     tcp: Some(at(obs.tcp.matrix3, obs.tcp.translation.with_z(z))),
@@ -391,8 +372,8 @@ impl ExpertPolicy {
             }
             "move-obj-over-drawer" => {
                 let i = self.object(op, args.first())?;
-                let offset = obs.tcp.translation.z - self.bottom_m(i, obs);
-                let z = self.drawer_top_m(opening) + OVER_DRAWER_CLEARANCE_M + offset;
+                let offset = obs.tcp.translation.z - self.scene.bottom_m(i, obs);
+                let z = self.scene.drawer_top_m(opening) + OVER_DRAWER_CLEARANCE_M + offset;
                 let slot = self.drawer_slot(i, opening);
                 let r = self.carry_rotation(obs);
                 // Across at the height it was lifted to, then down: a straight joint-space
@@ -413,8 +394,8 @@ impl ExpertPolicy {
             }
             "lower-obj-into-drawer" => {
                 let i = self.object(op, args.first())?;
-                let offset = obs.tcp.translation.z - self.bottom_m(i, obs);
-                let z = self.drawer_floor_m(opening) + SET_DOWN_GAP_M + offset;
+                let offset = obs.tcp.translation.z - self.scene.bottom_m(i, obs);
+                let z = self.scene.drawer_floor_m(opening) + SET_DOWN_GAP_M + offset;
                 let slot = self.drawer_slot(i, opening);
                 let r = self.carry_rotation(obs);
                 // Straight down over the slot (first over it, if the hand is not yet).
@@ -446,21 +427,6 @@ impl ExpertPolicy {
             close = -close;
         }
         top_down(close)
-    }
-
-    fn over_counter_top(&self, p: DVec3) -> bool {
-        let c = DVec3::from_array(self.scene.counter.center_m);
-        let h = DVec3::from_array(self.scene.counter.size_m) / 2.0;
-        (p.x - c.x).abs() <= h.x && (p.y - c.y).abs() <= h.y
-    }
-
-    fn bottom_m(&self, i: usize, obs: &Observation) -> f64 {
-        let (_, r, c) = obs.objects[i].to_scale_rotation_translation();
-        c.z - half_extent_along(
-            DVec3::from_array(self.scene.objects[i].size_m) / 2.0,
-            r,
-            DVec3::Z,
-        )
     }
 
     /// Joints for each goal, by IK seeded with the previous solution (the current joints

@@ -6,6 +6,7 @@ pub mod expert;
 pub mod panda;
 pub mod predicates;
 pub mod scene;
+pub mod wire;
 
 pub use expert::{ExpertPolicy, PolicyError, Waypoint};
 pub use panda::{IkOptions, JointKind, LinkShape, Panda};

@@ -101,7 +101,7 @@ impl KitchenConfig {
     }
 
     /// Whether `xy` lies over the counter's top.
-    fn over_counter(&self, p: DVec3) -> bool {
+    pub(crate) fn over_counter(&self, p: DVec3) -> bool {
         let c = DVec3::from_array(self.counter.center_m);
         let h = DVec3::from_array(self.counter.size_m) / 2.0;
         (p.x - c.x).abs() <= h.x && (p.y - c.y).abs() <= h.y
@@ -114,11 +114,13 @@ impl KitchenConfig {
         (p.x - c.x).abs() <= inner.x && (p.y - c.y).abs() <= inner.y
     }
 
-    fn drawer_top_m(&self, opening_m: f64) -> f64 {
+    /// Height of the drawer's rim at `opening`, m.
+    pub(crate) fn drawer_top_m(&self, opening_m: f64) -> f64 {
         self.drawer_center(opening_m).z + self.drawer.size_m[2] / 2.0
     }
 
-    fn drawer_floor_m(&self, opening_m: f64) -> f64 {
+    /// Height of the drawer's inside floor at `opening`, m.
+    pub(crate) fn drawer_floor_m(&self, opening_m: f64) -> f64 {
         self.drawer_center(opening_m).z - self.drawer.size_m[2] / 2.0 + self.drawer.wall_m
     }
 
@@ -148,9 +150,15 @@ impl KitchenConfig {
     }
 
     /// Bottom height of object `i`: centre minus its half extent along z.
-    fn bottom_m(&self, i: usize, obs: &Observation) -> f64 {
+    pub(crate) fn bottom_m(&self, i: usize, obs: &Observation) -> f64 {
         let (_, r, c) = obs.objects[i].to_scale_rotation_translation();
         c.z - half_extent_along(DVec3::from_array(self.objects[i].size_m) / 2.0, r, DVec3::Z)
+    }
+
+    /// Top height of object `i`: centre plus its half extent along z.
+    pub(crate) fn top_m(&self, i: usize, obs: &Observation) -> f64 {
+        let (_, r, c) = obs.objects[i].to_scale_rotation_translation();
+        c.z + half_extent_along(DVec3::from_array(self.objects[i].size_m) / 2.0, r, DVec3::Z)
     }
 
     /// `arm-around ?x`: the thing's centre is in the region between the finger pads (TCP

@@ -200,21 +200,12 @@ impl Executor {
                                     source,
                                 }
                             })?;
-                            let mut names = Vec::new();
                             // Each waypoint's end time, for the status line.
-                            let mut t = 0.0;
-                            for (k, w) in wps.iter().enumerate() {
-                                let probe = Trajectory::through(
-                                    from.0,
-                                    from.1,
-                                    &joints[..=k],
-                                    &self.limits,
-                                )
-                                .map(|tr| tr.duration_s())
-                                .unwrap_or(t);
-                                t = probe;
-                                names.push((w.what, t));
-                            }
+                            let names = wps
+                                .iter()
+                                .map(|w| w.what)
+                                .zip(self.trajectory.waypoint_ends_s())
+                                .collect();
                             Ok(names)
                         });
                     let (names, failed) = match planned {

@@ -203,6 +203,15 @@ impl Trajectory {
         self.segments.last().map_or(self.start, |s| s.end())
     }
 
+    /// When each waypoint is reached, s after the start (a leading stop is not a waypoint).
+    pub fn waypoint_ends_s(&self) -> impl Iterator<Item = f64> + '_ {
+        self.segments
+            .iter()
+            .zip(&self.starts)
+            .filter(|(s, _)| matches!(s, Segment::Move { .. }))
+            .map(|(s, start)| start + s.duration_s())
+    }
+
     /// Total duration, s.
     pub fn duration_s(&self) -> f64 {
         self.duration_s

@@ -316,6 +316,24 @@ impl PipelineConfig {
         self.prefix = prefix.to_string();
         Ok(())
     }
+
+    /// Applies a process's `--prefix` and `--mode` flags, where given.
+    pub fn apply_flags(&mut self, prefix: Option<&str>, mode: Option<&str>) -> Result<(), String> {
+        if let Some(p) = prefix {
+            self.set_prefix(p)?;
+        }
+        self.mode = match mode {
+            None => self.mode,
+            Some("realtime") => Mode::Realtime,
+            Some("lockstep") => Mode::Lockstep,
+            Some(other) => {
+                return Err(format!(
+                    "--mode: expected realtime or lockstep, got {other:?}"
+                ));
+            }
+        };
+        Ok(())
+    }
 }
 
 fn check_prefix(prefix: &str) -> Result<(), String> {

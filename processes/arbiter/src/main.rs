@@ -131,9 +131,9 @@ fn plan_pddl(domain: &Path, problem: &Path, search: SearchKind) -> Result<()> {
 /// Loads the configuration and the task named on the command line (or configured).
 fn load(cli: &Cli) -> Result<(PipelineConfig, Task, GroundTask, SearchKind)> {
     let mut config = PipelineConfig::load(&cli.config)?;
-    if let Some(p) = &cli.prefix {
-        config.set_prefix(p).map_err(anyhow::Error::msg)?;
-    }
+    config
+        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
+        .map_err(anyhow::Error::msg)?;
     let a = &config.arbiter;
     let domain = Domain::load(config.resolve(&a.domain))?;
     let name = cli.task.clone().unwrap_or_else(|| a.task.clone());
@@ -221,12 +221,7 @@ struct Published {
 
 fn run(cli: &Cli) -> Result<()> {
     let (config, task, ground, search) = load(cli)?;
-    let lockstep = match cli.mode.as_deref() {
-        None => config.mode == dpdl_rt::Mode::Lockstep,
-        Some("lockstep") => true,
-        Some("realtime") => false,
-        Some(other) => bail!("--mode: expected realtime or lockstep, got {other:?}"),
-    };
+    let lockstep = config.mode == dpdl_rt::Mode::Lockstep;
     let a = &config.arbiter;
     let thresholds = Thresholds {
         enter: a.enter_threshold,

@@ -12,10 +12,10 @@ use clap::{Parser, Subcommand};
 use dpdl_disturb::{
     Action, Resolved, Runner, Scenario, Target, check_teleport, object_index, resolve,
 };
-use dpdl_kitchen::{KitchenConfig, pose_from_parts};
+use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
-use glam::{DAffine3, DVec3};
+use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
 use shm_types::{
@@ -106,14 +106,6 @@ struct Ports {
     operators: dpdl_rt::Reader<OperatorCommand>,
     out: dpdl_rt::Writer<Disturbance>,
     waitset: WaitSet<ipc::Service>,
-}
-
-fn objects_of(t: &WorldTruth) -> Vec<DAffine3> {
-    let n = (t.object_count as usize).min(t.object_pose.len());
-    t.object_pose[..n]
-        .iter()
-        .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw))
-        .collect()
 }
 
 fn message(id: u64, r: &Resolved) -> Disturbance {
@@ -210,9 +202,9 @@ fn send(p: &Ports, d: &Disturbance, wait: Duration) -> Result<f64> {
 
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
-    if let Some(p) = &cli.prefix {
-        config.set_prefix(p).map_err(anyhow::Error::msg)?;
-    }
+    config
+        .apply_flags(cli.prefix.as_deref(), None)
+        .map_err(anyhow::Error::msg)?;
     let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
     let wait = Duration::from_secs_f64(cli.wait_s);
     // Everything is checked before a port is opened.
@@ -275,7 +267,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cli.seed);
     let t = truth(&ports, wait, pipeline.prefix())?;
     if let Some(action) = one_shot {
-        let r = resolve(&scene, &action, &objects_of(&t), &mut rng);
+        let r = resolve(&scene, &action, &dpdl_kitchen::wire::objects(&t), &mut rng);
         let at = send(&ports, &message(monotonic_ns(), &r), wait)?;
         println!("{} (applied at sim time {at:.3} s)", describe(&scene, &r));
         return Ok(());
@@ -336,7 +328,7 @@ fn run_scenario(
             scene,
             sim_s,
             active.as_ref().map(|(n, a)| (n.as_str(), a.as_slice())),
-            &objects_of(&t),
+            &dpdl_kitchen::wire::objects(&t),
         );
         for (k, r) in due {
             let at = send(p, &message(monotonic_ns(), &r), wait)?;

@@ -17,11 +17,11 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda, pose_from_parts};
+use dpdl_kitchen::wire::WireState;
+use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{Command, Executor, JointLimits, OperatorKey, Stream, Watchdog};
 use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
-use glam::DAffine3;
 use iceoryx2::prelude::*;
 use shm_types::{
     JointCommand, JointState, OperatorCommand, OperatorStatus, PredicateState, Trace, WorldTruth,
@@ -96,30 +96,6 @@ impl Operators {
     }
 }
 
-fn observation<'a>(
-    js: &JointState,
-    wt: &WorldTruth,
-    objects: &'a mut Vec<DAffine3>,
-) -> Observation<'a> {
-    let n = (wt.object_count as usize).min(wt.object_pose.len());
-    objects.clear();
-    objects.extend(
-        wt.object_pose[..n]
-            .iter()
-            .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw)),
-    );
-    Observation {
-        objects,
-        tcp: pose_from_parts(wt.tcp_pose.position_m, wt.tcp_pose.orientation_xyzw),
-        drawer_opening_m: wt.drawer_opening_m,
-        gripper_opening_m: wt.gripper_opening_m,
-        attached: (wt.attached_object != shm_types::NO_OBJECT)
-            .then_some(wt.attached_object as usize),
-        joints: js.position,
-        joint_velocities: js.velocity,
-    }
-}
-
 /// Says what motion does when it changes: the operator it follows, holding, refusals.
 #[derive(Default)]
 struct Reporter {
@@ -137,15 +113,10 @@ impl Reporter {
 
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
-    if let Some(p) = &cli.prefix {
-        config.set_prefix(p).map_err(anyhow::Error::msg)?;
-    }
-    let mode = match cli.mode.as_deref() {
-        None => config.mode,
-        Some("realtime") => Mode::Realtime,
-        Some("lockstep") => Mode::Lockstep,
-        Some(other) => bail!("--mode: expected realtime or lockstep, got {other:?}"),
-    };
+    config
+        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let mode = config.mode;
     let m = config.motion.clone();
     let policy = cli.policy.clone().unwrap_or(m.policy.clone());
     if policy != "expert" {
@@ -208,7 +179,6 @@ fn run(cli: &Cli) -> Result<()> {
     );
     let mut latest = Latest::default();
     let mut reporter = Reporter::default();
-    let mut objects = Vec::new();
     let mut sent = 0u64;
     let start_ns = monotonic_ns();
     // Realtime: control ticks on absolute deadlines (late ones are skipped, not replayed);
@@ -317,7 +287,8 @@ fn run(cli: &Cli) -> Result<()> {
             }
             continue;
         };
-        let obs = observation(&js, &wt, &mut objects);
+        let state = WireState::new(&js, &wt);
+        let obs = state.observation();
         let (op, trace) = match (&hold_reason, &latest.operator) {
             (None, Some(cmd)) => match operators.key(cmd) {
                 Ok(op) => (op, cmd.header.trace),

@@ -1,9 +1,10 @@
 //! Perception backends: what turns a camera frame (and, for the oracle, privileged truth)
 //! into predicate probabilities. The process does not know which backend it runs.
 
+use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{KitchenConfig, Observation};
 use glam::DAffine3;
-use shm_types::{JointState, Pose, WorldTruth};
+use shm_types::{JointState, WorldTruth};
 
 /// What a backend sees of one camera frame.
 #[allow(dead_code)] // the pixels are for learned backends; the oracle reads only the truth
@@ -26,10 +27,6 @@ pub trait Backend {
     fn name(&self) -> &'static str;
     /// Probabilities that each fact holds, `facts.len()` of them.
     fn predicates(&mut self, input: &Input) -> Vec<f32>;
-}
-
-fn affine(p: &Pose) -> DAffine3 {
-    dpdl_kitchen::pose_from_parts(p.position_m, p.orientation_xyzw)
 }
 
 /// The paper's oracle: the ground-truth predicates of the frame's world truth, as 0 or 1.
@@ -69,27 +66,15 @@ impl Backend for Oracle {
     }
 
     fn predicates(&mut self, input: &Input) -> Vec<f32> {
-        let t = input.truth;
-        let n = (t.object_count as usize)
-            .min(t.object_pose.len())
-            .min(self.scene.objects.len());
-        let objects: Vec<DAffine3> = t.object_pose[..n].iter().map(affine).collect();
-        let obs = Observation {
-            objects: &objects,
-            tcp: affine(&t.tcp_pose),
-            drawer_opening_m: t.drawer_opening_m,
-            gripper_opening_m: t.gripper_opening_m,
-            attached: (t.attached_object != shm_types::NO_OBJECT)
-                .then_some(t.attached_object as usize),
-            joints: input.joints.position,
-            joint_velocities: input.joints.velocity,
-        };
+        let state = WireState::new(input.joints, input.truth);
+        let obs = state.observation();
+        // Objects missing from the truth (fewer than the scene has) read as false.
+        let complete = state.objects().len() >= self.scene.objects.len();
         self.facts
             .iter()
             .map(|(p, args)| {
                 let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
-                // Objects missing from the truth (fewer than the scene has) read as false.
-                let v = if n == self.scene.objects.len() {
+                let v = if complete {
                     self.scene.evaluate(p, &a, &obs, &self.scene.predicates)
                 } else {
                     None

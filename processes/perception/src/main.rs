@@ -50,9 +50,9 @@ fn main() {
 
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
-    if let Some(p) = &cli.prefix {
-        config.set_prefix(p).map_err(anyhow::Error::msg)?;
-    }
+    config
+        .apply_flags(cli.prefix.as_deref(), None)
+        .map_err(anyhow::Error::msg)?;
     let scene = KitchenConfig::load(&cli.scene)?;
     // The ground facts do not depend on the task (the kitchen's things are domain
     // constants), so the configured task's grounding gives the wire order.

@@ -1,7 +1,8 @@
 //! One episode: start the four roles, follow the episode over the wire, stop them all.
 
 use anyhow::{Context, Result, bail};
-use dpdl_kitchen::{KitchenConfig, Observation, pose_from_parts};
+use dpdl_kitchen::wire::WireState;
+use dpdl_kitchen::{KitchenConfig, Observation};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
@@ -104,6 +105,8 @@ impl Progress for Quiet {
 /// The task's goal as ground facts, and how to check it against the world's truth.
 pub struct GoalCheck {
     scene: KitchenConfig,
+    /// For the TCP of a sampled scene (`holds_at_start`).
+    panda: dpdl_kitchen::Panda,
     /// `(predicate, args, must hold)`.
     literals: Vec<(String, Vec<String>, bool)>,
     facts: Vec<String>,
@@ -132,6 +135,7 @@ impl GoalCheck {
             })
             .collect();
         Ok(Self {
+            panda: dpdl_kitchen::Panda::load(scene.urdf_path())?,
             scene,
             literals,
             facts: g.facts.iter().map(|f| f.to_string()).collect(),
@@ -141,19 +145,18 @@ impl GoalCheck {
 
     /// Whether the goal already holds in the scene of `seed` as sampled (before any physics):
     /// such a scene tests nothing, so evaluations skip it.
-    pub fn holds_at_start(&self, seed: u64) -> Result<bool> {
+    pub fn holds_at_start(&self, seed: u64) -> bool {
         let s = self.scene.sample(seed);
-        let panda = dpdl_kitchen::Panda::load(self.scene.urdf_path())?;
         let obs = Observation {
             objects: &s.objects,
-            tcp: panda.tcp_pose(s.base, &s.joints),
+            tcp: self.panda.tcp_pose(s.base, &s.joints),
             drawer_opening_m: s.drawer_opening_m,
             gripper_opening_m: s.joints[7] + s.joints[8],
             attached: None,
             joints: s.joints,
             joint_velocities: [0.0; 9],
         };
-        Ok(self.unmet_in(&obs).is_empty())
+        self.unmet_in(&obs).is_empty()
     }
 
     fn unmet_in(&self, obs: &Observation) -> Vec<String> {
@@ -175,22 +178,7 @@ impl GoalCheck {
 
     /// The goal literals that do not hold in the world's truth.
     pub fn unmet(&self, wt: &WorldTruth, js: &JointState) -> Vec<String> {
-        let n = (wt.object_count as usize).min(wt.object_pose.len());
-        let objects: Vec<_> = wt.object_pose[..n]
-            .iter()
-            .map(|p| pose_from_parts(p.position_m, p.orientation_xyzw))
-            .collect();
-        let obs = Observation {
-            objects: &objects,
-            tcp: pose_from_parts(wt.tcp_pose.position_m, wt.tcp_pose.orientation_xyzw),
-            drawer_opening_m: wt.drawer_opening_m,
-            gripper_opening_m: wt.gripper_opening_m,
-            attached: (wt.attached_object != shm_types::NO_OBJECT)
-                .then_some(wt.attached_object as usize),
-            joints: js.position,
-            joint_velocities: js.velocity,
-        };
-        self.unmet_in(&obs)
+        self.unmet_in(&WireState::new(js, wt).observation())
     }
 }
 
@@ -247,24 +235,14 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
     Ok(out)
 }
 
-fn start(role: &'static str, argv: &[String], log_dir: &Path) -> Result<Running> {
-    let log = log_dir.join(format!("{role}.log"));
-    let file =
-        std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-    let child = std::process::Command::new(&argv[0])
-        .args(&argv[1..])
-        .stdin(Stdio::null())
-        .stdout(file.try_clone()?)
-        .stderr(file)
-        .spawn()
-        .with_context(|| format!("starting the {role} role: {}", argv.join(" ")))?;
-    Ok(Running { role, child, log })
-}
-
-/// Starts `role` again, its output appended to its log.
-fn start_appending(role: &'static str, argv: &[String], log: &Path) -> Result<Running> {
+/// Starts `role` with its output in `log`: a fresh log for a first start, appended to for
+/// a restart or a swap.
+fn start(role: &'static str, argv: &[String], log: &Path, append: bool) -> Result<Running> {
     let file = std::fs::OpenOptions::new()
-        .append(true)
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
         .open(log)
         .with_context(|| format!("opening {}", log.display()))?;
     let child = std::process::Command::new(&argv[0])
@@ -273,7 +251,7 @@ fn start_appending(role: &'static str, argv: &[String], log: &Path) -> Result<Ru
         .stdout(file.try_clone()?)
         .stderr(file)
         .spawn()
-        .with_context(|| format!("restarting the {role} role: {}", argv.join(" ")))?;
+        .with_context(|| format!("starting the {role} role: {}", argv.join(" ")))?;
     Ok(Running {
         role,
         child,
@@ -384,7 +362,12 @@ fn follow(
         .collect();
     for role in roles {
         let argv = command_line(config, role, spec)?;
-        match start(role, &argv, &spec.log_dir) {
+        match start(
+            role,
+            &argv,
+            &spec.log_dir.join(format!("{role}.log")),
+            false,
+        ) {
             Ok(r) => running.push(r),
             Err(e) => {
                 stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
@@ -453,7 +436,7 @@ fn follow(
             }
             let cleaned = Pipeline::remove_dead_nodes(&spec.prefix).unwrap_or(0);
             let log = r.log.clone();
-            *r = start_appending(r.role, &argv, &log)?;
+            *r = start(r.role, &argv, &log, true)?;
             outcome
                 .swaps
                 .push(format!("{}: {}", r.role, argv.join(" ")));
@@ -488,7 +471,7 @@ fn follow(
                 ));
                 let log = r.log.clone();
                 let argv = command_line(config, role, spec)?;
-                *r = start_appending(role, &argv, &log)?;
+                *r = start(role, &argv, &log, true)?;
                 outcome.restarts.push(role.to_string());
                 continue;
             }

@@ -595,7 +595,7 @@ fn eval(
         let mut seed = first_seed;
         let mut taken = 0;
         while taken < seeds {
-            if goal.holds_at_start(seed)? {
+            if goal.holds_at_start(seed) {
                 skipped.push(serde_json::json!({"task": t, "seed": seed}));
             } else {
                 work.push((t.clone(), seed));

@@ -185,6 +185,26 @@ fn realtime_run_once_moving(prefix: &str, result: &std::path::Path) -> Child {
     run
 }
 
+/// Waits for a run started by [`realtime_run_once_moving`], checks that it succeeded and
+/// left no node of its prefix, and returns its output and its result JSON.
+fn succeeded_cleanly(
+    run: Child,
+    prefix: &str,
+    result: &std::path::Path,
+) -> (String, serde_json::Value) {
+    let out = run.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0));
+    let (alive, dead) = Pipeline::nodes_of(prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
+    let r = serde_json::from_str(&std::fs::read_to_string(result).unwrap()).unwrap();
+    (text, r)
+}
+
 /// Roles started by hand, so that one of them can be stopped and started again.
 struct Roles {
     prefix: String,
@@ -332,22 +352,12 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
         .expect("the motion process of this run");
     // SAFETY: kill(2) on a process of this test's own pipeline.
     unsafe { libc::kill(pid, libc::SIGKILL) };
-    let out = run.wait_with_output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(out.status.code(), Some(0));
+    let (text, r) = succeeded_cleanly(run, &prefix, &result);
     assert!(
         text.contains("the motion role exited (signal: 9 (SIGKILL)); restarting it"),
         "{text}"
     );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     assert_eq!(r["restarts"], serde_json::json!(["motion"]));
-    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
-    assert!(
-        alive.is_empty() && dead.is_empty(),
-        "left: {alive:?} {dead:?}"
-    );
 }
 
 #[test]
@@ -372,21 +382,11 @@ fn perception_swapped_live_mid_episode_and_the_task_completes() {
         "{}",
         String::from_utf8_lossy(&swap.stderr)
     );
-    let out = run.wait_with_output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(out.status.code(), Some(0));
+    let (text, r) = succeeded_cleanly(run, &prefix, &result);
     assert!(
         text.contains("swapped the perception role for: target/release/dpdl-perception"),
         "{text}"
     );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     assert_eq!(r["swaps"].as_array().unwrap().len(), 1);
     assert_eq!(r["restarts"], serde_json::json!([]));
-    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
-    assert!(
-        alive.is_empty() && dead.is_empty(),
-        "left: {alive:?} {dead:?}"
-    );
 }

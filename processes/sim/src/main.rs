@@ -328,15 +328,10 @@ impl Sim {
 
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
-    if let Some(p) = &cli.prefix {
-        config.set_prefix(p).map_err(anyhow::Error::msg)?;
-    }
-    let mode = match cli.mode.as_deref() {
-        None => config.mode,
-        Some("realtime") => Mode::Realtime,
-        Some("lockstep") => Mode::Lockstep,
-        Some(other) => bail!("--mode: expected realtime or lockstep, got {other:?}"),
-    };
+    config
+        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let mode = config.mode;
     let scene = KitchenConfig::load(&cli.scene)?;
     let r = config.rates;
     let world = World::new(&scene, &scene.sample(cli.seed), r.physics_hz as f64)?;
