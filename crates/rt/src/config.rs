@@ -103,6 +103,30 @@ pub struct RolesConfig {
     pub restart: Vec<String>,
 }
 
+impl RolesConfig {
+    /// Replaces the command of `role` (a command-line override of `[roles]`); an unknown
+    /// role is an error naming the known ones.
+    pub fn set(&mut self, role: &str, command: &str) -> Result<(), String> {
+        let slot = match role {
+            "sim" => &mut self.sim,
+            "perception" => &mut self.perception,
+            "arbiter" => &mut self.arbiter,
+            "motion" => &mut self.motion,
+            "disturb" => &mut self.disturb,
+            other => {
+                return Err(format!(
+                    "no role {other:?} (roles: sim, perception, arbiter, motion, disturb)"
+                ));
+            }
+        };
+        if command.trim().is_empty() {
+            return Err(format!("the command for role {role} is empty"));
+        }
+        *slot = command.to_string();
+        Ok(())
+    }
+}
+
 /// The whole of `config/pipeline.toml`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -265,6 +265,16 @@ impl Pipeline {
         })
     }
 
+    /// How many publishers the fixed-size service `service` has now: whether the process
+    /// that writes it has its output port yet (a supervisor's readiness check).
+    pub fn publishers<T: Message>(&self, service: &str) -> Result<usize, RtError> {
+        let full = self.service_name(service);
+        Ok(self
+            .fixed_service::<T>(&full)?
+            .dynamic_config()
+            .number_of_publishers())
+    }
+
     /// A reader of fixed-size messages on `service`.
     pub fn reader<T: Message>(
         &self,

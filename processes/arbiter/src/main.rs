@@ -63,6 +63,9 @@ enum Command {
         #[arg(long)]
         facts: bool,
     },
+    /// Print the ground fact table as JSON (no IPC): the wire order of `PredicateState`
+    /// bits and its table hash, for perception processes written outside this workspace.
+    Facts,
     /// Write the task as standard PDDL (domain.pddl without :run-condition, problem.pddl)
     /// into a directory, for outside planners such as Fast Downward.
     Export {
@@ -81,6 +84,7 @@ fn main() {
             ..
         }) => plan_pddl(d, p, cli.search.unwrap_or(SearchKind::Astar)),
         Some(Command::Plan { facts, .. }) => plan_task(&cli, *facts),
+        Some(Command::Facts) => print_facts(&cli),
         Some(Command::Export { out }) => export(&cli, out),
         None => run(&cli),
     };
@@ -193,6 +197,22 @@ fn plan_task(cli: &Cli, facts: bool) -> Result<()> {
         );
         print!("{}", t.fact_table());
     }
+    Ok(())
+}
+
+fn print_facts(cli: &Cli) -> Result<()> {
+    let (_, task, t, _) = load(cli)?;
+    let facts: Vec<_> = t
+        .facts
+        .iter()
+        .map(|f| serde_json::json!({"predicate": f.predicate, "args": f.args}))
+        .collect();
+    let table = serde_json::json!({
+        "task": task.name,
+        "table_hash": t.table_hash(),
+        "facts": facts,
+    });
+    println!("{table}");
     Ok(())
 }
 

@@ -226,6 +226,25 @@ fn plan_prints_the_chain_of_a_task() {
 }
 
 #[test]
+fn facts_prints_the_wire_fact_order_and_table_hash_as_json() {
+    let out = Command::new(arbiter_bin())
+        .current_dir(root())
+        .args(["facts", "--task", "put-away-sugar"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let table: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let g = ground("put-away-sugar");
+    assert_eq!(table["table_hash"].as_u64(), Some(g.table_hash()));
+    let facts = table["facts"].as_array().unwrap();
+    assert_eq!(facts.len(), g.facts.len());
+    for (json, fact) in facts.iter().zip(&g.facts) {
+        assert_eq!(json["predicate"], fact.predicate.as_str());
+        assert_eq!(json["args"], serde_json::json!(fact.args));
+    }
+}
+
+#[test]
 fn plan_solves_classic_pddl_and_reports_unsolvable_problems() {
     let data = root().join("crates/symbolic/tests/data");
     let out = Command::new(arbiter_bin())

@@ -7,7 +7,9 @@ use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
 use serde::Serialize;
-use shm_types::{JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, service};
+use shm_types::{
+    JointCommand, JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, service,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -15,6 +17,9 @@ use std::time::{Duration, Instant};
 /// The roles, in the order they are started (the sim last, so that nothing it publishes
 /// in lockstep is missed) and stopped (the sim first).
 pub const ROLES: [&str; 4] = ["perception", "arbiter", "motion", "sim"];
+
+/// How long the roles before the sim may take to open their output ports, s.
+pub const STARTUP_TIMEOUT_S: f64 = 30.0;
 
 /// A crashed role is restarted at most this many times in one episode.
 pub const MAX_RESTARTS: usize = 3;
@@ -334,6 +339,71 @@ pub fn run(config: &PipelineConfig, spec: &Spec, progress: &dyn Progress) -> Res
     Ok(outcome)
 }
 
+/// Waits until perception, the arbiter and motion each have a publisher on their output
+/// service (they open it after their inputs), or fails naming the role that exited or is
+/// still missing.
+fn wait_for_outputs(
+    pipeline: &Pipeline,
+    running: &mut [Running],
+    progress: &dyn Progress,
+) -> Result<()> {
+    let t0 = Instant::now();
+    let mut said = false;
+    loop {
+        let missing: Vec<(&str, &str)> = [
+            (
+                "perception",
+                service::PREDICATES,
+                pipeline.publishers::<PredicateState>(service::PREDICATES)?,
+            ),
+            (
+                "arbiter",
+                service::OPERATOR,
+                pipeline.publishers::<OperatorCommand>(service::OPERATOR)?,
+            ),
+            (
+                "motion",
+                service::JOINT_COMMAND,
+                pipeline.publishers::<JointCommand>(service::JOINT_COMMAND)?,
+            ),
+        ]
+        .into_iter()
+        .filter(|(_, _, n)| *n == 0)
+        .map(|(role, service, _)| (role, service))
+        .collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        for r in running.iter_mut() {
+            if let Ok(Some(status)) = r.child.try_wait() {
+                bail!(
+                    "the {} role exited ({status}) before it was ready; the end of {}:\n{}",
+                    r.role,
+                    r.log.display(),
+                    tail(&r.log, 8)
+                );
+            }
+        }
+        let waited = t0.elapsed().as_secs_f64();
+        if waited > STARTUP_TIMEOUT_S {
+            let what: Vec<String> = missing
+                .iter()
+                .map(|(role, service)| format!("{role} (no publisher on {service})"))
+                .collect();
+            bail!("not ready after {STARTUP_TIMEOUT_S} s: {}", what.join(", "));
+        }
+        if waited > 2.0 && !said {
+            said = true;
+            let roles: Vec<&str> = missing.iter().map(|m| m.0).collect();
+            progress.note(format!("waiting for {} to start", roles.join(", ")));
+        }
+        if shutdown::requested() {
+            bail!("interrupted while the roles started");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// Starts the roles, follows the episode to its end and stops them.
 fn follow(
     config: &PipelineConfig,
@@ -361,6 +431,15 @@ fn follow(
         })
         .collect();
     for role in roles {
+        if role == "sim" {
+            // Everything the sim's first tick feeds must be listening and answering by
+            // then: in lockstep a frame nobody has subscribed to yet is lost for good, and
+            // a role written in a slower-starting language needs longer than ours.
+            if let Err(e) = wait_for_outputs(&pipeline, &mut running, progress) {
+                stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
+                return Err(e);
+            }
+        }
         let argv = command_line(config, role, spec)?;
         match start(
             role,

@@ -69,6 +69,10 @@ struct Common {
     /// Sim-time limit of one episode, s.
     #[arg(long, default_value_t = 180.0)]
     max_sim_s: f64,
+    /// Play a role with this command instead of `[roles]`'s: `ROLE=COMMAND` (placeholders
+    /// as there), repeatable.
+    #[arg(long = "role", value_name = "ROLE=COMMAND")]
+    roles: Vec<String>,
 }
 
 #[derive(Args, Clone)]
@@ -218,9 +222,24 @@ fn toml_task<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
     t.try_into().map_err(|e: toml::de::Error| e.to_string())
 }
 
+/// The pipeline configuration with the command line's `--role` overrides.
+fn load_config(common: &Common) -> Result<PipelineConfig> {
+    let mut config = PipelineConfig::load(&common.config).map_err(|e| Usage(e.to_string()))?;
+    for r in &common.roles {
+        let (role, command) = r
+            .split_once('=')
+            .ok_or_else(|| Usage(format!("--role {r:?}: expected ROLE=COMMAND")))?;
+        config
+            .roles
+            .set(role.trim(), command)
+            .map_err(|e| Usage(format!("--role: {e}")))?;
+    }
+    Ok(config)
+}
+
 /// Loads the configuration and checks the names a run needs, as usage errors.
 fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
-    let config = PipelineConfig::load(&common.config).map_err(|e| Usage(e.to_string()))?;
+    let config = load_config(common)?;
     let dir = config.resolve(&config.arbiter.tasks_dir);
     for t in tasks {
         if !dir.join(format!("{t}.toml")).exists() {
@@ -415,7 +434,7 @@ fn swap(
 
 /// `--check`: what a run needs from this machine, each item OK or a problem with its fix.
 fn preflight(a: &RunArgs) -> Result<bool> {
-    let config = PipelineConfig::load(&a.common.config).map_err(|e| Usage(e.to_string()))?;
+    let config = load_config(&a.common)?;
     let mut ok = true;
     let mut report = |good: bool, what: String| {
         println!("{} {what}", if good { "ok     " } else { "PROBLEM" });

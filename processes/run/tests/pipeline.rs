@@ -34,7 +34,10 @@ fn episode_with(task: &str, seed: u64, extra: &[&str]) -> serde_json::Value {
     for role in ["dpdl-sim", "dpdl-perception", "dpdl-arbiter", "dpdl-motion"] {
         bin(role);
     }
-    let prefix = format!("dpdl-test-{}-{task}", std::process::id());
+    // Unique per call: tests run in parallel and some run the same task twice.
+    static RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let prefix = format!("dpdl-test-{}-{task}-{n}", std::process::id());
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
     let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
         .current_dir(root())
@@ -119,12 +122,51 @@ fn a_can_teleported_while_caged_makes_the_arbiter_fall_back_and_the_pick_succeed
     );
 }
 
+/// The interpreter for the Python example node: `DPDL_PYTHON` if set (then the node must
+/// run: CI sets it), else `python3` when it has the `iceoryx2` and `numpy` packages.
+fn python() -> Option<String> {
+    let (python, required) = match std::env::var("DPDL_PYTHON") {
+        Ok(p) => (p, true),
+        Err(_) => ("python3".to_string(), false),
+    };
+    let usable = Command::new(&python)
+        .args(["-c", "import iceoryx2, numpy"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        usable || !required,
+        "DPDL_PYTHON={python} cannot import iceoryx2 and numpy"
+    );
+    usable.then_some(python)
+}
+
+#[test]
+fn the_python_example_node_stands_in_for_the_oracle_and_decides_the_same() {
+    let Some(python) = python() else {
+        eprintln!("skipped: no Python with the iceoryx2 and numpy packages (set DPDL_PYTHON)");
+        return;
+    };
+    let role = format!(
+        "perception={python} examples/python/oracle_perception.py --config {{config}} --prefix {{prefix}}"
+    );
+    let from_python = episode_with("put-away-sugar", 1, &["--role", &role]);
+    let from_rust = episode("put-away-sugar", 1);
+    assert_eq!(from_python["success"], true);
+    // Lockstep is a pure function of the seed: the same predicates give the same
+    // decisions at the same ticks, so the two runs agree to the tick.
+    assert_eq!(from_python["operators"], from_rust["operators"]);
+    assert_eq!(from_python["sim_time_s"], from_rust["sim_time_s"]);
+}
+
 #[test]
 fn bad_arguments_exit_2_and_start_nothing() {
     for args in [
         vec!["--task", "no-such-task"],
         vec!["--mode", "sometimes"],
         vec!["--perception", "crystal-ball"],
+        vec!["--role", "planner=my-planner"],
+        vec!["--role", "perception"],
     ] {
         let prefix = format!("dpdl-test-{}-bad", std::process::id());
         let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
