@@ -245,9 +245,10 @@ impl Episode {
     pub fn operator_sequence(&self) -> Vec<String> {
         let mut out: Vec<String> = Vec::new();
         for d in &self.decisions {
-            let name = match self.operator_name(d) {
-                Some(n) => n.to_string(),
-                None => format!("{:?}", d.status()),
+            let name = match (self.operator_name(d), d.status()) {
+                (Some(n), _) => n.to_string(),
+                (None, Some(s)) => format!("{s:?}"),
+                (None, None) => format!("status {}", d.status),
             };
             if out.last() != Some(&name) {
                 out.push(name);

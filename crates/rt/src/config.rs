@@ -99,6 +99,9 @@ pub struct RolesConfig {
     pub motion: String,
     /// The disturbance tool running a scenario (started only with `--scenario`).
     pub disturb: String,
+    /// The recorder (started only with `--record FILE.mcap`; placeholders `{record}`,
+    /// `{record_rate}`).
+    pub record: String,
     /// Roles that are started again when they crash mid-episode (at most 3 times).
     pub restart: Vec<String>,
 }
@@ -113,9 +116,10 @@ impl RolesConfig {
             "arbiter" => &mut self.arbiter,
             "motion" => &mut self.motion,
             "disturb" => &mut self.disturb,
+            "record" => &mut self.record,
             other => {
                 return Err(format!(
-                    "no role {other:?} (roles: sim, perception, arbiter, motion, disturb)"
+                    "no role {other:?} (roles: sim, perception, arbiter, motion, disturb, record)"
                 ));
             }
         };
@@ -481,6 +485,7 @@ perception = "dpdl-perception"
 arbiter = "dpdl-arbiter"
 motion = "dpdl-motion"
 disturb = "dpdl-disturb"
+record = "dpdl-record"
 restart = ["perception", "arbiter", "motion"]
 "#;
 

@@ -275,6 +275,25 @@ impl Pipeline {
             .number_of_publishers())
     }
 
+    /// How many subscribers the fixed-size service `service` has now.
+    pub fn subscribers<T: Message>(&self, service: &str) -> Result<usize, RtError> {
+        let full = self.service_name(service);
+        Ok(self
+            .fixed_service::<T>(&full)?
+            .dynamic_config()
+            .number_of_subscribers())
+    }
+
+    /// How many subscribers the image service `service` has now (a supervisor's check
+    /// that a reader is listening before anything is published).
+    pub fn image_subscribers(&self, service: &str) -> Result<usize, RtError> {
+        let full = self.service_name(service);
+        Ok(self
+            .image_service(&full)?
+            .dynamic_config()
+            .number_of_subscribers())
+    }
+
     /// A reader of fixed-size messages on `service`.
     pub fn reader<T: Message>(
         &self,

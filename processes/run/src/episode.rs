@@ -49,6 +49,9 @@ pub struct Spec {
     pub log_dir: PathBuf,
     /// A disturbance scenario to run alongside (the `disturb` role).
     pub scenario: Option<PathBuf>,
+    /// Record the episode (the `record` role): the MCAP file and the image rate, Hz of
+    /// sim time (0: every frame).
+    pub record: Option<(PathBuf, f64)>,
 }
 
 /// How an episode ended.
@@ -209,6 +212,18 @@ pub fn fill(w: &str, spec: &Spec) -> String {
         .replace("{perception}", &spec.perception)
         .replace("{motion}", &spec.motion)
         .replace("{scenario}", &scenario)
+        .replace(
+            "{record}",
+            &spec
+                .record
+                .as_ref()
+                .map(|r| r.0.display().to_string())
+                .unwrap_or_default(),
+        )
+        .replace(
+            "{record_rate}",
+            &spec.record.as_ref().map(|r| r.1).unwrap_or(0.0).to_string(),
+        )
 }
 
 /// Where `scripts/swap` leaves a request to swap `role` of the run logging into `log_dir`.
@@ -225,6 +240,7 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
         "arbiter" => &r.arbiter,
         "motion" => &r.motion,
         "disturb" => &r.disturb,
+        "record" => &r.record,
         other => bail!("no role {other}"),
     };
     let words = shell_words::split(template).with_context(|| {
@@ -339,6 +355,31 @@ pub fn run(config: &PipelineConfig, spec: &Spec, progress: &dyn Progress) -> Res
     Ok(outcome)
 }
 
+/// Waits until the recorder subscribed to the camera (the last port it opens).
+fn wait_for_recorder(pipeline: &Pipeline, running: &mut [Running]) -> Result<()> {
+    let t0 = Instant::now();
+    while pipeline.image_subscribers(service::CAMERA_RGB)? == 0 {
+        for r in running.iter_mut() {
+            if let Ok(Some(status)) = r.child.try_wait() {
+                bail!(
+                    "the {} role exited ({status}) before it was ready; the end of {}:\n{}",
+                    r.role,
+                    r.log.display(),
+                    tail(&r.log, 8)
+                );
+            }
+        }
+        if t0.elapsed().as_secs_f64() > STARTUP_TIMEOUT_S {
+            bail!(
+                "not ready after {STARTUP_TIMEOUT_S} s: record (no subscriber on {})",
+                service::CAMERA_RGB
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
 /// Waits until perception, the arbiter and motion each have a publisher on their output
 /// service (they open it after their inputs), or fails naming the role that exited or is
 /// still missing.
@@ -423,12 +464,16 @@ fn follow(
     let mut running = Vec::new();
     // The disturbance tool, when there is a scenario, starts before the sim (it waits for
     // the sim's first world truth) and may end before the episode does.
-    let roles: Vec<&'static str> = ROLES
+    // The recorder, when there is one, starts first and must be listening before the rest
+    // (in lockstep nothing is published twice).
+    let roles: Vec<&'static str> = spec
+        .record
         .iter()
-        .flat_map(|r| match (*r, &spec.scenario) {
+        .map(|_| "record")
+        .chain(ROLES.iter().flat_map(|r| match (*r, &spec.scenario) {
             ("sim", Some(_)) => vec!["disturb", "sim"],
             (r, _) => vec![r],
-        })
+        }))
         .collect();
     for role in roles {
         if role == "sim" {
@@ -452,6 +497,12 @@ fn follow(
                 stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
                 return Err(e);
             }
+        }
+        if role == "record"
+            && let Err(e) = wait_for_recorder(&pipeline, &mut running)
+        {
+            stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
+            return Err(e);
         }
     }
 

@@ -95,6 +95,12 @@ struct RunArgs {
     /// Write the outcome as JSON here.
     #[arg(long)]
     result: Option<PathBuf>,
+    /// Record the episode into this MCAP file (the `record` role; opens in Foxglove).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Camera frames recorded per second of sim time (0: every frame).
+    #[arg(long, default_value_t = 0.0, requires = "record")]
+    record_rate: f64,
     /// Where the roles' logs go (default: target/runs/<prefix>).
     #[arg(long)]
     logs: Option<PathBuf>,
@@ -324,6 +330,7 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         config_path: a.common.config.clone(),
         task,
         scenario: scenario.map(|s| s.0),
+        record: a.record.clone().map(|p| (p, a.record_rate)),
         seed: a.seed,
         mode: a.mode.clone(),
         perception: a.common.perception.clone(),
@@ -500,6 +507,7 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         max_sim_s: 1.0,
         log_dir: PathBuf::new(),
         scenario: None,
+        record: None,
     };
     for role in episode::ROLES {
         let argv = episode::command_line(&config, role, &spec)?;
@@ -652,6 +660,7 @@ fn eval(
                         config_path: common.config.clone(),
                         task: task.clone(),
                         scenario: scenario.as_ref().map(|s| s.0.clone()),
+                        record: None,
                         seed: *seed,
                         mode: "lockstep".into(),
                         perception: common.perception.clone(),

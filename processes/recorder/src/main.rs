@@ -1,0 +1,410 @@
+//! `dpdl-record --out FILE.mcap [--rate HZ]`: one episode of a running pipeline into MCAP.
+//!
+//! The receiving loop only copies messages out of shared memory and hands them to a
+//! writer thread through a bounded queue; when the queue is full (a slow disk) the message
+//! is dropped and counted, so the recorder never holds the pipeline up. Messages lost
+//! before the recorder read them (a reader's queue overwritten) are counted from the
+//! sequence numbers. Both counts go into the file's `dpdl.drops` metadata. SIGINT/SIGTERM
+//! drain what is queued and close the file properly.
+//!
+//! Images are recorded at `--rate` (sim time; default: every frame), the small state
+//! streams (joint states, truth, predicates, operator) at their full rate: the data set's
+//! low-level targets are the joint positions at the instant an operator ends.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use dpdl_dataset::{Camera, EpisodeInfo, EpisodeWriter, ImageKind, topics};
+use dpdl_kitchen::KitchenConfig;
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use dpdl_symbolic::{Domain, GroundTask, Task};
+use iceoryx2::prelude::*;
+use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth, service};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(
+    about = "DPDL-RT recorder: the pipeline's streams into an MCAP episode",
+    version
+)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// The MCAP file to write (its directory must exist).
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
+    /// Camera frames recorded per second of sim time (0: every frame).
+    #[arg(long, default_value_t = 0.0)]
+    rate: f64,
+    /// Pipeline configuration.
+    #[arg(long, default_value = "config/pipeline.toml")]
+    config: PathBuf,
+    /// Kitchen scene.
+    #[arg(long, default_value = "config/kitchen.toml")]
+    scene: PathBuf,
+    /// Override the configured service prefix.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// The run's mode (written into the file; the recorder works the same in both).
+    #[arg(long)]
+    mode: Option<String>,
+    /// The run's task (names the ground operators; default: the configuration's).
+    #[arg(long)]
+    task: Option<String>,
+    /// The run's scene seed (places the robot base in the file's static frames).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Messages the writer thread may have queued before new ones are dropped.
+    #[arg(long, default_value_t = 256)]
+    queue: usize,
+}
+
+#[derive(clap::Subcommand)]
+enum Command {
+    /// Read an episode file back and summarize it: messages and drops per topic, frames,
+    /// the operator sequence, the training samples it yields.
+    Info {
+        /// The MCAP file.
+        file: PathBuf,
+    },
+}
+
+/// What the receiving loop hands the writer thread.
+enum Record {
+    Joint(JointState),
+    Truth(WorldTruth),
+    Predicates(PredicateState),
+    Operator(OperatorCommand),
+    Image(ImageKind, ImageHeader, Vec<u8>),
+}
+
+impl Record {
+    fn topic(&self) -> &'static str {
+        match self {
+            Record::Joint(_) => topics::JOINT_STATES,
+            Record::Truth(_) => topics::TF,
+            Record::Predicates(_) => topics::PREDICATES,
+            Record::Operator(_) => topics::OPERATOR,
+            Record::Image(k, ..) => k.topic(),
+        }
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Some(Command::Info { file }) => info(file),
+        None => run(&cli),
+    };
+    if let Err(e) = result {
+        eprintln!("dpdl-record: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// What the file says about the run: tables, names, camera, static frames, attachments.
+fn episode_info(cli: &Cli, config: &PipelineConfig, scene: &KitchenConfig) -> Result<EpisodeInfo> {
+    let domain_path = config.resolve(&config.arbiter.domain);
+    let domain = Domain::load(&domain_path)?;
+    let task_name = cli
+        .task
+        .clone()
+        .unwrap_or_else(|| config.arbiter.task.clone());
+    let task_path = config
+        .resolve(&config.arbiter.tasks_dir)
+        .join(format!("{task_name}.toml"));
+    let task = Task::load(&task_path, &domain)?;
+    let ground = GroundTask::new(&domain, &task.problem)?;
+    let base = scene.sample(cli.seed).base;
+    let (_, q, p) = base.to_scale_rotation_translation();
+    let c = &scene.camera;
+    let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let mut attachments = vec![
+        (
+            "pipeline.toml".to_string(),
+            "application/toml".to_string(),
+            read(&cli.config)?,
+        ),
+        (
+            "kitchen.toml".to_string(),
+            "application/toml".to_string(),
+            read(&cli.scene)?,
+        ),
+        (
+            "task.toml".to_string(),
+            "application/toml".to_string(),
+            read(&task_path)?,
+        ),
+        (
+            "domain.pddl".to_string(),
+            "text/plain".to_string(),
+            read(&domain_path)?,
+        ),
+    ];
+    attachments.push((
+        "panda.urdf".to_string(),
+        "application/xml".to_string(),
+        read(&scene.urdf_path())?,
+    ));
+    Ok(EpisodeInfo {
+        facts: ground.facts.iter().map(|f| f.to_string()).collect(),
+        operators: ground.ops.iter().map(|o| o.to_string()).collect(),
+        objects: ground.objects.iter().map(|o| o.name.clone()).collect(),
+        joint_names: dpdl_kitchen::panda::ARM_JOINTS
+            .iter()
+            .chain(&dpdl_kitchen::panda::FINGER_JOINTS)
+            .map(|s| s.to_string())
+            .collect(),
+        scene_objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
+        camera: Camera {
+            width: config.camera.width,
+            height: config.camera.height,
+            fov_y_rad: c.fov_y_rad,
+            eye_m: c.eye_m,
+            target_m: c.target_m,
+        },
+        robot_base: (p.to_array(), q.to_array()),
+        run: BTreeMap::from([
+            ("task".to_string(), task_name),
+            ("seed".to_string(), cli.seed.to_string()),
+            (
+                "mode".to_string(),
+                format!("{:?}", config.mode).to_lowercase(),
+            ),
+            ("prefix".to_string(), config.prefix.clone()),
+            ("image_rate_hz".to_string(), cli.rate.to_string()),
+            (
+                "domain_hash".to_string(),
+                format!("{:#018x}", ground.table_hash()),
+            ),
+        ]),
+        attachments,
+    })
+}
+
+/// Hands a record to the writer thread, or counts it as dropped when the queue is full.
+fn offer(tx: &SyncSender<Record>, drops: &mut BTreeMap<String, u64>, r: Record) -> Result<()> {
+    let topic = r.topic();
+    match tx.try_send(r) {
+        Ok(()) => Ok(()),
+        Err(TrySendError::Full(_)) => {
+            *drops.entry(topic.to_string()).or_default() += 1;
+            Ok(())
+        }
+        Err(TrySendError::Disconnected(_)) => bail!("the writer thread stopped"),
+    }
+}
+
+fn info(file: &std::path::Path) -> Result<()> {
+    let ep = dpdl_dataset::Episode::open(file)?;
+    let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
+    println!("{}: {:.1} MB", file.display(), bytes as f64 / 1e6);
+    for key in ["task", "seed", "mode", "image_rate_hz", "prefix"] {
+        if let Some(v) = ep.info.get(key) {
+            println!("  {key}: {v}");
+        }
+    }
+    println!("  messages per topic:");
+    for (topic, n) in &ep.counts {
+        let dropped = ep.drops.get(topic).copied().unwrap_or(0);
+        println!("    {topic:<34} {n:>6}  dropped {dropped}");
+    }
+    let span_s = match (ep.frames.first(), ep.frames.last()) {
+        (Some(a), Some(b)) => {
+            (b.header.header.sim_time_ns - a.header.header.sim_time_ns) as f64 * 1e-9
+        }
+        _ => 0.0,
+    };
+    println!(
+        "  frames: {} over {span_s:.2} s of sim time",
+        ep.frames.len()
+    );
+    println!("  operators: {}", ep.operator_sequence().join(" "));
+    println!(
+        "  training samples (3 frames each): {}",
+        ep.samples(3).len()
+    );
+    Ok(())
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let out_path = cli.out.clone().context("--out is required")?;
+    if !(cli.rate >= 0.0 && cli.rate.is_finite()) {
+        bail!("--rate must be 0 (every frame) or a positive number of frames per second");
+    }
+    let mut config = PipelineConfig::load(&cli.config)?;
+    config
+        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let scene = KitchenConfig::load(&cli.scene)?;
+    let info = episode_info(cli, &config, &scene)?;
+    let file = std::fs::File::create(&out_path)
+        .with_context(|| format!("creating {}", out_path.display()))?;
+    let mut writer = EpisodeWriter::create(std::io::BufWriter::new(file), &out_path, info)?;
+
+    let (tx, rx) = sync_channel::<Record>(cli.queue.max(1));
+    let out = out_path.clone();
+    let writer_thread = std::thread::Builder::new()
+        .name("mcap-writer".into())
+        .spawn(move || -> Result<EpisodeWriter<_>> {
+            for r in rx {
+                match r {
+                    Record::Joint(m) => writer.joint_state(&m)?,
+                    Record::Truth(m) => writer.world_truth(&m)?,
+                    Record::Predicates(m) => writer.predicates(&m)?,
+                    Record::Operator(m) => writer.operator(&m)?,
+                    Record::Image(kind, h, pixels) => writer.image(kind, &h, &pixels)?,
+                }
+            }
+            Ok(writer)
+        })
+        .context("starting the writer thread")?;
+
+    let pipeline = Pipeline::from_config(&config, "record")?;
+    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
+    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?;
+    let predicates =
+        pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(16))?;
+    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(16))?;
+    // RGB last: a supervisor takes its subscriber as "the recorder is listening".
+    let images = [
+        (
+            ImageKind::Seg,
+            pipeline.image_reader(service::CAMERA_SEG, 8)?,
+        ),
+        (
+            ImageKind::Depth,
+            pipeline.image_reader(service::CAMERA_DEPTH, 8)?,
+        ),
+        (
+            ImageKind::Rgb,
+            pipeline.image_reader(service::CAMERA_RGB, 8)?,
+        ),
+    ];
+    let waitset = pipeline.waitset()?;
+    let _guards = (
+        waitset.attach_notification(&joints)?,
+        waitset.attach_notification(&truths)?,
+        waitset.attach_notification(&predicates)?,
+        waitset.attach_notification(&operators)?,
+        images
+            .iter()
+            .map(|(_, r)| waitset.attach_notification(r))
+            .collect::<Result<Vec<_>, _>>()?,
+    );
+    eprintln!(
+        "dpdl-record: recording prefix {} into {} (images {})",
+        pipeline.prefix(),
+        out_path.display(),
+        if cli.rate > 0.0 {
+            format!("at {} Hz of sim time", cli.rate)
+        } else {
+            "every frame".into()
+        }
+    );
+
+    let period_ns = if cli.rate > 0.0 {
+        (1e9 / cli.rate) as u64
+    } else {
+        0
+    };
+    let mut next_due_ns: Option<u64> = None;
+    // Frame seq -> recorded or not, decided once per frame for all three images.
+    let mut decided: BTreeMap<u64, bool> = BTreeMap::new();
+    let mut last_image_seq: BTreeMap<ImageKind, u64> = BTreeMap::new();
+    let mut image_gaps: BTreeMap<ImageKind, u64> = BTreeMap::new();
+    let mut drops: BTreeMap<String, u64> = BTreeMap::new();
+    let mut stopping = false;
+    loop {
+        if shutdown::requested() {
+            // One last drain of what arrived before the signal, then close.
+            stopping = true;
+        } else {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(200),
+                )
+                .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        }
+        let mut batch = Vec::new();
+        joints.drain(|m| batch.push(Record::Joint(*m)))?;
+        truths.drain(|m| batch.push(Record::Truth(*m)))?;
+        predicates.drain(|m| batch.push(Record::Predicates(*m)))?;
+        operators.drain(|m| batch.push(Record::Operator(*m)))?;
+        for r in batch {
+            offer(&tx, &mut drops, r)?;
+        }
+        for (kind, reader) in &images {
+            reader.clear_events()?;
+            while let Some(f) = reader.receive()? {
+                let h = *f.header();
+                let seq = h.header.seq;
+                if let Some(prev) = last_image_seq.insert(*kind, seq)
+                    && seq > prev + 1
+                {
+                    *image_gaps.entry(*kind).or_default() += seq - prev - 1;
+                }
+                let t = h.header.sim_time_ns;
+                let record = *decided.entry(seq).or_insert_with(|| {
+                    let due = period_ns == 0 || next_due_ns.is_none_or(|d| t >= d);
+                    if due && period_ns > 0 {
+                        let mut d = next_due_ns.unwrap_or(t);
+                        while d <= t {
+                            d += period_ns;
+                        }
+                        next_due_ns = Some(d);
+                    }
+                    due
+                });
+                if record {
+                    offer(
+                        &tx,
+                        &mut drops,
+                        Record::Image(*kind, h, f.pixels().to_vec()),
+                    )?;
+                }
+            }
+        }
+        while decided.len() > 64 {
+            decided.pop_first();
+        }
+        if stopping {
+            break;
+        }
+    }
+    drop(tx);
+    let writer = writer_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the writer thread panicked"))??;
+    // Lost before they were read: the state streams' sequence gaps, the images' own.
+    for (topic, gaps) in [
+        (topics::JOINT_STATES, joints.seq_gaps()),
+        (topics::TF, truths.seq_gaps()),
+        (topics::PREDICATES, predicates.seq_gaps()),
+        (topics::OPERATOR, operators.seq_gaps()),
+    ] {
+        *drops.entry(topic.to_string()).or_default() += gaps;
+    }
+    for (kind, gaps) in image_gaps {
+        *drops.entry(kind.topic().to_string()).or_default() += gaps;
+    }
+    drops.retain(|_, n| *n > 0);
+    let counts = writer.finish(&drops)?;
+    let total: u64 = counts.values().sum();
+    let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+    eprintln!(
+        "dpdl-record: wrote {total} messages, {:.1} MB, to {}; dropped: {}",
+        bytes as f64 / 1e6,
+        out.display(),
+        if drops.is_empty() {
+            "none".to_string()
+        } else {
+            format!("{drops:?}")
+        }
+    );
+    Ok(())
+}

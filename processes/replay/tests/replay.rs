@@ -1,0 +1,136 @@
+//! Replay as a regression check: a recorded episode, played back into real oracle
+//! perception and a real arbiter (no sim running), gives the same predicates for every
+//! frame and the same operator sequence as the live run.
+
+use dpdl_dataset::Episode;
+use dpdl_rt::Pipeline;
+use shm_types::{OperatorCommand, service};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn bin(name: &str) -> PathBuf {
+    let path = root().join("target/release").join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace --release`",
+        path.display()
+    );
+    path
+}
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("dpdl-replay-test-{}-{name}", std::process::id()))
+}
+
+fn spawn(name: &str, args: &[&str]) -> Child {
+    Command::new(bin(name))
+        .current_dir(root())
+        .args(args)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn stop(mut c: Child) {
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    assert!(c.wait().unwrap().success());
+}
+
+#[test]
+fn replaying_an_episode_reproduces_its_predicates_and_operators() {
+    let live = tmp("live.mcap");
+    let replayed = tmp("replayed.mcap");
+    let prefix = format!("dpdl-test-{}-replay-live", std::process::id());
+    let out = Command::new(bin("dpdl-run"))
+        .current_dir(root())
+        .args(["--mode", "lockstep", "--task", "pick-sugar", "--seed", "3"])
+        .args(["--prefix", &prefix, "--timeout", "120", "--record"])
+        .arg(&live)
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+
+    // Perception, the arbiter and a recorder; replay in place of the sim.
+    let p = format!("dpdl-test-{}-replay", std::process::id());
+    let rec = spawn(
+        "dpdl-record",
+        &[
+            "--prefix",
+            &p,
+            "--task",
+            "pick-sugar",
+            "--out",
+            replayed.to_str().unwrap(),
+        ],
+    );
+    let perception = spawn("dpdl-perception", &["--prefix", &p]);
+    let arbiter = spawn("dpdl-arbiter", &["--prefix", &p, "--task", "pick-sugar"]);
+    let watch = Pipeline::new(&p, "test").unwrap();
+    let t0 = Instant::now();
+    while watch
+        .publishers::<OperatorCommand>(service::OPERATOR)
+        .unwrap()
+        == 0
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the arbiter did not start"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drop(watch);
+    let status = Command::new(env!("CARGO_BIN_EXE_dpdl-replay"))
+        .current_dir(root())
+        .arg(&live)
+        .args(["--prefix", &p, "--wait-subscribers", "2", "--rate", "1.0"])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    std::thread::sleep(Duration::from_millis(300));
+    stop(arbiter);
+    stop(perception);
+    stop(rec);
+
+    let a = Episode::open(&live).unwrap();
+    let b = Episode::open(&replayed).unwrap();
+    assert_eq!(b.frames.len(), a.frames.len());
+    let by_tick = |e: &Episode| -> BTreeMap<u64, ([u64; 2], u32)> {
+        e.predicates
+            .iter()
+            .map(|p| (p.header.trace.sim_tick, (p.truth, p.count)))
+            .collect()
+    };
+    let (la, lb) = (by_tick(&a), by_tick(&b));
+    assert!(
+        lb.len() + 1 >= la.len(),
+        "{} of {} frames answered",
+        lb.len(),
+        la.len()
+    );
+    for (tick, bits) in &lb {
+        assert_eq!(la.get(tick), Some(bits), "predicates differ at tick {tick}");
+    }
+    assert_eq!(b.operator_sequence(), a.operator_sequence());
+    for f in [live, replayed] {
+        std::fs::remove_file(f).unwrap();
+    }
+    for prefix in [prefix, p] {
+        let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+        assert!(
+            alive.is_empty() && dead.is_empty(),
+            "left: {alive:?} {dead:?}"
+        );
+    }
+}
