@@ -146,7 +146,41 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Record expert demonstrations in lockstep over randomized scenes (scripts/collect):
+    /// one MCAP per episode and an index.json.
+    Collect {
+        #[command(flatten)]
+        common: Common,
+        /// Episodes to record.
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        /// Directory for the episodes and index.json (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Pipelines run at the same time.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Camera frames recorded per second of sim time (the paper logs at 5 Hz).
+        #[arg(long, default_value_t = 5.0)]
+        rate: f64,
+        /// First seed.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
+        /// Tasks, taken in turn, comma-separated (default: each object's put-away and pick,
+        /// and open-drawer: one object handled per episode).
+        #[arg(long, value_delimiter = ',')]
+        tasks: Vec<String>,
+    },
 }
+
+/// Demonstration tasks: never both objects in one task.
+const COLLECT_TASKS: [&str; 5] = [
+    "put-away-sugar",
+    "put-away-spam",
+    "open-drawer",
+    "pick-sugar",
+    "pick-spam",
+];
 
 /// Bad arguments: exit status 2.
 #[derive(Debug)]
@@ -177,6 +211,15 @@ fn main() {
             jobs,
             json,
         }) => eval(&common, seeds, first_seed, tasks, jobs, json),
+        Some(Command::Collect {
+            common,
+            episodes,
+            out,
+            jobs,
+            rate,
+            first_seed,
+            tasks,
+        }) => collect(&common, episodes, &out, jobs, rate, first_seed, tasks),
         None => run_one(&cli.run),
     };
     match result {
@@ -594,6 +637,196 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Runs the lockstep episodes `work` (task, seed), `jobs` at a time, each with the spec
+/// `spec(job, task, seed)`; returns the outcomes (in completion order) and the episodes
+/// that could not be run at all.
+fn run_pool(
+    config: &PipelineConfig,
+    work: &[(String, u64)],
+    jobs: usize,
+    bar: &ProgressBar,
+    spec: impl Fn(usize, &str, u64) -> Spec + Sync,
+) -> (Vec<Outcome>, Vec<String>) {
+    let next = AtomicUsize::new(0);
+    let outcomes: Mutex<Vec<Outcome>> = Mutex::new(Vec::new());
+    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    std::thread::scope(|s| {
+        for job in 0..jobs {
+            let (next, outcomes, errors, spec) = (&next, &outcomes, &errors, &spec);
+            s.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some((task, seed)) = work.get(i) else {
+                        break;
+                    };
+                    if dpdl_rt::shutdown::requested() {
+                        break;
+                    }
+                    match episode::run(config, &spec(job, task, *seed), &Quiet) {
+                        Ok(o) => {
+                            if !o.success {
+                                bar.println(format!("{task} seed {seed}: FAILED: {}", o.reason));
+                            }
+                            outcomes.lock().expect("no panics while locked").push(o);
+                        }
+                        Err(e) => {
+                            bar.println(format!("{task} seed {seed}: ERROR: {e:#}"));
+                            errors
+                                .lock()
+                                .expect("no panics while locked")
+                                .push(format!("{task} {seed}: {e:#}"));
+                        }
+                    }
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    (
+        outcomes.into_inner().expect("threads joined"),
+        errors.into_inner().expect("threads joined"),
+    )
+}
+
+/// `collect`: demonstrations as MCAP episodes plus an index.
+fn collect(
+    common: &Common,
+    episodes: usize,
+    out: &std::path::Path,
+    jobs: usize,
+    rate: f64,
+    first_seed: u64,
+    tasks: Vec<String>,
+) -> Result<bool> {
+    let tasks: Vec<String> = if tasks.is_empty() {
+        COLLECT_TASKS.iter().map(|s| s.to_string()).collect()
+    } else {
+        tasks
+    };
+    let config = check(common, &tasks)?;
+    if jobs == 0 || episodes == 0 {
+        return Err(Usage("--jobs and --episodes must be at least 1".into()).into());
+    }
+    if !(rate > 0.0 && rate.is_finite()) {
+        return Err(Usage("--rate must be above 0 (frames per second of sim time)".into()).into());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // Tasks in turn, each on its next seed whose scene does not already satisfy its goal.
+    let goals: Vec<episode::GoalCheck> = tasks
+        .iter()
+        .map(|t| episode::GoalCheck::load(&config, t))
+        .collect::<Result<_>>()?;
+    let mut next_seed = vec![first_seed; tasks.len()];
+    let mut work: Vec<(String, u64)> = Vec::new();
+    for i in 0..episodes {
+        let k = i % tasks.len();
+        while goals[k].holds_at_start(next_seed[k]) {
+            next_seed[k] += 1;
+        }
+        work.push((tasks[k].clone(), next_seed[k]));
+        next_seed[k] += 1;
+    }
+    let file_of = |task: &str, seed: u64| out.join(format!("{task}-seed{seed:04}.mcap"));
+    let bar = ProgressBar::new(work.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, ~{eta} left  {msg}",
+        )
+        .context("progress style")?,
+    );
+    let pid = std::process::id();
+    let t0 = std::time::Instant::now();
+    let (outcomes, errors) = run_pool(&config, &work, jobs, &bar, |job, task, seed| Spec {
+        config_path: common.config.clone(),
+        task: task.to_string(),
+        scenario: None,
+        record: Some((file_of(task, seed), rate)),
+        seed,
+        mode: "lockstep".into(),
+        perception: common.perception.clone(),
+        motion: common.motion.clone(),
+        log_dir: PathBuf::from("target/runs")
+            .join(format!("collect-{pid}"))
+            .join(format!("{task}-{seed}")),
+        prefix: format!("dpdl-collect-{pid}-{job}"),
+        timeout_s: common.timeout,
+        max_sim_s: common.max_sim_s,
+    });
+    bar.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+    // Read every episode back: the index says what is really in the files.
+    let mut index = Vec::new();
+    let mut bytes = Vec::new();
+    let mut unreadable = Vec::new();
+    for (task, seed) in &work {
+        let Some(o) = outcomes.iter().find(|o| &o.task == task && o.seed == *seed) else {
+            continue;
+        };
+        let file = file_of(task, *seed);
+        let size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
+        match dpdl_dataset::Episode::open(&file) {
+            Ok(ep) => {
+                bytes.push(size as f64);
+                index.push(serde_json::json!({
+                    "file": file.file_name().map(|f| f.to_string_lossy().to_string()),
+                    "task": task,
+                    "seed": seed,
+                    "success": o.success,
+                    "reason": o.reason,
+                    "frames": ep.frames.len(),
+                    "samples": ep.samples(3).len(),
+                    "operators": o.operators,
+                    "sim_time_s": o.sim_time_s,
+                    "wall_time_s": o.wall_time_s,
+                    "bytes": size,
+                    "drops": ep.drops,
+                }));
+            }
+            Err(e) => unreadable.push(format!("{}: {e}", file.display())),
+        }
+    }
+    let ok = index.iter().filter(|e| e["success"] == true).count();
+    let sim_s: f64 = outcomes.iter().map(|o| o.sim_time_s).sum();
+    let job_wall_s: f64 = outcomes.iter().map(|o| o.wall_time_s).sum();
+    let summary = serde_json::json!({
+        "episodes": index,
+        "rate_hz": rate,
+        "tasks": tasks,
+        "succeeded": ok,
+        "wall_s": wall_s,
+        "jobs": jobs,
+        "sim_s": sim_s,
+        "x_realtime_per_job": sim_s / job_wall_s.max(1e-9),
+        "median_bytes": median(bytes.clone()),
+        "errors": errors,
+        "unreadable": unreadable,
+    });
+    let index_path = out.join("index.json");
+    std::fs::write(&index_path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", index_path.display()))?;
+    println!(
+        "collected {} episodes into {} ({ok} succeeded; failed ones are kept and flagged in index.json)",
+        summary["episodes"].as_array().map_or(0, |a| a.len()),
+        out.display()
+    );
+    println!(
+        "  {sim_s:.1} s of sim time in {wall_s:.1} s of wall time with {jobs} job(s): {:.1}x real time per job",
+        sim_s / job_wall_s.max(1e-9)
+    );
+    println!(
+        "  {:.1} MB per episode (median), {:.1} MB in all, images at {rate} Hz",
+        median(bytes.clone()) / 1e6,
+        bytes.iter().sum::<f64>() / 1e6
+    );
+    for e in errors.iter().chain(&unreadable) {
+        println!("  error: {e}");
+    }
+    if dpdl_rt::shutdown::requested() {
+        bail!("interrupted after {} episodes", outcomes.len());
+    }
+    Ok(errors.is_empty() && unreadable.is_empty())
+}
+
 fn eval(
     common: &Common,
     seeds: u64,
@@ -638,63 +871,24 @@ fn eval(
         )
         .context("progress style")?,
     );
-    let next = AtomicUsize::new(0);
-    let outcomes: Mutex<Vec<Outcome>> = Mutex::new(Vec::new());
-    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
     let pid = std::process::id();
-    std::thread::scope(|s| {
-        for job in 0..jobs {
-            let (work, next, outcomes, errors, bar, config, scenario) =
-                (&work, &next, &outcomes, &errors, &bar, &config, &scenario);
-            s.spawn(move || {
-                loop {
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    let Some((task, seed)) = work.get(i) else {
-                        break;
-                    };
-                    if dpdl_rt::shutdown::requested() {
-                        break;
-                    }
-                    let prefix = format!("dpdl-eval-{pid}-{job}");
-                    let spec = Spec {
-                        config_path: common.config.clone(),
-                        task: task.clone(),
-                        scenario: scenario.as_ref().map(|s| s.0.clone()),
-                        record: None,
-                        seed: *seed,
-                        mode: "lockstep".into(),
-                        perception: common.perception.clone(),
-                        motion: common.motion.clone(),
-                        log_dir: PathBuf::from("target/runs")
-                            .join(format!("eval-{pid}"))
-                            .join(format!("{task}-{seed}")),
-                        prefix,
-                        timeout_s: common.timeout,
-                        max_sim_s: common.max_sim_s,
-                    };
-                    match episode::run(config, &spec, &Quiet) {
-                        Ok(o) => {
-                            if !o.success {
-                                bar.println(format!("{task} seed {seed}: FAILED: {}", o.reason));
-                            }
-                            outcomes.lock().expect("no panics while locked").push(o);
-                        }
-                        Err(e) => {
-                            bar.println(format!("{task} seed {seed}: ERROR: {e:#}"));
-                            errors
-                                .lock()
-                                .expect("no panics while locked")
-                                .push(format!("{task} {seed}: {e:#}"));
-                        }
-                    }
-                    bar.inc(1);
-                }
-            });
-        }
+    let (outcomes, errors) = run_pool(&config, &work, jobs, &bar, |job, task, seed| Spec {
+        config_path: common.config.clone(),
+        task: task.to_string(),
+        scenario: scenario.as_ref().map(|s| s.0.clone()),
+        record: None,
+        seed,
+        mode: "lockstep".into(),
+        perception: common.perception.clone(),
+        motion: common.motion.clone(),
+        log_dir: PathBuf::from("target/runs")
+            .join(format!("eval-{pid}"))
+            .join(format!("{task}-{seed}")),
+        prefix: format!("dpdl-eval-{pid}-{job}"),
+        timeout_s: common.timeout,
+        max_sim_s: common.max_sim_s,
     });
     bar.finish_and_clear();
-    let outcomes = outcomes.into_inner().expect("threads joined");
-    let errors = errors.into_inner().expect("threads joined");
     if dpdl_rt::shutdown::requested() {
         bail!("interrupted after {} episodes", outcomes.len());
     }
