@@ -395,44 +395,6 @@ struct RateAware {
     poll_ns: u64,
 }
 
-/// How late this machine wakes a timed sleep: on a virtual machine it is often 100-200 us
-/// and sometimes much more, so a fixed lead either misses frames or polls too long. The
-/// lead adapts to the 90th percentile of the last wake-ups.
-struct WakeLateness {
-    recent: std::collections::VecDeque<u64>,
-}
-
-impl WakeLateness {
-    const WINDOW: usize = 64;
-    /// Added to the observed lateness so that a typical wake-up is still early.
-    const MARGIN_NS: u64 = 50_000;
-    /// Never poll longer than this ahead of a frame.
-    const MAX_LEAD_NS: u64 = 2_000_000;
-
-    fn new() -> Self {
-        Self {
-            recent: std::collections::VecDeque::with_capacity(Self::WINDOW),
-        }
-    }
-
-    fn record(&mut self, late_ns: u64) {
-        if self.recent.len() == Self::WINDOW {
-            self.recent.pop_front();
-        }
-        self.recent.push_back(late_ns);
-    }
-
-    fn lead_ns(&self, min_lead_ns: u64) -> u64 {
-        let mut v: Vec<u64> = self.recent.iter().copied().collect();
-        if v.is_empty() {
-            return min_lead_ns;
-        }
-        v.sort_unstable();
-        let p90 = v[(v.len() * 9 / 10).min(v.len() - 1)];
-        (p90 + Self::MARGIN_NS).clamp(min_lead_ns, Self::MAX_LEAD_NS)
-    }
-}
-
 fn measure(
     exe: &std::path::Path,
     transport: Transport,
@@ -524,7 +486,7 @@ fn receive_iox(
         Ok(())
     };
     let mut polls = 0u64;
-    let mut wake = WakeLateness::new();
+    let mut wake = dpdl_rt::WakeLateness::new();
     loop {
         if shutdown::requested() {
             bail!("interrupted");

@@ -16,7 +16,8 @@ use clap::Args;
 use dpdl_disturb::random_counter_pose;
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{
-    LatencyHistogram, LatencySummary, Pipeline, PipelineConfig, StreamKind, monotonic_ns,
+    LatencyHistogram, LatencySummary, Pipeline, PipelineConfig, StreamKind, WaitStrategy,
+    monotonic_ns,
 };
 use iceoryx2::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -26,7 +27,7 @@ use shm_types::{
     service,
 };
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -47,6 +48,11 @@ pub struct ReactionArgs {
     /// Shortest and longest pause between teleports, s.
     #[arg(long, value_delimiter = ',', default_value = "0.4,1.2")]
     gap_s: Vec<f64>,
+    /// Scheduling variants to measure, one pipeline each, in this order: `normal` (the
+    /// normal scheduler, blocking waits), `fifo` (SCHED_FIFO, `realtime.fifo_priority` or
+    /// 10), `rate-aware` waits, or both joined by `+` (`fifo+rate-aware`).
+    #[arg(long, value_delimiter = ',', default_value = "normal,fifo")]
+    variants: Vec<String>,
     /// Write the figures as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -95,6 +101,125 @@ pub fn run(args: &ReactionArgs) -> Result<()> {
         bail!("--gap-s: expected MIN,MAX seconds");
     };
     let config = PipelineConfig::load(&args.config)?;
+    let variants = args
+        .variants
+        .iter()
+        .map(|v| Variant::parse(v, &config))
+        .collect::<Result<Vec<_>>>()?;
+    if variants.iter().any(|v| v.fifo_priority > 0)
+        && let Err(e) = dpdl_rt::sched::fifo_permitted(10)
+    {
+        bail!("--variants asks for fifo, but {e} (run as root or with CAP_SYS_NICE)");
+    }
+    // One pipeline per variant, one after the other, same task, seed and teleports.
+    let mut results = Vec::new();
+    for v in variants {
+        let copy = ConfigCopy::with(&args.config, &v)?;
+        eprintln!("reaction: variant {}", v.name);
+        let m = measure(args, &config, &copy.path, gap_min, gap_max)?;
+        results.push((v, m));
+    }
+    report(args, &config, &results)
+}
+
+/// How the reaction path is scheduled and waits.
+#[derive(Debug, Clone, PartialEq)]
+struct Variant {
+    name: String,
+    fifo_priority: u8,
+    wait: WaitStrategy,
+}
+
+impl Variant {
+    fn parse(s: &str, config: &PipelineConfig) -> Result<Self> {
+        let mut v = Variant {
+            name: s.to_string(),
+            fifo_priority: 0,
+            wait: WaitStrategy::Blocking,
+        };
+        for word in s.split('+') {
+            match word {
+                "normal" => {}
+                "fifo" => {
+                    v.fifo_priority = match config.realtime.fifo_priority {
+                        0 => 10,
+                        p => p,
+                    }
+                }
+                "rate-aware" => v.wait = WaitStrategy::RateAware,
+                other => bail!(
+                    "--variants: unknown {other:?} in {s:?} (normal, fifo, rate-aware, joined by +)"
+                ),
+            }
+        }
+        Ok(v)
+    }
+
+    /// Whether this is how the configuration itself runs.
+    fn is_configured(&self, config: &PipelineConfig) -> bool {
+        (self.fifo_priority > 0) == (config.realtime.fifo_priority > 0)
+            && self.wait == config.realtime.wait
+    }
+}
+
+/// The configuration with another `[realtime]` scheduling, written beside the original
+/// (its relative paths stay valid) and removed when dropped.
+struct ConfigCopy {
+    path: PathBuf,
+}
+
+impl ConfigCopy {
+    fn with(original: &Path, v: &Variant) -> Result<Self> {
+        let text = std::fs::read_to_string(original)
+            .with_context(|| format!("reading {}", original.display()))?;
+        let mut table: toml::Table =
+            toml::from_str(&text).with_context(|| format!("parsing {}", original.display()))?;
+        let rt = table
+            .get_mut("realtime")
+            .and_then(|w| w.as_table_mut())
+            .with_context(|| format!("{}: no [realtime] table", original.display()))?;
+        rt.insert(
+            "fifo_priority".into(),
+            toml::Value::Integer(i64::from(v.fifo_priority)),
+        );
+        let wait = match v.wait {
+            WaitStrategy::Blocking => "blocking",
+            WaitStrategy::RateAware => "rate-aware",
+        };
+        rt.insert("wait".into(), toml::Value::String(wait.into()));
+        let name = format!(
+            ".reaction-{}-{}.toml",
+            std::process::id(),
+            v.name.replace('+', "-")
+        );
+        let path = original.with_file_name(name);
+        std::fs::write(&path, toml::to_string(&table)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(Self { path })
+    }
+}
+
+impl Drop for ConfigCopy {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// One variant's figures.
+struct Measured {
+    stages: Stages,
+    samples: usize,
+    incomplete: usize,
+    seen: BTreeMap<u64, Seen>,
+}
+
+fn measure(
+    args: &ReactionArgs,
+    config: &PipelineConfig,
+    config_path: &Path,
+    gap_min: f64,
+    gap_max: f64,
+) -> Result<Measured> {
     let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
     let prefix = format!("dpdl-bench-reaction-{}", std::process::id());
     let bin = |name: &str| std::env::current_exe().map(|p| p.with_file_name(name));
@@ -113,12 +238,15 @@ pub fn run(args: &ReactionArgs) -> Result<()> {
     let _c = waitset.attach_notification(&operators)?;
     let _d = waitset.attach_notification(&commands)?;
 
-    let cfg = args.config.display().to_string();
+    let cfg = config_path.display().to_string();
     let common = ["--config", cfg.as_str(), "--prefix", prefix.as_str()];
     let seed = args.seed.to_string();
     let mut roles = Roles(Vec::new());
     for (name, extra) in [
-        ("dpdl-perception", vec!["--backend", "oracle"]),
+        (
+            "dpdl-perception",
+            vec!["--mode", "realtime", "--backend", "oracle"],
+        ),
         (
             "dpdl-arbiter",
             vec!["--mode", "realtime", "--task", args.task.as_str()],
@@ -305,69 +433,152 @@ pub fn run(args: &ReactionArgs) -> Result<()> {
         total: h[4].summary(),
         overhead: h[5].summary(),
     };
+    Ok(Measured {
+        samples: h[4].len() as usize,
+        incomplete: missing,
+        stages,
+        seen,
+    })
+}
+
+fn report(
+    args: &ReactionArgs,
+    config: &PipelineConfig,
+    results: &[(Variant, Measured)],
+) -> Result<()> {
+    let names = [
+        "frame",
+        "perception",
+        "arbiter",
+        "motion",
+        "total",
+        "overhead",
+    ];
+    let of = |s: &Stages, k: usize| -> LatencySummary {
+        [
+            s.frame,
+            s.perception,
+            s.arbiter,
+            s.motion,
+            s.total,
+            s.overhead,
+        ][k]
+    };
     println!(
-        "{} teleports measured ({missing} incomplete), camera {} Hz, task {} seed {}:",
-        h[4].len(),
-        config.rates.camera_hz,
-        args.task,
-        args.seed
+        "camera {} Hz, task {} seed {}, {} teleports asked for",
+        config.rates.camera_hz, args.task, args.seed, args.count
     );
-    println!(
-        "{:<11} {:>10} {:>10} {:>10}",
-        "stage", "p50 us", "p99 us", "max us"
-    );
-    for (name, s) in [
-        ("frame", &stages.frame),
-        ("perception", &stages.perception),
-        ("arbiter", &stages.arbiter),
-        ("motion", &stages.motion),
-        ("total", &stages.total),
-        ("overhead", &stages.overhead),
-    ] {
+    for (variant, m) in results {
         println!(
-            "{name:<11} {:>10.1} {:>10.1} {:>10.1}",
-            s.p50_us, s.p99_us, s.max_us
+            "\n{}: {} teleports measured ({} incomplete)",
+            variant.name, m.samples, m.incomplete
         );
+        println!(
+            "{:<11} {:>10} {:>10} {:>10}",
+            "stage", "p50 us", "p99 us", "max us"
+        );
+        for (k, name) in names.iter().enumerate() {
+            let s = of(&m.stages, k);
+            println!(
+                "{name:<11} {:>10.1} {:>10.1} {:>10.1}",
+                s.p50_us, s.p99_us, s.max_us
+            );
+        }
     }
-    let stage_json = |s: &LatencySummary| serde_json::json!({"p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us});
+    if let [(a, ma), (b, mb)] = results {
+        println!("\np50 ratio {} / {}:", b.name, a.name);
+        for (k, name) in names.iter().enumerate() {
+            let (x, y) = (of(&ma.stages, k).p50_us, of(&mb.stages, k).p50_us);
+            println!("{name:<11} {:>10.2}", y / x.max(1e-9));
+        }
+    }
+    let stage_json = |s: &Stages| {
+        let j = |s: &LatencySummary| serde_json::json!({"p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us});
+        serde_json::json!({
+            "frame": j(&s.frame),
+            "perception": j(&s.perception),
+            "arbiter": j(&s.arbiter),
+            "motion": j(&s.motion),
+            "total": j(&s.total),
+            "overhead": j(&s.overhead),
+        })
+    };
+    // The top level is the configured variant's (or the last one measured).
+    let main = results
+        .iter()
+        .find(|(v, _)| v.is_configured(config))
+        .or(results.last())
+        .map(|(_, m)| m)
+        .context("nothing measured")?;
     if let Some(path) = &args.json {
+        let by_variant: serde_json::Map<String, serde_json::Value> = results
+            .iter()
+            .map(|(v, m)| {
+                (
+                    v.name.clone(),
+                    serde_json::json!({
+                        "samples": m.samples,
+                        "incomplete": m.incomplete,
+                        "stages": stage_json(&m.stages),
+                    }),
+                )
+            })
+            .collect();
         let v = serde_json::json!({
             "camera_hz": config.rates.camera_hz,
-            "samples": h[4].len(),
-            "incomplete": missing,
+            "samples": main.samples,
+            "incomplete": main.incomplete,
             "task": args.task,
             "seed": args.seed,
-            "stages": {
-                "frame": stage_json(&stages.frame),
-                "perception": stage_json(&stages.perception),
-                "arbiter": stage_json(&stages.arbiter),
-                "motion": stage_json(&stages.motion),
-                "total": stage_json(&stages.total),
-                "overhead": stage_json(&stages.overhead),
-            },
+            "stages": stage_json(&main.stages),
+            "variants": by_variant,
         });
         std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &args.plot {
-        plot(path, &seen)?;
+        let others: Vec<(&str, Vec<f64>)> = results
+            .iter()
+            .filter(|(_, m)| !std::ptr::eq(m, main))
+            .map(|(v, m)| (v.name.as_str(), totals_ms(&m.seen)))
+            .collect();
+        plot(path, &main.seen, &others)?;
         println!("wrote {}", path.display());
     }
-    if h[4].is_empty() {
+    if results.iter().any(|(_, m)| m.samples == 0) {
         bail!("no teleport was followed through every stage");
     }
     Ok(())
 }
 
 /// The per-stage latency distributions as cumulative curves (SVG, no fonts needed).
-fn plot(path: &PathBuf, seen: &BTreeMap<u64, Seen>) -> Result<()> {
+/// Each complete teleport's total, ms.
+fn totals_ms(seen: &BTreeMap<u64, Seen>) -> Vec<f64> {
+    seen.values()
+        .filter_map(
+            |s| match (s.applied, s.frame, s.predicates, s.operator, s.command) {
+                (Some(a), Some(_), Some(_), Some(_), Some(c)) => {
+                    Some(c.saturating_sub(a) as f64 / 1e6)
+                }
+                _ => None,
+            },
+        )
+        .collect()
+}
+
+/// `seen`'s stages, and `others`' totals (another wait strategy) dashed.
+fn plot(path: &PathBuf, seen: &BTreeMap<u64, Seen>, others: &[(&str, Vec<f64>)]) -> Result<()> {
     use plotters::prelude::*;
-    let mut series: Vec<(&str, RGBColor, Vec<f64>)> = vec![
-        ("frame (wait + render)", RGBColor(31, 119, 180), Vec::new()),
-        ("perception", RGBColor(255, 127, 14), Vec::new()),
-        ("arbiter", RGBColor(44, 160, 44), Vec::new()),
-        ("motion", RGBColor(214, 39, 40), Vec::new()),
-        ("total", RGBColor(0, 0, 0), Vec::new()),
+    let mut series: Vec<(String, RGBColor, Vec<f64>)> = vec![
+        (
+            "frame (wait + render)".to_string(),
+            RGBColor(31, 119, 180),
+            Vec::new(),
+        ),
+        ("perception".to_string(), RGBColor(255, 127, 14), Vec::new()),
+        ("arbiter".to_string(), RGBColor(44, 160, 44), Vec::new()),
+        ("motion".to_string(), RGBColor(214, 39, 40), Vec::new()),
+        ("total".to_string(), RGBColor(0, 0, 0), Vec::new()),
     ];
     for s in seen.values() {
         if let (Some(a), Some(f), Some((p, _)), Some(o), Some(c)) =
@@ -381,6 +592,14 @@ fn plot(path: &PathBuf, seen: &BTreeMap<u64, Seen>) -> Result<()> {
                 series[k].2.push(v);
             }
         }
+    }
+    let greys = [RGBColor(150, 150, 150), RGBColor(200, 200, 200)];
+    for (i, (name, totals)) in others.iter().enumerate() {
+        series.push((
+            format!("total, {name}"),
+            greys[i % greys.len()],
+            totals.clone(),
+        ));
     }
     let max_ms = series
         .iter()

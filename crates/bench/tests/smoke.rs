@@ -83,9 +83,18 @@ fn reaction_quick_run_follows_each_teleport_through_every_stage() {
     let json = dir.join(format!("dpdl-bench-reaction-{}.json", std::process::id()));
     let plot = dir.join(format!("dpdl-bench-reaction-{}.svg", std::process::id()));
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    // SCHED_FIFO only where this machine permits it (root in CI).
+    let variants: Vec<&str> = if dpdl_rt::sched::fifo_permitted(10).is_ok() {
+        vec!["normal", "fifo"]
+    } else {
+        vec!["normal", "rate-aware"]
+    };
     let out = Command::new(BENCH)
         .current_dir(&root)
-        .args(["reaction", "--count", "3", "--gap-s", "0.3,0.5", "--json"])
+        .args(["reaction", "--count", "3", "--gap-s", "0.3,0.5"])
+        .arg("--variants")
+        .arg(variants.join(","))
+        .arg("--json")
         .arg(&json)
         .arg("--plot")
         .arg(&plot)
@@ -100,6 +109,10 @@ fn reaction_quick_run_follows_each_teleport_through_every_stage() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["samples"], 3);
     assert_eq!(v["camera_hz"], 30);
+    // Each variant was measured with its own pipeline.
+    for w in variants {
+        assert_eq!(v["variants"][w]["samples"], 3, "{w}");
+    }
     for stage in [
         "frame",
         "perception",

@@ -16,6 +16,60 @@ pub enum Mode {
     Lockstep,
 }
 
+/// How perception, the arbiter and motion wait for their input in realtime mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitStrategy {
+    /// Block on the input's iceoryx2 event until it comes (least CPU).
+    Blocking,
+    /// Sleep until shortly before the next input is due (the camera's rate and the last
+    /// arrival say when), then poll ([`crate::Anticipator`]): one scheduler wake-up less
+    /// per process on the reaction path, for some CPU spent polling.
+    RateAware,
+}
+
+/// `[realtime]`: how perception, the arbiter and motion are scheduled and wait for their
+/// input in realtime mode (lockstep ignores it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority (1-99) for the three, so that a message wakes its reader ahead
+    /// of every normally scheduled thread; 0 leaves them to the normal scheduler.
+    pub fifo_priority: u8,
+    /// blocking or rate-aware.
+    pub wait: WaitStrategy,
+    /// rate-aware: start polling at least this long before an input is due, us.
+    pub lead_us: u64,
+    /// rate-aware: poll until this long after it was due, then block, us.
+    pub poll_us: u64,
+}
+
+impl RealtimeConfig {
+    /// The schedule for a stream at `rate_hz` when waits are rate-aware in realtime mode.
+    pub fn anticipator(
+        &self,
+        mode: Mode,
+        rate_hz: f64,
+    ) -> Result<Option<crate::Anticipator>, crate::RtError> {
+        if mode != Mode::Realtime || self.wait != WaitStrategy::RateAware {
+            return Ok(None);
+        }
+        crate::Anticipator::new(rate_hz, self.lead_us * 1_000, self.poll_us * 1_000).map(Some)
+    }
+
+    /// In realtime mode, moves this process to SCHED_FIFO at the configured priority.
+    /// Returns a warning to print when that is configured but not permitted here (the
+    /// process then runs on the normal scheduler); `dpdl-run --check` reports it too.
+    pub fn apply(&self, mode: Mode) -> Option<String> {
+        if mode != Mode::Realtime || self.fifo_priority == 0 {
+            return None;
+        }
+        crate::sched::set_fifo_priority(self.fifo_priority)
+            .err()
+            .map(|e| format!("{e}; running on the normal scheduler (realtime.fifo_priority = 0 silences this)"))
+    }
+}
+
 /// Loop rates, Hz. Physics must be a multiple of control, control of camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -147,6 +201,8 @@ pub struct PipelineConfig {
     pub arbiter: ArbiterConfig,
     /// Motion's settings.
     pub motion: MotionConfig,
+    /// Scheduling and waiting of the reaction path in realtime mode.
+    pub realtime: RealtimeConfig,
     /// The command of each role.
     pub roles: RolesConfig,
     /// Directory of the file this was loaded from (relative paths are resolved against it).
@@ -291,6 +347,32 @@ impl PipelineConfig {
             return fail(
                 "arbiter.search",
                 format!("expected \"astar\" or \"gbfs\", got {:?}", a.search),
+            );
+        }
+        let rt = &self.realtime;
+        if rt.fifo_priority > 99 {
+            return fail(
+                "realtime.fifo_priority",
+                format!(
+                    "expected 0 (off) or a SCHED_FIFO priority 1-99, got {}",
+                    rt.fifo_priority
+                ),
+            );
+        }
+        if rt.poll_us == 0 || rt.poll_us > 1_000_000 / u64::from(r.camera_hz) {
+            return fail(
+                "realtime.poll_us",
+                format!(
+                    "expected 1 us up to one camera period ({} us), got {}",
+                    1_000_000 / u64::from(r.camera_hz),
+                    rt.poll_us
+                ),
+            );
+        }
+        if rt.lead_us > 2_000 {
+            return fail(
+                "realtime.lead_us",
+                format!("expected at most 2000 us, got {}", rt.lead_us),
             );
         }
         let m = &self.motion;
@@ -479,6 +561,12 @@ watchdog_operator_s = 0.5
 watchdog_predicates_s = 0.5
 watchdog_joint_state_s = 0.1
 
+[realtime]
+fifo_priority = 10
+wait = "blocking"
+lead_us = 300
+poll_us = 1500
+
 [roles]
 sim = "dpdl-sim"
 perception = "dpdl-perception"
@@ -506,6 +594,36 @@ restart = ["perception", "arbiter", "motion"]
             c.resolve(&c.arbiter.domain)
         );
         assert_eq!(PipelineConfig::parse(GOOD, "x").unwrap().camera.width, 256);
+    }
+
+    #[test]
+    fn realtime_scheduling_is_checked() {
+        let e = err(&GOOD.replace("fifo_priority = 10", "fifo_priority = 120"));
+        assert!(e.contains("key `realtime.fifo_priority`"), "{e}");
+        assert!(e.contains("1-99"), "{e}");
+        let e = err(&GOOD.replace("wait = \"blocking\"", "wait = \"spin\""));
+        assert!(e.contains("realtime.wait"), "{e}");
+        let e = err(&GOOD.replace("poll_us = 1500", "poll_us = 0"));
+        assert!(e.contains("key `realtime.poll_us`"), "{e}");
+        // Lockstep never waits rate-aware.
+        let c = PipelineConfig::parse(
+            &GOOD.replace("wait = \"blocking\"", "wait = \"rate-aware\""),
+            "x",
+        )
+        .unwrap();
+        assert!(
+            c.realtime
+                .anticipator(Mode::Realtime, 30.0)
+                .unwrap()
+                .is_some()
+        );
+        assert!(
+            c.realtime
+                .anticipator(Mode::Lockstep, 30.0)
+                .unwrap()
+                .is_none()
+        );
+        assert_eq!(c.realtime.apply(Mode::Lockstep), None);
     }
 
     #[test]

@@ -36,6 +36,14 @@ pub enum RtError {
     /// A rate that is not a positive, finite number of Hz.
     #[error("invalid rate {0} Hz: expected a positive, finite number")]
     InvalidRate(f64),
+    /// Real-time scheduling was asked for and refused.
+    #[error("cannot use SCHED_FIFO priority {priority}: {reason}")]
+    Scheduling {
+        /// The priority asked for.
+        priority: u8,
+        /// The OS's answer.
+        reason: String,
+    },
 }
 
 impl RtError {

@@ -6,22 +6,26 @@
 //!   name, so readers block on a WaitSet instead of polling;
 //! - [`RateLoop`] on a [`Clock`] ([`MonotonicClock`] for realtime, [`SimClock`] for
 //!   lockstep): absolute deadlines, overruns counted, late ticks skipped;
+//! - [`Anticipator`]: rate-aware waiting (sleep until an input is due, then poll);
 //! - [`LatencyHistogram`]: p50/p99/p99.9/max, printed and as JSON;
 //! - [`PipelineConfig`]: `config/pipeline.toml`, with errors that name file, key and
 //!   expectation;
 //! - [`shutdown`]: SIGINT/SIGTERM end loops cleanly, so ports are dropped and their shared
 //!   memory released.
 
+pub mod anticipate;
 pub mod clock;
 pub mod config;
 mod error;
 pub mod ports;
 pub mod rate;
+pub mod sched;
 pub mod shutdown;
 pub mod stats;
 
+pub use anticipate::{AnticipateStats, Anticipator, Next, WakeLateness};
 pub use clock::{Clock, MonotonicClock, SimClock, Wake, monotonic_ns};
-pub use config::{ConfigError, Mode, PipelineConfig};
+pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy};
 pub use error::RtError;
 pub use ports::{ImageReader, ImageSample, ImageWriter, Pipeline, Reader, StreamKind, Writer};
 pub use rate::{RateLoop, RateStats, Tick};

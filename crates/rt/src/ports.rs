@@ -499,6 +499,13 @@ impl<T: Message> Reader<T> {
         Ok(n)
     }
 
+    /// Whether a message is waiting (for polling; does not consume it or its event).
+    pub fn has_samples(&self) -> Result<bool, RtError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| RtError::io(&self.name, "check for samples", e))
+    }
+
     /// The newest message received since the last call, if any. Never blocks.
     pub fn latest(&self) -> Result<Option<T>, RtError> {
         let mut last = None;
@@ -706,6 +713,13 @@ impl ImageReader {
             });
         }
         Ok(Some(ImageSample { sample }))
+    }
+
+    /// Whether an image is waiting (for polling; does not consume it or its event).
+    pub fn has_samples(&self) -> Result<bool, RtError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| RtError::io(&self.name, "check for samples", e))
     }
 
     /// Clears pending wake-ups; call before draining with [`ImageReader::receive`].

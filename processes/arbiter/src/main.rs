@@ -2,7 +2,9 @@
 //!
 //! Run mode: plans the task's goal, then at every `PredicateState` picks the
 //! highest-priority operator that may run (the paper's Algorithm 1) and publishes it as an
-//! `OperatorCommand` at once when the choice changes, and at the heartbeat rate otherwise.
+//! `OperatorCommand` at once when the choice changes, and at the heartbeat rate otherwise
+//! (every decision in lockstep, and with rate-aware waits, where motion's poll for it
+//! needs to know when to stop).
 //!
 //! `plan` mode (no IPC): prints a task's plan and every operator's entry and run
 //! conditions, or plans any PDDL domain/problem of the supported subset.
@@ -21,7 +23,7 @@ use shm_types::{
 };
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(about = "DPDL-RT symbolic arbiter", version)]
@@ -264,6 +266,10 @@ fn run(cli: &Cli) -> Result<()> {
         None => None,
     };
 
+    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
+    if let Some(warning) = config.realtime.apply(config.mode) {
+        eprintln!("dpdl-arbiter: {warning}");
+    }
     let pipeline = Pipeline::from_config(&config, "arbiter")?;
     let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
     let operator = pipeline.writer::<OperatorCommand>(service::OPERATOR, StreamKind::State)?;
@@ -271,7 +277,13 @@ fn run(cli: &Cli) -> Result<()> {
     let _on_predicates = waitset.attach_notification(&predicates)?;
     let _on_joiner =
         waitset.attach_notification(operator.connect_listener().context("state writer")?)?;
-    let heartbeat = waitset.attach_interval(Duration::from_secs_f64(1.0 / a.heartbeat_hz))?;
+    let heartbeat_period = Duration::from_secs_f64(1.0 / a.heartbeat_hz);
+    let _heartbeat = waitset.attach_interval(heartbeat_period)?;
+    // Predicates come at the camera's rate: rate-aware, sleep until they are due, then poll.
+    let mut anticipate = config
+        .realtime
+        .anticipator(config.mode, config.rates.camera_hz as f64)?;
+    let publish_every = lockstep || anticipate.is_some();
     eprintln!(
         "dpdl-arbiter: task {} ({} operators planned), prefix {}, table hash {hash:#018x}",
         task.name,
@@ -280,21 +292,30 @@ fn run(cli: &Cli) -> Result<()> {
     );
 
     let mut last: Option<(Published, OperatorCommand)> = None;
+    let mut last_sent = Instant::now();
     let mut refused = 0u64;
     while !shutdown::requested() {
-        let mut beat = false;
-        waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    beat |= id.has_event_from(&heartbeat);
-                    CallbackProgression::Continue
-                },
-                Duration::from_millis(500),
-            )
-            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        let polled = match anticipate.as_mut() {
+            Some(a) => a.wait(monotonic_ns() + 500_000_000, || predicates.has_samples())?,
+            None => false,
+        };
+        if !polled {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(500),
+                )
+                .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        }
+        // Due by the clock, not by the interval's event (a rate-aware wait does not
+        // take events while it sleeps).
+        let beat = last_sent.elapsed() >= heartbeat_period;
         operator.serve_late_joiners()?;
         let mut newest = None;
         predicates.drain(|p| newest = Some(*p))?;
+        if let (Some(a), Some(p)) = (anticipate.as_mut(), &newest) {
+            a.arrived(p.header.publish_ns);
+        }
         if let Some(p) = newest {
             if p.domain_hash != hash || p.count as usize != facts {
                 refused += 1;
@@ -345,8 +366,9 @@ fn run(cli: &Cli) -> Result<()> {
                 c.header.trace.disturbance_id != p.header.trace.disturbance_id
             });
             let changed = last.map(|(l, _)| l) != Some(published);
-            if changed || lockstep || new_disturbance {
+            if changed || publish_every || new_disturbance || beat {
                 operator.publish(&cmd)?;
+                last_sent = Instant::now();
             }
             if let Some(w) = trace.as_mut() {
                 write_trace(w, &arbiter, &p, probs, decision, changed)?;
@@ -354,6 +376,7 @@ fn run(cli: &Cli) -> Result<()> {
             last = Some((published, cmd));
         } else if beat && let Some((_, cmd)) = &last {
             operator.publish(cmd)?;
+            last_sent = Instant::now();
         }
     }
     if let Some(mut w) = trace {

@@ -150,6 +150,10 @@ fn run(cli: &Cli) -> Result<()> {
         ground,
     };
 
+    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
+    if let Some(warning) = config.realtime.apply(config.mode) {
+        eprintln!("dpdl-motion: {warning}");
+    }
     let pipeline = Pipeline::from_config(&config, "motion")?;
     let joint_states =
         pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
@@ -177,6 +181,11 @@ fn run(cli: &Cli) -> Result<()> {
         m.watchdog_predicates_s,
         m.watchdog_joint_state_s,
     );
+    // Decisions come at the camera's rate (the arbiter publishes every one when waits are
+    // rate-aware): between control ticks, sleep until one is due, then poll.
+    let mut anticipate = config
+        .realtime
+        .anticipator(mode, config.rates.camera_hz as f64)?;
     let mut latest = Latest::default();
     let mut reporter = Reporter::default();
     let mut sent = 0u64;
@@ -226,6 +235,9 @@ fn run(cli: &Cli) -> Result<()> {
         let (tick, time_s, hold_reason) = match mode {
             Mode::Realtime => {
                 drain(&mut latest, &mut watchdog)?;
+                if let (Some(a), Some(o)) = (anticipate.as_mut(), &latest.operator) {
+                    a.arrived(o.header.publish_ns);
+                }
                 let reason = watchdog.stale(now_ns).map(|(s, age)| match age {
                     Some(a) => format!("{s} stream is {:.0} ms old", a as f64 / 1e6),
                     None => format!("no {s} yet"),
@@ -343,15 +355,36 @@ fn run(cli: &Cli) -> Result<()> {
                 if now >= next_ns || shutdown::requested() {
                     break;
                 }
-                wait(Duration::from_nanos(next_ns - now))?;
+                let polled = match anticipate.as_mut() {
+                    Some(a) => a.wait(next_ns, || operator_commands.has_samples())?,
+                    None => false,
+                };
+                if !polled {
+                    let now = monotonic_ns();
+                    if now >= next_ns {
+                        break;
+                    }
+                    wait(Duration::from_nanos(next_ns - now))?;
+                }
                 drain(&mut latest, &mut watchdog)?;
+                if let (Some(a), Some(o)) = (anticipate.as_mut(), &latest.operator) {
+                    a.arrived(o.header.publish_ns);
+                }
                 if decision(&latest.operator) != acted_on {
                     break;
                 }
             }
         }
     }
-    eprintln!("dpdl-motion: stopped ({sent} joint commands sent)");
+    match anticipate.map(|a| a.stats()) {
+        Some(s) => eprintln!(
+            "dpdl-motion: stopped ({sent} joint commands sent; {} decisions polled, {} poll windows missed, {:.1} ms polling)",
+            s.polled,
+            s.missed,
+            s.polling_ns as f64 / 1e6
+        ),
+        None => eprintln!("dpdl-motion: stopped ({sent} joint commands sent)"),
+    }
     Ok(())
 }
 

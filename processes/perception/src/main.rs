@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use backend::{Backend, Input, Oracle};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
 use shm_types::{JointState, MAX_PREDICATES, PredicateState, WorldTruth, service};
@@ -31,6 +31,9 @@ struct Cli {
     /// Override the configured service prefix.
     #[arg(long)]
     prefix: Option<String>,
+    /// Override the configured mode (realtime waits may be rate-aware, lockstep's never).
+    #[arg(long)]
+    mode: Option<String>,
     /// Backend: `oracle` (ground truth from the sim's privileged world state).
     #[arg(long, default_value = "oracle")]
     backend: String,
@@ -51,7 +54,7 @@ fn main() {
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
     config
-        .apply_flags(cli.prefix.as_deref(), None)
+        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
     let scene = KitchenConfig::load(&cli.scene)?;
     // The ground facts do not depend on the task (the kitchen's things are domain
@@ -79,6 +82,10 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let hash = ground.table_hash();
 
+    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
+    if let Some(warning) = config.realtime.apply(config.mode) {
+        eprintln!("dpdl-perception: {warning}");
+    }
     let pipeline = Pipeline::from_config(&config, "perception")?;
     let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;
     let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
@@ -89,11 +96,20 @@ fn run(cli: &Cli) -> Result<()> {
     let _on_truth = waitset.attach_notification(&truths)?;
     let _on_joiner =
         waitset.attach_notification(predicates.connect_listener().context("state writer")?)?;
+    // Frames come at the camera's rate: rate-aware, sleep until one is due, then poll.
+    let mut anticipate = config
+        .realtime
+        .anticipator(config.mode, config.rates.camera_hz as f64)?;
     eprintln!(
-        "dpdl-perception: backend {}, {} ground facts, table hash {hash:#018x}, prefix {}",
+        "dpdl-perception: backend {}, {} ground facts, table hash {hash:#018x}, prefix {}, {} waits",
         backend.name(),
         facts.len(),
-        pipeline.prefix()
+        pipeline.prefix(),
+        if anticipate.is_some() {
+            "rate-aware"
+        } else {
+            "blocking"
+        }
     );
 
     let mut by_tick_joints: BTreeMap<u64, JointState> = BTreeMap::new();
@@ -102,12 +118,18 @@ fn run(cli: &Cli) -> Result<()> {
     let mut pending: Vec<dpdl_rt::ImageSample> = Vec::new();
     let mut published = 0u64;
     while !shutdown::requested() {
-        waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_millis(500),
-            )
-            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        let polled = match anticipate.as_mut() {
+            Some(a) => a.wait(monotonic_ns() + 500_000_000, || frames.has_samples())?,
+            None => false,
+        };
+        if !polled {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(500),
+                )
+                .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        }
         predicates.serve_late_joiners()?;
         joints.drain(|j| {
             by_tick_joints.insert(j.header.trace.sim_tick, *j);
@@ -117,6 +139,9 @@ fn run(cli: &Cli) -> Result<()> {
         })?;
         frames.clear_events()?;
         while let Some(f) = frames.receive()? {
+            if let Some(a) = anticipate.as_mut() {
+                a.arrived(f.header().header.publish_ns);
+            }
             // A reader may hold only a few samples at once: the oldest waiting one goes.
             if pending.len() >= MAX_HELD_FRAMES {
                 pending.remove(0);
@@ -166,6 +191,14 @@ fn run(cli: &Cli) -> Result<()> {
             by_tick_truth.pop_first();
         }
     }
-    eprintln!("dpdl-perception: stopped ({published} predicate states published)");
+    match anticipate.map(|a| a.stats()) {
+        Some(s) => eprintln!(
+            "dpdl-perception: stopped ({published} predicate states published; {} frames polled, {} poll windows missed, {:.1} ms polling)",
+            s.polled,
+            s.missed,
+            s.polling_ns as f64 / 1e6
+        ),
+        None => eprintln!("dpdl-perception: stopped ({published} predicate states published)"),
+    }
     Ok(())
 }

@@ -568,6 +568,27 @@ fn preflight(a: &RunArgs) -> Result<bool> {
             ),
         );
     }
+    // Real-time scheduling of the reaction path, as configured.
+    let prio = config.realtime.fifo_priority;
+    if prio == 0 {
+        report(
+            true,
+            "realtime.fifo_priority = 0: the normal scheduler".into(),
+        );
+    } else {
+        match dpdl_rt::sched::fifo_permitted(prio) {
+            Ok(()) => report(
+                true,
+                format!("SCHED_FIFO priority {prio} permitted for perception, arbiter, motion"),
+            ),
+            Err(e) => report(
+                false,
+                format!(
+                    "realtime.fifo_priority = {prio}: {e}; run as root, grant CAP_SYS_NICE or an rtprio limit, or set it to 0"
+                ),
+            ),
+        }
+    }
     // The camera's adapter, from the sim itself.
     let sim = episode::command_line(&config, "sim", &spec)?;
     match std::process::Command::new(&sim[0]).arg("adapter").output() {
