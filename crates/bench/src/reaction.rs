@@ -21,7 +21,6 @@ use dpdl_rt::{
 };
 use iceoryx2::prelude::*;
 use rand::{Rng, SeedableRng};
-use serde::Serialize;
 use shm_types::{
     Disturbance, DisturbanceKind, JointCommand, OperatorCommand, Pose, PredicateState, WorldTruth,
     service,
@@ -65,11 +64,44 @@ pub struct ReactionArgs {
 #[derive(Default, Clone, Copy)]
 struct Seen {
     applied: Option<u64>,
-    capture: Option<u64>,
     frame: Option<u64>,
+    /// Published, and the backend's compute time (us).
     predicates: Option<(u64, u32)>,
     operator: Option<u64>,
     command: Option<u64>,
+}
+
+/// The stages, in the order of [`Seen::latencies_ns`] and of every table and JSON.
+const STAGES: [&str; 6] = [
+    "frame",
+    "perception",
+    "arbiter",
+    "motion",
+    "total",
+    "overhead",
+];
+
+impl Seen {
+    /// A teleport followed through every stage: each stage's latency, ns, in [`STAGES`]
+    /// order.
+    fn latencies_ns(&self) -> Option<[u64; 6]> {
+        let (Some(a), Some(f), Some((p, compute_us)), Some(o), Some(c)) = (
+            self.applied,
+            self.frame,
+            self.predicates,
+            self.operator,
+            self.command,
+        ) else {
+            return None;
+        };
+        let d = |x: u64, y: u64| x.saturating_sub(y);
+        // Overhead: the total minus the frame stage (the wait for the next frame and the
+        // render) and the backend's compute.
+        let overhead = d(c, a)
+            .saturating_sub(d(f, a))
+            .saturating_sub(u64::from(compute_us) * 1000);
+        Some([d(f, a), d(p, f), d(o, p), d(c, o), d(c, a), overhead])
+    }
 }
 
 struct Roles(Vec<Child>);
@@ -86,16 +118,6 @@ impl Drop for Roles {
     }
 }
 
-#[derive(Serialize)]
-struct Stages {
-    frame: LatencySummary,
-    perception: LatencySummary,
-    arbiter: LatencySummary,
-    motion: LatencySummary,
-    total: LatencySummary,
-    overhead: LatencySummary,
-}
-
 pub fn run(args: &ReactionArgs) -> Result<()> {
     let [gap_min, gap_max] = args.gap_s[..] else {
         bail!("--gap-s: expected MIN,MAX seconds");
@@ -106,8 +128,8 @@ pub fn run(args: &ReactionArgs) -> Result<()> {
         .iter()
         .map(|v| Variant::parse(v, &config))
         .collect::<Result<Vec<_>>>()?;
-    if variants.iter().any(|v| v.fifo_priority > 0)
-        && let Err(e) = dpdl_rt::sched::fifo_permitted(10)
+    if let Some(v) = variants.iter().find(|v| v.fifo_priority > 0)
+        && let Err(e) = dpdl_rt::sched::fifo_permitted(v.fifo_priority)
     {
         bail!("--variants asks for fifo, but {e} (run as root or with CAP_SYS_NICE)");
     }
@@ -207,7 +229,8 @@ impl Drop for ConfigCopy {
 
 /// One variant's figures.
 struct Measured {
-    stages: Stages,
+    /// In [`STAGES`] order.
+    stages: [LatencySummary; 6],
     samples: usize,
     incomplete: usize,
     seen: BTreeMap<u64, Seen>,
@@ -304,16 +327,11 @@ fn measure(
             .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         frames.clear_events()?;
         while let Some(f) = frames.receive()? {
-            let h = *f.header();
-            let (id, cap, publ) = (
-                h.header.trace.disturbance_id,
-                h.header.trace.frame_capture_ns,
-                h.header.publish_ns,
-            );
+            let h = f.header().header;
+            let (id, publ) = (h.trace.disturbance_id, h.publish_ns);
             first(&mut seen, id, &|s| {
                 if s.frame.is_none() {
                     s.frame = Some(publ);
-                    s.capture = Some(cap);
                 }
             });
         }
@@ -400,39 +418,16 @@ fn measure(
     let mut h: [LatencyHistogram; 6] = Default::default();
     let mut missing = 0;
     for s in seen.values() {
-        let (Some(a), Some(_capture), Some(f), Some((p, compute_us)), Some(o), Some(c)) = (
-            s.applied,
-            s.capture,
-            s.frame,
-            s.predicates,
-            s.operator,
-            s.command,
-        ) else {
-            missing += 1;
-            continue;
-        };
-        let d = |x: u64, y: u64| x.saturating_sub(y);
-        h[0].record_ns(d(f, a));
-        h[1].record_ns(d(p, f));
-        h[2].record_ns(d(o, p));
-        h[3].record_ns(d(c, o));
-        h[4].record_ns(d(c, a));
-        // Total minus the wait for the next frame (applied -> capture), the render
-        // (capture -> frame published) and the backend's compute.
-        h[5].record_ns(
-            d(c, a)
-                .saturating_sub(d(f, a))
-                .saturating_sub(compute_us as u64 * 1000),
-        );
+        match s.latencies_ns() {
+            Some(l) => {
+                for (h, ns) in h.iter_mut().zip(l) {
+                    h.record_ns(ns);
+                }
+            }
+            None => missing += 1,
+        }
     }
-    let stages = Stages {
-        frame: h[0].summary(),
-        perception: h[1].summary(),
-        arbiter: h[2].summary(),
-        motion: h[3].summary(),
-        total: h[4].summary(),
-        overhead: h[5].summary(),
-    };
+    let stages = h.each_ref().map(|h| h.summary());
     Ok(Measured {
         samples: h[4].len() as usize,
         incomplete: missing,
@@ -446,24 +441,6 @@ fn report(
     config: &PipelineConfig,
     results: &[(Variant, Measured)],
 ) -> Result<()> {
-    let names = [
-        "frame",
-        "perception",
-        "arbiter",
-        "motion",
-        "total",
-        "overhead",
-    ];
-    let of = |s: &Stages, k: usize| -> LatencySummary {
-        [
-            s.frame,
-            s.perception,
-            s.arbiter,
-            s.motion,
-            s.total,
-            s.overhead,
-        ][k]
-    };
     println!(
         "camera {} Hz, task {} seed {}, {} teleports asked for",
         config.rates.camera_hz, args.task, args.seed, args.count
@@ -477,8 +454,7 @@ fn report(
             "{:<11} {:>10} {:>10} {:>10}",
             "stage", "p50 us", "p99 us", "max us"
         );
-        for (k, name) in names.iter().enumerate() {
-            let s = of(&m.stages, k);
+        for (name, s) in STAGES.iter().zip(&m.stages) {
             println!(
                 "{name:<11} {:>10.1} {:>10.1} {:>10.1}",
                 s.p50_us, s.p99_us, s.max_us
@@ -487,21 +463,22 @@ fn report(
     }
     if let [(a, ma), (b, mb)] = results {
         println!("\np50 ratio {} / {}:", b.name, a.name);
-        for (k, name) in names.iter().enumerate() {
-            let (x, y) = (of(&ma.stages, k).p50_us, of(&mb.stages, k).p50_us);
-            println!("{name:<11} {:>10.2}", y / x.max(1e-9));
+        for ((name, x), y) in STAGES.iter().zip(&ma.stages).zip(&mb.stages) {
+            println!("{name:<11} {:>10.2}", y.p50_us / x.p50_us.max(1e-9));
         }
     }
-    let stage_json = |s: &Stages| {
-        let j = |s: &LatencySummary| serde_json::json!({"p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us});
-        serde_json::json!({
-            "frame": j(&s.frame),
-            "perception": j(&s.perception),
-            "arbiter": j(&s.arbiter),
-            "motion": j(&s.motion),
-            "total": j(&s.total),
-            "overhead": j(&s.overhead),
-        })
+    let stage_json = |stages: &[LatencySummary; 6]| {
+        let by_name: serde_json::Map<String, serde_json::Value> = STAGES
+            .iter()
+            .zip(stages)
+            .map(|(name, s)| {
+                (
+                    name.to_string(),
+                    serde_json::json!({"p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us}),
+                )
+            })
+            .collect();
+        serde_json::Value::Object(by_name)
     };
     // The top level is the configured variant's (or the last one measured).
     let main = results
@@ -551,22 +528,16 @@ fn report(
     Ok(())
 }
 
-/// The per-stage latency distributions as cumulative curves (SVG, no fonts needed).
 /// Each complete teleport's total, ms.
 fn totals_ms(seen: &BTreeMap<u64, Seen>) -> Vec<f64> {
     seen.values()
-        .filter_map(
-            |s| match (s.applied, s.frame, s.predicates, s.operator, s.command) {
-                (Some(a), Some(_), Some(_), Some(_), Some(c)) => {
-                    Some(c.saturating_sub(a) as f64 / 1e6)
-                }
-                _ => None,
-            },
-        )
+        .filter_map(Seen::latencies_ns)
+        .map(|l| l[4] as f64 / 1e6)
         .collect()
 }
 
-/// `seen`'s stages, and `others`' totals (another wait strategy) dashed.
+/// The per-stage latency distributions of `seen` as cumulative curves (SVG, no fonts
+/// needed), with the totals of `others` (other variants) in grey.
 fn plot(path: &PathBuf, seen: &BTreeMap<u64, Seen>, others: &[(&str, Vec<f64>)]) -> Result<()> {
     use plotters::prelude::*;
     let mut series: Vec<(String, RGBColor, Vec<f64>)> = vec![
@@ -580,17 +551,10 @@ fn plot(path: &PathBuf, seen: &BTreeMap<u64, Seen>, others: &[(&str, Vec<f64>)])
         ("motion".to_string(), RGBColor(214, 39, 40), Vec::new()),
         ("total".to_string(), RGBColor(0, 0, 0), Vec::new()),
     ];
-    for s in seen.values() {
-        if let (Some(a), Some(f), Some((p, _)), Some(o), Some(c)) =
-            (s.applied, s.frame, s.predicates, s.operator, s.command)
-        {
-            let ms = |x: u64, y: u64| x.saturating_sub(y) as f64 / 1e6;
-            for (k, v) in [ms(f, a), ms(p, f), ms(o, p), ms(c, o), ms(c, a)]
-                .into_iter()
-                .enumerate()
-            {
-                series[k].2.push(v);
-            }
+    // frame, perception, arbiter, motion, total: the first five stages.
+    for l in seen.values().filter_map(Seen::latencies_ns) {
+        for (s, ns) in series.iter_mut().zip(l) {
+            s.2.push(ns as f64 / 1e6);
         }
     }
     let greys = [RGBColor(150, 150, 150), RGBColor(200, 200, 200)];

@@ -10,7 +10,11 @@
 //! restarts or shifts its phase costs at most one late message.
 
 use crate::clock::{Clock, MonotonicClock, Wake, monotonic_ns};
+use crate::error::RtError;
+use crate::ports::Ipc;
+use iceoryx2::prelude::*;
 use std::collections::VecDeque;
+use std::time::Duration;
 
 /// How late this machine wakes a timed sleep: on a virtual machine often 50-200 us and
 /// sometimes much more, so a fixed lead either misses messages or polls too long. The lead
@@ -18,6 +22,8 @@ use std::collections::VecDeque;
 #[derive(Debug, Clone)]
 pub struct WakeLateness {
     recent: VecDeque<u64>,
+    /// p90 of `recent`, kept up to date by `record` (asked for far more often).
+    p90_ns: Option<u64>,
 }
 
 impl WakeLateness {
@@ -31,6 +37,7 @@ impl WakeLateness {
     pub fn new() -> Self {
         Self {
             recent: VecDeque::with_capacity(Self::WINDOW),
+            p90_ns: None,
         }
     }
 
@@ -40,18 +47,20 @@ impl WakeLateness {
             self.recent.pop_front();
         }
         self.recent.push_back(late_ns);
+        let mut v: Vec<u64> = self.recent.iter().copied().collect();
+        v.sort_unstable();
+        self.p90_ns = Some(v[(v.len() * 9 / 10).min(v.len() - 1)]);
     }
 
     /// How long before a message is due to wake: the recent lateness (p90) plus a margin,
     /// at least `min_lead_ns`, at most [`WakeLateness::MAX_LEAD_NS`].
     pub fn lead_ns(&self, min_lead_ns: u64) -> u64 {
-        let mut v: Vec<u64> = self.recent.iter().copied().collect();
-        if v.is_empty() {
-            return min_lead_ns;
+        match self.p90_ns {
+            None => min_lead_ns,
+            Some(p90) => {
+                (p90 + Self::MARGIN_NS).clamp(min_lead_ns, Self::MAX_LEAD_NS.max(min_lead_ns))
+            }
         }
-        v.sort_unstable();
-        let p90 = v[(v.len() * 9 / 10).min(v.len() - 1)];
-        (p90 + Self::MARGIN_NS).clamp(min_lead_ns, Self::MAX_LEAD_NS.max(min_lead_ns))
     }
 }
 
@@ -82,6 +91,18 @@ pub struct AnticipateStats {
     pub missed: u64,
     /// Time spent polling in all, ns.
     pub polling_ns: u64,
+}
+
+impl std::fmt::Display for AnticipateStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} polled, {} poll windows missed, {:.1} ms polling",
+            self.polled,
+            self.missed,
+            self.polling_ns as f64 / 1e6
+        )
+    }
 }
 
 /// The schedule of one periodic stream; see the module documentation.
@@ -198,6 +219,32 @@ impl Anticipator {
     pub fn stats(&self) -> AnticipateStats {
         self.stats
     }
+}
+
+/// Waits for a process's next input until `deadline_ns`: rate-aware through `anticipate`
+/// when there is one (`ready` says whether the input is there), and blocking on `waitset`
+/// otherwise or when the anticipator hands back. The caller drains its ports afterwards.
+pub fn wait_for_input(
+    waitset: &WaitSet<Ipc>,
+    anticipate: Option<&mut Anticipator>,
+    deadline_ns: u64,
+    ready: impl FnMut() -> Result<bool, RtError>,
+) -> Result<(), RtError> {
+    if let Some(a) = anticipate
+        && a.wait(deadline_ns, ready)?
+    {
+        return Ok(());
+    }
+    let now = monotonic_ns();
+    if now < deadline_ns {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_nanos(deadline_ns - now),
+            )
+            .map_err(|e| RtError::io("WaitSet", "wait", e))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

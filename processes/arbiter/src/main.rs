@@ -11,12 +11,11 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
     Thresholds, plan,
 };
-use iceoryx2::prelude::*;
 use shm_types::{
     MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
     service,
@@ -295,18 +294,13 @@ fn run(cli: &Cli) -> Result<()> {
     let mut last_sent = Instant::now();
     let mut refused = 0u64;
     while !shutdown::requested() {
-        let polled = match anticipate.as_mut() {
-            Some(a) => a.wait(monotonic_ns() + 500_000_000, || predicates.has_samples())?,
-            None => false,
-        };
-        if !polled {
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Continue,
-                    Duration::from_millis(500),
-                )
-                .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
-        }
+        // At most 500 ms, so that shutdown is noticed.
+        wait_for_input(
+            &waitset,
+            anticipate.as_mut(),
+            monotonic_ns() + 500_000_000,
+            || predicates.has_samples(),
+        )?;
         // Due by the clock, not by the interval's event (a rate-aware wait does not
         // take events while it sleeps).
         let beat = last_sent.elapsed() >= heartbeat_period;

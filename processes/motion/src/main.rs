@@ -20,7 +20,7 @@ use clap::Parser;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{Command, Executor, JointLimits, OperatorKey, Stream, Watchdog};
-use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
+use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
 use shm_types::{
@@ -355,17 +355,9 @@ fn run(cli: &Cli) -> Result<()> {
                 if now >= next_ns || shutdown::requested() {
                     break;
                 }
-                let polled = match anticipate.as_mut() {
-                    Some(a) => a.wait(next_ns, || operator_commands.has_samples())?,
-                    None => false,
-                };
-                if !polled {
-                    let now = monotonic_ns();
-                    if now >= next_ns {
-                        break;
-                    }
-                    wait(Duration::from_nanos(next_ns - now))?;
-                }
+                wait_for_input(&waitset, anticipate.as_mut(), next_ns, || {
+                    operator_commands.has_samples()
+                })?;
                 drain(&mut latest, &mut watchdog)?;
                 if let (Some(a), Some(o)) = (anticipate.as_mut(), &latest.operator) {
                     a.arrived(o.header.publish_ns);
@@ -376,15 +368,8 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
     }
-    match anticipate.map(|a| a.stats()) {
-        Some(s) => eprintln!(
-            "dpdl-motion: stopped ({sent} joint commands sent; {} decisions polled, {} poll windows missed, {:.1} ms polling)",
-            s.polled,
-            s.missed,
-            s.polling_ns as f64 / 1e6
-        ),
-        None => eprintln!("dpdl-motion: stopped ({sent} joint commands sent)"),
-    }
+    let polling = anticipate.map_or(String::new(), |a| format!("; decisions {}", a.stats()));
+    eprintln!("dpdl-motion: stopped ({sent} joint commands sent{polling})");
     Ok(())
 }
 

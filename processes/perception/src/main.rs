@@ -11,13 +11,11 @@ use anyhow::{Context, Result, bail};
 use backend::{Backend, Input, Oracle};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
 use dpdl_symbolic::{Domain, GroundTask, Task};
-use iceoryx2::prelude::*;
 use shm_types::{JointState, MAX_PREDICATES, PredicateState, WorldTruth, service};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::time::Duration;
 
 #[derive(Parser)]
 #[command(about = "DPDL-RT perception", version)]
@@ -41,6 +39,8 @@ struct Cli {
 
 /// How many ticks of joint states and truths to keep while waiting for their frame.
 const KEEP_TICKS: usize = 64;
+/// Longest wait for input before checking for shutdown, ns.
+const WAIT_NS: u64 = 500_000_000;
 /// Frames held while waiting for their state (below the reader's borrow limit).
 const MAX_HELD_FRAMES: usize = dpdl_rt::ports::MAX_BORROWED - 1;
 
@@ -118,18 +118,12 @@ fn run(cli: &Cli) -> Result<()> {
     let mut pending: Vec<dpdl_rt::ImageSample> = Vec::new();
     let mut published = 0u64;
     while !shutdown::requested() {
-        let polled = match anticipate.as_mut() {
-            Some(a) => a.wait(monotonic_ns() + 500_000_000, || frames.has_samples())?,
-            None => false,
-        };
-        if !polled {
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Continue,
-                    Duration::from_millis(500),
-                )
-                .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
-        }
+        wait_for_input(
+            &waitset,
+            anticipate.as_mut(),
+            monotonic_ns() + WAIT_NS,
+            || frames.has_samples(),
+        )?;
         predicates.serve_late_joiners()?;
         joints.drain(|j| {
             by_tick_joints.insert(j.header.trace.sim_tick, *j);
@@ -191,14 +185,7 @@ fn run(cli: &Cli) -> Result<()> {
             by_tick_truth.pop_first();
         }
     }
-    match anticipate.map(|a| a.stats()) {
-        Some(s) => eprintln!(
-            "dpdl-perception: stopped ({published} predicate states published; {} frames polled, {} poll windows missed, {:.1} ms polling)",
-            s.polled,
-            s.missed,
-            s.polling_ns as f64 / 1e6
-        ),
-        None => eprintln!("dpdl-perception: stopped ({published} predicate states published)"),
-    }
+    let polling = anticipate.map_or(String::new(), |a| format!("; frames {}", a.stats()));
+    eprintln!("dpdl-perception: stopped ({published} predicate states published{polling})");
     Ok(())
 }

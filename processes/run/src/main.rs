@@ -658,16 +658,45 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The spec of a pooled lockstep episode (`kind`: eval, collect): its own prefix per job
+/// and its logs under `target/runs/<kind>-<pid>/<task>-<seed>`; no scenario, no recording.
+fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> Spec {
+    let pid = std::process::id();
+    Spec {
+        config_path: common.config.clone(),
+        task: task.to_string(),
+        scenario: None,
+        record: None,
+        seed,
+        mode: "lockstep".into(),
+        perception: common.perception.clone(),
+        motion: common.motion.clone(),
+        log_dir: PathBuf::from("target/runs")
+            .join(format!("{kind}-{pid}"))
+            .join(format!("{task}-{seed}")),
+        prefix: format!("dpdl-{kind}-{pid}-{job}"),
+        timeout_s: common.timeout,
+        max_sim_s: common.max_sim_s,
+    }
+}
+
 /// Runs the lockstep episodes `work` (task, seed), `jobs` at a time, each with the spec
-/// `spec(job, task, seed)`; returns the outcomes (in completion order) and the episodes
-/// that could not be run at all.
+/// `spec(job, task, seed)`, under a progress bar; returns the outcomes (in completion
+/// order) and the episodes that could not be run at all.
 fn run_pool(
     config: &PipelineConfig,
     work: &[(String, u64)],
     jobs: usize,
-    bar: &ProgressBar,
     spec: impl Fn(usize, &str, u64) -> Spec + Sync,
-) -> (Vec<Outcome>, Vec<String>) {
+) -> Result<(Vec<Outcome>, Vec<String>)> {
+    let bar = ProgressBar::new(work.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, ~{eta} left  {msg}",
+        )
+        .context("progress style")?,
+    );
+    let bar = &bar;
     let next = AtomicUsize::new(0);
     let outcomes: Mutex<Vec<Outcome>> = Mutex::new(Vec::new());
     let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
@@ -703,10 +732,11 @@ fn run_pool(
             });
         }
     });
-    (
+    bar.finish_and_clear();
+    Ok((
         outcomes.into_inner().expect("threads joined"),
         errors.into_inner().expect("threads joined"),
-    )
+    ))
 }
 
 /// `collect`: demonstrations as MCAP episodes plus an index.
@@ -748,32 +778,11 @@ fn collect(
         next_seed[k] += 1;
     }
     let file_of = |task: &str, seed: u64| out.join(format!("{task}-seed{seed:04}.mcap"));
-    let bar = ProgressBar::new(work.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, ~{eta} left  {msg}",
-        )
-        .context("progress style")?,
-    );
-    let pid = std::process::id();
     let t0 = std::time::Instant::now();
-    let (outcomes, errors) = run_pool(&config, &work, jobs, &bar, |job, task, seed| Spec {
-        config_path: common.config.clone(),
-        task: task.to_string(),
-        scenario: None,
+    let (outcomes, errors) = run_pool(&config, &work, jobs, |job, task, seed| Spec {
         record: Some((file_of(task, seed), rate)),
-        seed,
-        mode: "lockstep".into(),
-        perception: common.perception.clone(),
-        motion: common.motion.clone(),
-        log_dir: PathBuf::from("target/runs")
-            .join(format!("collect-{pid}"))
-            .join(format!("{task}-{seed}")),
-        prefix: format!("dpdl-collect-{pid}-{job}"),
-        timeout_s: common.timeout,
-        max_sim_s: common.max_sim_s,
-    });
-    bar.finish_and_clear();
+        ..pool_spec(common, "collect", job, task, seed)
+    })?;
     let wall_s = t0.elapsed().as_secs_f64();
     // Read every episode back: the index says what is really in the files.
     let mut index = Vec::new();
@@ -809,6 +818,8 @@ fn collect(
     let ok = index.iter().filter(|e| e["success"] == true).count();
     let sim_s: f64 = outcomes.iter().map(|o| o.sim_time_s).sum();
     let job_wall_s: f64 = outcomes.iter().map(|o| o.wall_time_s).sum();
+    let x_realtime = sim_s / job_wall_s.max(1e-9);
+    let median_bytes = median(bytes.clone());
     let summary = serde_json::json!({
         "episodes": index,
         "rate_hz": rate,
@@ -817,26 +828,23 @@ fn collect(
         "wall_s": wall_s,
         "jobs": jobs,
         "sim_s": sim_s,
-        "x_realtime_per_job": sim_s / job_wall_s.max(1e-9),
-        "median_bytes": median(bytes.clone()),
+        "x_realtime_per_job": x_realtime,
+        "median_bytes": median_bytes,
         "errors": errors,
         "unreadable": unreadable,
     });
-    let index_path = out.join("index.json");
-    std::fs::write(&index_path, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("writing {}", index_path.display()))?;
+    write_json(&out.join("index.json"), &summary)?;
     println!(
         "collected {} episodes into {} ({ok} succeeded; failed ones are kept and flagged in index.json)",
         summary["episodes"].as_array().map_or(0, |a| a.len()),
         out.display()
     );
     println!(
-        "  {sim_s:.1} s of sim time in {wall_s:.1} s of wall time with {jobs} job(s): {:.1}x real time per job",
-        sim_s / job_wall_s.max(1e-9)
+        "  {sim_s:.1} s of sim time in {wall_s:.1} s of wall time with {jobs} job(s): {x_realtime:.1}x real time per job"
     );
     println!(
         "  {:.1} MB per episode (median), {:.1} MB in all, images at {rate} Hz",
-        median(bytes.clone()) / 1e6,
+        median_bytes / 1e6,
         bytes.iter().sum::<f64>() / 1e6
     );
     for e in errors.iter().chain(&unreadable) {
@@ -885,31 +893,10 @@ fn eval(
             seed += 1;
         }
     }
-    let bar = ProgressBar::new(work.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, ~{eta} left  {msg}",
-        )
-        .context("progress style")?,
-    );
-    let pid = std::process::id();
-    let (outcomes, errors) = run_pool(&config, &work, jobs, &bar, |job, task, seed| Spec {
-        config_path: common.config.clone(),
-        task: task.to_string(),
+    let (outcomes, errors) = run_pool(&config, &work, jobs, |job, task, seed| Spec {
         scenario: scenario.as_ref().map(|s| s.0.clone()),
-        record: None,
-        seed,
-        mode: "lockstep".into(),
-        perception: common.perception.clone(),
-        motion: common.motion.clone(),
-        log_dir: PathBuf::from("target/runs")
-            .join(format!("eval-{pid}"))
-            .join(format!("{task}-{seed}")),
-        prefix: format!("dpdl-eval-{pid}-{job}"),
-        timeout_s: common.timeout,
-        max_sim_s: common.max_sim_s,
-    });
-    bar.finish_and_clear();
+        ..pool_spec(common, "eval", job, task, seed)
+    })?;
     if dpdl_rt::shutdown::requested() {
         bail!("interrupted after {} episodes", outcomes.len());
     }
