@@ -2,10 +2,12 @@
 //!
 //! `dpdl-bench ipc` measures one-way image latency between two OS processes for several
 //! transports; see `ipc.rs`. `dpdl-bench plan` measures planning and operator choice;
-//! see `plan.rs`. `sim`: the simulator (`sim.rs`); `reaction`: disturbance to reaction
+//! see `plan.rs`. `sim`: the simulator (`sim.rs`); `perception`: the V-TCN's inference
+//! cost (`perception.rs`); `reaction`: disturbance to reaction
 //! through the whole pipeline (`reaction.rs`).
 
 mod ipc;
+mod perception;
 mod plan;
 mod reaction;
 mod sim;
@@ -28,6 +30,8 @@ enum Command {
     Plan(plan::PlanArgs),
     /// Physics steps/s, camera frames/s and frame publish time of the kitchen simulator.
     Sim(sim::SimArgs),
+    /// V-TCN inference per new frame and cold, and the memory it takes.
+    Perception(perception::PerceptionArgs),
     /// Disturbance-to-reaction latency of the whole pipeline in real time, per stage.
     Reaction(reaction::ReactionArgs),
     /// The publishing side of `ipc`, started by it as a second process.
@@ -48,5 +52,6 @@ fn main() -> Result<()> {
         Command::Plan(args) => plan::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Reaction(args) => reaction::run(&args),
+        Command::Perception(args) => perception::run(&args),
     }
 }

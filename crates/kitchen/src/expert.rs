@@ -145,11 +145,21 @@ impl ExpertPolicy {
             })
     }
 
-    /// The grasp orientation for object `i`: closing across its x side, turned the way
-    /// that needs the least wrist rotation from the current hand.
+    /// The grasp orientation for object `i`: closing across its narrowest level side,
+    /// turned the way that needs the least wrist rotation from the current hand.
     fn grasp_rotation(&self, i: usize, obs: &Observation) -> DMat3 {
-        let side = obs.objects[i].matrix3 * DVec3::X;
-        let mut close = DVec3::new(side.x, side.y, 0.0).normalize_or(DVec3::Y);
+        // Close across the narrowest of the object's sides that lie level: it may rest on
+        // any face (the sugar box lies on its side in the drawer, where its x axis, the
+        // narrowest, points up and its level projection is noise in a random direction).
+        let m = obs.objects[i].matrix3;
+        let size = self.scene.objects[i].size_m;
+        let mut close = (0..3)
+            .map(|k| (m.col(k), size[k]))
+            .filter(|(axis, _)| axis.truncate().length() > 0.7)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(DVec3::Y, |(axis, _)| {
+                axis.with_z(0.0).normalize_or(DVec3::Y)
+            });
         if close.dot(obs.tcp.matrix3 * DVec3::Y) < 0.0 {
             close = -close;
         }
@@ -342,7 +352,12 @@ impl ExpertPolicy {
                 let o = obs.objects[i].translation;
                 let lift_z = self.scene.counter_top_m() + LIFT_TCP_ABOVE_COUNTER_M;
                 let r = obs.tcp.matrix3;
-                let in_drawer = !self.scene.over_counter(o);
+                // Over the drawer's interior, the object is not clear above the counter
+                // however high it is lifted (obj-clear-above-counter): carry it across to
+                // the counter. Asking "not over the counter" instead missed an object in a
+                // drawer opened only part way, whose x-y is still inside the counter's
+                // footprint: the lift then ended above the drawer and never held.
+                let in_drawer = self.scene.over_drawer_interior(o, opening);
                 let mut goals = Vec::new();
                 let mut xy = DVec3::new(o.x, o.y, 0.0) + (obs.tcp.translation - o).with_z(0.0);
                 if in_drawer {

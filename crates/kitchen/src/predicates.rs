@@ -108,7 +108,7 @@ impl KitchenConfig {
     }
 
     /// Whether `p`'s x-y lies inside the drawer's walls at `opening`.
-    fn over_drawer_interior(&self, p: DVec3, opening_m: f64) -> bool {
+    pub(crate) fn over_drawer_interior(&self, p: DVec3, opening_m: f64) -> bool {
         let c = self.drawer_center(opening_m);
         let inner = DVec3::from_array(self.drawer.size_m) / 2.0 - DVec3::splat(self.drawer.wall_m);
         (p.x - c.x).abs() <= inner.x && (p.y - c.y).abs() <= inner.y

@@ -1,32 +1,99 @@
-//! Perception backends: what turns a camera frame (and, for the oracle, privileged truth)
-//! into predicate probabilities. The process does not know which backend it runs.
+//! Perception backends: what turns a camera frame (and, for the oracle alone, privileged
+//! truth) into predicate probabilities.
 
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{KitchenConfig, Observation};
 use glam::DAffine3;
-use shm_types::{JointState, WorldTruth};
+use shm_types::{ImageHeader, JointState, WorldTruth};
 
-/// What a backend sees of one camera frame.
-#[allow(dead_code)] // the pixels are for learned backends; the oracle reads only the truth
-pub struct Input<'a> {
-    /// RGB8 pixels of the frame, rows top to bottom.
+/// What every backend sees of one camera frame: its header (sequence number, sim time,
+/// trace), its pixels and the joint state of its tick. There is no world truth in it: a
+/// learned backend gets only this, so it cannot read the truth by construction.
+pub struct FrameInput<'a> {
+    /// The frame's header: `header.seq`, `header.sim_time_ns` (0 again after an episode
+    /// reset), width, height, row stride.
+    pub header: &'a ImageHeader,
+    /// RGB8 pixels, rows top to bottom, `header.row_stride_bytes` apart.
     pub rgb: &'a [u8],
-    /// Image width, px.
-    pub width: u32,
-    /// Image height, px.
-    pub height: u32,
     /// The joint state of the frame's tick.
     pub joints: &'a JointState,
-    /// The world truth of the frame's tick (privileged: only the oracle may use it).
-    pub truth: &'a WorldTruth,
 }
 
-/// A perception backend: one probability per ground fact, in the domain's fact order.
-pub trait Backend {
+/// A perception backend. The oracle alone takes the sim's privileged world truth; every
+/// other backend is a [`Learned`] one, whose input is the frame alone.
+pub enum Backend {
+    /// The paper's Oracle: ground truth of the frame's tick.
+    Oracle(Oracle),
+    /// A backend that sees only [`FrameInput`].
+    Learned(Box<dyn Learned>),
+}
+
+/// A backend from pixels and joints: one probability per ground fact, in wire order.
+pub trait Learned {
     /// Short name for logs.
     fn name(&self) -> &'static str;
-    /// Probabilities that each fact holds, `facts.len()` of them.
-    fn predicates(&mut self, input: &Input) -> Vec<f32>;
+    /// Probabilities that each fact holds.
+    fn predicates(&mut self, frame: &FrameInput) -> Vec<f32>;
+}
+
+impl Backend {
+    /// Short name for logs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Backend::Oracle(_) => "oracle",
+            Backend::Learned(b) => b.name(),
+        }
+    }
+
+    /// Whether a frame waits for its tick's world truth.
+    pub fn needs_truth(&self) -> bool {
+        matches!(self, Backend::Oracle(_))
+    }
+
+    /// The frame's probabilities; `truth` is read by the oracle only.
+    pub fn predicates(&mut self, frame: &FrameInput, truth: Option<&WorldTruth>) -> Vec<f32> {
+        match self {
+            Backend::Oracle(o) => o.predicates(frame, truth),
+            Backend::Learned(b) => b.predicates(frame),
+        }
+    }
+}
+
+/// The high-level V-TCN of the paper: the last frames 0.2 s apart and their joints in,
+/// predicate probabilities out (`crates/vtcn`).
+pub struct Vtcn {
+    predictor: dpdl_vtcn::Predictor,
+}
+
+impl Vtcn {
+    /// Loads the model in `dir`, refused unless it was trained for `facts` (the domain's
+    /// ground facts in wire order).
+    pub fn load(dir: &std::path::Path, facts: &[String]) -> anyhow::Result<Self> {
+        let device = dpdl_vtcn::device();
+        let (manifest, model) = dpdl_vtcn::load_model(dir, &device)?;
+        manifest.check_facts(facts, dir)?;
+        Ok(Self {
+            predictor: dpdl_vtcn::Predictor::new(model, device, manifest.frame_spacing_s),
+        })
+    }
+}
+
+impl Learned for Vtcn {
+    fn name(&self) -> &'static str {
+        "vtcn"
+    }
+
+    fn predicates(&mut self, frame: &FrameInput) -> Vec<f32> {
+        let h = frame.header;
+        self.predictor.predict(&dpdl_vtcn::FrameIn {
+            rgb: frame.rgb,
+            width: h.width as usize,
+            height: h.height as usize,
+            stride: h.row_stride_bytes as usize,
+            joints: &frame.joints.position,
+            sim_time_ns: h.header.sim_time_ns,
+        })
+    }
 }
 
 /// The paper's oracle: the ground-truth predicates of the frame's world truth, as 0 or 1.
@@ -60,13 +127,13 @@ impl Oracle {
     }
 }
 
-impl Backend for Oracle {
-    fn name(&self) -> &'static str {
-        "oracle"
-    }
-
-    fn predicates(&mut self, input: &Input) -> Vec<f32> {
-        let state = WireState::new(input.joints, input.truth);
+impl Oracle {
+    /// The ground truth of the frame's tick as 0 or 1 (all false without a truth).
+    fn predicates(&mut self, frame: &FrameInput, truth: Option<&WorldTruth>) -> Vec<f32> {
+        let Some(truth) = truth else {
+            return vec![0.0; self.facts.len()];
+        };
+        let state = WireState::new(frame.joints, truth);
         let obs = state.observation();
         // Objects missing from the truth (fewer than the scene has) read as false.
         let complete = state.objects().len() >= self.scene.objects.len();

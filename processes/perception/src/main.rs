@@ -1,21 +1,22 @@
 //! `dpdl-perception`: one `PredicateState` for every camera frame.
 //!
-//! For each RGB frame it takes the joint state and world truth of the frame's control tick
-//! (`trace.sim_tick`), runs the backend, and publishes the probabilities and truth bits in
-//! the domain's ground fact order, with the frame's trace and the table hash of the
-//! grounding (so the arbiter can refuse predicates of another domain).
+//! For each RGB frame it takes the joint state of the frame's control tick
+//! (`trace.sim_tick`; for the oracle also that tick's world truth), runs the backend, and
+//! publishes the probabilities and truth bits in the domain's ground fact order, with the
+//! frame's trace and the table hash of the grounding (so the arbiter can refuse predicates
+//! of another domain). Learned backends never open the world truth's service.
 
 mod backend;
 
 use anyhow::{Context, Result, bail};
-use backend::{Backend, Input, Oracle};
+use backend::{Backend, FrameInput, Oracle};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use shm_types::{JointState, MAX_PREDICATES, PredicateState, WorldTruth, service};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
 #[command(about = "DPDL-RT perception", version)]
@@ -32,11 +33,21 @@ struct Cli {
     /// Override the configured mode (realtime waits may be rate-aware, lockstep's never).
     #[arg(long)]
     mode: Option<String>,
-    /// Backend: `oracle` (ground truth from the sim's privileged world state).
+    /// Backend: `oracle` (ground truth from the sim's privileged world state) or `vtcn`
+    /// (the learned V-TCN: pixels and joints only).
     #[arg(long, default_value = "oracle")]
     backend: String,
+    /// The V-TCN model directory (manifest.json + model.bpk); default: the shipped model,
+    /// `models/vtcn-perception` beside the configuration's directory.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// CPU threads of a learned backend (on 2 cores the sim and its renderer need the other).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
 }
 
+/// The shipped V-TCN, relative to the configuration file's directory.
+const SHIPPED_MODEL: &str = "../models/vtcn-perception";
 /// How many ticks of joint states and truths to keep while waiting for their frame.
 const KEEP_TICKS: usize = 64;
 /// Longest wait for input before checking for shutdown, ns.
@@ -76,24 +87,48 @@ fn run(cli: &Cli) -> Result<()> {
             facts.len()
         );
     }
-    let mut backend: Box<dyn Backend> = match cli.backend.as_str() {
-        "oracle" => Box::new(Oracle::new(scene, facts.clone())?),
-        other => bail!("unknown --backend {other:?} (available: oracle)"),
+    let mut backend = match cli.backend.as_str() {
+        "oracle" => Backend::Oracle(Oracle::new(scene, facts.clone())?),
+        "vtcn" => {
+            // Before burn's first use: its thread pool reads this once.
+            // SAFETY: no other thread exists yet.
+            unsafe { std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string()) };
+            let names: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
+            let model = cli
+                .model
+                .clone()
+                .unwrap_or_else(|| config.resolve(Path::new(SHIPPED_MODEL)));
+            Backend::Learned(Box::new(backend::Vtcn::load(&model, &names).with_context(
+                || format!("loading the V-TCN from {}", model.display()),
+            )?))
+        }
+        other => bail!("unknown --backend {other:?} (available: oracle, vtcn)"),
     };
     let hash = ground.table_hash();
 
-    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
-    if let Some(warning) = config.realtime.apply(config.mode) {
-        eprintln!("dpdl-perception: {warning}");
+    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest; not
+    // for a learned backend, whose milliseconds of compute on FIFO would starve the sim and
+    // its renderer on a 2-core machine.
+    if backend.needs_truth() {
+        if let Some(warning) = config.realtime.apply(config.mode) {
+            eprintln!("dpdl-perception: {warning}");
+        }
     }
     let pipeline = Pipeline::from_config(&config, "perception")?;
     let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;
     let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?;
+    let truths = if backend.needs_truth() {
+        Some(pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?)
+    } else {
+        None
+    };
     let predicates = pipeline.writer::<PredicateState>(service::PREDICATES, StreamKind::State)?;
     let waitset = pipeline.waitset()?;
     let _on_frame = waitset.attach_notification(&frames)?;
-    let _on_truth = waitset.attach_notification(&truths)?;
+    let _on_truth = truths
+        .as_ref()
+        .map(|t| waitset.attach_notification(t))
+        .transpose()?;
     let _on_joiner =
         waitset.attach_notification(predicates.connect_listener().context("state writer")?)?;
     // Frames come at the camera's rate: rate-aware, sleep until one is due, then poll.
@@ -128,9 +163,11 @@ fn run(cli: &Cli) -> Result<()> {
         joints.drain(|j| {
             by_tick_joints.insert(j.header.trace.sim_tick, *j);
         })?;
-        truths.drain(|t| {
-            by_tick_truth.insert(t.header.trace.sim_tick, *t);
-        })?;
+        if let Some(truths) = &truths {
+            truths.drain(|t| {
+                by_tick_truth.insert(t.header.trace.sim_tick, *t);
+            })?;
+        }
         frames.clear_events()?;
         while let Some(f) = frames.receive()? {
             if let Some(a) = anticipate.as_mut() {
@@ -146,18 +183,20 @@ fn run(cli: &Cli) -> Result<()> {
         pending.retain(|f| {
             let h = *f.header();
             let tick = h.header.trace.sim_tick;
-            let (Some(j), Some(t)) = (by_tick_joints.get(&tick), by_tick_truth.get(&tick)) else {
+            let Some(j) = by_tick_joints.get(&tick) else {
                 return true;
             };
-            let input = Input {
+            let truth = by_tick_truth.get(&tick);
+            if backend.needs_truth() && truth.is_none() {
+                return true;
+            }
+            let frame = FrameInput {
+                header: &h,
                 rgb: f.pixels(),
-                width: h.width,
-                height: h.height,
                 joints: j,
-                truth: t,
             };
             let started = std::time::Instant::now();
-            let probs = backend.predicates(&input);
+            let probs = backend.predicates(&frame, truth);
             let mut msg = PredicateState {
                 domain_hash: hash,
                 count: probs.len() as u32,

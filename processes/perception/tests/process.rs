@@ -24,9 +24,8 @@ fn pose(a: &glam::DAffine3) -> Pose {
     }
 }
 
-#[test]
-fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
-    let prefix = format!("dpdl-test-{}-perception", std::process::id());
+/// A pipeline configuration for `prefix` with absolute domain and task paths.
+fn config_for(prefix: &str) -> PathBuf {
     let text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
     let cfg = std::env::temp_dir().join(format!("{prefix}.toml"));
     let text = text
@@ -43,6 +42,13 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
             &format!("tasks_dir = \"{}\"", root().join("config/tasks").display()),
         );
     std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
+#[test]
+fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
+    let prefix = format!("dpdl-test-{}-perception", std::process::id());
+    let cfg = config_for(&prefix);
 
     let pipeline = Pipeline::new(&prefix, "test-sim").unwrap();
     let joints = pipeline
@@ -162,4 +168,153 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
     let _ = std::fs::remove_file(&cfg);
+}
+
+/// A V-TCN model directory for the domain's facts (untrained, tiny: what matters here is
+/// that the process runs it, not what it predicts).
+fn tiny_model(dir: &std::path::Path, facts: Vec<String>) {
+    let config = dpdl_vtcn::VtcnConfig::tiny(facts.len());
+    let model = dpdl_vtcn::Vtcn::new(&config, &dpdl_vtcn::device());
+    std::fs::create_dir_all(dir).unwrap();
+    dpdl_vtcn::save_weights(&model, &dir.join("model.bpk")).unwrap();
+    let manifest = dpdl_vtcn::Manifest {
+        kind: "perception".into(),
+        architecture: config,
+        frame_spacing_s: 0.2,
+        facts_hash: dpdl_vtcn::facts_hash(&facts),
+        facts,
+        data: serde_json::json!({}),
+        command: "test".into(),
+        commit: String::new(),
+        training: serde_json::json!({}),
+        metrics: serde_json::json!({}),
+    };
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
+}
+
+/// The learned backend in a real process: it answers every frame from pixels and joints
+/// alone, identically whether or not a world truth is published (it never opens that
+/// service), and a model trained for another fact table is refused, naming both tables.
+#[test]
+fn the_vtcn_backend_sees_pixels_and_joints_only() {
+    let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
+    let t = Task::load(root().join("config/tasks/put-away-sugar.toml"), &d).unwrap();
+    let g = GroundTask::new(&d, &t.problem).unwrap();
+    let names: Vec<String> = g.facts.iter().map(|f| f.to_string()).collect();
+    let dir = std::env::temp_dir().join(format!("dpdl-perception-vtcn-{}", std::process::id()));
+    tiny_model(&dir.join("model"), names.clone());
+
+    let run = |label: &str, with_truth: bool| -> Vec<Vec<f32>> {
+        let prefix = format!("dpdl-test-{}-vtcn-{label}", std::process::id());
+        let cfg = config_for(&prefix);
+        let pipeline = Pipeline::new(&prefix, "test-sim").unwrap();
+        let joints = pipeline
+            .writer::<JointState>(service::JOINT_STATE, StreamKind::State)
+            .unwrap();
+        let truths = pipeline
+            .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+            .unwrap();
+        let mut rgb = pipeline
+            .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
+            .unwrap();
+        let predicates = pipeline
+            .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
+            .unwrap();
+        let waitset = pipeline.waitset().unwrap();
+        let _g = waitset.attach_notification(&predicates).unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+            .args(["--backend", "vtcn", "--model"])
+            .arg(dir.join("model"))
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--scene")
+            .arg(root().join("config/kitchen.toml"))
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+        let mut line = String::new();
+        std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+        assert!(line.contains("backend vtcn"), "{line}");
+        let mut answers = Vec::new();
+        for k in 0..4u64 {
+            let tick = 4 * k;
+            let mut js = JointState::default();
+            js.position[0] = 0.1 * k as f64;
+            js.header.trace.sim_tick = tick;
+            let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
+            meta.header.trace.sim_tick = tick;
+            meta.header.sim_time_ns = k * 33_333_333;
+            let frame_seq = rgb
+                .publish_from_fn(&meta, |i| (i as u64 * (k + 1)) as u8)
+                .unwrap();
+            joints.publish(&js).unwrap();
+            if with_truth {
+                let mut wt = WorldTruth {
+                    object_count: 2,
+                    gripper_opening_m: 0.08,
+                    ..Default::default()
+                };
+                wt.header.trace.sim_tick = tick;
+                truths.publish(&wt).unwrap();
+            }
+            let deadline = Instant::now() + Duration::from_secs(20);
+            let mut got = None;
+            while got.is_none() && Instant::now() < deadline {
+                waitset
+                    .wait_and_process_once_with_timeout(
+                        |_| CallbackProgression::Continue,
+                        Duration::from_millis(100),
+                    )
+                    .unwrap();
+                predicates
+                    .drain(|p| {
+                        if p.header.trace.frame_seq == frame_seq {
+                            got = Some(*p)
+                        }
+                    })
+                    .unwrap();
+            }
+            let p = got.unwrap_or_else(|| panic!("{label}: no predicates for frame {frame_seq}"));
+            assert_eq!(p.count as usize, names.len());
+            assert_eq!(p.domain_hash, g.table_hash());
+            let probs = p.probability[..names.len()].to_vec();
+            assert!(probs.iter().all(|x| (0.0..=1.0).contains(x)), "{probs:?}");
+            answers.push(probs);
+        }
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+        let _ = std::fs::remove_file(&cfg);
+        answers
+    };
+    let without = run("no-truth", false);
+    let with = run("truth", true);
+    assert_eq!(without, with, "the world truth changes nothing");
+    assert_ne!(without[0], without[3], "the frames and joints do");
+
+    // Another fact table: refused at start with both tables' hashes.
+    let mut other = names.clone();
+    other.swap(0, 1);
+    tiny_model(&dir.join("other"), other.clone());
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+        .args(["--backend", "vtcn", "--model"])
+        .arg(dir.join("other"))
+        .arg("--config")
+        .arg(config_for(&format!(
+            "dpdl-test-{}-vtcn-other",
+            std::process::id()
+        )))
+        .arg("--scene")
+        .arg(root().join("config/kitchen.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&dpdl_vtcn::facts_hash(&other)), "{err}");
+    assert!(err.contains(&dpdl_vtcn::facts_hash(&names)), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

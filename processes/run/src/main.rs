@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 /// Perception backends and motion policies the shipped processes offer.
-const PERCEPTION: [&str; 1] = ["oracle"];
+const PERCEPTION: [&str; 2] = ["oracle", "vtcn"];
 const MOTION: [&str; 1] = ["expert"];
 /// The paper's six tasks, in its table's order.
 const TASKS: [&str; 6] = [
@@ -163,8 +163,9 @@ enum Command {
         /// Camera frames recorded per second of sim time (the paper logs at 5 Hz).
         #[arg(long, default_value_t = 5.0)]
         rate: f64,
-        /// First seed.
-        #[arg(long, default_value_t = 0)]
+        /// First seed. Training data comes from seeds >= 1,000,000 (evaluation uses the
+        /// seeds below), so the default is the training range's start.
+        #[arg(long, default_value_t = TRAINING_FIRST_SEED)]
         first_seed: u64,
         /// Tasks, taken in turn, comma-separated (default: each object's put-away and pick,
         /// and open-drawer: one object handled per episode).
@@ -173,6 +174,8 @@ enum Command {
     },
 }
 
+/// Scene seeds from here on are for training and validation data; evaluation stays below.
+const TRAINING_FIRST_SEED: u64 = 1_000_000;
 /// Demonstration tasks: never both objects in one task.
 const COLLECT_TASKS: [&str; 5] = [
     "put-away-sugar",

@@ -1,0 +1,248 @@
+//! The training cache: recorded MCAP episodes read once into a compact set of fixed-size
+//! frame records (the network's input size, labels, joints), so that training never holds
+//! gigabytes of full-size episodes in memory and never decodes MCAP twice.
+//!
+//! A cache is a directory with `cache.json` ([`CacheHeader`]: sizes, the fact table, one
+//! entry per episode) and `frames.bin`: records of [`CacheHeader::record_len`] bytes, each
+//! RGB (`3 x S x S`, channel-major), depth and segmentation targets (`T x T` u8 each), the
+//! 9 joints (f32 LE, raw units) and one label byte per fact. Episodes' records are
+//! contiguous and in frame order, so a sample's history is the records before it.
+
+use crate::VtcnError;
+use crate::frame::{depth_target, resample_rgb, seg_target};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Version of the layout below; a cache of another version is rebuilt, never misread.
+pub const CACHE_VERSION: u32 = 1;
+
+/// One episode's place in the cache.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CacheEpisode {
+    /// The MCAP file's name.
+    pub file: String,
+    /// Its task and scene seed (`dpdl.episode`).
+    pub task: String,
+    pub seed: u64,
+    /// Index of its first record and how many it has.
+    pub first: usize,
+    pub len: usize,
+}
+
+/// `cache.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CacheHeader {
+    /// [`CACHE_VERSION`].
+    pub version: u32,
+    /// Input side, px, and the depth/segmentation targets' side.
+    pub input_px: usize,
+    pub target_px: usize,
+    /// Ground facts in wire order (every episode's table must be this one).
+    pub facts: Vec<String>,
+    /// Episodes in record order.
+    pub episodes: Vec<CacheEpisode>,
+}
+
+impl CacheHeader {
+    /// Bytes of one frame record.
+    pub fn record_len(&self) -> usize {
+        3 * self.input_px * self.input_px
+            + 2 * self.target_px * self.target_px
+            + 9 * 4
+            + self.facts.len()
+    }
+
+    /// Records in the cache.
+    pub fn frames(&self) -> usize {
+        self.episodes.iter().map(|e| e.len).sum()
+    }
+}
+
+/// One frame record, borrowed from the cache.
+pub struct FrameView<'a> {
+    /// RGB, channel-major, `3 x S x S`.
+    pub rgb: &'a [u8],
+    /// Depth target, `T x T`, u8 of `frame::DEPTH_MAX_M`.
+    pub depth: &'a [u8],
+    /// Segmentation classes, `T x T`.
+    pub seg: &'a [u8],
+    /// Joint positions, raw units (rad, m).
+    pub joints: [f64; 9],
+    /// One 0/1 byte per fact.
+    pub labels: &'a [u8],
+}
+
+/// A cache in memory.
+pub struct Cache {
+    pub header: CacheHeader,
+    data: Vec<u8>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> VtcnError + '_ {
+    move |source| VtcnError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl Cache {
+    /// Opens a cache directory.
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self, VtcnError> {
+        let dir = dir.as_ref();
+        let json = dir.join("cache.json");
+        let text = std::fs::read_to_string(&json).map_err(io(&json))?;
+        let header: CacheHeader = serde_json::from_str(&text).map_err(|e| VtcnError::Format {
+            path: json.clone(),
+            why: e.to_string(),
+        })?;
+        if header.version != CACHE_VERSION {
+            return Err(VtcnError::Format {
+                path: json,
+                why: format!(
+                    "cache version {} (this build reads {CACHE_VERSION})",
+                    header.version
+                ),
+            });
+        }
+        let bin = dir.join("frames.bin");
+        let data = std::fs::read(&bin).map_err(io(&bin))?;
+        if data.len() != header.frames() * header.record_len() {
+            return Err(VtcnError::Format {
+                path: bin,
+                why: format!(
+                    "{} bytes, but cache.json says {} records of {} bytes",
+                    data.len(),
+                    header.frames(),
+                    header.record_len()
+                ),
+            });
+        }
+        Ok(Self { header, data })
+    }
+
+    /// Record `i` (0-based over the whole cache).
+    pub fn frame(&self, i: usize) -> FrameView<'_> {
+        let h = &self.header;
+        let len = h.record_len();
+        let r = &self.data[i * len..(i + 1) * len];
+        let (rgb, r) = r.split_at(3 * h.input_px * h.input_px);
+        let (depth, r) = r.split_at(h.target_px * h.target_px);
+        let (seg, r) = r.split_at(h.target_px * h.target_px);
+        let (j, labels) = r.split_at(36);
+        let mut joints = [0f64; 9];
+        for (k, q) in joints.iter_mut().enumerate() {
+            let b = [j[4 * k], j[4 * k + 1], j[4 * k + 2], j[4 * k + 3]];
+            *q = f32::from_le_bytes(b) as f64;
+        }
+        FrameView {
+            rgb,
+            depth,
+            seg,
+            joints,
+            labels,
+        }
+    }
+
+    /// The records of one training sample ending at record `i` of episode `e`: the last
+    /// `history` frames, oldest first, the episode's first frame repeated at its start (as
+    /// `dpdl_dataset::Episode::samples` does).
+    pub fn history(&self, e: usize, i: usize, history: usize) -> Vec<usize> {
+        let ep = &self.header.episodes[e];
+        (0..history)
+            .rev()
+            .map(|k| ep.first + i.saturating_sub(k))
+            .collect()
+    }
+}
+
+/// Builds a cache at `out` from episode files: every frame with labels becomes a record.
+/// Returns the header. Episodes whose fact table differs from the first one's are refused.
+pub fn build(
+    episodes: &[PathBuf],
+    out: impl AsRef<Path>,
+    input_px: usize,
+    target_px: usize,
+    mut progress: impl FnMut(usize, &Path),
+) -> Result<CacheHeader, VtcnError> {
+    let out = out.as_ref();
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let bin = out.join("frames.bin");
+    let mut w = std::io::BufWriter::new(std::fs::File::create(&bin).map_err(io(&bin))?);
+    let mut header = CacheHeader {
+        version: CACHE_VERSION,
+        input_px,
+        target_px,
+        facts: Vec::new(),
+        episodes: Vec::new(),
+    };
+    let mut first = 0usize;
+    for (n, path) in episodes.iter().enumerate() {
+        progress(n, path);
+        let ep = dpdl_dataset::Episode::open(path)?;
+        if header.episodes.is_empty() && header.facts.is_empty() {
+            header.facts = ep.facts.clone();
+        } else if ep.facts != header.facts {
+            return Err(VtcnError::FactTable {
+                what: path.display().to_string(),
+                theirs: ep.facts.len(),
+                ours: header.facts.len(),
+            });
+        }
+        let mut len = 0usize;
+        for s in ep.samples(1) {
+            let rec = record(&s, input_px, target_px)?;
+            w.write_all(&rec).map_err(io(&bin))?;
+            len += 1;
+        }
+        header.episodes.push(CacheEpisode {
+            file: path
+                .file_name()
+                .map_or(String::new(), |f| f.to_string_lossy().into_owned()),
+            task: ep.info.get("task").cloned().unwrap_or_default(),
+            seed: ep
+                .info
+                .get("seed")
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(0),
+            first,
+            len,
+        });
+        first += len;
+    }
+    w.flush().map_err(io(&bin))?;
+    let json = out.join("cache.json");
+    let text = serde_json::to_string_pretty(&header).map_err(|e| VtcnError::Format {
+        path: json.clone(),
+        why: e.to_string(),
+    })?;
+    std::fs::write(&json, text).map_err(io(&json))?;
+    Ok(header)
+}
+
+/// One sample's newest frame as a cache record.
+pub fn record(
+    s: &dpdl_dataset::Sample<'_>,
+    input_px: usize,
+    target_px: usize,
+) -> Result<Vec<u8>, VtcnError> {
+    let f = s.frames[s.frames.len() - 1];
+    let (w, h) = (f.header.width as usize, f.header.height as usize);
+    let stride = (f.header.row_stride_bytes as usize).max(3 * w);
+    let mut rec = resample_rgb(&f.rgb, w, h, stride, input_px);
+    let depth_m: Vec<f32> = f
+        .depth
+        .as_deref()
+        .unwrap_or(&[])
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    rec.extend(depth_target(&depth_m, w, h, target_px));
+    rec.extend(seg_target(f.seg.as_deref().unwrap_or(&[]), w, h, target_px));
+    let joints = s.joints[s.joints.len() - 1];
+    for q in joints {
+        rec.extend((q as f32).to_le_bytes());
+    }
+    rec.extend(s.labels.iter().map(|&l| l as u8));
+    Ok(rec)
+}

@@ -1,0 +1,157 @@
+//! One camera frame as the network sees it: the wire's RGB8 image area-resampled to the
+//! model's square input, depth normalized, segmentation ids mapped to classes. Training
+//! (the cache) and run time (the perception backend) call the same functions, so the two
+//! can never disagree on what a pixel means.
+
+/// Depth beyond this reads as this, m (the counter and drawer are within ~2 m of the camera).
+pub const DEPTH_MAX_M: f32 = 2.5;
+
+/// Segmentation ids of the renderer (kitchen.toml objects 1 and 2; the renderer's fixed
+/// parts 100-104), in class order; anything else is class 0 (background).
+pub const SEG_IDS: [u8; 7] = [1, 2, 100, 101, 102, 103, 104];
+/// Classes: background plus one per id in [`SEG_IDS`].
+pub const SEG_CLASSES: usize = SEG_IDS.len() + 1;
+
+/// Joint scale applied before the network: arm joints are radians (about +-3), the two
+/// finger joints metres (0-0.04), so the fingers are scaled to the arm's range.
+pub const JOINT_SCALE: [f32; 9] = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 25.0, 25.0];
+
+/// Source pixel span `[x0, x1)` (fractional) covered by output pixel `i` of `n_out`.
+fn span(i: usize, n_in: usize, n_out: usize) -> (f32, f32) {
+    let s = n_in as f32 / n_out as f32;
+    (i as f32 * s, (i + 1) as f32 * s)
+}
+
+/// Area-average resampling of an interleaved RGB8 image (rows `stride` bytes apart) to
+/// `out x out` RGB8, channel-major (`[c][y][x]`): exact box filtering (fractional edge
+/// weights), so any input size maps to any output. The cache stores exactly these bytes and
+/// a running backend computes the same ones.
+pub fn resample_rgb(
+    pixels: &[u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+    out: usize,
+) -> Vec<u8> {
+    let mut dst = vec![0u8; 3 * out * out];
+    if width == 0 || height == 0 || pixels.len() < stride * (height - 1) + 3 * width {
+        return dst;
+    }
+    for oy in 0..out {
+        let (y0, y1) = span(oy, height, out);
+        for ox in 0..out {
+            let (x0, x1) = span(ox, width, out);
+            let mut acc = [0f32; 3];
+            let mut total = 0f32;
+            let mut y = y0.floor() as usize;
+            while (y as f32) < y1 && y < height {
+                let wy = (y1.min(y as f32 + 1.0) - y0.max(y as f32)).max(0.0);
+                let mut x = x0.floor() as usize;
+                while (x as f32) < x1 && x < width {
+                    let wx = (x1.min(x as f32 + 1.0) - x0.max(x as f32)).max(0.0);
+                    let w = wx * wy;
+                    let p = &pixels[y * stride + 3 * x..y * stride + 3 * x + 3];
+                    for c in 0..3 {
+                        acc[c] += w * p[c] as f32;
+                    }
+                    total += w;
+                    x += 1;
+                }
+                y += 1;
+            }
+            for c in 0..3 {
+                dst[c * out * out + oy * out + ox] = (acc[c] / total.max(1e-6)).round() as u8;
+            }
+        }
+    }
+    dst
+}
+
+/// Metric depth (f32 per pixel, row-major) to `out x out` in [0, 1] of [`DEPTH_MAX_M`],
+/// quantized to u8 for the cache: nearest sample at each output pixel's centre (averaging
+/// across an object's edge would invent depths that exist nowhere).
+pub fn depth_target(depth_m: &[f32], width: usize, height: usize, out: usize) -> Vec<u8> {
+    sample_nearest(width, height, out, |x, y| {
+        let d = depth_m.get(y * width + x).copied().unwrap_or(0.0);
+        let d = if d.is_finite() { d } else { DEPTH_MAX_M };
+        (d.clamp(0.0, DEPTH_MAX_M) / DEPTH_MAX_M * 255.0).round() as u8
+    })
+}
+
+/// Segmentation ids to classes at `out x out` (nearest sample at each pixel's centre).
+pub fn seg_target(ids: &[u8], width: usize, height: usize, out: usize) -> Vec<u8> {
+    sample_nearest(width, height, out, |x, y| {
+        seg_class(ids.get(y * width + x).copied().unwrap_or(0))
+    })
+}
+
+/// The class of a renderer segmentation id.
+pub fn seg_class(id: u8) -> u8 {
+    SEG_IDS
+        .iter()
+        .position(|&s| s == id)
+        .map_or(0, |i| (i + 1) as u8)
+}
+
+fn sample_nearest(
+    width: usize,
+    height: usize,
+    out: usize,
+    at: impl Fn(usize, usize) -> u8,
+) -> Vec<u8> {
+    let mut dst = vec![0u8; out * out];
+    if width == 0 || height == 0 {
+        return dst;
+    }
+    for oy in 0..out {
+        let y = (((oy as f32 + 0.5) * height as f32 / out as f32) as usize).min(height - 1);
+        for ox in 0..out {
+            let x = (((ox as f32 + 0.5) * width as f32 / out as f32) as usize).min(width - 1);
+            dst[oy * out + ox] = at(x, y);
+        }
+    }
+    dst
+}
+
+/// The 9 joint positions scaled for the network.
+pub fn joints_input(position: &[f64; 9]) -> [f32; 9] {
+    let mut j = [0f32; 9];
+    for i in 0..9 {
+        j[i] = position[i] as f32 * JOINT_SCALE[i];
+    }
+    j
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_averages_areas_exactly() {
+        // 4x2 image: left half black, right half white; to 2x2 it is 0 and 1.
+        let mut px = vec![0u8; 4 * 2 * 3];
+        for y in 0..2 {
+            for x in 2..4 {
+                for c in 0..3 {
+                    px[y * 12 + 3 * x + c] = 255;
+                }
+            }
+        }
+        let out = resample_rgb(&px, 4, 2, 12, 2);
+        assert_eq!(&out[0..4], &[0, 255, 0, 255]);
+        // A non-integer ratio (3 -> 2) weights the middle column half to each side.
+        let px = [0u8, 0, 0, 255, 255, 255, 0, 0, 0];
+        let out = resample_rgb(&px, 3, 1, 9, 2);
+        assert_eq!(out[0], 85, "{out:?}");
+    }
+
+    #[test]
+    fn classes_and_depth_are_mapped() {
+        assert_eq!(seg_class(0), 0);
+        assert_eq!(seg_class(1), 1);
+        assert_eq!(seg_class(104), 7);
+        assert_eq!(seg_class(57), 0);
+        let d = depth_target(&[0.0, DEPTH_MAX_M, f32::NAN, 10.0], 2, 2, 2);
+        assert_eq!(d, vec![0, 255, 255, 255]);
+    }
+}

@@ -1,0 +1,274 @@
+//! The V-TCN (Kase et al. 2020, Fig. 3), as the paper describes it and with the sizes chosen
+//! here by measurement (README, "The learned perception"):
+//!
+//! 1. each frame: strided 3x3 convolutions, no pooling, the first two CoordConv (two
+//!    coordinate channels added to their input);
+//! 2. the 9 joint positions through one dense layer to the feature maps' channel count,
+//!    tiled over the map and concatenated, then more strided convolutions: the frame's
+//!    encoding;
+//! 3. a convolution over the `history` encodings (the time slices), then dense layers;
+//! 4. a Gaussian latent (mean, log-variance; sampled when training, the mean at run time);
+//! 5. heads: one logit per ground predicate, and deconvolution decoders for depth and
+//!    segmentation (auxiliary outputs, trained only).
+//!
+//! The frame encoder is separate from the temporal head so that a running perception
+//! encodes each new frame once and keeps the encoding ([`crate::Predictor`]).
+
+use burn::module::Module;
+use burn::nn::conv::{
+    Conv1d, Conv1dConfig, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
+};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::frame::SEG_CLASSES;
+
+/// The network's shape. Stored in every model's manifest: a model is loaded by building
+/// this architecture and filling in its weights.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct VtcnConfig {
+    /// Square input size, px (the camera image is area-resampled to it).
+    pub input_px: usize,
+    /// Channels of the five strided convolutions (each halves the size).
+    pub conv_channels: [usize; 5],
+    /// Width of the dense layers after the temporal convolution.
+    pub dense: usize,
+    /// Size of the Gaussian latent.
+    pub latent: usize,
+    /// Frames in the input (the paper's N = 3).
+    pub history: usize,
+    /// Ground predicates (the output logits).
+    pub facts: usize,
+}
+
+impl VtcnConfig {
+    /// The shipped size (chosen by measurement, README).
+    pub fn shipped(facts: usize) -> Self {
+        Self {
+            input_px: 96,
+            conv_channels: [32, 32, 64, 64, 64],
+            dense: 256,
+            latent: 64,
+            history: 3,
+            facts,
+        }
+    }
+
+    /// A tiny network for tests (seconds to train on a few episodes).
+    pub fn tiny(facts: usize) -> Self {
+        Self {
+            input_px: 32,
+            conv_channels: [8, 8, 16, 16, 16],
+            dense: 32,
+            latent: 16,
+            history: 3,
+            facts,
+        }
+    }
+
+    /// Side of the map after all five convolutions.
+    pub fn final_px(&self) -> usize {
+        self.input_px >> 5
+    }
+
+    /// Floats in one frame's encoding.
+    pub fn encoding_len(&self) -> usize {
+        self.conv_channels[4] * self.final_px() * self.final_px()
+    }
+
+    /// Side of the depth and segmentation targets (half the input).
+    pub fn target_px(&self) -> usize {
+        self.input_px / 2
+    }
+
+    /// Checks that the sizes fit together.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.input_px < 32 || !self.input_px.is_multiple_of(32) {
+            return Err(format!(
+                "input_px {} must be a multiple of 32",
+                self.input_px
+            ));
+        }
+        if self.history == 0 || self.facts == 0 || self.latent == 0 || self.dense == 0 {
+            return Err("history, facts, latent and dense must be at least 1".into());
+        }
+        if self.conv_channels.contains(&0) {
+            return Err("every conv_channels entry must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
+    Conv2dConfig::new([c_in, c_out], [3, 3])
+        .with_stride([2, 2])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .init(device)
+}
+
+fn deconv(c_in: usize, c_out: usize, device: &Device) -> ConvTranspose2d {
+    // Kernel 4, stride 2, padding 1: exactly doubles the size.
+    ConvTranspose2dConfig::new([c_in, c_out], [4, 4])
+        .with_stride([2, 2])
+        .with_padding([1, 1])
+        .init(device)
+}
+
+/// The network. Build with [`Vtcn::new`]; weights load through burn-store.
+#[derive(Module, Debug)]
+pub struct Vtcn {
+    conv1: Conv2d,
+    conv2: Conv2d,
+    conv3: Conv2d,
+    joints: Linear,
+    conv4: Conv2d,
+    conv5: Conv2d,
+    temporal: Conv1d,
+    dense: Linear,
+    mean: Linear,
+    log_var: Linear,
+    pred_hidden: Linear,
+    pred_out: Linear,
+    dec_in: Linear,
+    dec1: ConvTranspose2d,
+    dec2: ConvTranspose2d,
+    dec3: ConvTranspose2d,
+    depth_out: Conv2d,
+    seg_out: Conv2d,
+    #[module(skip)]
+    config: VtcnConfig,
+}
+
+/// Everything the network outputs for a batch (training).
+pub struct VtcnOutput {
+    /// Predicate logits `[B, facts]`.
+    pub logits: Tensor<2>,
+    /// Latent mean and log-variance `[B, latent]`.
+    pub mean: Tensor<2>,
+    pub log_var: Tensor<2>,
+    /// Depth in [0, 1] of `DEPTH_MAX_M`, `[B, 1, T, T]` (before the sigmoid: logits).
+    pub depth_logits: Tensor<4>,
+    /// Segmentation class logits `[B, SEG_CLASSES, T, T]`.
+    pub seg_logits: Tensor<4>,
+}
+
+impl Vtcn {
+    /// A freshly initialized network of shape `config` on `device`.
+    pub fn new(config: &VtcnConfig, device: &Device) -> Self {
+        let c = config.conv_channels;
+        let f = config.final_px();
+        // Decoder starts at the map size after conv4 (twice the final one).
+        let d0 = 2 * f;
+        Self {
+            conv1: conv(3 + 2, c[0], device),
+            conv2: conv(c[0] + 2, c[1], device),
+            conv3: conv(c[1], c[2], device),
+            joints: LinearConfig::new(9, c[2]).init(device),
+            conv4: conv(2 * c[2], c[3], device),
+            conv5: conv(c[3], c[4], device),
+            temporal: Conv1dConfig::new(config.encoding_len(), config.dense, config.history)
+                .init(device),
+            dense: LinearConfig::new(config.dense, config.dense).init(device),
+            mean: LinearConfig::new(config.dense, config.latent).init(device),
+            log_var: LinearConfig::new(config.dense, config.latent).init(device),
+            pred_hidden: LinearConfig::new(config.latent, config.dense).init(device),
+            pred_out: LinearConfig::new(config.dense, config.facts).init(device),
+            dec_in: LinearConfig::new(config.latent, c[3] * d0 * d0).init(device),
+            dec1: deconv(c[3], c[2], device),
+            dec2: deconv(c[2], c[1], device),
+            dec3: deconv(c[1], c[0], device),
+            depth_out: Conv2dConfig::new([c[0], 1], [1, 1]).init(device),
+            seg_out: Conv2dConfig::new([c[0], SEG_CLASSES], [1, 1]).init(device),
+            config: config.clone(),
+        }
+    }
+
+    /// The shape this network was built with.
+    pub fn config(&self) -> &VtcnConfig {
+        &self.config
+    }
+
+    /// CoordConv: x and y in [-1, 1] as two more channels.
+    fn with_coords(x: Tensor<4>) -> Tensor<4> {
+        let [n, _, h, w] = x.dims();
+        let mut data = Vec::with_capacity(2 * h * w);
+        for y in 0..h {
+            for _ in 0..w {
+                data.push(2.0 * (y as f32 + 0.5) / h as f32 - 1.0);
+            }
+        }
+        for _ in 0..h {
+            for xx in 0..w {
+                data.push(2.0 * (xx as f32 + 0.5) / w as f32 - 1.0);
+            }
+        }
+        let coords = Tensor::<4>::from_data(TensorData::new(data, [1, 2, h, w]), &x.device())
+            .expand([n, 2, h, w]);
+        Tensor::cat(vec![x, coords], 1)
+    }
+
+    /// One encoding per frame: `rgb` `[N, 3, S, S]` in [0, 1], `joints` `[N, 9]` (scaled
+    /// by `frame::joints_input`) -> `[N, encoding_len]`.
+    pub fn encode(&self, rgb: Tensor<4>, joints: Tensor<2>) -> Tensor<2> {
+        let x = relu(self.conv1.forward(Self::with_coords(rgb)));
+        let x = relu(self.conv2.forward(Self::with_coords(x)));
+        let x = relu(self.conv3.forward(x));
+        let [n, c, h, w] = x.dims();
+        let j = relu(self.joints.forward(joints))
+            .reshape([n, c, 1, 1])
+            .expand([n, c, h, w]);
+        let x = Tensor::cat(vec![x, j], 1);
+        let x = relu(self.conv4.forward(x));
+        let x = relu(self.conv5.forward(x));
+        x.reshape([n, self.config.encoding_len()])
+    }
+
+    /// The temporal head: encodings `[B, history, E]`, oldest first -> latent mean and
+    /// log-variance `[B, latent]`.
+    pub fn latent(&self, encodings: Tensor<3>) -> (Tensor<2>, Tensor<2>) {
+        let [b, _, _] = encodings.dims();
+        // Conv1d wants [B, channels, time].
+        let x = relu(self.temporal.forward(encodings.swap_dims(1, 2)));
+        let x = x.reshape([b, self.config.dense]);
+        let x = relu(self.dense.forward(x));
+        (self.mean.forward(x.clone()), self.log_var.forward(x))
+    }
+
+    /// Predicate logits `[B, facts]` from a latent sample `[B, latent]`.
+    pub fn predicate_logits(&self, z: Tensor<2>) -> Tensor<2> {
+        self.pred_out.forward(relu(self.pred_hidden.forward(z)))
+    }
+
+    /// Depth and segmentation logits at `target_px` from a latent sample.
+    pub fn decode(&self, z: Tensor<2>) -> (Tensor<4>, Tensor<4>) {
+        let [b, _] = z.dims();
+        let d0 = 2 * self.config.final_px();
+        let x = relu(self.dec_in.forward(z)).reshape([b, self.config.conv_channels[3], d0, d0]);
+        let x = relu(self.dec1.forward(x));
+        let x = relu(self.dec2.forward(x));
+        let x = relu(self.dec3.forward(x));
+        (self.depth_out.forward(x.clone()), self.seg_out.forward(x))
+    }
+
+    /// The whole network for training: frames `[B * history, 3, S, S]` and joints
+    /// `[B * history, 9]` grouped by sample (oldest first), `noise` `[B, latent]` for the
+    /// reparameterization (zeros: the mean).
+    pub fn forward(&self, rgb: Tensor<4>, joints: Tensor<2>, noise: Tensor<2>) -> VtcnOutput {
+        let e = self.encode(rgb, joints);
+        let [bh, len] = e.dims();
+        let b = bh / self.config.history;
+        let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]));
+        let z = mean.clone() + (log_var.clone() * 0.5).exp() * noise;
+        let logits = self.predicate_logits(z.clone());
+        let (depth_logits, seg_logits) = self.decode(z);
+        VtcnOutput {
+            logits,
+            mean,
+            log_var,
+            depth_logits,
+            seg_logits,
+        }
+    }
+}

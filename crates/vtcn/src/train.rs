@@ -1,0 +1,596 @@
+//! Training the V-TCN on a [`Cache`]: the paper's loss
+//! (`λ_depth·L2(depth) + λ_seg·CE(seg) + λ_pred·BCE(predicates) + λ_kl·KL`, with 1, 0.1, 10
+//! and 1e-6), Adam, validation after every epoch (per-fact accuracy, precision, recall, F1),
+//! and a checkpoint after every epoch (weights, optimizer state, epoch and history), so a
+//! stopped run resumes where it was. The shuffle and the latent noise of epoch `k` derive
+//! from `(seed, k)` alone, so a resumed run takes the same batches as an unbroken one.
+
+use crate::cache::Cache;
+use crate::frame::{JOINT_SCALE, SEG_CLASSES};
+use crate::manifest::{load_weights, save_weights};
+use crate::{Vtcn, VtcnConfig, VtcnError};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::{log_softmax, relu, sigmoid, softplus};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The paper's loss weights.
+pub const LAMBDA_DEPTH: f32 = 1.0;
+pub const LAMBDA_SEG: f32 = 0.1;
+pub const LAMBDA_PRED: f32 = 10.0;
+pub const LAMBDA_KL: f32 = 1e-6;
+
+/// What a training run does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    /// The network's shape (its `facts` must match the cache's).
+    pub architecture: VtcnConfig,
+    pub epochs: usize,
+    pub batch: usize,
+    /// Adam's learning rate.
+    pub lr: f64,
+    /// Seeds the split, the shuffles, the initial weights and the latent noise.
+    pub seed: u64,
+    /// Share of episodes held out for validation.
+    pub validation_fraction: f64,
+}
+
+/// The loss and its terms (means over a batch or an epoch).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Loss {
+    pub total: f64,
+    pub depth: f64,
+    pub seg: f64,
+    pub pred: f64,
+    pub kl: f64,
+}
+
+impl Loss {
+    fn add(&mut self, o: &Loss, w: f64) {
+        self.total += o.total * w;
+        self.depth += o.depth * w;
+        self.seg += o.seg * w;
+        self.pred += o.pred * w;
+        self.kl += o.kl * w;
+    }
+}
+
+/// One fact's validation figures (threshold 0.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FactMetrics {
+    pub fact: String,
+    pub accuracy: f64,
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+    /// Validation frames where the fact holds.
+    pub positives: usize,
+}
+
+/// Validation after one epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Validation {
+    pub loss: Loss,
+    /// Mean over facts of the per-fact accuracy.
+    pub accuracy: f64,
+    /// Mean F1 over the facts that hold in at least one validation frame.
+    pub mean_f1: f64,
+    /// Share of frames with every fact right.
+    pub frame_accuracy: f64,
+    pub frames: usize,
+    pub per_fact: Vec<FactMetrics>,
+}
+
+impl Validation {
+    /// The `n` facts with the lowest F1 (accuracy for those never true), worst first.
+    pub fn worst(&self, n: usize) -> Vec<&FactMetrics> {
+        let mut v: Vec<&FactMetrics> = self.per_fact.iter().collect();
+        let score = |m: &FactMetrics| if m.positives > 0 { m.f1 } else { m.accuracy };
+        v.sort_by(|a, b| score(a).total_cmp(&score(b)));
+        v.truncate(n);
+        v
+    }
+}
+
+/// One finished epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// 1-based.
+    pub epoch: usize,
+    pub train: Loss,
+    pub validation: Validation,
+    pub wall_s: f64,
+    pub samples_per_s: f64,
+}
+
+/// What a run has done so far (`checkpoint/state.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    pub options: TrainOptions,
+    /// Validation episodes (indices into the cache's episodes).
+    pub validation_episodes: Vec<usize>,
+    pub history: Vec<EpochRecord>,
+    /// The epoch whose weights are `best.bpk` (highest validation mean F1).
+    pub best_epoch: usize,
+}
+
+/// Progress reports to the caller (a progress bar, a log).
+pub enum Event<'a> {
+    /// A run starts (or resumes) at `epoch` with `steps` batches an epoch.
+    Start {
+        epoch: usize,
+        steps: usize,
+        train_samples: usize,
+        validation_samples: usize,
+    },
+    /// One batch done.
+    Step {
+        epoch: usize,
+        step: usize,
+        loss: &'a Loss,
+        samples: usize,
+    },
+    /// Validation running.
+    Validating { epoch: usize },
+    /// An epoch finished (checkpoint written).
+    Epoch(&'a EpochRecord),
+}
+
+/// splitmix64: one seeded stream for shuffles, no dependency.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+}
+
+/// A batch as tensors.
+struct Batch {
+    rgb: Tensor<4>,
+    joints: Tensor<2>,
+    labels: Tensor<2>,
+    label_bits: Vec<u8>,
+    depth: Tensor<4>,
+    seg_onehot: Tensor<4>,
+    size: usize,
+}
+
+fn make_batch(cache: &Cache, items: &[(usize, usize)], history: usize, device: &Device) -> Batch {
+    let h = &cache.header;
+    let (s, t, f) = (h.input_px, h.target_px, h.facts.len());
+    let b = items.len();
+    let mut rgb = Vec::with_capacity(b * history * 3 * s * s);
+    let mut joints = Vec::with_capacity(b * history * 9);
+    let mut labels = Vec::with_capacity(b * f);
+    let mut label_bits = Vec::with_capacity(b * f);
+    let mut depth = Vec::with_capacity(b * t * t);
+    let mut seg = vec![0f32; b * SEG_CLASSES * t * t];
+    for (n, &(e, i)) in items.iter().enumerate() {
+        for r in cache.history(e, i, history) {
+            let v = cache.frame(r);
+            rgb.extend(v.rgb.iter().map(|&p| p as f32 / 255.0));
+            joints.extend((0..9).map(|k| v.joints[k] as f32 * JOINT_SCALE[k]));
+        }
+        let v = cache.frame(cache.header.episodes[e].first + i);
+        labels.extend(v.labels.iter().map(|&l| l as f32));
+        label_bits.extend_from_slice(v.labels);
+        depth.extend(v.depth.iter().map(|&d| d as f32 / 255.0));
+        for (p, &c) in v.seg.iter().enumerate() {
+            seg[n * SEG_CLASSES * t * t + c as usize * t * t + p] = 1.0;
+        }
+    }
+    Batch {
+        rgb: Tensor::from_data(TensorData::new(rgb, [b * history, 3, s, s]), device),
+        joints: Tensor::from_data(TensorData::new(joints, [b * history, 9]), device),
+        labels: Tensor::from_data(TensorData::new(labels, [b, f]), device),
+        label_bits,
+        depth: Tensor::from_data(TensorData::new(depth, [b, 1, t, t]), device),
+        seg_onehot: Tensor::from_data(TensorData::new(seg, [b, SEG_CLASSES, t, t]), device),
+        size: b,
+    }
+}
+
+/// The loss of `model` on `batch` (`noise`: the latent's reparameterization noise),
+/// as a tensor (for the backward pass), its terms, and the predicate probabilities.
+fn loss(model: &Vtcn, batch: &Batch, noise: Tensor<2>) -> (Tensor<1>, Loss, Tensor<2>) {
+    let out = model.forward(batch.rgb.clone(), batch.joints.clone(), noise);
+    let x = out.logits;
+    // Binary cross-entropy on logits, the stable form: max(x, 0) - x y + log(1 + e^-|x|).
+    let bce =
+        relu(x.clone()) - x.clone() * batch.labels.clone() + softplus(x.clone().abs().neg(), 1.0);
+    let pred = bce.mean();
+    let depth = (sigmoid(out.depth_logits) - batch.depth.clone())
+        .square()
+        .mean();
+    let seg = (batch.seg_onehot.clone() * log_softmax(out.seg_logits, 1))
+        .sum_dim(1)
+        .mean()
+        .neg();
+    let kl = ((out.log_var.clone() + 1.0) - out.mean.clone().square() - out.log_var.exp())
+        .sum_dim(1)
+        .mean()
+        * -0.5;
+    let total = depth.clone() * LAMBDA_DEPTH
+        + seg.clone() * LAMBDA_SEG
+        + pred.clone() * LAMBDA_PRED
+        + kl.clone() * LAMBDA_KL;
+    let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+    let terms = Loss {
+        total: scalar(&total),
+        depth: scalar(&depth),
+        seg: scalar(&seg),
+        pred: scalar(&pred),
+        kl: scalar(&kl),
+    };
+    (total, terms, sigmoid(x))
+}
+
+/// All `(episode, frame)` samples of the given episodes.
+fn samples_of(cache: &Cache, episodes: &[usize]) -> Vec<(usize, usize)> {
+    episodes
+        .iter()
+        .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)))
+        .collect()
+}
+
+/// The validation split: a seeded shuffle of the episodes by file name (the dataset's
+/// `split_by_episode`, so no episode has frames on both sides).
+pub fn split(cache: &Cache, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let names: Vec<PathBuf> = cache
+        .header
+        .episodes
+        .iter()
+        .map(|e| PathBuf::from(&e.file))
+        .collect();
+    let (train, val) = dpdl_dataset::split_by_episode(&names, fraction, seed);
+    let index = |p: &PathBuf| names.iter().position(|n| n == p).unwrap_or(0);
+    (
+        train.iter().map(index).collect(),
+        val.iter().map(index).collect(),
+    )
+}
+
+/// Validates `model` (no autodiff) on `samples`: the mean of the latent, as at run time.
+pub fn validate(
+    model: &Vtcn,
+    cache: &Cache,
+    samples: &[(usize, usize)],
+    batch: usize,
+) -> Validation {
+    let device = crate::device();
+    let f = cache.header.facts.len();
+    let latent = model.config().latent;
+    let history = model.config().history;
+    let (mut tp, mut fp, mut tn, mut fneg) = (
+        vec![0usize; f],
+        vec![0usize; f],
+        vec![0usize; f],
+        vec![0usize; f],
+    );
+    let mut all_right = 0usize;
+    let mut sum = Loss::default();
+    for chunk in samples.chunks(batch.max(1)) {
+        let b = make_batch(cache, chunk, history, &device);
+        let noise = Tensor::<2>::zeros([b.size, latent], &device);
+        let (_, terms, probs) = loss(model, &b, noise);
+        sum.add(&terms, b.size as f64);
+        let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
+        for n in 0..b.size {
+            let mut right = true;
+            for k in 0..f {
+                let truth = b.label_bits[n * f + k] != 0;
+                let said = p[n * f + k] >= 0.5;
+                match (said, truth) {
+                    (true, true) => tp[k] += 1,
+                    (true, false) => fp[k] += 1,
+                    (false, false) => tn[k] += 1,
+                    (false, true) => fneg[k] += 1,
+                }
+                right &= said == truth;
+            }
+            all_right += right as usize;
+        }
+    }
+    let frames = samples.len().max(1);
+    let per_fact: Vec<FactMetrics> = (0..f)
+        .map(|k| {
+            let ratio = |a: usize, b: usize| if b == 0 { 1.0 } else { a as f64 / b as f64 };
+            let precision = ratio(tp[k], tp[k] + fp[k]);
+            let recall = ratio(tp[k], tp[k] + fneg[k]);
+            FactMetrics {
+                fact: cache.header.facts[k].clone(),
+                accuracy: (tp[k] + tn[k]) as f64 / frames as f64,
+                precision,
+                recall,
+                f1: if precision + recall > 0.0 {
+                    2.0 * precision * recall / (precision + recall)
+                } else {
+                    0.0
+                },
+                positives: tp[k] + fneg[k],
+            }
+        })
+        .collect();
+    let with_positives: Vec<&FactMetrics> = per_fact.iter().filter(|m| m.positives > 0).collect();
+    let mut mean = Loss::default();
+    mean.add(&sum, 1.0 / frames as f64);
+    Validation {
+        loss: mean,
+        accuracy: per_fact.iter().map(|m| m.accuracy).sum::<f64>() / f.max(1) as f64,
+        mean_f1: with_positives.iter().map(|m| m.f1).sum::<f64>()
+            / with_positives.len().max(1) as f64,
+        frame_accuracy: all_right as f64 / frames as f64,
+        frames: samples.len(),
+        per_fact,
+    }
+}
+
+fn json_io<T: Serialize>(value: &T, path: &Path) -> Result<(), VtcnError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| VtcnError::Format {
+        path: path.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    // Write then rename: a run stopped mid-write leaves the previous state whole.
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|_| std::fs::rename(&tmp, path))
+        .map_err(|source| VtcnError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+}
+
+/// Trains on `cache`, writing `out/checkpoint/` after every epoch and `out/best.bpk` (the
+/// weights of the epoch with the best validation mean F1). With `resume` and a
+/// checkpoint in `out`, continues after its last epoch (the options must be the same).
+pub fn train(
+    cache: &Cache,
+    out: &Path,
+    options: &TrainOptions,
+    resume: bool,
+    on: &mut dyn FnMut(Event),
+) -> Result<TrainState, VtcnError> {
+    let arch = &options.architecture;
+    arch.validate().map_err(VtcnError::Model)?;
+    if arch.facts != cache.header.facts.len() {
+        return Err(VtcnError::FactTable {
+            what: "the cache".into(),
+            theirs: cache.header.facts.len(),
+            ours: arch.facts,
+        });
+    }
+    if arch.input_px != cache.header.input_px || arch.target_px() != cache.header.target_px {
+        return Err(VtcnError::Model(format!(
+            "the cache holds {} px frames with {} px targets; the network wants {} and {}",
+            cache.header.input_px,
+            cache.header.target_px,
+            arch.input_px,
+            arch.target_px()
+        )));
+    }
+    let ckpt = out.join("checkpoint");
+    std::fs::create_dir_all(&ckpt).map_err(|source| VtcnError::Io {
+        path: ckpt.clone(),
+        source,
+    })?;
+    let device = crate::device().autodiff();
+    device.seed(options.seed);
+    let mut model = Vtcn::new(arch, &device);
+    let mut optim: ModuleOptimizer = AdamConfig::new().init();
+    let state_path = ckpt.join("state.json");
+    let (train_eps, val_eps) = split(cache, options.validation_fraction, options.seed);
+    let mut state = TrainState {
+        options: options.clone(),
+        validation_episodes: val_eps.clone(),
+        history: Vec::new(),
+        best_epoch: 0,
+    };
+    if resume && state_path.exists() {
+        let text = std::fs::read_to_string(&state_path).map_err(|source| VtcnError::Io {
+            path: state_path.clone(),
+            source,
+        })?;
+        let saved: TrainState = serde_json::from_str(&text).map_err(|e| VtcnError::Format {
+            path: state_path.clone(),
+            why: e.to_string(),
+        })?;
+        let same = TrainOptions {
+            epochs: options.epochs,
+            ..saved.options.clone()
+        };
+        if &same != options {
+            return Err(VtcnError::Model(format!(
+                "{} was trained with other options ({:?}); resume with the same ones (only --epochs may grow)",
+                state_path.display(),
+                saved.options
+            )));
+        }
+        load_weights(&mut model, &ckpt.join("model.bpk"))?;
+        optim = optim
+            .load(ckpt.join("optim.bpk"))
+            .map_err(|e| VtcnError::Format {
+                path: ckpt.join("optim.bpk"),
+                why: format!("{e:?}"),
+            })?;
+        state = TrainState {
+            options: options.clone(),
+            ..saved
+        };
+    }
+    let train_samples = samples_of(cache, &train_eps);
+    let val_samples = samples_of(cache, &val_eps);
+    let steps = train_samples.len().div_ceil(options.batch.max(1));
+    let first = state.history.len() + 1;
+    on(Event::Start {
+        epoch: first,
+        steps,
+        train_samples: train_samples.len(),
+        validation_samples: val_samples.len(),
+    });
+    for epoch in first..=options.epochs {
+        let t0 = std::time::Instant::now();
+        let mut order = train_samples.clone();
+        let mut rng = SplitMix(options.seed ^ (epoch as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+        for i in (1..order.len()).rev() {
+            let j = (rng.next() % (i as u64 + 1)) as usize;
+            order.swap(i, j);
+        }
+        device.seed(options.seed.wrapping_add(epoch as u64));
+        let mut sum = Loss::default();
+        for (step, chunk) in order.chunks(options.batch.max(1)).enumerate() {
+            let b = make_batch(cache, chunk, arch.history, &device);
+            let noise = Tensor::<2>::random(
+                [b.size, arch.latent],
+                Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            let (total, terms, _) = loss(&model, &b, noise);
+            let grads = GradientsParams::from_grads(total.backward(), &model);
+            model = optim.step(options.lr, model, grads);
+            sum.add(&terms, b.size as f64);
+            on(Event::Step {
+                epoch,
+                step: step + 1,
+                loss: &terms,
+                samples: b.size,
+            });
+        }
+        let train_s = t0.elapsed().as_secs_f64();
+        on(Event::Validating { epoch });
+        let validation = validate(
+            &model.valid(),
+            cache,
+            &val_samples,
+            options.batch.max(1) * 2,
+        );
+        let mut train = Loss::default();
+        train.add(&sum, 1.0 / train_samples.len().max(1) as f64);
+        let record = EpochRecord {
+            epoch,
+            train,
+            wall_s: t0.elapsed().as_secs_f64(),
+            samples_per_s: train_samples.len() as f64 / train_s.max(1e-9),
+            validation,
+        };
+        let best_so_far = state
+            .history
+            .iter()
+            .all(|r| r.validation.mean_f1 < record.validation.mean_f1);
+        if best_so_far {
+            save_weights(&model, &out.join("best.bpk"))?;
+            state.best_epoch = epoch;
+        }
+        save_weights(&model, &ckpt.join("model.bpk"))?;
+        optim
+            .save(ckpt.join("optim.bpk"))
+            .map_err(|e| VtcnError::Format {
+                path: ckpt.join("optim.bpk"),
+                why: format!("{e:?}"),
+            })?;
+        state.history.push(record);
+        json_io(&state, &state_path)?;
+        on(Event::Epoch(state.history.last().expect("just pushed")));
+    }
+    Ok(state)
+}
+
+/// The training curves (loss terms and validation F1 per epoch) as an SVG.
+pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<(), VtcnError> {
+    use plotters::prelude::*;
+    let err = |e: String| VtcnError::Format {
+        path: path.to_path_buf(),
+        why: e,
+    };
+    let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (left, right) = root.split_horizontally(450);
+    let n = history.len().max(2) as f64;
+    let max_loss = history
+        .iter()
+        .flat_map(|r| [r.train.total, r.validation.loss.total])
+        .fold(1e-3f64, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&left)
+        .caption("loss (weighted total)", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(1f64..n, 0f64..max_loss)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("epoch")
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    let series = |f: &dyn Fn(&EpochRecord) -> f64| -> Vec<(f64, f64)> {
+        history.iter().map(|r| (r.epoch as f64, f(r))).collect()
+    };
+    chart
+        .draw_series(LineSeries::new(
+            series(&|r| r.train.total),
+            BLUE.stroke_width(2),
+        ))
+        .map_err(|e| err(e.to_string()))?
+        .label("train")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(
+            series(&|r| r.validation.loss.total),
+            RED.stroke_width(2),
+        ))
+        .map_err(|e| err(e.to_string()))?
+        .label("validation")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    let mut chart = ChartBuilder::on(&right)
+        .caption("validation", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(1f64..n, 0f64..1.0)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("epoch")
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    let lines: [(&str, RGBColor, &dyn Fn(&EpochRecord) -> f64); 3] = [
+        ("mean F1", RGBColor(44, 160, 44), &|r| r.validation.mean_f1),
+        ("mean accuracy", RGBColor(31, 119, 180), &|r| {
+            r.validation.accuracy
+        }),
+        ("frames all right", RGBColor(214, 39, 40), &|r| {
+            r.validation.frame_accuracy
+        }),
+    ];
+    for (name, color, f) in lines {
+        chart
+            .draw_series(LineSeries::new(series(f), color.stroke_width(2)))
+            .map_err(|e| err(e.to_string()))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}

@@ -1,0 +1,291 @@
+//! The V-TCN's cache, training, checkpoints and manifest on synthetic episodes written with
+//! the dataset's own writer (so the cache reads real MCAP files): a white square moves
+//! across a grey image and one fact says whether it is in the left half, another whether
+//! the first joint is above 0.5 rad. A tiny network learns both in seconds.
+
+use dpdl_dataset::{Camera, Episode, EpisodeInfo, EpisodeWriter, ImageKind};
+use dpdl_vtcn::cache::{self, Cache};
+use dpdl_vtcn::train::{self, Event, TrainOptions};
+use dpdl_vtcn::{
+    FrameIn, Manifest, Predictor, Vtcn, VtcnConfig, facts_hash, load_weights, save_weights,
+};
+use shm_types::{ImageEncoding, ImageHeader, JointState, OperatorCommand, PredicateState};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+const W: u32 = 64;
+const FRAMES: u64 = 16;
+
+fn facts() -> Vec<String> {
+    vec!["(square-left)".into(), "(joint-high)".into()]
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("dpdl-vtcn-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The square's left edge at frame `k` of episode `e`, px.
+fn square_x(e: u64, k: u64) -> u32 {
+    ((k * 3 + e * 7) % (W as u64 - 16)) as u32
+}
+
+fn image(e: u64, k: u64) -> (Vec<u8>, Vec<u8>, Vec<u8>) {
+    let x0 = square_x(e, k);
+    let mut rgb = vec![90u8; (W * W * 3) as usize];
+    let mut depth = Vec::new();
+    let mut seg = vec![0u8; (W * W) as usize];
+    for y in 0..W {
+        for x in 0..W {
+            let inside = x >= x0 && x < x0 + 16 && (24..40).contains(&y);
+            let d: f32 = if inside { 0.5 } else { 1.2 };
+            depth.extend(d.to_le_bytes());
+            if inside {
+                let i = ((y * W + x) * 3) as usize;
+                rgb[i..i + 3].copy_from_slice(&[250, 250, 250]);
+                seg[(y * W + x) as usize] = 1;
+            }
+        }
+    }
+    (rgb, depth, seg)
+}
+
+fn write_episode(dir: &Path, e: u64) -> PathBuf {
+    let path = dir.join(format!("synthetic-seed{}.mcap", 1_000_000 + e));
+    let info = EpisodeInfo {
+        facts: facts(),
+        operators: vec!["(wait)".into()],
+        objects: vec!["square".into()],
+        joint_names: (1..=9).map(|i| format!("j{i}")).collect(),
+        scene_objects: vec!["square".into()],
+        camera: Camera {
+            width: W,
+            height: W,
+            fov_y_rad: 0.9,
+            eye_m: [0.0, -1.0, 1.0],
+            target_m: [0.0, 0.0, 0.0],
+        },
+        robot_base: ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        run: BTreeMap::from([
+            ("task".to_string(), "synthetic".to_string()),
+            ("seed".to_string(), (1_000_000 + e).to_string()),
+        ]),
+        attachments: vec![],
+    };
+    let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut w = EpisodeWriter::create(file, &path, info).unwrap();
+    for k in 0..FRAMES {
+        let t_ns = k * 200_000_000;
+        let mut js = JointState::default();
+        js.header.seq = k;
+        js.header.sim_time_ns = t_ns;
+        js.header.trace.sim_tick = k;
+        js.position[0] = ((k + e) % 5) as f64 * 0.25;
+        w.joint_state(&js).unwrap();
+        let (rgb, depth, seg) = image(e, k);
+        let mut h = ImageHeader::packed(W, W, ImageEncoding::Rgb8);
+        h.header.seq = k;
+        h.header.sim_time_ns = t_ns;
+        h.header.trace.sim_tick = k;
+        w.image(ImageKind::Rgb, &h, &rgb).unwrap();
+        let mut d = ImageHeader::packed(W, W, ImageEncoding::DepthF32M);
+        d.header = h.header;
+        w.image(ImageKind::Depth, &d, &depth).unwrap();
+        let mut s = ImageHeader::packed(W, W, ImageEncoding::SegU8);
+        s.header = h.header;
+        w.image(ImageKind::Seg, &s, &seg).unwrap();
+        let mut p = PredicateState {
+            count: 2,
+            ..Default::default()
+        };
+        p.header = h.header;
+        p.header.trace.frame_seq = k;
+        p.set(0, square_x(e, k) + 8 < W / 2);
+        p.set(1, js.position[0] > 0.5);
+        w.predicates(&p).unwrap();
+        let mut o = OperatorCommand::default();
+        o.header = p.header;
+        w.operator(&o).unwrap();
+    }
+    w.finish(&BTreeMap::new()).unwrap();
+    path
+}
+
+fn data(name: &str, episodes: u64) -> (PathBuf, Vec<PathBuf>) {
+    let dir = tmp(name);
+    let files = (0..episodes).map(|e| write_episode(&dir, e)).collect();
+    (dir, files)
+}
+
+fn options(epochs: usize) -> TrainOptions {
+    TrainOptions {
+        architecture: VtcnConfig::tiny(2),
+        epochs,
+        batch: 8,
+        lr: 3e-3,
+        seed: 7,
+        validation_fraction: 0.25,
+    }
+}
+
+#[test]
+fn the_cache_holds_what_the_episode_reader_gives() {
+    let (dir, files) = data("cache", 2);
+    let header = cache::build(&files, dir.join("cache"), 32, 16, |_, _| {}).unwrap();
+    assert_eq!(header.facts, facts());
+    assert_eq!(header.frames(), 2 * FRAMES as usize);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    assert_eq!(c.header, header);
+    for (e, file) in files.iter().enumerate() {
+        let ep = Episode::open(file).unwrap();
+        let singles = ep.samples(1);
+        let triples = ep.samples(3);
+        assert_eq!(singles.len(), FRAMES as usize);
+        for (i, s) in singles.iter().enumerate() {
+            let v = c.frame(c.header.episodes[e].first + i);
+            let rec = cache::record(s, 32, 16).unwrap();
+            let mine = [v.rgb, v.depth, v.seg].concat();
+            assert_eq!(&rec[..mine.len()], &mine[..], "episode {e} frame {i}");
+            assert_eq!(
+                v.labels,
+                s.labels.iter().map(|&l| l as u8).collect::<Vec<_>>()
+            );
+            assert_eq!(v.joints[0], s.joints[0][0] as f32 as f64);
+            // The history the trainer takes is the dataset reader's N = 3 frames.
+            let hist = c.history(e, i, 3);
+            for (r, f) in hist.iter().zip(&triples[i].frames) {
+                assert_eq!(c.frame(*r).rgb.len(), 3 * 32 * 32);
+                assert_eq!(
+                    *r - c.header.episodes[e].first,
+                    f.header.header.seq as usize,
+                    "history of frame {i}"
+                );
+            }
+        }
+    }
+    // A cache whose data file was cut is refused, naming the file.
+    let bin = dir.join("cache/frames.bin");
+    let bytes = std::fs::read(&bin).unwrap();
+    std::fs::write(&bin, &bytes[..bytes.len() - 1]).unwrap();
+    let err = Cache::open(dir.join("cache"))
+        .err()
+        .expect("cut cache refused")
+        .to_string();
+    assert!(err.contains("frames.bin"), "{err}");
+}
+
+#[test]
+fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
+    let (dir, files) = data("train", 6);
+    cache::build(&files, dir.join("cache"), 32, 16, |_, _| {}).unwrap();
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let out = dir.join("run");
+    let mut steps = 0;
+    let first = train::train(&c, &out, &options(2), false, &mut |e| {
+        if let Event::Step { .. } = e {
+            steps += 1
+        }
+    })
+    .unwrap();
+    assert_eq!(first.history.len(), 2);
+    assert!(steps > 0);
+    // Stopped after 2 epochs; resumed to 12: the history goes on from epoch 3.
+    let state = train::train(&c, &out, &options(40), true, &mut |_| {}).unwrap();
+    let epochs: Vec<usize> = state.history.iter().map(|r| r.epoch).collect();
+    assert_eq!(epochs, (1..=40).collect::<Vec<_>>());
+    // The first two epochs are those of the stopped run (as saved: JSON keeps ~16 digits).
+    for (a, b) in state.history[..2].iter().zip(&first.history) {
+        assert!((a.train.total - b.train.total).abs() < 1e-9);
+        assert!((a.validation.mean_f1 - b.validation.mean_f1).abs() < 1e-9);
+    }
+    let (l0, l1) = (state.history[0].train.total, state.history[39].train.total);
+    assert!(l1 < 0.6 * l0, "training loss {l0} -> {l1}");
+    let pred0 = state.history[0].train.pred;
+    let pred1 = state.history[39].train.pred;
+    assert!(pred1 < 0.7 * pred0, "predicate loss {pred0} -> {pred1}");
+    // Held-out episodes: well above chance (0.5) on both facts together.
+    let val = &state.history[39].validation;
+    assert!(val.accuracy > 0.7, "validation accuracy {}", val.accuracy);
+    // Changed options are refused on resume.
+    let mut other = options(41);
+    other.lr = 1e-2;
+    let err = train::train(&c, &out, &other, true, &mut |_| {})
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("other options"), "{err}");
+    train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
+    assert!(
+        std::fs::read_to_string(dir.join("curves.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+}
+
+#[test]
+fn saved_weights_give_identical_predictions() {
+    let device = dpdl_vtcn::device();
+    let config = VtcnConfig::tiny(2);
+    let model = Vtcn::new(&config, &device);
+    let dir = tmp("weights");
+    let path = dir.join("m.bpk");
+    save_weights(&model, &path).unwrap();
+    let mut again = Vtcn::new(&config, &device);
+    load_weights(&mut again, &path).unwrap();
+    let (rgb, _, _) = image(0, 3);
+    let joints = [0.3; 9];
+    let frame = |k: u64| FrameIn {
+        rgb: &rgb,
+        width: W as usize,
+        height: W as usize,
+        stride: 3 * W as usize,
+        joints: &joints,
+        sim_time_ns: k * 33_333_333,
+    };
+    let mut a = Predictor::new(model, device.clone(), 0.2);
+    let mut b = Predictor::new(again, device, 0.2);
+    for k in 0..8 {
+        let (pa, pb) = (a.predict(&frame(k)), b.predict(&frame(k)));
+        assert_eq!(pa.len(), 2);
+        assert!(pa.iter().all(|p| (0.0..=1.0).contains(p)));
+        assert_eq!(pa, pb, "frame {k}");
+    }
+}
+
+#[test]
+fn a_model_for_another_fact_table_is_refused_naming_both() {
+    let config = VtcnConfig::tiny(2);
+    let manifest = Manifest {
+        kind: "perception".into(),
+        architecture: config,
+        frame_spacing_s: 0.2,
+        facts: facts(),
+        facts_hash: facts_hash(&facts()),
+        data: serde_json::json!({}),
+        command: String::new(),
+        commit: String::new(),
+        training: serde_json::json!({}),
+        metrics: serde_json::json!({}),
+    };
+    assert!(manifest.check_facts(&facts(), Path::new("m")).is_ok());
+    let domain = vec!["(square-left)".to_string(), "(drawer-open)".to_string()];
+    let err = manifest
+        .check_facts(&domain, Path::new("m"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains(&facts_hash(&facts())), "{err}");
+    assert!(err.contains(&facts_hash(&domain)), "{err}");
+    assert!(err.contains("(drawer-open)"), "{err}");
+    // A manifest whose hash does not match its facts is refused when read.
+    let dir = tmp("manifest");
+    let mut bad = manifest.clone();
+    bad.facts_hash = "0000000000000000".into();
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string(&bad).unwrap(),
+    )
+    .unwrap();
+    let err = Manifest::load(&dir).unwrap_err().to_string();
+    assert!(err.contains("facts_hash"), "{err}");
+}

@@ -1,0 +1,412 @@
+//! `dpdl-train` (behind `scripts/train`): the V-TCN from recorded demonstrations.
+//!
+//! `dpdl-train perception --data DIR --out DIR` reads the MCAP episodes of `DIR` once into
+//! a training cache (`DIR/cache-<px>px/`, rebuilt when missing), trains with a progress
+//! bar, validates after every epoch, checkpoints (`--resume` continues a stopped run), and
+//! writes the shipped model: `model.bpk`, `manifest.json`, `metrics.json`, `curves.svg`.
+//! Exit status: 0 trained, 1 failure, 2 refused input.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use dpdl_vtcn::cache::{self, Cache};
+use dpdl_vtcn::train::{self, Event, TrainOptions};
+use dpdl_vtcn::{Manifest, VtcnConfig, facts_hash};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+/// Scene seeds below this are evaluation scenes: never trained on.
+const FIRST_TRAINING_SEED: u64 = 1_000_000;
+/// The paper's 5 Hz between the input frames, s.
+const FRAME_SPACING_S: f64 = 0.2;
+
+#[derive(Parser)]
+#[command(
+    about = "DPDL-RT training: the V-TCN from recorded demonstrations",
+    version
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The high-level V-TCN: frames + joints -> the domain's predicates.
+    Perception(PerceptionArgs),
+    /// Only build the training cache of a data directory.
+    Cache {
+        #[arg(long)]
+        data: PathBuf,
+        /// Input size, px.
+        #[arg(long, default_value_t = 96)]
+        input_px: usize,
+    },
+}
+
+#[derive(clap::Args)]
+struct PerceptionArgs {
+    /// Directory of MCAP episodes (scripts/collect's output).
+    #[arg(long)]
+    data: PathBuf,
+    /// Where the model, its manifest, metrics, curves and checkpoints go.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 12)]
+    epochs: usize,
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// CPU threads (RAYON_NUM_THREADS; default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Continue the run checkpointed in --out.
+    #[arg(long)]
+    resume: bool,
+    /// A tiny network (32 px) for tests: seconds on a few episodes.
+    #[arg(long)]
+    quick: bool,
+    /// Share of episodes held out for validation.
+    #[arg(long, default_value_t = 0.15)]
+    validation: f64,
+    /// Input size, px (a multiple of 32).
+    #[arg(long)]
+    input_px: Option<usize>,
+}
+
+/// Refused input: exit status 2.
+#[derive(Debug)]
+struct Refused(String);
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+impl std::error::Error for Refused {}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Perception(a) => perception(a),
+        Command::Cache { data, input_px } => open_cache(data, *input_px, *input_px / 2).map(|c| {
+            println!(
+                "{}: {} episodes, {} frames",
+                cache_dir(data, *input_px).display(),
+                c.header.episodes.len(),
+                c.header.frames()
+            )
+        }),
+    };
+    if let Err(e) = result {
+        eprintln!("dpdl-train: {e:#}");
+        std::process::exit(if e.is::<Refused>() { 2 } else { 1 });
+    }
+}
+
+fn cache_dir(data: &Path, input_px: usize) -> PathBuf {
+    data.join(format!("cache-{input_px}px"))
+}
+
+/// The episode files of a data directory, sorted.
+fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(data)
+        .with_context(|| format!("reading {}", data.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    // scripts/collect flags the episodes whose expert did not reach the goal: such an
+    // episode mostly repeats one stuck situation until the time limit, so it is left out.
+    let index = data.join("index.json");
+    if let Ok(text) = std::fs::read_to_string(&index) {
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("reading {}", index.display()))?;
+        let failed: Vec<String> = v["episodes"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter(|e| e["success"] == serde_json::Value::Bool(false))
+                    .filter_map(|e| e["file"].as_str().map(str::to_string))
+                    .collect()
+            })
+            .unwrap_or_default();
+        if !failed.is_empty() {
+            eprintln!(
+                "dpdl-train: leaving out {} failed episode(s) flagged in {}: {}",
+                failed.len(),
+                index.display(),
+                failed.join(", ")
+            );
+            files.retain(|f| {
+                let name = f.file_name().map(|n| n.to_string_lossy().into_owned());
+                !name.is_some_and(|n| failed.contains(&n))
+            });
+        }
+    }
+    if files.is_empty() {
+        return Err(Refused(format!(
+            "{} has no .mcap episodes (scripts/collect makes them)",
+            data.display()
+        ))
+        .into());
+    }
+    Ok(files)
+}
+
+/// The cache of `data`, built first when it is missing or stale (fewer episodes).
+fn open_cache(data: &Path, input_px: usize, target_px: usize) -> Result<Cache> {
+    let files = episodes(data)?;
+    let dir = cache_dir(data, input_px);
+    if let Ok(c) = Cache::open(&dir) {
+        if c.header.episodes.len() == files.len() && c.header.target_px == target_px {
+            return Ok(c);
+        }
+    }
+    let bar = ProgressBar::new(files.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "cache {bar:30} {pos}/{len} episodes, {elapsed} ({eta} left) {msg}",
+        )
+        .context("progress style")?,
+    );
+    let t0 = std::time::Instant::now();
+    let header = cache::build(&files, &dir, input_px, target_px, |n, p| {
+        bar.set_position(n as u64);
+        bar.set_message(
+            p.file_name()
+                .map_or(String::new(), |f| f.to_string_lossy().into_owned()),
+        );
+    })?;
+    bar.finish_and_clear();
+    eprintln!(
+        "dpdl-train: cache {} built: {} episodes, {} frames, {:.0} MB, {:.1} s",
+        dir.display(),
+        header.episodes.len(),
+        header.frames(),
+        (header.frames() * header.record_len()) as f64 / 1e6,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(Cache::open(&dir)?)
+}
+
+fn perception(a: &PerceptionArgs) -> Result<()> {
+    if let Some(t) = a.threads {
+        // Before burn's first use: its thread pool reads this once.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
+    }
+    if a.epochs == 0 || a.batch == 0 || !(a.lr > 0.0) || !(0.0..1.0).contains(&a.validation) {
+        return Err(Refused(
+            "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1)".into(),
+        )
+        .into());
+    }
+    let probe = VtcnConfig::shipped(1);
+    let tiny = VtcnConfig::tiny(1);
+    let input_px = a.input_px.unwrap_or(if a.quick {
+        tiny.input_px
+    } else {
+        probe.input_px
+    });
+    if input_px < 32 || !input_px.is_multiple_of(32) {
+        return Err(Refused(format!("--input-px {input_px} must be a multiple of 32")).into());
+    }
+    let cache = open_cache(&a.data, input_px, input_px / 2)?;
+    let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
+    if let Some(e) = cache
+        .header
+        .episodes
+        .iter()
+        .find(|e| e.seed < FIRST_TRAINING_SEED)
+    {
+        return Err(Refused(format!(
+            "{} is from scene seed {}: seeds below {FIRST_TRAINING_SEED} are evaluation scenes and are never trained on",
+            e.file, e.seed
+        ))
+        .into());
+    }
+    let facts = cache.header.facts.len();
+    let mut architecture = if a.quick {
+        VtcnConfig::tiny(facts)
+    } else {
+        VtcnConfig::shipped(facts)
+    };
+    architecture.input_px = input_px;
+    let options = TrainOptions {
+        architecture,
+        epochs: a.epochs,
+        batch: a.batch,
+        lr: a.lr,
+        seed: a.seed,
+        validation_fraction: a.validation,
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "epoch {prefix} {bar:25} {pos}/{len} [{elapsed} < {eta}] {per_sec} {msg}",
+        )
+        .context("progress style")?,
+    );
+    let t0 = std::time::Instant::now();
+    let mut steps = 0;
+    let epochs = a.epochs;
+    let state = train::train(&cache, &a.out, &options, a.resume, &mut |e| match e {
+        Event::Start {
+            epoch,
+            steps: s,
+            train_samples,
+            validation_samples,
+        } => {
+            steps = s;
+            eprintln!(
+                "dpdl-train: {train_samples} training and {validation_samples} validation samples, {s} batches an epoch, from epoch {epoch}"
+            );
+            bar.set_length(s as u64);
+        }
+        Event::Step {
+            epoch, step, loss, ..
+        } => {
+            bar.set_prefix(format!("{epoch}/{epochs}"));
+            bar.set_position(step as u64);
+            let msg = format!(
+                "loss {:.3} (depth {:.4} seg {:.3} pred {:.4} kl {:.1})",
+                loss.total, loss.depth, loss.seg, loss.pred, loss.kl
+            );
+            // Not a terminal (a log file): a line every tenth of an epoch instead of a bar.
+            if bar.is_hidden() && step % (steps / 10).max(1) == 0 {
+                let s = t0.elapsed().as_secs_f64();
+                eprintln!("epoch {epoch}/{epochs} batch {step}/{steps}, {s:.0} s in: {msg}");
+            }
+            bar.set_message(msg);
+        }
+        Event::Validating { epoch } => bar.set_message(format!("validating epoch {epoch}")),
+        Event::Epoch(r) => {
+            let worst: Vec<String> = r
+                .validation
+                .worst(3)
+                .iter()
+                .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
+                .collect();
+            // println draws above the bar, and not at all when the bar is hidden (a log).
+            let say = |line: String| {
+                if bar.is_hidden() {
+                    eprintln!("{line}")
+                } else {
+                    bar.println(line)
+                }
+            };
+            say(format!(
+                "epoch {}: train loss {:.4}, validation loss {:.4}, accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}, {:.1} samples/s; worst: {}",
+                r.epoch,
+                r.train.total,
+                r.validation.loss.total,
+                r.validation.accuracy,
+                r.validation.mean_f1,
+                r.validation.frame_accuracy,
+                r.samples_per_s,
+                worst.join(", ")
+            ));
+            bar.reset();
+            bar.set_length(steps as u64);
+        }
+    })?;
+    bar.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+    ship(a, &cache, &state, &seeds, wall_s)
+}
+
+/// The best epoch's weights as the model, with its manifest, metrics and curves.
+fn ship(
+    a: &PerceptionArgs,
+    cache: &Cache,
+    state: &train::TrainState,
+    seeds: &[u64],
+    wall_s: f64,
+) -> Result<()> {
+    let best = state
+        .history
+        .iter()
+        .find(|r| r.epoch == state.best_epoch)
+        .context("no epoch was trained")?;
+    std::fs::copy(a.out.join("best.bpk"), a.out.join("model.bpk")).context("copying best.bpk")?;
+    let mut tasks: Vec<&str> = cache
+        .header
+        .episodes
+        .iter()
+        .map(|e| e.task.as_str())
+        .collect();
+    tasks.sort();
+    tasks.dedup();
+    let val_frames: usize = state
+        .validation_episodes
+        .iter()
+        .map(|&e| cache.header.episodes[e].len)
+        .sum();
+    let commit = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".to_string(), |o| {
+            String::from_utf8_lossy(&o.stdout).trim().to_string()
+        });
+    let per_s: Vec<f64> = state.history.iter().map(|r| r.samples_per_s).collect();
+    let manifest = Manifest {
+        kind: "perception".into(),
+        architecture: state.options.architecture.clone(),
+        frame_spacing_s: FRAME_SPACING_S,
+        facts: cache.header.facts.clone(),
+        facts_hash: facts_hash(&cache.header.facts),
+        data: serde_json::json!({
+            "seed_range": [seeds.iter().min(), seeds.iter().max()],
+            "episodes": cache.header.episodes.len(),
+            "validation_episodes": state.validation_episodes.len(),
+            "frames": cache.header.frames(),
+            "validation_frames": val_frames,
+            "tasks": tasks,
+            "cache_input_px": cache.header.input_px,
+        }),
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        commit,
+        training: serde_json::json!({
+            "options": state.options,
+            "epochs_run": state.history.len(),
+            "best_epoch": state.best_epoch,
+            "this_run_wall_s": wall_s,
+            "epoch_wall_s": state.history.iter().map(|r| r.wall_s).collect::<Vec<_>>(),
+            "samples_per_s": per_s,
+            "threads": std::env::var("RAYON_NUM_THREADS").ok(),
+        }),
+        metrics: serde_json::json!({
+            "validation_accuracy": best.validation.accuracy,
+            "validation_mean_f1": best.validation.mean_f1,
+            "validation_frame_accuracy": best.validation.frame_accuracy,
+            "validation_loss": best.validation.loss,
+            "worst": best.validation.worst(5).iter().map(|m| serde_json::json!({"fact": m.fact, "f1": m.f1, "accuracy": m.accuracy})).collect::<Vec<_>>(),
+        }),
+    };
+    let write = |name: &str, v: &dyn Fn() -> serde_json::Result<String>| -> Result<()> {
+        let path = a.out.join(name);
+        std::fs::write(&path, v()?).with_context(|| format!("writing {}", path.display()))
+    };
+    write("manifest.json", &|| serde_json::to_string_pretty(&manifest))?;
+    write("metrics.json", &|| {
+        serde_json::to_string_pretty(&state.history)
+    })?;
+    train::plot_curves(&state.history, &a.out.join("curves.svg"))?;
+    println!(
+        "dpdl-train: {} (epoch {} of {}): validation accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}",
+        a.out.join("model.bpk").display(),
+        state.best_epoch,
+        state.history.len(),
+        best.validation.accuracy,
+        best.validation.mean_f1,
+        best.validation.frame_accuracy
+    );
+    if state.history.is_empty() {
+        bail!("nothing trained");
+    }
+    Ok(())
+}
