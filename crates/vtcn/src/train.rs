@@ -35,6 +35,12 @@ pub struct TrainOptions {
     pub seed: u64,
     /// Share of episodes held out for validation.
     pub validation_fraction: f64,
+    /// Cap of the weight on a fact's positive frames in the cross-entropy: each fact's
+    /// positives weigh `sqrt(negatives / positives)` of the training set, clamped to
+    /// `[1, pos_weight_max]` (1: unweighted). Some facts hold for a few frames only (the
+    /// arm passes through an approach region in a fraction of a second) and would
+    /// otherwise be learned as "never".
+    pub pos_weight_max: f64,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -197,14 +203,23 @@ fn make_batch(cache: &Cache, items: &[(usize, usize)], history: usize, device: &
     }
 }
 
-/// The loss of `model` on `batch` (`noise`: the latent's reparameterization noise),
-/// as a tensor (for the backward pass), its terms, and the predicate probabilities.
-fn loss(model: &Vtcn, batch: &Batch, noise: Tensor<2>) -> (Tensor<1>, Loss, Tensor<2>) {
+/// The loss of `model` on `batch` (`noise`: the latent's reparameterization noise;
+/// `pos_weight` `[1, facts]`: the weight of each fact's positives), as a tensor (for the
+/// backward pass), its terms, and the predicate probabilities.
+fn loss(
+    model: &Vtcn,
+    batch: &Batch,
+    noise: Tensor<2>,
+    pos_weight: &Tensor<2>,
+) -> (Tensor<1>, Loss, Tensor<2>) {
     let out = model.forward(batch.rgb.clone(), batch.joints.clone(), noise);
     let x = out.logits;
-    // Binary cross-entropy on logits, the stable form: max(x, 0) - x y + log(1 + e^-|x|).
-    let bce =
-        relu(x.clone()) - x.clone() * batch.labels.clone() + softplus(x.clone().abs().neg(), 1.0);
+    // Weighted binary cross-entropy on logits in the stable form:
+    // w y log(1 + e^-x) + (1 - y) log(1 + e^x), log(1 + e^±x) = log(1 + e^-|x|) + max(±x, 0).
+    let tail = softplus(x.clone().abs().neg(), 1.0);
+    let y = batch.labels.clone();
+    let bce = pos_weight.clone() * y.clone() * (tail.clone() + relu(x.clone().neg()))
+        + (y.neg() + 1.0) * (tail + relu(x.clone()));
     let pred = bce.mean();
     let depth = (sigmoid(out.depth_logits) - batch.depth.clone())
         .square()
@@ -240,6 +255,26 @@ fn samples_of(cache: &Cache, episodes: &[usize]) -> Vec<(usize, usize)> {
         .collect()
 }
 
+/// Each fact's weight on its positives: `sqrt(negatives / positives)` over `samples`,
+/// clamped to `[1, max]`.
+pub fn positive_weights(cache: &Cache, samples: &[(usize, usize)], max: f64) -> Vec<f32> {
+    let f = cache.header.facts.len();
+    let mut pos = vec![0usize; f];
+    for &(e, i) in samples {
+        let v = cache.frame(cache.header.episodes[e].first + i);
+        for (k, &l) in v.labels.iter().enumerate() {
+            pos[k] += (l != 0) as usize;
+        }
+    }
+    let n = samples.len().max(1) as f64;
+    pos.iter()
+        .map(|&p| {
+            let p = (p as f64).max(1.0);
+            ((n - p).max(0.0) / p).sqrt().clamp(1.0, max.max(1.0)) as f32
+        })
+        .collect()
+}
+
 /// The validation split: a seeded shuffle of the episodes by file name (the dataset's
 /// `split_by_episode`, so no episode has frames on both sides).
 pub fn split(cache: &Cache, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
@@ -263,8 +298,13 @@ pub fn validate(
     cache: &Cache,
     samples: &[(usize, usize)],
     batch: usize,
+    pos_weight: &[f32],
 ) -> Validation {
     let device = crate::device();
+    let weights = Tensor::<2>::from_data(
+        TensorData::new(pos_weight.to_vec(), [1, pos_weight.len()]),
+        &device,
+    );
     let f = cache.header.facts.len();
     let latent = model.config().latent;
     let history = model.config().history;
@@ -279,7 +319,7 @@ pub fn validate(
     for chunk in samples.chunks(batch.max(1)) {
         let b = make_batch(cache, chunk, history, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
-        let (_, terms, probs) = loss(model, &b, noise);
+        let (_, terms, probs) = loss(model, &b, noise, &weights);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
         for n in 0..b.size {
@@ -426,6 +466,11 @@ pub fn train(
     }
     let train_samples = samples_of(cache, &train_eps);
     let val_samples = samples_of(cache, &val_eps);
+    let pos_weight = positive_weights(cache, &train_samples, options.pos_weight_max);
+    let weights = Tensor::<2>::from_data(
+        TensorData::new(pos_weight.clone(), [1, pos_weight.len()]),
+        &device,
+    );
     let steps = train_samples.len().div_ceil(options.batch.max(1));
     let first = state.history.len() + 1;
     on(Event::Start {
@@ -451,7 +496,7 @@ pub fn train(
                 Distribution::Normal(0.0, 1.0),
                 &device,
             );
-            let (total, terms, _) = loss(&model, &b, noise);
+            let (total, terms, _) = loss(&model, &b, noise, &weights);
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(options.lr, model, grads);
             sum.add(&terms, b.size as f64);
@@ -469,6 +514,7 @@ pub fn train(
             cache,
             &val_samples,
             options.batch.max(1) * 2,
+            &pos_weight,
         );
         let mut train = Loss::default();
         train.add(&sum, 1.0 / train_samples.len().max(1) as f64);

@@ -127,6 +127,7 @@ fn options(epochs: usize) -> TrainOptions {
         lr: 3e-3,
         seed: 7,
         validation_fraction: 0.25,
+        pos_weight_max: 4.0,
     }
 }
 

@@ -531,6 +531,7 @@ fn follow(
     let mut bits_at_decision: Option<PredicateState> = None;
     let mut said_disagree = false;
     let mut goal_claimed = false;
+    let mut stall = crate::stall::Stall::default();
     let reason = loop {
         if shutdown::requested() {
             break "interrupted".to_string();
@@ -670,10 +671,14 @@ fn follow(
             goal_claimed = c.status() == Some(OperatorStatus::GoalReached);
             if c.status() == Some(OperatorStatus::Running) {
                 outcome.operators.push(what.clone());
+                stall.chosen(&what, c.header.sim_time_ns as f64 / 1e9);
             }
             let changed = changes(&goal.facts, bits_at_decision.as_ref(), bits.as_ref());
             bits_at_decision = bits;
             progress.decision(c.header.sim_time_ns as f64 / 1e9, &what, &changed);
+        }
+        if !goal_claimed && let Some(why) = stall.check(sim_s) {
+            break why;
         }
         if goal_claimed && let (Some(t), Some(j)) = (&truth, &joint) {
             let unmet = goal.unmet(t, j);

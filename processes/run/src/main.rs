@@ -11,6 +11,7 @@
 //! time with distinct prefixes, and prints the success table.
 
 mod episode;
+mod stall;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};

@@ -33,6 +33,20 @@ struct Cli {
 enum Command {
     /// The high-level V-TCN: frames + joints -> the domain's predicates.
     Perception(PerceptionArgs),
+    /// A trained model's per-fact accuracy, precision, recall and F1 on the episodes of
+    /// a data directory (e.g. scenes of evaluation seeds, labelled by the oracle).
+    Evaluate {
+        /// The model directory.
+        #[arg(long, default_value = "models/vtcn-perception")]
+        model: PathBuf,
+        #[arg(long)]
+        data: PathBuf,
+        /// Write the metrics as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Only build the training cache of a data directory.
     Cache {
         #[arg(long)]
@@ -74,6 +88,9 @@ struct PerceptionArgs {
     /// Input size, px (a multiple of 32).
     #[arg(long)]
     input_px: Option<usize>,
+    /// Cap of the weight on a fact's positive frames (1: unweighted).
+    #[arg(long, default_value_t = 8.0)]
+    pos_weight_max: f64,
 }
 
 /// Refused input: exit status 2.
@@ -90,6 +107,12 @@ fn main() {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Perception(a) => perception(a),
+        Command::Evaluate {
+            model,
+            data,
+            json,
+            threads,
+        } => evaluate(model, data, json.as_deref(), *threads),
         Command::Cache { data, input_px } => open_cache(data, *input_px, *input_px / 2).map(|c| {
             println!(
                 "{}: {} episodes, {} frames",
@@ -103,6 +126,57 @@ fn main() {
         eprintln!("dpdl-train: {e:#}");
         std::process::exit(if e.is::<Refused>() { 2 } else { 1 });
     }
+}
+
+fn evaluate(model: &Path, data: &Path, json: Option<&Path>, threads: Option<usize>) -> Result<()> {
+    if let Some(t) = threads {
+        // SAFETY: before burn's first use, no other thread exists yet.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
+    }
+    let device = dpdl_vtcn::device();
+    let (manifest, net) = dpdl_vtcn::load_model(model, &device)
+        .with_context(|| format!("loading {}", model.display()))?;
+    let px = manifest.architecture.input_px;
+    let cache = open_cache(data, px, manifest.architecture.target_px())?;
+    manifest.check_facts(&cache.header.facts, model)?;
+    let all: Vec<usize> = (0..cache.header.episodes.len()).collect();
+    let samples: Vec<(usize, usize)> = all
+        .iter()
+        .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)))
+        .collect();
+    let ones = vec![1.0; cache.header.facts.len()];
+    let v = train::validate(&net, &cache, &samples, 32, &ones);
+    let mut seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
+    seeds.sort();
+    println!(
+        "{}: {} frames of {} episodes (seeds {}..={}): mean accuracy {:.4}, mean F1 {:.4}, frames with every fact right {:.3}",
+        model.display(),
+        v.frames,
+        cache.header.episodes.len(),
+        seeds.first().unwrap_or(&0),
+        seeds.last().unwrap_or(&0),
+        v.accuracy,
+        v.mean_f1,
+        v.frame_accuracy
+    );
+    println!(
+        "| fact | accuracy | precision | recall | F1 | frames true |\n|---|---|---|---|---|---|"
+    );
+    for m in &v.per_fact {
+        println!(
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
+            m.fact, m.accuracy, m.precision, m.recall, m.f1, m.positives
+        );
+    }
+    if let Some(path) = json {
+        let out = serde_json::json!({
+            "model": model, "data": data, "seeds": [seeds.first(), seeds.last()],
+            "episodes": cache.header.episodes.len(), "validation": v,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 fn cache_dir(data: &Path, input_px: usize) -> PathBuf {
@@ -240,6 +314,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         lr: a.lr,
         seed: a.seed,
         validation_fraction: a.validation,
+        pos_weight_max: a.pos_weight_max,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let bar = ProgressBar::new(0);

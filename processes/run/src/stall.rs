@@ -1,0 +1,100 @@
+//! Ends an episode that makes no progress, with a reason that names what it was doing,
+//! instead of letting it run to the sim-time limit: the same few operators chosen in turn
+//! over and over, or one operator running far longer than any of the kitchen's take.
+
+/// Times a cycle of operators must repeat to count as no progress.
+pub const CYCLE_REPEATS: usize = 5;
+/// Longest cycle looked for, operators.
+pub const MAX_PERIOD: usize = 3;
+/// Sim time one operator may run before the episode counts as stuck, s (the expert's
+/// longest operator takes a few seconds; a whole put-away takes about 15).
+pub const STUCK_S: f64 = 60.0;
+
+/// The operators chosen so far (name, sim time when chosen).
+#[derive(Debug, Default)]
+pub struct Stall {
+    chosen: Vec<(String, f64)>,
+}
+
+impl Stall {
+    /// The arbiter chose `name` at `sim_s`.
+    pub fn chosen(&mut self, name: &str, sim_s: f64) {
+        self.chosen.push((name.to_string(), sim_s));
+    }
+
+    /// Why the episode is making no progress at `sim_s`, if it is not.
+    pub fn check(&self, sim_s: f64) -> Option<String> {
+        let n = self.chosen.len();
+        for period in 2..=MAX_PERIOD {
+            let span = period * CYCLE_REPEATS;
+            if n < span {
+                continue;
+            }
+            let tail = &self.chosen[n - span..];
+            if (period..span).all(|i| tail[i].0 == tail[i - period].0) {
+                let cycle: Vec<&str> = tail[..period].iter().map(|(s, _)| s.as_str()).collect();
+                return Some(format!(
+                    "no progress: {} chosen in turn {CYCLE_REPEATS} times since {:.2} s",
+                    cycle.join(" -> "),
+                    tail[0].1
+                ));
+            }
+        }
+        let (name, since) = self.chosen.last()?;
+        (sim_s - since > STUCK_S).then(|| {
+            format!(
+                "no progress: {name} has run for {:.0} s of sim time (since {since:.2} s)",
+                sim_s - since
+            )
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_repeated_cycle_ends_the_episode_naming_it() {
+        let mut s = Stall::default();
+        for name in ["(approach-drawer)", "(cage-handle)", "(grasp-handle)"] {
+            s.chosen(name, 1.0);
+        }
+        assert_eq!(s.check(2.0), None);
+        for k in 0..CYCLE_REPEATS {
+            assert_eq!(s.check(3.0), None, "after {k} repeats");
+            s.chosen("(cage-obj sugar_box)", 3.0 + k as f64);
+            s.chosen("(approach-obj sugar_box)", 3.5 + k as f64);
+        }
+        let why = s.check(9.0).expect("a cycle");
+        assert!(
+            why.contains("(cage-obj sugar_box) -> (approach-obj sugar_box)"),
+            "{why}"
+        );
+        assert!(why.contains("since 3.00 s"), "{why}");
+    }
+
+    #[test]
+    fn a_disturbance_that_sends_it_back_a_few_times_is_progress() {
+        // The reactive pick: approach, cage, (teleport) approach, cage, grasp, lift.
+        let mut s = Stall::default();
+        for (k, name) in ["a", "c", "a", "c", "a", "c", "g", "l"].iter().enumerate() {
+            s.chosen(name, k as f64);
+            assert_eq!(s.check(k as f64), None);
+        }
+    }
+
+    #[test]
+    fn one_operator_far_past_any_expected_length_is_stuck() {
+        let mut s = Stall::default();
+        s.chosen("(lower-obj-into-drawer sugar_box)", 10.0);
+        assert_eq!(s.check(10.0 + STUCK_S - 1.0), None);
+        let why = s.check(10.0 + STUCK_S + 1.0).expect("stuck");
+        assert!(
+            why.contains("(lower-obj-into-drawer sugar_box) has run"),
+            "{why}"
+        );
+        // No operator chosen yet (the arbiter finds no plan): nothing to say here.
+        assert_eq!(Stall::default().check(1000.0), None);
+    }
+}
