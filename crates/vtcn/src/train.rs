@@ -612,7 +612,8 @@ pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<(), VtcnError
         .x_desc("epoch")
         .draw()
         .map_err(|e| err(e.to_string()))?;
-    let lines: [(&str, RGBColor, &dyn Fn(&EpochRecord) -> f64); 3] = [
+    type Line<'a> = (&'a str, RGBColor, &'a dyn Fn(&EpochRecord) -> f64);
+    let lines: [Line; 3] = [
         ("mean F1", RGBColor(44, 160, 44), &|r| r.validation.mean_f1),
         ("mean accuracy", RGBColor(31, 119, 180), &|r| {
             r.validation.accuracy

@@ -105,8 +105,10 @@ fn write_episode(dir: &Path, e: u64) -> PathBuf {
         p.set(0, square_x(e, k) + 8 < W / 2);
         p.set(1, js.position[0] > 0.5);
         w.predicates(&p).unwrap();
-        let mut o = OperatorCommand::default();
-        o.header = p.header;
+        let o = OperatorCommand {
+            header: p.header,
+            ..Default::default()
+        };
         w.operator(&o).unwrap();
     }
     w.finish(&BTreeMap::new()).unwrap();
@@ -212,9 +214,7 @@ fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
     // Changed options are refused on resume.
     let mut other = options(41);
     other.lr = 1e-2;
-    let err = train::train(&c, &out, &other, true, &mut |_| {})
-        .err()
-        .expect("refused");
+    let err = train::train(&c, &out, &other, true, &mut |_| {}).expect_err("refused");
     assert!(err.to_string().contains("other options"), "{err}");
     train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
     assert!(

@@ -23,7 +23,7 @@ pub struct FrameInput<'a> {
 /// other backend is a [`Learned`] one, whose input is the frame alone.
 pub enum Backend {
     /// The paper's Oracle: ground truth of the frame's tick.
-    Oracle(Oracle),
+    Oracle(Box<Oracle>),
     /// A backend that sees only [`FrameInput`].
     Learned(Box<dyn Learned>),
 }

@@ -88,7 +88,7 @@ fn run(cli: &Cli) -> Result<()> {
         );
     }
     let mut backend = match cli.backend.as_str() {
-        "oracle" => Backend::Oracle(Oracle::new(scene, facts.clone())?),
+        "oracle" => Backend::Oracle(Box::new(Oracle::new(scene, facts.clone())?)),
         "vtcn" => {
             // Before burn's first use: its thread pool reads this once.
             // SAFETY: no other thread exists yet.
@@ -109,10 +109,10 @@ fn run(cli: &Cli) -> Result<()> {
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest; not
     // for a learned backend, whose milliseconds of compute on FIFO would starve the sim and
     // its renderer on a 2-core machine.
-    if backend.needs_truth() {
-        if let Some(warning) = config.realtime.apply(config.mode) {
-            eprintln!("dpdl-perception: {warning}");
-        }
+    if backend.needs_truth()
+        && let Some(warning) = config.realtime.apply(config.mode)
+    {
+        eprintln!("dpdl-perception: {warning}");
     }
     let pipeline = Pipeline::from_config(&config, "perception")?;
     let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;

@@ -2,8 +2,11 @@
 //! instead of letting it run to the sim-time limit: the same few operators chosen in turn
 //! over and over, or one operator running far longer than any of the kitchen's take.
 
-/// Times a cycle of operators must repeat to count as no progress.
+/// Times a cycle of operators must repeat to count as no progress...
 pub const CYCLE_REPEATS: usize = 5;
+/// ...over at least this much sim time, s (a perception that flickers for a few seconds
+/// may still settle and finish the task).
+pub const CYCLE_MIN_S: f64 = 15.0;
 /// Longest cycle looked for, operators.
 pub const MAX_PERIOD: usize = 3;
 /// Sim time one operator may run before the episode counts as stuck, s (the expert's
@@ -31,7 +34,9 @@ impl Stall {
                 continue;
             }
             let tail = &self.chosen[n - span..];
-            if (period..span).all(|i| tail[i].0 == tail[i - period].0) {
+            if (period..span).all(|i| tail[i].0 == tail[i - period].0)
+                && sim_s - tail[0].1 >= CYCLE_MIN_S
+            {
                 let cycle: Vec<&str> = tail[..period].iter().map(|(s, _)| s.as_str()).collect();
                 return Some(format!(
                     "no progress: {} chosen in turn {CYCLE_REPEATS} times since {:.2} s",
@@ -62,11 +67,13 @@ mod tests {
         }
         assert_eq!(s.check(2.0), None);
         for k in 0..CYCLE_REPEATS {
-            assert_eq!(s.check(3.0), None, "after {k} repeats");
+            assert_eq!(s.check(3.0 + k as f64), None, "after {k} repeats");
             s.chosen("(cage-obj sugar_box)", 3.0 + k as f64);
             s.chosen("(approach-obj sugar_box)", 3.5 + k as f64);
         }
-        let why = s.check(9.0).expect("a cycle");
+        // Repeated, but only for a few seconds so far: it may still settle.
+        assert_eq!(s.check(9.0), None);
+        let why = s.check(3.0 + CYCLE_MIN_S).expect("a cycle");
         assert!(
             why.contains("(cage-obj sugar_box) -> (approach-obj sugar_box)"),
             "{why}"

@@ -233,10 +233,11 @@ fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
 fn open_cache(data: &Path, input_px: usize, target_px: usize) -> Result<Cache> {
     let files = episodes(data)?;
     let dir = cache_dir(data, input_px);
-    if let Ok(c) = Cache::open(&dir) {
-        if c.header.episodes.len() == files.len() && c.header.target_px == target_px {
-            return Ok(c);
-        }
+    if let Ok(c) = Cache::open(&dir)
+        && c.header.episodes.len() == files.len()
+        && c.header.target_px == target_px
+    {
+        return Ok(c);
     }
     let bar = ProgressBar::new(files.len() as u64);
     bar.set_style(
@@ -270,7 +271,12 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         // Before burn's first use: its thread pool reads this once.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
     }
-    if a.epochs == 0 || a.batch == 0 || !(a.lr > 0.0) || !(0.0..1.0).contains(&a.validation) {
+    if a.epochs == 0
+        || a.batch == 0
+        || a.lr.is_nan()
+        || a.lr <= 0.0
+        || !(0.0..1.0).contains(&a.validation)
+    {
         return Err(Refused(
             "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1)".into(),
         )
