@@ -2,7 +2,7 @@
 //! world truth over iceoryx2) and reads the predicates it publishes.
 
 use dpdl_kitchen::{KitchenConfig, Panda};
-use dpdl_rt::{Pipeline, StreamKind};
+use dpdl_rt::{ImageWriter, Pipeline, Reader, StreamKind, Writer};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
 use shm_types::{
@@ -45,26 +45,77 @@ fn config_for(prefix: &str) -> PathBuf {
     cfg
 }
 
+/// The sim's side of a perception test: its output ports and the predicates' reader.
+struct TestSim {
+    pipeline: Pipeline,
+    joints: Writer<JointState>,
+    truths: Writer<WorldTruth>,
+    rgb: ImageWriter,
+    predicates: Reader<PredicateState>,
+}
+
+impl TestSim {
+    fn new(prefix: &str) -> Self {
+        let pipeline = Pipeline::new(prefix, "test-sim").unwrap();
+        Self {
+            joints: pipeline
+                .writer::<JointState>(service::JOINT_STATE, StreamKind::State)
+                .unwrap(),
+            truths: pipeline
+                .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+                .unwrap(),
+            rgb: pipeline
+                .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
+                .unwrap(),
+            predicates: pipeline
+                .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
+                .unwrap(),
+            pipeline,
+        }
+    }
+}
+
+/// The predicate state answering frame `frame_seq`, waiting up to `limit_s`.
+fn answer(
+    pipeline: &Pipeline,
+    predicates: &Reader<PredicateState>,
+    frame_seq: u64,
+    limit_s: u64,
+) -> Option<PredicateState> {
+    let waitset = pipeline.waitset().unwrap();
+    let _g = waitset.attach_notification(predicates).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(limit_s);
+    let mut got = None;
+    while got.is_none() && Instant::now() < deadline {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(100),
+            )
+            .unwrap();
+        predicates
+            .drain(|p| {
+                if p.header.trace.frame_seq == frame_seq {
+                    got = Some(*p)
+                }
+            })
+            .unwrap();
+    }
+    got
+}
+
 #[test]
 fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
     let prefix = format!("dpdl-test-{}-perception", std::process::id());
     let cfg = config_for(&prefix);
 
-    let pipeline = Pipeline::new(&prefix, "test-sim").unwrap();
-    let joints = pipeline
-        .writer::<JointState>(service::JOINT_STATE, StreamKind::State)
-        .unwrap();
-    let truths = pipeline
-        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
-        .unwrap();
-    let mut rgb = pipeline
-        .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
-        .unwrap();
-    let predicates = pipeline
-        .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
-        .unwrap();
-    let waitset = pipeline.waitset().unwrap();
-    let _g = waitset.attach_notification(&predicates).unwrap();
+    let TestSim {
+        pipeline,
+        joints,
+        truths,
+        mut rgb,
+        predicates,
+    } = TestSim::new(&prefix);
 
     let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
         .arg("--config")
@@ -121,24 +172,10 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         let frame_seq = rgb.publish_from_fn(&meta, |i| i as u8).unwrap();
         joints.publish(&js).unwrap();
         truths.publish(&wt).unwrap();
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let mut got = None;
-        while got.is_none() && Instant::now() < deadline {
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Continue,
-                    Duration::from_millis(100),
-                )
-                .unwrap();
-            predicates
-                .drain(|p| {
-                    if p.header.trace.frame_seq == frame_seq {
-                        got = Some(*p)
-                    }
-                })
-                .unwrap();
-        }
-        answers.push(got.unwrap_or_else(|| panic!("no predicates for frame {frame_seq}")));
+        answers.push(
+            answer(&pipeline, &predicates, frame_seq, 10)
+                .unwrap_or_else(|| panic!("no predicates for frame {frame_seq}")),
+        );
     }
     let (a, b) = (answers[0], answers[1]);
     assert_eq!(
@@ -211,21 +248,13 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
     let run = |label: &str, with_truth: bool| -> Vec<Vec<f32>> {
         let prefix = format!("dpdl-test-{}-vtcn-{label}", std::process::id());
         let cfg = config_for(&prefix);
-        let pipeline = Pipeline::new(&prefix, "test-sim").unwrap();
-        let joints = pipeline
-            .writer::<JointState>(service::JOINT_STATE, StreamKind::State)
-            .unwrap();
-        let truths = pipeline
-            .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
-            .unwrap();
-        let mut rgb = pipeline
-            .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
-            .unwrap();
-        let predicates = pipeline
-            .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
-            .unwrap();
-        let waitset = pipeline.waitset().unwrap();
-        let _g = waitset.attach_notification(&predicates).unwrap();
+        let TestSim {
+            pipeline,
+            joints,
+            truths,
+            mut rgb,
+            predicates,
+        } = TestSim::new(&prefix);
         let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
             .args(["--backend", "vtcn", "--model"])
             .arg(dir.join("model"))
@@ -262,24 +291,8 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
                 wt.header.trace.sim_tick = tick;
                 truths.publish(&wt).unwrap();
             }
-            let deadline = Instant::now() + Duration::from_secs(20);
-            let mut got = None;
-            while got.is_none() && Instant::now() < deadline {
-                waitset
-                    .wait_and_process_once_with_timeout(
-                        |_| CallbackProgression::Continue,
-                        Duration::from_millis(100),
-                    )
-                    .unwrap();
-                predicates
-                    .drain(|p| {
-                        if p.header.trace.frame_seq == frame_seq {
-                            got = Some(*p)
-                        }
-                    })
-                    .unwrap();
-            }
-            let p = got.unwrap_or_else(|| panic!("{label}: no predicates for frame {frame_seq}"));
+            let p = answer(&pipeline, &predicates, frame_seq, 20)
+                .unwrap_or_else(|| panic!("{label}: no predicates for frame {frame_seq}"));
             assert_eq!(p.count as usize, names.len());
             assert_eq!(p.domain_hash, g.table_hash());
             let probs = p.probability[..names.len()].to_vec();
