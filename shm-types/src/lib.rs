@@ -583,7 +583,7 @@ pub mod service {
     /// [`crate::EpisodeControl`].
     pub const EPISODE: &str = "sim/episode";
 
-    /// Every service of the pipeline, in the order of DESIGN.md.
+    /// Every service of the pipeline, in the order shm-types/README.md lists them.
     pub const ALL: [&str; 10] = [
         CAMERA_RGB,
         CAMERA_DEPTH,

@@ -25,7 +25,7 @@ const HOME: [f64; 9] = [
 fn forward_kinematics_from_the_urdf_matches_the_pandas_known_home_pose() {
     let p = Panda::load(config().urdf_path()).unwrap();
     let tcp = p.tcp_pose(DAffine3::IDENTITY, &HOME);
-    // The Panda's documented TCP at home (NOTES.md): (0.3069, 0, 0.4869), pointing down.
+    // The Panda's documented TCP at home (docs/dependencies.md): (0.3069, 0, 0.4869), pointing down.
     let t = tcp.translation;
     assert!((t - DVec3::new(0.3069, 0.0, 0.4869)).length() < 1e-3, "{t}");
     let z = tcp.matrix3 * DVec3::Z;

@@ -3,7 +3,7 @@
 //!
 //! It takes a hardware GPU when there is one, else Vulkan lavapipe, else GL on llvmpipe
 //! (no extra package), and says which adapter it got. On the GL backend a depth texture
-//! cannot be copied to a buffer and `R32Float` is not a colour target (NOTES.md), so depth
+//! cannot be copied to a buffer and `R32Float` is not a colour target (docs/dependencies.md), so depth
 //! is written as `bitcast<u32>(metres)` into an `R32Uint` target, and segmentation ids into
 //! another `R32Uint` target; the hardware depth buffer only does the z-test.
 

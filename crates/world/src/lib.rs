@@ -5,7 +5,7 @@
 //! - **The arm is kinematic.** Every link is a kinematic body placed by forward kinematics
 //!   from the joint vector, which moves towards the commanded one at most at the URDF's
 //!   velocity limits. It tracks exactly (zero steady-state error), unlike position motors
-//!   on a multibody, which gravity pulls off their targets (NOTES.md).
+//!   on a multibody, which gravity pulls off their targets (docs/dependencies.md).
 //! - **Grasps are welds.** When the closing fingers reach a thing between them (an object
 //!   or the handle), it is attached: an object becomes kinematic and rides with the hand at
 //!   the relative pose it was grasped at (exact, where a fixed joint drifts ~0.5 mm); the
