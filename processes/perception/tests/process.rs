@@ -75,6 +75,32 @@ impl TestSim {
     }
 }
 
+/// Starts `dpdl-perception` on `cfg` with `args` and waits until it listens: returns the
+/// process, its stderr (kept open: the process writes to it when it stops) and its
+/// startup line.
+fn start_perception(
+    cfg: &std::path::Path,
+    args: &[&std::ffi::OsStr],
+) -> (
+    std::process::Child,
+    std::io::BufReader<std::process::ChildStderr>,
+    String,
+) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+        .args(args)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--scene")
+        .arg(root().join("config/kitchen.toml"))
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+    (child, err, line)
+}
+
 /// The predicate state answering frame `frame_seq`, waiting up to `limit_s`.
 fn answer(
     pipeline: &Pipeline,
@@ -117,18 +143,7 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         predicates,
     } = TestSim::new(&prefix);
 
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--scene")
-        .arg(root().join("config/kitchen.toml"))
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Wait until it listens: its startup line.
-    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+    let (mut child, _stderr, line) = start_perception(&cfg, &[]);
     assert!(line.contains("backend oracle"), "{line}");
 
     let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
@@ -255,19 +270,16 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
             mut rgb,
             predicates,
         } = TestSim::new(&prefix);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
-            .args(["--backend", "vtcn", "--model"])
-            .arg(dir.join("model"))
-            .arg("--config")
-            .arg(&cfg)
-            .arg("--scene")
-            .arg(root().join("config/kitchen.toml"))
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
-        let mut line = String::new();
-        std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+        let model = dir.join("model");
+        let (mut child, _stderr, line) = start_perception(
+            &cfg,
+            &[
+                "--backend".as_ref(),
+                "vtcn".as_ref(),
+                "--model".as_ref(),
+                model.as_os_str(),
+            ],
+        );
         assert!(line.contains("backend vtcn"), "{line}");
         let mut answers = Vec::new();
         for k in 0..4u64 {
