@@ -52,6 +52,9 @@ pub struct ReactionArgs {
     /// 10), `rate-aware` waits, or both joined by `+` (`fifo+rate-aware`).
     #[arg(long, value_delimiter = ',', default_value = "normal,fifo")]
     variants: Vec<String>,
+    /// Perception backend: `oracle` or `vtcn` (the shipped model, one thread).
+    #[arg(long, default_value = "oracle")]
+    perception: String,
     /// Write the figures as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -268,7 +271,7 @@ fn measure(
     for (name, extra) in [
         (
             "dpdl-perception",
-            vec!["--mode", "realtime", "--backend", "oracle"],
+            vec!["--mode", "realtime", "--backend", args.perception.as_str()],
         ),
         (
             "dpdl-arbiter",
