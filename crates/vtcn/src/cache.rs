@@ -91,11 +91,7 @@ impl Cache {
     pub fn open(dir: impl AsRef<Path>) -> Result<Self, VtcnError> {
         let dir = dir.as_ref();
         let json = dir.join("cache.json");
-        let text = std::fs::read_to_string(&json).map_err(io(&json))?;
-        let header: CacheHeader = serde_json::from_str(&text).map_err(|e| VtcnError::Format {
-            path: json.clone(),
-            why: e.to_string(),
-        })?;
+        let header: CacheHeader = crate::read_json(&json)?;
         if header.version != CACHE_VERSION {
             return Err(VtcnError::Format {
                 path: json,

@@ -54,6 +54,20 @@ pub enum VtcnError {
     Model(String),
 }
 
+/// Reads and parses a JSON file, naming the file in either error.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(
+    path: &std::path::Path,
+) -> Result<T, VtcnError> {
+    let text = std::fs::read_to_string(path).map_err(|source| VtcnError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| VtcnError::Format {
+        path: path.to_path_buf(),
+        why: e.to_string(),
+    })
+}
+
 /// The CPU device everything here runs on.
 pub fn device() -> burn::tensor::Device {
     burn::tensor::Device::flex()

@@ -44,14 +44,7 @@ impl Manifest {
     /// Reads `dir/manifest.json`.
     pub fn load(dir: &Path) -> Result<Self, VtcnError> {
         let path = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&path).map_err(|source| VtcnError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let m: Manifest = serde_json::from_str(&text).map_err(|e| VtcnError::Format {
-            path: path.clone(),
-            why: e.to_string(),
-        })?;
+        let m: Manifest = crate::read_json(&path)?;
         m.architecture.validate().map_err(|why| VtcnError::Format {
             path: path.clone(),
             why,

@@ -433,14 +433,7 @@ pub fn train(
         best_epoch: 0,
     };
     if resume && state_path.exists() {
-        let text = std::fs::read_to_string(&state_path).map_err(|source| VtcnError::Io {
-            path: state_path.clone(),
-            source,
-        })?;
-        let saved: TrainState = serde_json::from_str(&text).map_err(|e| VtcnError::Format {
-            path: state_path.clone(),
-            why: e.to_string(),
-        })?;
+        let saved: TrainState = crate::read_json(&state_path)?;
         let same = TrainOptions {
             epochs: options.epochs,
             ..saved.options.clone()
