@@ -354,3 +354,31 @@ fn state_and_queue_ports_share_a_service_in_either_order() {
         "the late state reader gets the last value"
     );
 }
+
+#[test]
+fn a_one_writer_service_refuses_a_second_writer_until_the_first_is_gone() {
+    let prefix = prefix("sole");
+    let peer = Peer::start(&prefix, &["hold-state", "--value", "0.25"]);
+    let pipeline = Pipeline::new(&prefix, "test-stray").unwrap();
+    let err = pipeline
+        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .err()
+        .expect("a second writer on world/truth is refused")
+        .to_string();
+    assert!(
+        err.contains(&format!("{prefix}/world/truth")) && err.contains("admits 1 writer"),
+        "{err}"
+    );
+    // Services that several tools write take more than one writer.
+    let _a = pipeline
+        .writer::<shm_types::Disturbance>(service::DISTURBANCE, StreamKind::Queue(4))
+        .unwrap();
+    let _b = pipeline
+        .writer::<shm_types::Disturbance>(service::DISTURBANCE, StreamKind::Queue(4))
+        .expect("disturbances may come from several tools");
+    let (status, stderr) = peer.terminate();
+    assert!(status.success(), "{stderr}");
+    pipeline
+        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .expect("a writer connects once the old one is gone");
+}

@@ -310,7 +310,54 @@ impl PredicateState {
             self.truth[word] &= !bit;
         }
     }
+
+    /// The probabilities of this state if it is one a reader grounded with table `hash`
+    /// of `facts` facts may act on: the same table, and every probability a number in
+    /// [0, 1]. Any process may publish predicates, so a reader takes the whole message or
+    /// none of it.
+    pub fn checked(&self, hash: u64, facts: usize) -> Result<&[f32], PredicateRefusal> {
+        if self.domain_hash != hash || self.count as usize != facts || facts > MAX_PREDICATES {
+            return Err(PredicateRefusal::OtherTable {
+                hash: self.domain_hash,
+                count: self.count,
+            });
+        }
+        let probs = &self.probability[..facts];
+        match probs.iter().position(|p| !(0.0..=1.0).contains(p)) {
+            Some(index) => Err(PredicateRefusal::BadProbability {
+                index,
+                value: probs[index],
+            }),
+            None => Ok(probs),
+        }
+    }
 }
+
+/// Why a reader refuses a [`PredicateState`] ([`PredicateState::checked`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PredicateRefusal {
+    /// Grounded from another table (another domain or task), or a count that does not fit.
+    OtherTable { hash: u64, count: u32 },
+    /// Probability `index` is NaN or outside [0, 1].
+    BadProbability { index: usize, value: f32 },
+}
+
+impl std::fmt::Display for PredicateRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::OtherTable { hash, count } => write!(
+                f,
+                "predicates grounded from another table (hash {hash:#018x}, {count} facts)"
+            ),
+            Self::BadProbability { index, value } => write!(
+                f,
+                "predicate {index} has probability {value}, not a number in [0, 1]"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for PredicateRefusal {}
 
 impl Default for PredicateState {
     fn default() -> Self {
@@ -596,6 +643,14 @@ pub mod service {
         DISTURBANCE,
         EPISODE,
     ];
+
+    /// Whether one role writes `service` by the contract: such a service admits a single
+    /// publisher, so a stray second writer is refused when it opens its port (a restart or
+    /// a swap connects once the old writer is gone). Disturbances and episode controls
+    /// may come from several tools at once.
+    pub fn sole_writer(service: &str) -> bool {
+        !matches!(service, DISTURBANCE | EPISODE)
+    }
 
     /// The full name of `service` in the pipeline `prefix`: `"<prefix>/<service>"`.
     pub fn name(prefix: &str, service: &str) -> String {

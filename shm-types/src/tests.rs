@@ -217,3 +217,39 @@ fn episode_task_names_are_bounded() {
     bad.task_len = 200;
     assert_eq!(bad.task(), None);
 }
+
+#[test]
+fn predicate_states_are_taken_whole_or_refused() {
+    let mut p = PredicateState {
+        domain_hash: 42,
+        count: 3,
+        ..Default::default()
+    };
+    p.probability[..3].copy_from_slice(&[0.0, 0.5, 1.0]);
+    assert_eq!(p.checked(42, 3), Ok(&[0.0, 0.5, 1.0][..]));
+    assert_eq!(
+        p.checked(43, 3),
+        Err(PredicateRefusal::OtherTable { hash: 42, count: 3 })
+    );
+    assert!(p.checked(42, 4).is_err());
+    // A count beyond the wire's capacity never indexes past it.
+    let mut huge = p;
+    huge.count = u32::MAX;
+    assert!(huge.checked(42, u32::MAX as usize).is_err());
+    for bad in [f32::NAN, -0.1, 1.5, f32::INFINITY, f32::NEG_INFINITY] {
+        let mut q = p;
+        q.probability[1] = bad;
+        match q.checked(42, 3) {
+            Err(PredicateRefusal::BadProbability { index: 1, value }) => {
+                assert!(value.is_nan() == bad.is_nan() && (bad.is_nan() || value == bad))
+            }
+            other => panic!("{bad}: {other:?}"),
+        }
+        assert!(
+            q.checked(42, 3)
+                .unwrap_err()
+                .to_string()
+                .contains("predicate 1")
+        );
+    }
+}

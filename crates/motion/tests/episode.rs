@@ -76,6 +76,7 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
     let mut ops: Vec<String> = Vec::new();
     let mut op: Option<OperatorKey> = None;
     let mut error = None;
+    let mut refused: Option<String> = None;
     let mut last_true = String::new();
     let ticks = (max_sim_s * 120.0) as u64;
     for tick in 0..ticks {
@@ -111,10 +112,10 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
             match arbiter.decide(&probs) {
                 Decision::GoalReached => {
                     return Outcome {
-                        success: true,
+                        success: refused.is_none(),
                         ops,
                         sim_s: tick as f64 / 120.0,
-                        error,
+                        error: error.or(refused.map(|r| format!("the sim refused {r}"))),
                     };
                 }
                 Decision::NoPlan => {
@@ -147,7 +148,10 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
                         obs.objects[0].translation
                     );
                 }
-                world.command(&c.position)
+                // The expert's commands are ones the sim accepts (continuous, in limits).
+                if let Err(why) = world.accept_command(&c.position) {
+                    refused.get_or_insert(format!("tick {tick}: {why}"));
+                }
             }
             Err(e) => {
                 if error.is_none() {

@@ -32,8 +32,8 @@ type ImageService =
 
 /// Most samples a reader can queue (a service's `subscriber_max_buffer_size`).
 pub const MAX_QUEUE: usize = 16;
-/// Publishers a service accepts (more than one so a restarted process can join while the
-/// dead one is being cleaned up).
+/// Publishers a service that several tools may write accepts ([`service::sole_writer`]
+/// services accept one).
 pub const MAX_PUBLISHERS: usize = 4;
 /// Subscribers a service accepts.
 pub const MAX_SUBSCRIBERS: usize = 16;
@@ -47,6 +47,35 @@ pub const MAX_EVENT_PORTS: usize = 32;
 /// writer needs 1 for late joiners, and iceoryx2 refuses a port that asks for more history
 /// than the service was created with.
 pub const SERVICE_HISTORY: usize = 1;
+
+/// Publishers the service `full` (`<prefix>/<service>`) admits.
+fn max_publishers(full: &str) -> usize {
+    let short = service::ALL.iter().find(|s| {
+        full.strip_suffix(*s)
+            .is_some_and(|head| head.is_empty() || head.ends_with('/'))
+    });
+    match short {
+        Some(s) if service::sole_writer(s) => 1,
+        _ => MAX_PUBLISHERS,
+    }
+}
+
+/// A publisher that could not be created: when the service already has all the writers
+/// it admits, says so plainly (a second writer on a one-writer service is refused).
+fn publisher_refused(full: &str, publishers: usize, e: impl core::fmt::Debug) -> RtError {
+    let max = max_publishers(full);
+    if publishers >= max {
+        RtError::Port {
+            service: full.to_string(),
+            action: "create a publisher".into(),
+            reason: format!("it admits {max} writer(s) and has {publishers} already ({e:?})"),
+            hint: " (one role writes this service: stop the process that writes it first; a \
+                   restart or a swap connects once the old writer is gone)",
+        }
+    } else {
+        RtError::port(full, "create a publisher", e)
+    }
+}
 
 /// How a service's samples are kept.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -201,13 +230,14 @@ impl Pipeline {
     /// The publish-subscribe service of fixed-size messages `full`, with the settings every
     /// participant uses.
     fn fixed_service<T: Message>(&self, full: &str) -> Result<FixedService<T>, RtError> {
+        let publishers = max_publishers(full);
         self.node
             .service_builder(&self.iox_name(full)?)
             .publish_subscribe::<T>()
             .history_size(SERVICE_HISTORY)
             .subscriber_max_buffer_size(MAX_QUEUE)
             .subscriber_max_borrowed_samples(MAX_BORROWED)
-            .max_publishers(MAX_PUBLISHERS)
+            .max_publishers(publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
@@ -217,6 +247,7 @@ impl Pipeline {
     /// The image service `full` (`[u8]` slices with an [`ImageHeader`]; no history: frames
     /// are large and only the next one matters).
     fn image_service(&self, full: &str) -> Result<ImageService, RtError> {
+        let publishers = max_publishers(full);
         self.node
             .service_builder(&self.iox_name(full)?)
             .publish_subscribe::<[u8]>()
@@ -224,7 +255,7 @@ impl Pipeline {
             .history_size(0)
             .subscriber_max_buffer_size(MAX_QUEUE)
             .subscriber_max_borrowed_samples(MAX_BORROWED)
-            .max_publishers(MAX_PUBLISHERS)
+            .max_publishers(publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
@@ -249,7 +280,9 @@ impl Pipeline {
             .publisher_builder()
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| RtError::port(&full, "create a publisher", e))?;
+            .map_err(|e| {
+                publisher_refused(&full, pubsub.dynamic_config().number_of_publishers(), e)
+            })?;
         let events = self.events(&full)?;
         let notifier = notifier(&events, &full)?;
         let connect_listener = match kind {
@@ -333,7 +366,9 @@ impl Pipeline {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| RtError::port(&full, "create an image publisher", e))?;
+            .map_err(|e| {
+                publisher_refused(&full, pubsub.dynamic_config().number_of_publishers(), e)
+            })?;
         let notifier = notifier(&self.events(&full)?, &full)?;
         Ok(ImageWriter {
             name: full,

@@ -7,10 +7,12 @@
 //! - [`search`]: A* with h_max (optimal) and greedy best-first with h_FF;
 //! - [`rlds`]: the RLDS chain (entry and run conditions by goal regression);
 //! - [`choose`]: operator choice per the paper's Algorithm 1, with hysteresis;
-//! - [`task`]: task files.
+//! - [`task`]: task files;
+//! - [`dwell`]: demonstration pacing (a change of decision held back a random time).
 
 pub mod bitset;
 pub mod choose;
+pub mod dwell;
 mod error;
 pub mod ground;
 pub mod pddl;
@@ -21,6 +23,7 @@ pub mod task;
 
 pub use bitset::BitSet;
 pub use choose::{Arbiter, Decision, Thresholds, cond_holds, crisp};
+pub use dwell::Dwell;
 pub use error::{ParseError, Pos, SymbolicError};
 pub use ground::{Cond, GroundOp, GroundTask};
 pub use pddl::{Domain, Problem};

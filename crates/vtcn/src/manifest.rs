@@ -26,6 +26,10 @@ pub struct Manifest {
     pub training: serde_json::Value,
     /// Validation metrics of the shipped weights.
     pub metrics: serde_json::Value,
+    /// The model it was fine-tuned from (`--init`): that model's command, commit and
+    /// data, so the whole chain stays on record; absent when trained from scratch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<serde_json::Value>,
 }
 
 /// FNV-1a over the fact names (each ended by a 0 byte), as 16 hex digits.
@@ -132,9 +136,19 @@ pub fn save_weights(model: &Vtcn, path: &Path) -> Result<(), VtcnError> {
 /// Loads weights saved by [`save_weights`] into `model`.
 pub fn load_weights(model: &mut Vtcn, path: &Path) -> Result<(), VtcnError> {
     let mut store = BurnpackStore::from_file(path).auto_extension(false);
-    model.load_from(&mut store).map_err(|e| VtcnError::Format {
+    let applied = model.load_from(&mut store).map_err(|e| VtcnError::Format {
         path: path.to_path_buf(),
         why: format!("{e}"),
     })?;
+    if !applied.missing.is_empty() || !applied.errors.is_empty() {
+        return Err(VtcnError::Format {
+            path: path.to_path_buf(),
+            why: format!(
+                "weights do not fit this architecture ({} missing, {} errors)",
+                applied.missing.len(),
+                applied.errors.len()
+            ),
+        });
+    }
     Ok(())
 }

@@ -41,6 +41,10 @@ pub struct TrainOptions {
     /// arm passes through an approach region in a fraction of a second) and would
     /// otherwise be learned as "never".
     pub pos_weight_max: f64,
+    /// Start from these weights (a `.bpk` of the same architecture) instead of random
+    /// ones: fine-tuning a shipped model on new demonstrations.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -432,6 +436,9 @@ pub fn train(
         history: Vec::new(),
         best_epoch: 0,
     };
+    if let Some(init) = &options.init {
+        load_weights(&mut model, init)?;
+    }
     if resume && state_path.exists() {
         let saved: TrainState = crate::read_json(&state_path)?;
         let same = TrainOptions {

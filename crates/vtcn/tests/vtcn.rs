@@ -130,6 +130,7 @@ fn options(epochs: usize) -> TrainOptions {
         seed: 7,
         validation_fraction: 0.25,
         pos_weight_max: 4.0,
+        init: None,
     }
 }
 
@@ -216,6 +217,29 @@ fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
     other.lr = 1e-2;
     let err = train::train(&c, &out, &other, true, &mut |_| {}).expect_err("refused");
     assert!(err.to_string().contains("other options"), "{err}");
+    // Fine-tuning from the best weights with a vanishing step starts where they were: its
+    // first validation equals theirs, unlike a run from random weights.
+    let best = &state.history[state.best_epoch - 1].validation;
+    let tune = TrainOptions {
+        init: Some(out.join("best.bpk")),
+        lr: 1e-12,
+        ..options(1)
+    };
+    let tuned = train::train(&c, &dir.join("tuned"), &tune, false, &mut |_| {}).unwrap();
+    let v = &tuned.history[0].validation;
+    assert!(
+        (v.loss.pred - best.loss.pred).abs() < 1e-3 * best.loss.pred.max(1e-6),
+        "fine-tuned from best: predicate loss {} vs {}",
+        v.loss.pred,
+        best.loss.pred
+    );
+    assert!((v.accuracy - best.accuracy).abs() < 1e-9);
+    // Weights of another shape are refused.
+    let mut wider = tune.clone();
+    wider.architecture.latent *= 2;
+    let err =
+        train::train(&c, &dir.join("wider"), &wider, false, &mut |_| {}).expect_err("refused");
+    assert!(err.to_string().contains("best.bpk"), "{err}");
     train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
     assert!(
         std::fs::read_to_string(dir.join("curves.svg"))
@@ -268,6 +292,7 @@ fn a_model_for_another_fact_table_is_refused_naming_both() {
         commit: String::new(),
         training: serde_json::json!({}),
         metrics: serde_json::json!({}),
+        init: None,
     };
     assert!(manifest.check_facts(&facts(), Path::new("m")).is_ok());
     let domain = vec!["(square-left)".to_string(), "(drawer-open)".to_string()];

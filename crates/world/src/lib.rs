@@ -23,6 +23,36 @@ use dpdl_kitchen::{KitchenConfig, KitchenError, LinkShape, ObjectShape, Panda, S
 use glam::{DAffine3, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
+/// How far a wire command's target may jump from the previous target: as far as the
+/// velocity limits go in this long, s. The expert's trajectories move at half those
+/// limits, so this leaves room for a motion process that stalled for 0.2 s.
+pub const MAX_COMMAND_JUMP_S: f64 = 0.1;
+/// A target this far outside a position limit is still taken (and clamped): rounding.
+const LIMIT_TOLERANCE: f64 = 1e-6;
+
+/// Why the world refused a joint command ([`World::accept_command`]).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum CommandRefusal {
+    #[error("joint {index} target {value} is not finite")]
+    NotFinite { index: usize, value: f64 },
+    #[error("joint {index} target {value} is outside its limits [{lower}, {upper}]")]
+    OutOfLimits {
+        index: usize,
+        value: f64,
+        lower: f64,
+        upper: f64,
+    },
+    #[error(
+        "joint {index} target jumps from {from:.4} to {to:.4}, more than the {max:.4} its velocity limit allows in {MAX_COMMAND_JUMP_S} s"
+    )]
+    Jump {
+        index: usize,
+        from: f64,
+        to: f64,
+        max: f64,
+    },
+}
+
 /// What the world can fail at.
 #[derive(Debug, thiserror::Error)]
 pub enum WorldError {
@@ -345,8 +375,44 @@ impl World {
         &self.panda
     }
 
+    /// Sets the joint target of a command from outside (the `robot/joint_command` wire),
+    /// or refuses it and keeps the previous target: a NaN or infinite entry, one outside
+    /// the joint limits, or a target further from the previous one than the velocity
+    /// limits cover in [`MAX_COMMAND_JUMP_S`] (as Franka's controller refuses a
+    /// discontinuous command). A command that cannot be followed is never half-taken.
+    pub fn accept_command(&mut self, target: &[f64; 9]) -> Result<(), CommandRefusal> {
+        let (lo, hi) = self.panda.position_limits();
+        let vmax = self.panda.velocity_limits();
+        for i in 0..9 {
+            let (value, from) = (target[i], self.q_target[i]);
+            if !value.is_finite() {
+                return Err(CommandRefusal::NotFinite { index: i, value });
+            }
+            if value < lo[i] - LIMIT_TOLERANCE || value > hi[i] + LIMIT_TOLERANCE {
+                return Err(CommandRefusal::OutOfLimits {
+                    index: i,
+                    value,
+                    lower: lo[i],
+                    upper: hi[i],
+                });
+            }
+            let max = vmax[i] * MAX_COMMAND_JUMP_S;
+            if (value - from).abs() > max {
+                return Err(CommandRefusal::Jump {
+                    index: i,
+                    from,
+                    to: value,
+                    max,
+                });
+            }
+        }
+        self.command(target);
+        Ok(())
+    }
+
     /// Sets the joint target (7 arm rad, 2 fingers m); values are clamped to the limits.
-    /// NaN entries keep the previous target.
+    /// NaN entries keep the previous target. The world's own input (tests, resets); a
+    /// command from the wire goes through [`World::accept_command`].
     pub fn command(&mut self, target: &[f64; 9]) {
         let (lo, hi) = self.panda.position_limits();
         for i in 0..9 {

@@ -347,3 +347,42 @@ fn joint_velocity_is_the_mean_over_the_command_period() {
     run(&mut w, 10);
     assert_eq!(w.truth().joint_velocities[0], 0.0);
 }
+
+#[test]
+fn a_wire_command_the_arm_cannot_follow_is_refused_whole() {
+    use dpdl_world::{CommandRefusal, MAX_COMMAND_JUMP_S};
+    let (c, mut w) = near_counter(4);
+    let home = c.robot.home;
+    let vmax = w.panda().velocity_limits();
+    // A small continuous step is taken.
+    let mut step = home;
+    step[0] += 0.5 * vmax[0] * MAX_COMMAND_JUMP_S;
+    w.accept_command(&step).unwrap();
+    run(&mut w, 60);
+    assert!((w.truth().joints[0] - step[0]).abs() < 1e-9);
+    // NaN, infinite, beyond the limits, or a jump: refused, and the target stays.
+    let cases: [(usize, f64); 5] = [
+        (1, f64::NAN),
+        (2, f64::INFINITY),
+        (3, 1.0e9),
+        (3, 1.0),
+        (0, step[0] + 2.0 * vmax[0] * MAX_COMMAND_JUMP_S),
+    ];
+    for (i, v) in cases {
+        let mut bad = step;
+        bad[i] = v;
+        let err = w.accept_command(&bad).unwrap_err();
+        match (i, err) {
+            (1 | 2, CommandRefusal::NotFinite { index, .. }) => assert_eq!(index, i),
+            (3, CommandRefusal::OutOfLimits { index, .. }) => assert_eq!(index, 3),
+            (0, CommandRefusal::Jump { index, .. }) => assert_eq!(index, 0),
+            other => panic!("{v}: {other:?}"),
+        }
+        assert!(err.to_string().contains(&format!("joint {i}")), "{err}");
+        run(&mut w, 60);
+        let q = w.truth().joints;
+        for j in 0..9 {
+            assert!((q[j] - step[j]).abs() < 1e-9, "joint {j} moved after {err}");
+        }
+    }
+}

@@ -13,7 +13,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
 use dpdl_symbolic::{
-    Arbiter, Decision, Domain, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
+    Arbiter, Decision, Domain, Dwell, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
     Thresholds, plan,
 };
 use shm_types::{
@@ -46,6 +46,14 @@ struct Cli {
     /// Write a decision trace (JSON lines) to this file.
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// Demonstration pacing (for collecting training data, not for evaluation): after the
+    /// choice changes, keep publishing the previous one for a random 0..S seconds of sim
+    /// time, so that recordings show the arm at rest at operators' end states.
+    #[arg(long, value_name = "S")]
+    dwell_max_s: Option<f64>,
+    /// Seed of the dwell times (scripts/collect passes the scene seed).
+    #[arg(long, default_value_t = 0)]
+    dwell_seed: u64,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -290,6 +298,20 @@ fn run(cli: &Cli) -> Result<()> {
         pipeline.prefix()
     );
 
+    if let Some(max_s) = cli.dwell_max_s
+        && !(max_s.is_finite() && (0.0..=60.0).contains(&max_s))
+    {
+        bail!("--dwell-max-s must be within 0..=60 s, not {max_s}");
+    }
+    let mut dwell = cli
+        .dwell_max_s
+        .map(|max_s| Dwell::<Published, OperatorCommand>::new(max_s, cli.dwell_seed));
+    if let Some(max_s) = cli.dwell_max_s {
+        eprintln!(
+            "dpdl-arbiter: demonstration pacing: each change of choice held 0..{max_s} s of sim time"
+        );
+    }
+
     let mut last: Option<(Published, OperatorCommand)> = None;
     let mut last_sent = Instant::now();
     let mut refused = 0u64;
@@ -311,17 +333,21 @@ fn run(cli: &Cli) -> Result<()> {
             a.arrived(p.header.publish_ns);
         }
         if let Some(p) = newest {
-            if p.domain_hash != hash || p.count as usize != facts {
-                refused += 1;
-                if refused.is_power_of_two() {
-                    eprintln!(
-                        "dpdl-arbiter: refusing predicates grounded from another domain (hash {:#018x}, {} facts; expected {hash:#018x}, {facts}); {refused} so far",
-                        p.domain_hash, p.count
-                    );
+            // Any process may publish predicates: a message from another table, or with a
+            // probability that is no probability (a learned backend's NaN), is refused
+            // whole, counted, and logged at a falling rate.
+            let probs = match p.checked(hash, facts) {
+                Ok(probs) => probs,
+                Err(why) => {
+                    refused += 1;
+                    if refused.is_power_of_two() {
+                        eprintln!(
+                            "dpdl-arbiter: refusing a predicate state: {why} (expected table {hash:#018x}, {facts} facts); {refused} refused so far"
+                        );
+                    }
+                    continue;
                 }
-                continue;
-            }
-            let probs = &p.probability[..facts];
+            };
             let decision = arbiter.decide(probs);
             let (status, op) = match decision {
                 Decision::GoalReached => (OperatorStatus::GoalReached, None),
@@ -354,6 +380,15 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
             }
+            let (published, cmd) = match dwell.as_mut() {
+                Some(d) => {
+                    let (key, mut held) = d.pace(published, cmd, p.header.sim_time_ns);
+                    // The held choice answers this frame (lockstep matches ticks).
+                    held.header = cmd.header;
+                    (key, held)
+                }
+                None => (published, cmd),
+            };
             // A new disturbance is announced at once even when the choice stays the same,
             // so everything downstream (and the reaction benchmark) sees when it was seen.
             let new_disturbance = last.is_none_or(|(_, c)| {
@@ -376,7 +411,10 @@ fn run(cli: &Cli) -> Result<()> {
     if let Some(mut w) = trace {
         w.flush()?;
     }
-    eprintln!("dpdl-arbiter: stopped ({} replans)", arbiter.replans());
+    eprintln!(
+        "dpdl-arbiter: stopped ({} replans, {refused} predicate states refused)",
+        arbiter.replans()
+    );
     Ok(())
 }
 

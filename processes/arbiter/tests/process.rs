@@ -167,11 +167,47 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
         "a foreign domain's predicates were decided on"
     );
     let refusal = rx.recv_timeout(Duration::from_secs(5)).unwrap();
-    assert!(refusal.contains("refusing predicates"), "{refusal}");
+    assert!(refusal.contains("another table"), "{refusal}");
+    // The right table with a NaN, then a 5.0: refused whole, counted, logged at a
+    // falling rate (the 1st and 2nd refusal are logged, the 3rd is not); a sound state
+    // after them is decided on.
+    let publish_bad = |w: &mut dpdl_rt::Writer<PredicateState>, frame: u64, value: f32| {
+        let mut p = PredicateState {
+            domain_hash: t.table_hash(),
+            count: t.num_facts() as u32,
+            ..Default::default()
+        };
+        p.probability[2] = value;
+        p.header.trace.frame_seq = frame;
+        w.publish(&p).unwrap();
+    };
+    publish_bad(&mut predicates, 1001, f32::NAN);
+    let refusal = rx.recv_timeout(Duration::from_secs(5)).unwrap();
+    assert!(refusal.contains("probability NaN"), "{refusal}");
+    assert!(refusal.contains("2 refused so far"), "{refusal}");
+    publish_bad(&mut predicates, 1002, 5.0);
+    // A state reader keeps the newest sample only: let the arbiter take this one before
+    // the next replaces it (it answers refused states with nothing to wait on).
+    std::thread::sleep(Duration::from_millis(300));
+    publish(&mut predicates, &t.init, 1003, t.table_hash());
+    let sound = answer(1003);
+    assert_eq!(sound.status(), Some(OperatorStatus::Running));
+    let mut seen = Vec::new();
+    commands
+        .drain(|c| seen.push(c.header.trace.frame_seq))
+        .unwrap();
+    assert!(!seen.contains(&1001) && !seen.contains(&1002), "{seen:?}");
 
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let status = child.wait().unwrap();
     assert!(status.success(), "SIGTERM ends the arbiter cleanly");
+    // The stderr reader ends at the child's exit.
+    let rest: Vec<String> = rx.iter().collect();
+    assert!(
+        rest.iter()
+            .any(|l| l.contains("3 predicate states refused")),
+        "{rest:?}"
+    );
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
         .unwrap()
         .lines()
@@ -179,11 +215,11 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
         .collect();
     assert_eq!(
         lines.len(),
-        executed.len() + 1,
-        "one trace line per decision"
+        executed.len() + 2,
+        "one trace line per decision (the plan, the goal, the sound state after the refusals)"
     );
+    assert_eq!(lines[executed.len()]["chosen"], "goal-reached");
     assert_eq!(lines[0]["chosen"], "(approach-drawer)");
-    assert_eq!(lines.last().unwrap()["chosen"], "goal-reached");
     assert!(lines[0]["unmet_above"].as_array().unwrap().len() == expected.ops.len() - 1);
     let _ = std::fs::remove_file(&trace);
     let _ = std::fs::remove_file(&cfg);

@@ -240,6 +240,7 @@ fn tiny_model(dir: &std::path::Path, facts: Vec<String>) {
         commit: String::new(),
         training: serde_json::json!({}),
         metrics: serde_json::json!({}),
+        init: None,
     };
     std::fs::write(
         dir.join("manifest.json"),

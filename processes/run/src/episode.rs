@@ -52,6 +52,9 @@ pub struct Spec {
     /// Record the episode (the `record` role): the MCAP file and the image rate, Hz of
     /// sim time (0: every frame).
     pub record: Option<(PathBuf, f64)>,
+    /// Demonstration pacing: the arbiter holds each change of choice for a random
+    /// 0..this many seconds of sim time (`--dwell-max-s`, seeded by the scene seed).
+    pub dwell_max_s: Option<f64>,
 }
 
 /// How an episode ended.
@@ -249,9 +252,19 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
             spec.config_path.display()
         )
     })?;
-    let out: Vec<String> = words.iter().map(|w| fill(w, spec)).collect();
+    let mut out: Vec<String> = words.iter().map(|w| fill(w, spec)).collect();
     if out.is_empty() {
         bail!("roles.{role} in {} is empty", spec.config_path.display());
+    }
+    if role == "arbiter"
+        && let Some(max_s) = spec.dwell_max_s
+    {
+        out.extend([
+            "--dwell-max-s".into(),
+            max_s.to_string(),
+            "--dwell-seed".into(),
+            spec.seed.to_string(),
+        ]);
     }
     Ok(out)
 }

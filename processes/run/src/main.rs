@@ -172,6 +172,11 @@ enum Command {
         /// and open-drawer: one object handled per episode).
         #[arg(long, value_delimiter = ',')]
         tasks: Vec<String>,
+        /// The arbiter holds each change of operator for a random 0..S s of sim time, so
+        /// that the demonstrations show the arm at rest at operators' end states (a
+        /// perception model never shown a resting arm reads it as moving); 0 turns it off.
+        #[arg(long, default_value_t = 1.0, value_name = "S")]
+        dwell_max_s: f64,
     },
 }
 
@@ -223,7 +228,16 @@ fn main() {
             rate,
             first_seed,
             tasks,
-        }) => collect(&common, episodes, &out, jobs, rate, first_seed, tasks),
+            dwell_max_s,
+        }) => collect(
+            &common,
+            episodes,
+            &out,
+            jobs,
+            (rate, dwell_max_s),
+            first_seed,
+            tasks,
+        ),
         None => run_one(&cli.run),
     };
     match result {
@@ -389,6 +403,7 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         prefix,
         timeout_s: a.common.timeout,
         max_sim_s: a.common.max_sim_s,
+        dwell_max_s: None,
     };
     let bar = ProgressBar::new_spinner();
     bar.set_style(ProgressStyle::with_template("{spinner} {msg}").context("progress style")?);
@@ -555,6 +570,7 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         log_dir: PathBuf::new(),
         scenario: None,
         record: None,
+        dwell_max_s: None,
     };
     for role in episode::ROLES {
         let argv = episode::command_line(&config, role, &spec)?;
@@ -681,6 +697,7 @@ fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> 
         prefix: format!("dpdl-{kind}-{pid}-{job}"),
         timeout_s: common.timeout,
         max_sim_s: common.max_sim_s,
+        dwell_max_s: None,
     }
 }
 
@@ -749,7 +766,7 @@ fn collect(
     episodes: usize,
     out: &std::path::Path,
     jobs: usize,
-    rate: f64,
+    (rate, dwell_max_s): (f64, f64),
     first_seed: u64,
     tasks: Vec<String>,
 ) -> Result<bool> {
@@ -764,6 +781,9 @@ fn collect(
     }
     if !(rate > 0.0 && rate.is_finite()) {
         return Err(Usage("--rate must be above 0 (frames per second of sim time)".into()).into());
+    }
+    if !(dwell_max_s.is_finite() && (0.0..=60.0).contains(&dwell_max_s)) {
+        return Err(Usage("--dwell-max-s must be within 0..=60 s".into()).into());
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // Tasks in turn, each on its next seed whose scene does not already satisfy its goal.
@@ -785,6 +805,7 @@ fn collect(
     let t0 = std::time::Instant::now();
     let (outcomes, errors) = run_pool(&config, &work, jobs, |job, task, seed| Spec {
         record: Some((file_of(task, seed), rate)),
+        dwell_max_s: (dwell_max_s > 0.0).then_some(dwell_max_s),
         ..pool_spec(common, "collect", job, task, seed)
     })?;
     let wall_s = t0.elapsed().as_secs_f64();
@@ -827,6 +848,7 @@ fn collect(
     let summary = serde_json::json!({
         "episodes": index,
         "rate_hz": rate,
+        "dwell_max_s": dwell_max_s,
         "tasks": tasks,
         "succeeded": ok,
         "wall_s": wall_s,

@@ -379,6 +379,7 @@ fn run(cli: &Cli) -> Result<()> {
     let state_every = (r.control_hz / r.joint_state_hz).max(1) as u64;
     let mut rate = RateLoop::new(MonotonicClock, r.control_hz as f64)?;
     let mut tick: u64 = 0;
+    let mut commands_refused: u64 = 0;
     while !shutdown::requested() && cli.ticks.is_none_or(|n| tick < n) {
         // Inputs first: episode control, disturbances.
         let mut eps = Vec::new();
@@ -435,10 +436,18 @@ fn run(cli: &Cli) -> Result<()> {
                 newest
             }
         };
-        if let Some(c) = command {
-            // The wire contract says commands are never NaN; the world ignores NaN entries
-            // all the same, and clamps to the limits.
-            sim.world.command(&c.position);
+        if let Some(c) = command
+            && let Err(why) = sim.world.accept_command(&c.position)
+        {
+            // Any process may write commands: one the arm cannot follow is refused (the
+            // previous target holds), counted, and logged at a falling rate.
+            commands_refused += 1;
+            if commands_refused.is_power_of_two() {
+                eprintln!(
+                    "dpdl-sim: refusing a joint command (tick {}): {why}; {commands_refused} refused so far",
+                    c.header.trace.sim_tick
+                );
+            }
         }
         if sim.running {
             for _ in 0..substeps {
@@ -456,7 +465,7 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let stats = rate.stats();
     eprintln!(
-        "dpdl-sim: stopped at tick {tick} ({} frames, {} disturbances refused, {} overruns)",
+        "dpdl-sim: stopped at tick {tick} ({} frames, {} disturbances refused, {commands_refused} joint commands refused, {} overruns)",
         out.frame_seq, sim.refused, stats.overruns
     );
     Ok(())

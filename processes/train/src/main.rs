@@ -91,6 +91,10 @@ struct PerceptionArgs {
     /// Cap of the weight on a fact's positive frames (1: unweighted).
     #[arg(long, default_value_t = 8.0)]
     pos_weight_max: f64,
+    /// Fine-tune: start from this model directory's weights (same architecture and fact
+    /// table) instead of random ones. Its provenance goes into the new manifest.
+    #[arg(long, value_name = "MODEL_DIR")]
+    init: Option<PathBuf>,
 }
 
 /// Refused input: exit status 2.
@@ -313,6 +317,42 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         VtcnConfig::shipped(facts)
     };
     architecture.input_px = input_px;
+    // Fine-tuning: the starting model must be this very network, for these facts. Its
+    // weights are copied first, since --out may be the same directory.
+    let init = match &a.init {
+        Some(dir) => {
+            let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
+            m.check_facts(&cache.header.facts, dir)
+                .map_err(|e| Refused(e.to_string()))?;
+            if m.architecture != architecture {
+                return Err(Refused(format!(
+                    "--init {}: its architecture {:?} is not the one trained here {:?}",
+                    dir.display(),
+                    m.architecture,
+                    architecture
+                ))
+                .into());
+            }
+            std::fs::create_dir_all(&a.out)
+                .with_context(|| format!("creating {}", a.out.display()))?;
+            let copy = a.out.join("init.bpk");
+            if !(a.resume && copy.exists()) {
+                std::fs::copy(dir.join("model.bpk"), &copy).with_context(|| {
+                    format!(
+                        "copying {} to {}",
+                        dir.join("model.bpk").display(),
+                        copy.display()
+                    )
+                })?;
+            }
+            let provenance = serde_json::json!({
+                "from": dir, "command": m.command, "commit": m.commit, "data": m.data,
+                "metrics": m.metrics, "init": m.init,
+            });
+            Some((copy, provenance))
+        }
+        None => None,
+    };
     let options = TrainOptions {
         architecture,
         epochs: a.epochs,
@@ -321,6 +361,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         seed: a.seed,
         validation_fraction: a.validation,
         pos_weight_max: a.pos_weight_max,
+        init: init.as_ref().map(|(copy, _)| copy.clone()),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let bar = ProgressBar::new(0);
@@ -395,7 +436,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     let wall_s = t0.elapsed().as_secs_f64();
-    ship(a, &cache, &state, &seeds, wall_s)
+    ship(a, &cache, &state, &seeds, wall_s, init.map(|(_, p)| p))
 }
 
 /// The best epoch's weights as the model, with its manifest, metrics and curves.
@@ -405,6 +446,7 @@ fn ship(
     state: &train::TrainState,
     seeds: &[u64],
     wall_s: f64,
+    init: Option<serde_json::Value>,
 ) -> Result<()> {
     let best = state
         .history
@@ -467,6 +509,7 @@ fn ship(
             "validation_loss": best.validation.loss,
             "worst": best.validation.worst(5).iter().map(|m| serde_json::json!({"fact": m.fact, "f1": m.f1, "accuracy": m.accuracy})).collect::<Vec<_>>(),
         }),
+        init,
     };
     let write = |name: &str, v: &dyn Fn() -> serde_json::Result<String>| -> Result<()> {
         let path = a.out.join(name);
