@@ -17,7 +17,8 @@ pub struct Dwell<K, V> {
 }
 
 impl<K: Copy + PartialEq, V: Copy> Dwell<K, V> {
-    /// Dwells of up to `max_s` seconds (clamped to 0..=60), drawn from `seed`.
+    /// Dwells of up to `max_s` seconds (clamped to 0..=60), drawn from `seed`; the first
+    /// choice passes at once.
     pub fn new(max_s: f64, seed: u64) -> Self {
         let max_s = if max_s.is_finite() {
             max_s.clamp(0.0, 60.0)
@@ -29,6 +30,16 @@ impl<K: Copy + PartialEq, V: Copy> Dwell<K, V> {
             rng: seed ^ 0x0d3e_11a7_5eed_0001,
             held: None,
             until_ns: None,
+        }
+    }
+
+    /// Like [`Dwell::new`], but starting from `(key, value)` (e.g. "no decision yet"), so
+    /// that the first choice waits its dwell too: the episode's first frames show the arm
+    /// at rest in its start pose.
+    pub fn starting_with(max_s: f64, seed: u64, key: K, value: V) -> Self {
+        Self {
+            held: Some((key, value)),
+            ..Self::new(max_s, seed)
         }
     }
 
@@ -103,6 +114,17 @@ mod tests {
             }
         }
         assert!(passed_at.is_some_and(|t| t <= 1000), "{passed_at:?}");
+    }
+
+    #[test]
+    fn a_dwell_from_the_start_holds_the_first_choice_too() {
+        let mut d = Dwell::starting_with(1.0, 5, 0, 'i');
+        assert_eq!(d.pace(1, 'a', 0), (0, 'i'));
+        let mut t = 0;
+        while d.pace(1, 'a', t).0 != 1 {
+            t += MS;
+        }
+        assert!(t > 0 && t <= 1000 * MS, "{t}");
     }
 
     #[test]

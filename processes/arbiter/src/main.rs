@@ -303,9 +303,23 @@ fn run(cli: &Cli) -> Result<()> {
     {
         bail!("--dwell-max-s must be within 0..=60 s, not {max_s}");
     }
+    // From "no decision yet", so that the first operator waits too: demonstrations then
+    // also show the arm at rest in its start pose, where every evaluation begins.
+    let idle = OperatorCommand {
+        domain_hash: hash,
+        plan_epoch: arbiter.epoch(),
+        operator_index: NO_OPERATOR,
+        status: OperatorStatus::Idle as u32,
+        ..Default::default()
+    };
+    let idle_key = Published {
+        status: OperatorStatus::Idle,
+        op: NO_OPERATOR,
+        epoch: arbiter.epoch(),
+    };
     let mut dwell = cli
         .dwell_max_s
-        .map(|max_s| Dwell::<Published, OperatorCommand>::new(max_s, cli.dwell_seed));
+        .map(|max_s| Dwell::starting_with(max_s, cli.dwell_seed, idle_key, idle));
     if let Some(max_s) = cli.dwell_max_s {
         eprintln!(
             "dpdl-arbiter: demonstration pacing: each change of choice held 0..{max_s} s of sim time"

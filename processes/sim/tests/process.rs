@@ -220,7 +220,7 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         .unwrap();
     let child = sim(
         &prefix,
-        &["--mode", "realtime", "--seed", "1", "--ticks", "240"],
+        &["--mode", "realtime", "--seed", "1", "--ticks", "360"],
     );
     // Wait for the first truth, then teleport the can onto the counter and close the gripper.
     let waitset = pipeline.waitset().unwrap();
@@ -250,8 +250,9 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         header: Header::default(),
     };
     disturb.publish(&d).unwrap();
-    // The first truth's joints with the fingers closed.
-    let mut position = [0.0; 9];
+    // The first truth's joints with the fingers closing by 1 cm each (a step the sim
+    // takes: within what their 0.2 m/s allows in 0.1 s).
+    let mut position = [0.03; 9];
     position[..7].copy_from_slice(&joints_of(&pipeline));
     let c = JointCommand {
         position,
@@ -284,15 +285,33 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         (p[0] - 0.62).abs() < 1e-3 && (p[1] - 0.30).abs() < 1e-3 && (p[2] - target_z).abs() < 2e-3,
         "{p:?}"
     );
+    // A jump of half a radian on the base joint is refused: the previous target holds.
+    // (After a pause: in real time the sim takes the newest command of each tick.)
+    std::thread::sleep(Duration::from_millis(200));
+    let mut jump = c;
+    jump.position[0] += 0.5;
+    commands.publish(&jump).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let after = joints_of(&pipeline);
     let (ok, err) = finish(child);
     assert!(ok, "{err}");
-    let mut fingers = None;
-    truths
-        .drain(|t| fingers = Some(t.gripper_opening_m))
-        .unwrap();
     assert!(
-        fingers.unwrap_or(1.0) < 0.01,
-        "the fingers closed as commanded: {fingers:?}"
+        err.contains("refusing a joint command") && err.contains("joint 0 target jumps"),
+        "{err}"
+    );
+    let mut last = None;
+    truths.drain(|t| last = Some(*t)).unwrap();
+    let last = last.expect("truths after the commands");
+    assert!(
+        (last.gripper_opening_m - 0.06).abs() < 0.005,
+        "the fingers closed as commanded: {}; {err}",
+        last.gripper_opening_m
+    );
+    assert!(
+        (after[0] - c.position[0]).abs() < 1e-6,
+        "the refused jump did not move the arm: {} vs {}",
+        after[0],
+        c.position[0]
     );
 }
 
