@@ -45,6 +45,12 @@ pub struct TrainOptions {
     /// ones: fine-tuning a shipped model on new demonstrations.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// Share of training samples whose joint input is zeroed (modality dropout), so that
+    /// what the image shows is learned from the image: without it the network read the
+    /// drawer's state off the arm's pose, and at the start pose (where the drawer is open
+    /// or shut by chance) answered 0.5 whatever the image showed.
+    #[serde(default)]
+    pub joint_dropout: f64,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -172,7 +178,14 @@ struct Batch {
     size: usize,
 }
 
-fn make_batch(cache: &Cache, items: &[(usize, usize)], history: usize, device: &Device) -> Batch {
+/// The samples `items` as tensors; `no_joints[n]` zeroes sample n's joint input.
+fn make_batch(
+    cache: &Cache,
+    items: &[(usize, usize)],
+    history: usize,
+    no_joints: &[bool],
+    device: &Device,
+) -> Batch {
     let h = &cache.header;
     let (s, t, f) = (h.input_px, h.target_px, h.facts.len());
     let b = items.len();
@@ -186,7 +199,8 @@ fn make_batch(cache: &Cache, items: &[(usize, usize)], history: usize, device: &
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
             rgb.extend(v.rgb.iter().map(|&p| p as f32 / 255.0));
-            joints.extend((0..9).map(|k| v.joints[k] as f32 * JOINT_SCALE[k]));
+            let keep = !no_joints.get(n).copied().unwrap_or(false);
+            joints.extend((0..9).map(|k| v.joints[k] as f32 * JOINT_SCALE[k] * keep as u8 as f32));
         }
         let v = cache.frame(cache.header.episodes[e].first + i);
         labels.extend(v.labels.iter().map(|&l| l as f32));
@@ -321,7 +335,7 @@ pub fn validate(
     let mut all_right = 0usize;
     let mut sum = Loss::default();
     for chunk in samples.chunks(batch.max(1)) {
-        let b = make_batch(cache, chunk, history, &device);
+        let b = make_batch(cache, chunk, history, &[], &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
         let (_, terms, probs) = loss(model, &b, noise, &weights);
         sum.add(&terms, b.size as f64);
@@ -490,7 +504,11 @@ pub fn train(
         device.seed(options.seed.wrapping_add(epoch as u64));
         let mut sum = Loss::default();
         for (step, chunk) in order.chunks(options.batch.max(1)).enumerate() {
-            let b = make_batch(cache, chunk, arch.history, &device);
+            let no_joints: Vec<bool> = chunk
+                .iter()
+                .map(|_| ((rng.next() >> 11) as f64 / (1u64 << 53) as f64) < options.joint_dropout)
+                .collect();
+            let b = make_batch(cache, chunk, arch.history, &no_joints, &device);
             let noise = Tensor::<2>::random(
                 [b.size, arch.latent],
                 Distribution::Normal(0.0, 1.0),

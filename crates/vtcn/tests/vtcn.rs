@@ -131,6 +131,7 @@ fn options(epochs: usize) -> TrainOptions {
         validation_fraction: 0.25,
         pos_weight_max: 4.0,
         init: None,
+        joint_dropout: 0.0,
     }
 }
 

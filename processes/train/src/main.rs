@@ -91,6 +91,10 @@ struct PerceptionArgs {
     /// Cap of the weight on a fact's positive frames (1: unweighted).
     #[arg(long, default_value_t = 8.0)]
     pos_weight_max: f64,
+    /// Share of training samples whose joint input is zeroed (modality dropout), so the
+    /// network learns from the image what the image shows.
+    #[arg(long, default_value_t = 0.0)]
+    joint_dropout: f64,
     /// Fine-tune: start from this model directory's weights (same architecture and fact
     /// table) instead of random ones. Its provenance goes into the new manifest.
     #[arg(long, value_name = "MODEL_DIR")]
@@ -280,9 +284,10 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         || a.lr.is_nan()
         || a.lr <= 0.0
         || !(0.0..1.0).contains(&a.validation)
+        || !(0.0..=1.0).contains(&a.joint_dropout)
     {
         return Err(Refused(
-            "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1)".into(),
+            "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1]".into(),
         )
         .into());
     }
@@ -362,6 +367,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         validation_fraction: a.validation,
         pos_weight_max: a.pos_weight_max,
         init: init.as_ref().map(|(copy, _)| copy.clone()),
+        joint_dropout: a.joint_dropout,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let bar = ProgressBar::new(0);
