@@ -18,8 +18,8 @@ use burn::module::Module;
 use burn::nn::conv::{
     Conv1d, Conv1dConfig, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
 };
-use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
-use burn::tensor::activation::relu;
+use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::{leaky_relu, relu};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
@@ -41,6 +41,12 @@ pub struct VtcnConfig {
     pub history: usize,
     /// Ground predicates (the output logits).
     pub facts: usize,
+    /// Leaky ReLU (slope 0.1) in the frame encoder instead of ReLU. Measured: with ReLU
+    /// the trained encoder's image path died (its encoding was the same for any image and
+    /// depended on the joints alone), and a dead ReLU gets no gradient to recover. Models
+    /// from before this field read it as false.
+    #[serde(default)]
+    pub leaky_encoder: bool,
 }
 
 impl VtcnConfig {
@@ -53,6 +59,7 @@ impl VtcnConfig {
             latent: 64,
             history: 3,
             facts,
+            leaky_encoder: true,
         }
     }
 
@@ -65,6 +72,7 @@ impl VtcnConfig {
             latent: 16,
             history: 3,
             facts,
+            leaky_encoder: true,
         }
     }
 
@@ -101,10 +109,29 @@ impl VtcnConfig {
     }
 }
 
+/// He (Kaiming) initialization for layers followed by a (leaky) ReLU, zero biases. burn's
+/// default (gain 1/sqrt(3)) shrinks the signal about 2.5x a layer: measured, five such
+/// convolutions left the image's part of an encoding at about 1 % (black and white frames
+/// encoded nearly alike), the joints, one layer deep, dominated, and training never
+/// learned to look at the image.
+fn he() -> Initializer {
+    Initializer::KaimingNormal {
+        gain: std::f64::consts::SQRT_2,
+        fan_out_only: false,
+    }
+}
+
 fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
     Conv2dConfig::new([c_in, c_out], [3, 3])
         .with_stride([2, 2])
         .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .with_initializer(he())
+        .init(device)
+}
+
+fn linear(d_in: usize, d_out: usize, device: &Device) -> Linear {
+    LinearConfig::new(d_in, d_out)
+        .with_initializer(he())
         .init(device)
 }
 
@@ -165,15 +192,16 @@ impl Vtcn {
             conv1: conv(3 + 2, c[0], device),
             conv2: conv(c[0] + 2, c[1], device),
             conv3: conv(c[1], c[2], device),
-            joints: LinearConfig::new(9, c[2]).init(device),
+            joints: linear(9, c[2], device),
             conv4: conv(2 * c[2], c[3], device),
             conv5: conv(c[3], c[4], device),
             temporal: Conv1dConfig::new(config.encoding_len(), config.dense, config.history)
+                .with_initializer(he())
                 .init(device),
-            dense: LinearConfig::new(config.dense, config.dense).init(device),
+            dense: linear(config.dense, config.dense, device),
             mean: LinearConfig::new(config.dense, config.latent).init(device),
             log_var: LinearConfig::new(config.dense, config.latent).init(device),
-            pred_hidden: LinearConfig::new(config.latent, config.dense).init(device),
+            pred_hidden: linear(config.latent, config.dense, device),
             pred_out: LinearConfig::new(config.dense, config.facts).init(device),
             dec_in: LinearConfig::new(config.latent, c[3] * d0 * d0).init(device),
             dec1: deconv(c[3], c[2], device),
@@ -212,16 +240,21 @@ impl Vtcn {
     /// One encoding per frame: `rgb` `[N, 3, S, S]` in [0, 1], `joints` `[N, 9]` (scaled
     /// by `frame::joints_input`) -> `[N, encoding_len]`.
     pub fn encode(&self, rgb: Tensor<4>, joints: Tensor<2>) -> Tensor<2> {
-        let x = relu(self.conv1.forward(Self::with_coords(rgb)));
-        let x = relu(self.conv2.forward(Self::with_coords(x)));
-        let x = relu(self.conv3.forward(x));
+        let act = |x: Tensor<4>| {
+            if self.config.leaky_encoder {
+                leaky_relu(x, 0.1)
+            } else {
+                relu(x)
+            }
+        };
+        let x = act(self.conv1.forward(Self::with_coords(rgb)));
+        let x = act(self.conv2.forward(Self::with_coords(x)));
+        let x = act(self.conv3.forward(x));
         let [n, c, h, w] = x.dims();
-        let j = relu(self.joints.forward(joints))
-            .reshape([n, c, 1, 1])
-            .expand([n, c, h, w]);
+        let j = act(self.joints.forward(joints).reshape([n, c, 1, 1])).expand([n, c, h, w]);
         let x = Tensor::cat(vec![x, j], 1);
-        let x = relu(self.conv4.forward(x));
-        let x = relu(self.conv5.forward(x));
+        let x = act(self.conv4.forward(x));
+        let x = act(self.conv5.forward(x));
         x.reshape([n, self.config.encoding_len()])
     }
 

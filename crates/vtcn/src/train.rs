@@ -51,6 +51,13 @@ pub struct TrainOptions {
     /// or shut by chance) answered 0.5 whatever the image showed.
     #[serde(default)]
     pub joint_dropout: f64,
+    /// Standard deviation of a Gaussian offset added to each training sample's arm joints
+    /// (the same offset on its three frames, so it adds no motion), rad. The start pose is
+    /// the scene's home pose plus seeded noise and every scene is demonstrated for several
+    /// tasks, so without it the start pose identifies the scene and the network learned
+    /// the scene's drawer state from it instead of from the image.
+    #[serde(default)]
+    pub joint_noise_rad: f64,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -165,6 +172,17 @@ impl SplitMix {
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
     }
+
+    /// Uniform in [0, 1).
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box-Muller).
+    fn normal(&mut self) -> f64 {
+        let u = 1.0 - self.unit();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * self.unit()).cos()
+    }
 }
 
 /// A batch as tensors.
@@ -178,12 +196,21 @@ struct Batch {
     size: usize,
 }
 
-/// The samples `items` as tensors; `no_joints[n]` zeroes sample n's joint input.
+/// How a training sample's joint input is altered (none for validation).
+#[derive(Debug, Clone, Copy, Default)]
+struct JointAugment {
+    /// Zero the joint input.
+    drop: bool,
+    /// Added to the 7 arm joints, rad.
+    offset_rad: [f32; 7],
+}
+
+/// The samples `items` as tensors, each's joints altered by `augment[n]` if given.
 fn make_batch(
     cache: &Cache,
     items: &[(usize, usize)],
     history: usize,
-    no_joints: &[bool],
+    augment: &[JointAugment],
     device: &Device,
 ) -> Batch {
     let h = &cache.header;
@@ -199,8 +226,11 @@ fn make_batch(
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
             rgb.extend(v.rgb.iter().map(|&p| p as f32 / 255.0));
-            let keep = !no_joints.get(n).copied().unwrap_or(false);
-            joints.extend((0..9).map(|k| v.joints[k] as f32 * JOINT_SCALE[k] * keep as u8 as f32));
+            let a = augment.get(n).copied().unwrap_or_default();
+            joints.extend((0..9).map(|k| {
+                let q = v.joints[k] as f32 + if k < 7 { a.offset_rad[k] } else { 0.0 };
+                if a.drop { 0.0 } else { q * JOINT_SCALE[k] }
+            }));
         }
         let v = cache.frame(cache.header.episodes[e].first + i);
         labels.extend(v.labels.iter().map(|&l| l as f32));
@@ -504,11 +534,16 @@ pub fn train(
         device.seed(options.seed.wrapping_add(epoch as u64));
         let mut sum = Loss::default();
         for (step, chunk) in order.chunks(options.batch.max(1)).enumerate() {
-            let no_joints: Vec<bool> = chunk
+            let augment: Vec<JointAugment> = chunk
                 .iter()
-                .map(|_| ((rng.next() >> 11) as f64 / (1u64 << 53) as f64) < options.joint_dropout)
+                .map(|_| JointAugment {
+                    drop: rng.unit() < options.joint_dropout,
+                    offset_rad: std::array::from_fn(|_| {
+                        (rng.normal() * options.joint_noise_rad) as f32
+                    }),
+                })
                 .collect();
-            let b = make_batch(cache, chunk, arch.history, &no_joints, &device);
+            let b = make_batch(cache, chunk, arch.history, &augment, &device);
             let noise = Tensor::<2>::random(
                 [b.size, arch.latent],
                 Distribution::Normal(0.0, 1.0),

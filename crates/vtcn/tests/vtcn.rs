@@ -132,6 +132,7 @@ fn options(epochs: usize) -> TrainOptions {
         pos_weight_max: 4.0,
         init: None,
         joint_dropout: 0.0,
+        joint_noise_rad: 0.0,
     }
 }
 
@@ -213,6 +214,15 @@ fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
     // Held-out episodes: well above chance (0.5) on both facts together.
     let val = &state.history[39].validation;
     assert!(val.accuracy > 0.7, "validation accuracy {}", val.accuracy);
+    // The first fact is seen only in the image (where the square is): a network that
+    // learned from the joints alone would be at chance on it.
+    let seen = &val.per_fact[0];
+    assert!(
+        seen.accuracy > 0.8,
+        "{} from the image: accuracy {}",
+        seen.fact,
+        seen.accuracy
+    );
     // Changed options are refused on resume.
     let mut other = options(41);
     other.lr = 1e-2;

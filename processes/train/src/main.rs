@@ -95,6 +95,10 @@ struct PerceptionArgs {
     /// network learns from the image what the image shows.
     #[arg(long, default_value_t = 0.0)]
     joint_dropout: f64,
+    /// Standard deviation of a Gaussian offset on each training sample's arm joints, rad
+    /// (the start pose must not identify the scene).
+    #[arg(long, default_value_t = 0.0)]
+    joint_noise_rad: f64,
     /// Fine-tune: start from this model directory's weights (same architecture and fact
     /// table) instead of random ones. Its provenance goes into the new manifest.
     #[arg(long, value_name = "MODEL_DIR")]
@@ -285,9 +289,10 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         || a.lr <= 0.0
         || !(0.0..1.0).contains(&a.validation)
         || !(0.0..=1.0).contains(&a.joint_dropout)
+        || !(0.0..=1.0).contains(&a.joint_noise_rad)
     {
         return Err(Refused(
-            "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1]".into(),
+            "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]".into(),
         )
         .into());
     }
@@ -368,6 +373,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         pos_weight_max: a.pos_weight_max,
         init: init.as_ref().map(|(copy, _)| copy.clone()),
         joint_dropout: a.joint_dropout,
+        joint_noise_rad: a.joint_noise_rad,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let bar = ProgressBar::new(0);
