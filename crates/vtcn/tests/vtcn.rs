@@ -326,3 +326,39 @@ fn a_model_for_another_fact_table_is_refused_naming_both() {
     let err = Manifest::load(&dir).unwrap_err().to_string();
     assert!(err.contains("facts_hash"), "{err}");
 }
+
+/// The shipped model's frame encoding must depend on the image: a model whose image path
+/// died in training (it did once: every image gave the same encoding) predicts from the
+/// joints alone and only looks like a perception model.
+#[test]
+fn the_shipped_model_looks_at_the_image() {
+    use burn::tensor::{Tensor, TensorData};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let device = dpdl_vtcn::device();
+    let (m, net) = dpdl_vtcn::load_model(&root.join("models/vtcn-perception"), &device).unwrap();
+    let s = m.architecture.input_px;
+    let joints =
+        dpdl_vtcn::frame::joints_input(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04, 0.04]);
+    let encode = |f: &dyn Fn(usize) -> f32| {
+        let rgb: Vec<f32> = (0..3 * s * s).map(f).collect();
+        let rgb = Tensor::<4>::from_data(TensorData::new(rgb, [1, 3, s, s]), &device);
+        let j = Tensor::<2>::from_data(TensorData::new(joints.to_vec(), [1, 9]), &device);
+        net.encode(rgb, j).into_data().to_vec::<f32>().unwrap()
+    };
+    let grey = encode(&|_| 0.5);
+    // A bright square in the lower half, where the drawer is.
+    let square = encode(&|i| {
+        let (y, x) = ((i % (s * s)) / s, i % s);
+        if (s / 2..3 * s / 4).contains(&y) && (s / 3..2 * s / 3).contains(&x) {
+            0.9
+        } else {
+            0.5
+        }
+    });
+    let diff: f32 = grey.iter().zip(&square).map(|(a, b)| (a - b).abs()).sum();
+    let size: f32 = grey.iter().map(|a| a.abs()).sum();
+    assert!(
+        diff > 1e-3 * size.max(1.0),
+        "encoding blind to the image: |diff| {diff}, |grey| {size}"
+    );
+}
