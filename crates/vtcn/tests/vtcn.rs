@@ -343,7 +343,7 @@ fn the_shipped_model_looks_at_the_image() {
         let rgb: Vec<f32> = (0..3 * s * s).map(f).collect();
         let rgb = Tensor::<4>::from_data(TensorData::new(rgb, [1, 3, s, s]), &device);
         let j = Tensor::<2>::from_data(TensorData::new(joints.to_vec(), [1, 9]), &device);
-        net.encode(rgb, j).into_data().to_vec::<f32>().unwrap()
+        net.encode(rgb, j).into_data().try_to_vec::<f32>().unwrap()
     };
     let grey = encode(&|_| 0.5);
     // A bright square in the lower half, where the drawer is.
