@@ -48,22 +48,25 @@ pub const MAX_EVENT_PORTS: usize = 32;
 /// than the service was created with.
 pub const SERVICE_HISTORY: usize = 1;
 
-/// Publishers the service `full` (`<prefix>/<service>`) admits.
-fn max_publishers(full: &str) -> usize {
-    let short = service::ALL.iter().find(|s| {
-        full.strip_suffix(*s)
-            .is_some_and(|head| head.is_empty() || head.ends_with('/'))
-    });
-    match short {
-        Some(s) if service::sole_writer(s) => 1,
-        _ => MAX_PUBLISHERS,
+/// Publishers `service` (a name from [`shm_types::service`]) admits; a service outside the
+/// wire contract (a benchmark's) admits several.
+fn max_publishers(service: &str) -> usize {
+    if service::ALL.contains(&service) && service::sole_writer(service) {
+        1
+    } else {
+        MAX_PUBLISHERS
     }
 }
 
 /// A publisher that could not be created: when the service already has all the writers
 /// it admits, says so plainly (a second writer on a one-writer service is refused).
-fn publisher_refused(full: &str, publishers: usize, e: impl core::fmt::Debug) -> RtError {
-    let max = max_publishers(full);
+fn publisher_refused(
+    service: &str,
+    full: &str,
+    publishers: usize,
+    e: impl core::fmt::Debug,
+) -> RtError {
+    let max = max_publishers(service);
     if publishers >= max {
         RtError::Port {
             service: full.to_string(),
@@ -229,8 +232,9 @@ impl Pipeline {
 
     /// The publish-subscribe service of fixed-size messages `full`, with the settings every
     /// participant uses.
-    fn fixed_service<T: Message>(&self, full: &str) -> Result<FixedService<T>, RtError> {
-        let publishers = max_publishers(full);
+    fn fixed_service<T: Message>(&self, service: &str) -> Result<FixedService<T>, RtError> {
+        let full = &self.service_name(service);
+        let publishers = max_publishers(service);
         self.node
             .service_builder(&self.iox_name(full)?)
             .publish_subscribe::<T>()
@@ -246,8 +250,9 @@ impl Pipeline {
 
     /// The image service `full` (`[u8]` slices with an [`ImageHeader`]; no history: frames
     /// are large and only the next one matters).
-    fn image_service(&self, full: &str) -> Result<ImageService, RtError> {
-        let publishers = max_publishers(full);
+    fn image_service(&self, service: &str) -> Result<ImageService, RtError> {
+        let full = &self.service_name(service);
+        let publishers = max_publishers(service);
         self.node
             .service_builder(&self.iox_name(full)?)
             .publish_subscribe::<[u8]>()
@@ -275,13 +280,18 @@ impl Pipeline {
         kind: StreamKind,
     ) -> Result<Writer<T>, RtError> {
         let full = self.service_name(service);
-        let pubsub = self.fixed_service::<T>(&full)?;
+        let pubsub = self.fixed_service::<T>(service)?;
         let publisher = pubsub
             .publisher_builder()
             .max_loaned_samples(2)
             .create()
             .map_err(|e| {
-                publisher_refused(&full, pubsub.dynamic_config().number_of_publishers(), e)
+                publisher_refused(
+                    service,
+                    &full,
+                    pubsub.dynamic_config().number_of_publishers(),
+                    e,
+                )
             })?;
         let events = self.events(&full)?;
         let notifier = notifier(&events, &full)?;
@@ -301,18 +311,16 @@ impl Pipeline {
     /// How many publishers the fixed-size service `service` has now: whether the process
     /// that writes it has its output port yet (a supervisor's readiness check).
     pub fn publishers<T: Message>(&self, service: &str) -> Result<usize, RtError> {
-        let full = self.service_name(service);
         Ok(self
-            .fixed_service::<T>(&full)?
+            .fixed_service::<T>(service)?
             .dynamic_config()
             .number_of_publishers())
     }
 
     /// How many subscribers the fixed-size service `service` has now.
     pub fn subscribers<T: Message>(&self, service: &str) -> Result<usize, RtError> {
-        let full = self.service_name(service);
         Ok(self
-            .fixed_service::<T>(&full)?
+            .fixed_service::<T>(service)?
             .dynamic_config()
             .number_of_subscribers())
     }
@@ -320,9 +328,8 @@ impl Pipeline {
     /// How many subscribers the image service `service` has now (a supervisor's check
     /// that a reader is listening before anything is published).
     pub fn image_subscribers(&self, service: &str) -> Result<usize, RtError> {
-        let full = self.service_name(service);
         Ok(self
-            .image_service(&full)?
+            .image_service(service)?
             .dynamic_config()
             .number_of_subscribers())
     }
@@ -334,7 +341,7 @@ impl Pipeline {
         kind: StreamKind,
     ) -> Result<Reader<T>, RtError> {
         let full = self.service_name(service);
-        let pubsub = self.fixed_service::<T>(&full)?;
+        let pubsub = self.fixed_service::<T>(service)?;
         let subscriber = pubsub
             .subscriber_builder()
             .buffer_size(kind.buffer())
@@ -359,7 +366,7 @@ impl Pipeline {
     /// are still accepted: the writer grows its memory).
     pub fn image_writer(&self, service: &str, max_bytes: usize) -> Result<ImageWriter, RtError> {
         let full = self.service_name(service);
-        let pubsub = self.image_service(&full)?;
+        let pubsub = self.image_service(service)?;
         let publisher = pubsub
             .publisher_builder()
             .initial_max_slice_len(max_bytes.max(1))
@@ -367,7 +374,12 @@ impl Pipeline {
             .max_loaned_samples(2)
             .create()
             .map_err(|e| {
-                publisher_refused(&full, pubsub.dynamic_config().number_of_publishers(), e)
+                publisher_refused(
+                    service,
+                    &full,
+                    pubsub.dynamic_config().number_of_publishers(),
+                    e,
+                )
             })?;
         let notifier = notifier(&self.events(&full)?, &full)?;
         Ok(ImageWriter {
@@ -381,7 +393,7 @@ impl Pipeline {
     /// A reader of camera images on `service` that queues up to `depth` frames.
     pub fn image_reader(&self, service: &str, depth: usize) -> Result<ImageReader, RtError> {
         let full = self.service_name(service);
-        let pubsub = self.image_service(&full)?;
+        let pubsub = self.image_service(service)?;
         let subscriber = pubsub
             .subscriber_builder()
             .buffer_size(depth.clamp(1, MAX_QUEUE))

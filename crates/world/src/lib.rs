@@ -382,7 +382,7 @@ impl World {
     /// discontinuous command). A command that cannot be followed is never half-taken.
     pub fn accept_command(&mut self, target: &[f64; 9]) -> Result<(), CommandRefusal> {
         let (lo, hi) = self.panda.position_limits();
-        let vmax = self.panda.velocity_limits();
+        let vmax = self.velocity_limits;
         for i in 0..9 {
             let (value, from) = (target[i], self.q_target[i]);
             if !value.is_finite() {
