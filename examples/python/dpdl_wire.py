@@ -27,6 +27,8 @@ CAMERA_RGB = "camera/rgb"
 JOINT_STATE = "robot/joint_state"
 WORLD_TRUTH = "world/truth"
 PREDICATES = "perception/predicates"
+DISTURBANCE = "sim/disturbance"
+EPISODE = "sim/episode"
 
 # Event ids (shm_types::event).
 SAMPLE_SENT = 1
@@ -36,6 +38,9 @@ MAX_EVENT_ID = 7
 # Service limits every participant uses (crates/rt/src/ports.rs).
 MAX_QUEUE = 16
 MAX_PUBLISHERS = 4
+# Services one role writes admit one publisher (shm_types::service::sole_writer); opening
+# one with a larger limit is refused by iceoryx2, so ask for what the pipeline created.
+SOLE_WRITER_MAX_PUBLISHERS = 1
 MAX_SUBSCRIBERS = 16
 MAX_NODES = 32
 MAX_BORROWED = 4
@@ -44,6 +49,11 @@ SERVICE_HISTORY = 1
 
 # ImageEncoding::Rgb8
 RGB8 = 1
+
+
+def sole_writer(service):
+    """Whether one role writes `service` by the contract (shm_types::service::sole_writer)."""
+    return service not in (DISTURBANCE, EPISODE)
 
 
 def monotonic_ns():
@@ -180,6 +190,7 @@ class Ports:
         return iox2.ServiceName.new(f"{self.prefix}/{service}")
 
     def _pubsub(self, service, payload, user_header=None, history=SERVICE_HISTORY):
+        max_publishers = MAX_PUBLISHERS if not sole_writer(service) else SOLE_WRITER_MAX_PUBLISHERS
         builder = self.node.service_builder(self._name(service)).publish_subscribe(payload)
         if user_header is not None:
             builder = builder.user_header(user_header)
@@ -187,7 +198,7 @@ class Ports:
             builder.history_size(history)
             .subscriber_max_buffer_size(MAX_QUEUE)
             .subscriber_max_borrowed_samples(MAX_BORROWED)
-            .max_publishers(MAX_PUBLISHERS)
+            .max_publishers(max_publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
