@@ -21,7 +21,7 @@
 mod reader;
 mod writer;
 
-pub use reader::{Episode, Frame, Sample, split_by_episode};
+pub use reader::{Episode, Frame, Sample, split_by_episode, split_by_scene};
 pub use writer::{Camera, EpisodeInfo, EpisodeWriter, ImageKind};
 
 use std::path::PathBuf;

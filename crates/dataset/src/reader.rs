@@ -335,8 +335,8 @@ impl Episode {
 
 /// Splits episode files into training and validation sets by episode (never a frame of one
 /// episode in both): a seeded shuffle of the sorted paths, the first
-/// `round(validation_fraction * n)` (at least one when the fraction is above 0 and there are
-/// two or more) to validation.
+/// `round(validation_fraction * n)` (at least one when the fraction is above 0, never all:
+/// a single episode stays in training) to validation.
 pub fn split_by_episode(
     paths: &[PathBuf],
     validation_fraction: f64,
@@ -344,7 +344,47 @@ pub fn split_by_episode(
 ) -> (Vec<PathBuf>, Vec<PathBuf>) {
     let mut sorted = paths.to_vec();
     sorted.sort();
-    // Fisher-Yates with splitmix64: no dependency for one shuffle.
+    shuffle(&mut sorted, seed);
+    let k = held_out(validation_fraction, sorted.len());
+    let train = sorted.split_off(k);
+    (train, sorted)
+}
+
+/// Splits episodes into training and validation sets by **scene**: every episode of a
+/// held-out scene seed goes to validation, so validation measures scenes the model never
+/// saw (several tasks are demonstrated in one scene; a split by episode would leak its
+/// layout). `scene_seeds[i]` is episode `i`'s seed; a seeded shuffle of the distinct seeds,
+/// the first `round(validation_fraction * scenes)` (at least one when the fraction is above 0
+/// and there are two or more scenes) held out. Returns episode indices, in order.
+pub fn split_by_scene(
+    scene_seeds: &[u64],
+    validation_fraction: f64,
+    seed: u64,
+) -> (Vec<usize>, Vec<usize>) {
+    let mut scenes = scene_seeds.to_vec();
+    scenes.sort_unstable();
+    scenes.dedup();
+    shuffle(&mut scenes, seed);
+    let held: std::collections::HashSet<u64> = scenes
+        [..held_out(validation_fraction, scenes.len())]
+        .iter()
+        .copied()
+        .collect();
+    (0..scene_seeds.len()).partition(|&i| !held.contains(&scene_seeds[i]))
+}
+
+/// How many of `n` items a validation share holds out.
+fn held_out(validation_fraction: f64, n: usize) -> usize {
+    let k = (validation_fraction.clamp(0.0, 1.0) * n as f64).round() as usize;
+    match n {
+        0 | 1 => 0,
+        _ if validation_fraction > 0.0 => k.clamp(1, n - 1),
+        _ => k.min(n - 1),
+    }
+}
+
+/// Fisher-Yates with splitmix64: no dependency for one shuffle.
+fn shuffle<T>(items: &mut [T], seed: u64) {
     let mut state = seed;
     let mut next = || {
         state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -353,15 +393,8 @@ pub fn split_by_episode(
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
     };
-    for i in (1..sorted.len()).rev() {
+    for i in (1..items.len()).rev() {
         let j = (next() % (i as u64 + 1)) as usize;
-        sorted.swap(i, j);
+        items.swap(i, j);
     }
-    let n = sorted.len();
-    let mut k = (validation_fraction.clamp(0.0, 1.0) * n as f64).round() as usize;
-    if validation_fraction > 0.0 && n >= 2 {
-        k = k.clamp(1, n - 1);
-    }
-    let train = sorted.split_off(k);
-    (train, sorted)
 }

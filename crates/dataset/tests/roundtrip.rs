@@ -3,6 +3,7 @@
 
 use dpdl_dataset::{
     Camera, DatasetError, Episode, EpisodeInfo, EpisodeWriter, ImageKind, split_by_episode,
+    split_by_scene,
 };
 use shm_types::{
     ImageEncoding, ImageHeader, JointState, OperatorCommand, OperatorStatus, PredicateState,
@@ -182,4 +183,21 @@ fn the_split_is_by_episode_and_seeded() {
     assert_eq!(split_by_episode(&paths, 0.2, 7), (train, val));
     let (train, val) = split_by_episode(&paths[..2], 0.01, 1);
     assert_eq!((train.len(), val.len()), (1, 1));
+}
+
+#[test]
+fn the_scene_split_keeps_every_scene_on_one_side() {
+    // Three tasks demonstrated in each of ten scenes.
+    let seeds: Vec<u64> = (0..30).map(|i| 1_000_000 + i / 3).collect();
+    let (train, val) = split_by_scene(&seeds, 0.2, 7);
+    assert_eq!((train.len(), val.len()), (24, 6));
+    let held: std::collections::HashSet<u64> = val.iter().map(|&i| seeds[i]).collect();
+    assert_eq!(held.len(), 2);
+    assert!(train.iter().all(|&i| !held.contains(&seeds[i])));
+    assert_eq!(split_by_scene(&seeds, 0.2, 7), (train, val));
+    let splits: std::collections::HashSet<Vec<usize>> =
+        (0..5).map(|s| split_by_scene(&seeds, 0.2, s).1).collect();
+    assert!(splits.len() > 1, "the shuffle seed changes the split");
+    // One scene: nothing to hold out without emptying training.
+    assert_eq!(split_by_scene(&[5, 5], 0.5, 1), (vec![0, 1], vec![]));
 }

@@ -323,21 +323,11 @@ pub fn positive_weights(cache: &Cache, samples: &[(usize, usize)], max: f64) -> 
         .collect()
 }
 
-/// The validation split: a seeded shuffle of the episodes by file name (the dataset's
-/// `split_by_episode`, so no episode has frames on both sides).
+/// The validation split: by scene (the dataset's `split_by_scene`), so no scene has
+/// frames on both sides and validation measures scenes the model never saw.
 pub fn split(cache: &Cache, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
-    let names: Vec<PathBuf> = cache
-        .header
-        .episodes
-        .iter()
-        .map(|e| PathBuf::from(&e.file))
-        .collect();
-    let (train, val) = dpdl_dataset::split_by_episode(&names, fraction, seed);
-    let index = |p: &PathBuf| names.iter().position(|n| n == p).unwrap_or(0);
-    (
-        train.iter().map(index).collect(),
-        val.iter().map(index).collect(),
-    )
+    let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
+    dpdl_dataset::split_by_scene(&seeds, fraction, seed)
 }
 
 /// Validates `model` (no autodiff) on `samples`: the mean of the latent, as at run time.

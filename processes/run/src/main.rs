@@ -177,6 +177,11 @@ enum Command {
         /// perception model never shown a resting arm reads it as moving); 0 turns it off.
         #[arg(long, default_value_t = 1.0, value_name = "S")]
         dwell_max_s: f64,
+        /// Let the tasks share scenes (each task takes seeds from the first one on, so one
+        /// scene is demonstrated for several tasks). By default every episode gets a scene
+        /// of its own: for a given number of episodes, more scenes to learn from.
+        #[arg(long)]
+        shared_scenes: bool,
     },
 }
 
@@ -229,13 +234,14 @@ fn main() {
             first_seed,
             tasks,
             dwell_max_s,
+            shared_scenes,
         }) => collect(
             &common,
             episodes,
             &out,
             jobs,
             (rate, dwell_max_s),
-            first_seed,
+            (first_seed, shared_scenes),
             tasks,
         ),
         None => run_one(&cli.run),
@@ -767,7 +773,7 @@ fn collect(
     out: &std::path::Path,
     jobs: usize,
     (rate, dwell_max_s): (f64, f64),
-    first_seed: u64,
+    (first_seed, shared_scenes): (u64, bool),
     tasks: Vec<String>,
 ) -> Result<bool> {
     let tasks: Vec<String> = if tasks.is_empty() {
@@ -786,20 +792,22 @@ fn collect(
         return Err(Usage("--dwell-max-s must be within 0..=60 s".into()).into());
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    // Tasks in turn, each on its next seed whose scene does not already satisfy its goal.
+    // Tasks in turn, each on the next seed whose scene does not already satisfy its goal:
+    // one seed cursor for all tasks (a scene per episode), or one per task (shared scenes).
     let goals: Vec<episode::GoalCheck> = tasks
         .iter()
         .map(|t| episode::GoalCheck::load(&config, t))
         .collect::<Result<_>>()?;
-    let mut next_seed = vec![first_seed; tasks.len()];
+    let mut next_seed = vec![first_seed; if shared_scenes { tasks.len() } else { 1 }];
     let mut work: Vec<(String, u64)> = Vec::new();
     for i in 0..episodes {
         let k = i % tasks.len();
-        while goals[k].holds_at_start(next_seed[k]) {
-            next_seed[k] += 1;
+        let cursor = &mut next_seed[if shared_scenes { k } else { 0 }];
+        while goals[k].holds_at_start(*cursor) {
+            *cursor += 1;
         }
-        work.push((tasks[k].clone(), next_seed[k]));
-        next_seed[k] += 1;
+        work.push((tasks[k].clone(), *cursor));
+        *cursor += 1;
     }
     let file_of = |task: &str, seed: u64| out.join(format!("{task}-seed{seed:04}.mcap"));
     let t0 = std::time::Instant::now();
@@ -849,6 +857,7 @@ fn collect(
         "episodes": index,
         "rate_hz": rate,
         "dwell_max_s": dwell_max_s,
+        "shared_scenes": shared_scenes,
         "tasks": tasks,
         "succeeded": ok,
         "wall_s": wall_s,
