@@ -429,7 +429,72 @@ impl OperatorCommand {
     pub fn status(&self) -> Option<OperatorStatus> {
         OperatorStatus::from_wire(self.status)
     }
+
+    /// The status and, when running, the operator's index, if this command was decided on
+    /// the operator table with `hash` and `ops` operators; otherwise why a reader must
+    /// refuse it (any process may write commands). `plan_epoch` is not checked: it only
+    /// counts replans.
+    pub fn checked(
+        &self,
+        hash: u64,
+        ops: usize,
+    ) -> Result<(OperatorStatus, Option<usize>), OperatorRefusal> {
+        if self.domain_hash != hash {
+            return Err(OperatorRefusal::OtherTable {
+                hash: self.domain_hash,
+            });
+        }
+        let Some(status) = self.status() else {
+            return Err(OperatorRefusal::UnknownStatus(self.status));
+        };
+        if self.arg_count as usize > MAX_OPERATOR_ARGS {
+            return Err(OperatorRefusal::TooManyArgs(self.arg_count));
+        }
+        if status != OperatorStatus::Running {
+            return Ok((status, None));
+        }
+        let index = self.operator_index as usize;
+        if index >= ops {
+            return Err(OperatorRefusal::NoSuchOperator {
+                index: self.operator_index,
+                ops,
+            });
+        }
+        Ok((status, Some(index)))
+    }
 }
+
+/// Why a reader refuses an [`OperatorCommand`] ([`OperatorCommand::checked`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OperatorRefusal {
+    /// Decided on another operator table (another domain).
+    OtherTable { hash: u64 },
+    /// A status value no [`OperatorStatus`] has.
+    UnknownStatus(u32),
+    /// More arguments than [`MAX_OPERATOR_ARGS`].
+    TooManyArgs(u32),
+    /// A running operator beyond the table.
+    NoSuchOperator { index: u32, ops: usize },
+}
+
+impl std::fmt::Display for OperatorRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::OtherTable { hash } => {
+                write!(f, "operator command from another table (hash {hash:#018x})")
+            }
+            Self::UnknownStatus(s) => write!(f, "unknown operator status {s}"),
+            Self::TooManyArgs(n) => {
+                write!(f, "{n} operator arguments (at most {MAX_OPERATOR_ARGS})")
+            }
+            Self::NoSuchOperator { index, ops } => {
+                write!(f, "operator {index} is beyond the table's {ops}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for OperatorRefusal {}
 
 impl Default for OperatorCommand {
     fn default() -> Self {

@@ -253,3 +253,47 @@ fn predicate_states_are_taken_whole_or_refused() {
         );
     }
 }
+
+#[test]
+fn operator_commands_name_an_operator_of_the_table_or_are_refused() {
+    let running = OperatorCommand {
+        domain_hash: 7,
+        status: OperatorStatus::Running as u32,
+        operator_index: 2,
+        ..Default::default()
+    };
+    assert_eq!(
+        running.checked(7, 3),
+        Ok((OperatorStatus::Running, Some(2)))
+    );
+    let idle = OperatorCommand {
+        domain_hash: 7,
+        ..Default::default()
+    };
+    assert_eq!(idle.checked(7, 3), Ok((OperatorStatus::Idle, None)));
+    assert_eq!(
+        running.checked(8, 3),
+        Err(OperatorRefusal::OtherTable { hash: 7 })
+    );
+    assert_eq!(
+        running.checked(7, 2),
+        Err(OperatorRefusal::NoSuchOperator { index: 2, ops: 2 })
+    );
+    let mut none = running;
+    none.operator_index = NO_OPERATOR;
+    assert!(none.checked(7, 3).is_err());
+    let mut unknown = running;
+    unknown.status = 99;
+    assert_eq!(
+        unknown.checked(7, 3),
+        Err(OperatorRefusal::UnknownStatus(99))
+    );
+    let mut args = idle;
+    args.arg_count = MAX_OPERATOR_ARGS as u32 + 1;
+    assert!(
+        args.checked(7, 3)
+            .unwrap_err()
+            .to_string()
+            .contains("arguments")
+    );
+}

@@ -211,6 +211,48 @@ pub fn resolve(
     }
 }
 
+/// Checks a disturbance as it arrives on the wire, where any process may have sent it:
+/// a teleport must name one of the scene's objects and a finite pose with a rotation
+/// (the quaternion within 10 % of unit length; it is normalized) over the counter
+/// ([`check_teleport`]); a drawer opening must be finite and within the drawer's travel.
+pub fn check_resolved(
+    scene: &KitchenConfig,
+    resolved: &Resolved,
+    context: &str,
+) -> Result<(), DisturbError> {
+    let fail = |what: String| {
+        Err(DisturbError::OutsideWorkspace {
+            context: context.into(),
+            what,
+        })
+    };
+    match resolved {
+        Resolved::Teleport(i, pose) => {
+            if *i >= scene.objects.len() {
+                return fail(format!(
+                    "object slot {i}: the scene has {} objects",
+                    scene.objects.len()
+                ));
+            }
+            if !pose.is_finite() {
+                return fail("the pose is not finite".into());
+            }
+            check_teleport(scene, *i, pose.translation, context)
+        }
+        Resolved::SetDrawer(o) => {
+            if o.is_finite() && (0.0..=scene.drawer.travel_m).contains(o) {
+                Ok(())
+            } else {
+                fail(format!(
+                    "drawer opening {o} m is outside its travel 0..={} m",
+                    scene.drawer.travel_m
+                ))
+            }
+        }
+        Resolved::Drop => Ok(()),
+    }
+}
+
 /// When a scripted event fires.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Trigger {

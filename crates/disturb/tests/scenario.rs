@@ -114,3 +114,47 @@ fn bad_scenarios_name_the_file_and_the_problem() {
         assert!(err.contains("bad.toml") && err.contains(says), "{err}");
     }
 }
+
+#[test]
+fn a_disturbance_from_the_wire_is_checked_before_it_is_applied() {
+    use dpdl_disturb::check_resolved;
+    use glam::{DAffine3, DQuat, DVec3};
+    let scene = scene();
+    let on_counter = DVec3::new(
+        scene.counter.center_m[0],
+        scene.counter.center_m[1],
+        scene.counter_top_m() + scene.objects[0].size_m[2] / 2.0 + 0.01,
+    );
+    let pose = |at: DVec3| DAffine3::from_rotation_translation(DQuat::IDENTITY, at);
+    assert!(check_resolved(&scene, &Resolved::Teleport(0, pose(on_counter)), "t").is_ok());
+    let slot = Resolved::Teleport(scene.objects.len(), pose(on_counter));
+    assert!(
+        check_resolved(&scene, &slot, "t")
+            .unwrap_err()
+            .to_string()
+            .contains("object slot")
+    );
+    let far = Resolved::Teleport(0, pose(DVec3::new(1e3, 0.0, 1.0)));
+    assert!(check_resolved(&scene, &far, "t").is_err());
+    let nan = Resolved::Teleport(0, pose(DVec3::NAN));
+    assert!(
+        check_resolved(&scene, &nan, "t")
+            .unwrap_err()
+            .to_string()
+            .contains("not finite")
+    );
+    let travel = scene.drawer.travel_m;
+    for ok in [0.0, travel / 2.0, travel] {
+        assert!(
+            check_resolved(&scene, &Resolved::SetDrawer(ok), "t").is_ok(),
+            "{ok}"
+        );
+    }
+    for bad in [-0.01, travel + 0.01, f64::NAN, f64::INFINITY, 1e9] {
+        assert!(
+            check_resolved(&scene, &Resolved::SetDrawer(bad), "t").is_err(),
+            "{bad}"
+        );
+    }
+    assert!(check_resolved(&scene, &Resolved::Drop, "t").is_ok());
+}

@@ -10,6 +10,7 @@
 //! - [`LatencyHistogram`]: p50/p99/p99.9/max, printed and as JSON;
 //! - [`PipelineConfig`]: `config/pipeline.toml`, with errors that name file, key and
 //!   expectation;
+//! - [`Refusals`]: untrusted input refused whole, counted, logged at a falling rate;
 //! - [`shutdown`]: SIGINT/SIGTERM end loops cleanly, so ports are dropped and their shared
 //!   memory released.
 
@@ -19,6 +20,7 @@ pub mod config;
 mod error;
 pub mod ports;
 pub mod rate;
+pub mod refusals;
 pub mod sched;
 pub mod shutdown;
 pub mod stats;
@@ -29,4 +31,5 @@ pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy
 pub use error::RtError;
 pub use ports::{ImageReader, ImageSample, ImageWriter, Pipeline, Reader, StreamKind, Writer};
 pub use rate::{RateLoop, RateStats, Tick};
+pub use refusals::Refusals;
 pub use stats::{LatencyHistogram, LatencySummary};

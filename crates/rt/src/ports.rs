@@ -732,8 +732,10 @@ pub struct ImageReader {
 }
 
 impl ImageReader {
-    /// The next queued image, if any, after checking that it matches its header. Never
-    /// blocks.
+    /// The next queued image, if any, after checking that it matches its header (known
+    /// encoding, a row stride that holds a row, the payload as long as the header says).
+    /// A mismatch is an [`RtError::BadImage`] and the sample is dropped: the caller may
+    /// count it and go on receiving. Never blocks.
     pub fn receive(&self) -> Result<Option<ImageSample>, RtError> {
         let Some(sample) = self
             .subscriber
@@ -743,10 +745,21 @@ impl ImageReader {
             return Ok(None);
         };
         let h = *sample.user_header();
-        if h.encoding().is_none() {
+        let Some(encoding) = h.encoding() else {
             return Err(RtError::BadImage {
                 service: self.name.clone(),
                 reason: format!("unknown encoding {}", h.encoding),
+            });
+        };
+        if (h.row_stride_bytes as usize) < h.width as usize * encoding.bytes_per_pixel() {
+            return Err(RtError::BadImage {
+                service: self.name.clone(),
+                reason: format!(
+                    "row stride {} bytes is less than {} px x {} bytes",
+                    h.row_stride_bytes,
+                    h.width,
+                    encoding.bytes_per_pixel()
+                ),
             });
         }
         if sample.payload().len() != h.payload_len() {

@@ -11,7 +11,9 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
+use dpdl_rt::{
+    Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
+};
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, Dwell, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
     Thresholds, plan,
@@ -328,7 +330,7 @@ fn run(cli: &Cli) -> Result<()> {
 
     let mut last: Option<(Published, OperatorCommand)> = None;
     let mut last_sent = Instant::now();
-    let mut refused = 0u64;
+    let mut refused = Refusals::new("dpdl-arbiter", "a predicate state");
     while !shutdown::requested() {
         // At most 500 ms, so that shutdown is noticed.
         wait_for_input(
@@ -353,12 +355,9 @@ fn run(cli: &Cli) -> Result<()> {
             let probs = match p.checked(hash, facts) {
                 Ok(probs) => probs,
                 Err(why) => {
-                    refused += 1;
-                    if refused.is_power_of_two() {
-                        eprintln!(
-                            "dpdl-arbiter: refusing a predicate state: {why} (expected table {hash:#018x}, {facts} facts); {refused} refused so far"
-                        );
-                    }
+                    refused.log(format_args!(
+                        "{why} (expected table {hash:#018x}, {facts} facts)"
+                    ));
                     continue;
                 }
             };
@@ -426,8 +425,9 @@ fn run(cli: &Cli) -> Result<()> {
         w.flush()?;
     }
     eprintln!(
-        "dpdl-arbiter: stopped ({} replans, {refused} predicate states refused)",
-        arbiter.replans()
+        "dpdl-arbiter: stopped ({} replans, {} predicate states refused)",
+        arbiter.replans(),
+        refused.count()
     );
     Ok(())
 }

@@ -15,17 +15,18 @@
 //!   (`trace.sim_tick == k`); then it answers with the command for k. A decision that does
 //!   not come within `--lockstep-timeout-s` is the lockstep watchdog: the arm holds.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Parser;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{Command, Executor, JointLimits, OperatorKey, Stream, Watchdog};
-use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
+use dpdl_rt::{
+    Mode, Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
+};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
 use shm_types::{
-    JointCommand, JointState, OperatorCommand, OperatorStatus, PredicateState, Trace, WorldTruth,
-    service,
+    JointCommand, JointState, OperatorCommand, PredicateState, Trace, WorldTruth, service,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -74,24 +75,10 @@ struct Operators {
 
 impl Operators {
     fn key(&self, cmd: &OperatorCommand) -> Result<Option<OperatorKey>> {
-        if cmd.domain_hash != self.hash {
-            bail!(
-                "operator command grounded from another domain (hash {:#018x}, expected {:#018x})",
-                cmd.domain_hash,
-                self.hash
-            );
-        }
-        if cmd.status() != Some(OperatorStatus::Running) {
-            return Ok(None);
-        }
-        let op = self
-            .ground
-            .ops
-            .get(cmd.operator_index as usize)
-            .with_context(|| format!("operator index {} out of range", cmd.operator_index))?;
-        Ok(Some(OperatorKey {
-            name: op.name.clone(),
-            args: op.args.clone(),
+        let (_, index) = cmd.checked(self.hash, self.ground.ops.len())?;
+        Ok(index.map(|i| OperatorKey {
+            name: self.ground.ops[i].name.clone(),
+            args: self.ground.ops[i].args.clone(),
         }))
     }
 }
@@ -188,6 +175,7 @@ fn run(cli: &Cli) -> Result<()> {
         .anticipator(mode, config.rates.camera_hz as f64)?;
     let mut latest = Latest::default();
     let mut reporter = Reporter::default();
+    let mut refused = Refusals::new("dpdl-motion", "an operator command");
     let mut sent = 0u64;
     let start_ns = monotonic_ns();
     // Realtime: control ticks on absolute deadlines (late ones are skipped, not replayed);
@@ -214,15 +202,21 @@ fn run(cli: &Cli) -> Result<()> {
     };
     while !shutdown::requested() {
         let now_ns = monotonic_ns();
-        let drain = |latest: &mut Latest, watchdog: &mut Watchdog| -> Result<()> {
+        let drain = |latest: &mut Latest, watchdog: &mut Watchdog, refused: &mut Refusals| {
             if joint_states.drain(|j| latest.joints = Some(*j))? > 0 {
                 watchdog.fed(Stream::JointState, monotonic_ns());
             }
             truths.drain(|t| latest.truth = Some(*t))?;
+            // Any process may write operator commands: one that names no operator of the
+            // table (another domain, an index beyond it, an unknown status) is refused at
+            // once, counted, and neither followed nor taken as the arbiter's heartbeat.
             let mut got = false;
-            operator_commands.drain(|o| {
-                latest.operator = Some(*o);
-                got = true;
+            operator_commands.drain(|o| match operators.key(o) {
+                Ok(_) => {
+                    latest.operator = Some(*o);
+                    got = true;
+                }
+                Err(e) => refused.log(format_args!("{e:#}")),
             })?;
             if got {
                 watchdog.fed(Stream::Operator, monotonic_ns());
@@ -230,11 +224,11 @@ fn run(cli: &Cli) -> Result<()> {
             if predicates.latest()?.is_some() {
                 watchdog.fed(Stream::Predicates, monotonic_ns());
             }
-            Ok(())
+            anyhow::Ok(())
         };
         let (tick, time_s, hold_reason) = match mode {
             Mode::Realtime => {
-                drain(&mut latest, &mut watchdog)?;
+                drain(&mut latest, &mut watchdog, &mut refused)?;
                 if let (Some(a), Some(o)) = (anticipate.as_mut(), &latest.operator) {
                     a.arrived(o.header.publish_ns);
                 }
@@ -248,7 +242,7 @@ fn run(cli: &Cli) -> Result<()> {
             Mode::Lockstep => {
                 // The state of a tick not answered yet.
                 let k = loop {
-                    drain(&mut latest, &mut watchdog)?;
+                    drain(&mut latest, &mut watchdog, &mut refused)?;
                     if let (Some(j), Some(t)) = (latest.joints, latest.truth)
                         && j.header.trace.sim_tick == t.header.trace.sim_tick
                         && answered != Some(j.header.trace.sim_tick)
@@ -278,7 +272,7 @@ fn run(cli: &Cli) -> Result<()> {
                             break;
                         }
                         wait(left.min(Duration::from_millis(100)))?;
-                        drain(&mut latest, &mut watchdog)?;
+                        drain(&mut latest, &mut watchdog, &mut refused)?;
                     }
                 }
                 if latest.operator.is_none() && reason.is_none() {
@@ -358,7 +352,7 @@ fn run(cli: &Cli) -> Result<()> {
                 wait_for_input(&waitset, anticipate.as_mut(), next_ns, || {
                     operator_commands.has_samples()
                 })?;
-                drain(&mut latest, &mut watchdog)?;
+                drain(&mut latest, &mut watchdog, &mut refused)?;
                 if let (Some(a), Some(o)) = (anticipate.as_mut(), &latest.operator) {
                     a.arrived(o.header.publish_ns);
                 }
@@ -369,7 +363,10 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     let polling = anticipate.map_or(String::new(), |a| format!("; decisions {}", a.stats()));
-    eprintln!("dpdl-motion: stopped ({sent} joint commands sent{polling})");
+    eprintln!(
+        "dpdl-motion: stopped ({sent} joint commands sent, {} operator commands refused{polling})",
+        refused.count()
+    );
     Ok(())
 }
 

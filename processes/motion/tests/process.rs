@@ -57,7 +57,7 @@ fn it_waits_for_a_sim_and_stops_cleanly_on_sigterm() {
     );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("dpdl-motion: stopped (0 joint commands sent)"),
+        err.contains("dpdl-motion: stopped (0 joint commands sent, 0 operator commands refused)"),
         "{err}"
     );
     let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();

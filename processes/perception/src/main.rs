@@ -12,9 +12,13 @@ use anyhow::{Context, Result, bail};
 use backend::{Backend, FrameInput, Oracle};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown, wait_for_input};
+use dpdl_rt::{
+    Pipeline, PipelineConfig, Refusals, RtError, StreamKind, monotonic_ns, shutdown, wait_for_input,
+};
 use dpdl_symbolic::{Domain, GroundTask, Task};
-use shm_types::{JointState, MAX_PREDICATES, PredicateState, WorldTruth, service};
+use shm_types::{
+    ImageEncoding, ImageHeader, JointState, MAX_PREDICATES, PredicateState, WorldTruth, service,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -152,6 +156,11 @@ fn run(cli: &Cli) -> Result<()> {
     // Frames waiting for their tick's state, still in shared memory (no copy).
     let mut pending: Vec<dpdl_rt::ImageSample> = Vec::new();
     let mut published = 0u64;
+    let mut refused = Refusals::new("dpdl-perception", "a camera image");
+    let camera = ExpectedImage {
+        width: config.camera.width,
+        height: config.camera.height,
+    };
     while !shutdown::requested() {
         wait_for_input(
             &waitset,
@@ -169,7 +178,22 @@ fn run(cli: &Cli) -> Result<()> {
             })?;
         }
         frames.clear_events()?;
-        while let Some(f) = frames.receive()? {
+        loop {
+            // Any process may publish images: one that does not match its header, or is
+            // not the configured camera's RGB image, is refused and counted.
+            let f = match frames.receive() {
+                Ok(Some(f)) => f,
+                Ok(None) => break,
+                Err(e @ RtError::BadImage { .. }) => {
+                    refused.log(e);
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            if let Err(why) = camera.check(f.header()) {
+                refused.log(why);
+                continue;
+            }
             if let Some(a) = anticipate.as_mut() {
                 a.arrived(f.header().header.publish_ns);
             }
@@ -225,6 +249,33 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     let polling = anticipate.map_or(String::new(), |a| format!("; frames {}", a.stats()));
-    eprintln!("dpdl-perception: stopped ({published} predicate states published{polling})");
+    eprintln!(
+        "dpdl-perception: stopped ({published} predicate states published, {} images refused{polling})",
+        refused.count()
+    );
     Ok(())
+}
+
+/// The image every backend is built for: the configured camera's RGB8.
+struct ExpectedImage {
+    width: u32,
+    height: u32,
+}
+
+impl ExpectedImage {
+    fn check(&self, h: &ImageHeader) -> Result<(), String> {
+        if h.encoding() != Some(ImageEncoding::Rgb8) {
+            return Err(format!(
+                "frame {}: encoding {}, expected RGB8",
+                h.header.seq, h.encoding
+            ));
+        }
+        if (h.width, h.height) != (self.width, self.height) {
+            return Err(format!(
+                "frame {}: {}x{} px, the camera is {}x{}",
+                h.header.seq, h.width, h.height, self.width, self.height
+            ));
+        }
+        Ok(())
+    }
 }

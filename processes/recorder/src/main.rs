@@ -214,7 +214,11 @@ fn info(file: &std::path::Path) -> Result<()> {
     }
     let span_s = match (ep.frames.first(), ep.frames.last()) {
         (Some(a), Some(b)) => {
-            (b.header.header.sim_time_ns - a.header.header.sim_time_ns) as f64 * 1e-9
+            b.header
+                .header
+                .sim_time_ns
+                .saturating_sub(a.header.header.sim_time_ns) as f64
+                * 1e-9
         }
         _ => 0.0,
     };
@@ -316,6 +320,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut decided: BTreeMap<u64, bool> = BTreeMap::new();
     let mut last_image_seq: BTreeMap<ImageKind, u64> = BTreeMap::new();
     let mut image_gaps: BTreeMap<ImageKind, u64> = BTreeMap::new();
+    let mut images_refused = dpdl_rt::Refusals::new("dpdl-record", "a camera image");
     let mut drops: BTreeMap<String, u64> = BTreeMap::new();
     let mut stopping = false;
     loop {
@@ -340,23 +345,36 @@ fn run(cli: &Cli) -> Result<()> {
         }
         for (kind, reader) in &images {
             reader.clear_events()?;
-            while let Some(f) = reader.receive()? {
+            loop {
+                // Any process may publish images: one that does not match its own header
+                // is refused and counted (the recording says so at the end).
+                let f = match reader.receive() {
+                    Ok(Some(f)) => f,
+                    Ok(None) => break,
+                    Err(e @ dpdl_rt::RtError::BadImage { .. }) => {
+                        images_refused.log(e);
+                        continue;
+                    }
+                    Err(e) => return Err(e.into()),
+                };
                 let h = *f.header();
                 let seq = h.header.seq;
                 if let Some(prev) = last_image_seq.insert(*kind, seq)
-                    && seq > prev + 1
+                    && let Some(next) = prev.checked_add(1)
+                    && seq > next
                 {
-                    *image_gaps.entry(*kind).or_default() += seq - prev - 1;
+                    let gaps = image_gaps.entry(*kind).or_default();
+                    *gaps = gaps.saturating_add(seq - next);
                 }
                 let t = h.header.sim_time_ns;
                 let record = *decided.entry(seq).or_insert_with(|| {
                     let due = period_ns == 0 || next_due_ns.is_none_or(|d| t >= d);
                     if due && period_ns > 0 {
-                        let mut d = next_due_ns.unwrap_or(t);
-                        while d <= t {
-                            d += period_ns;
-                        }
-                        next_due_ns = Some(d);
+                        // The first due time after t on the grid of next_due_ns (no loop:
+                        // a time stamp from far in the future costs nothing).
+                        let d = next_due_ns.unwrap_or(t);
+                        let steps = (t - d) / period_ns + 1;
+                        next_due_ns = Some(d.saturating_add(steps.saturating_mul(period_ns)));
                     }
                     due
                 });
@@ -397,9 +415,10 @@ fn run(cli: &Cli) -> Result<()> {
     let total: u64 = counts.values().sum();
     let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
     eprintln!(
-        "dpdl-record: wrote {total} messages, {:.1} MB, to {}; dropped: {}",
+        "dpdl-record: wrote {total} messages, {:.1} MB, to {}; {} images refused; dropped: {}",
         bytes as f64 / 1e6,
         out.display(),
+        images_refused.count(),
         if drops.is_empty() {
             "none".to_string()
         } else {

@@ -122,6 +122,8 @@ pub struct GoalCheck {
     literals: Vec<(String, Vec<String>, bool)>,
     facts: Vec<String>,
     operators: Vec<String>,
+    /// The ground table's hash: what the arbiter's and perception's messages must carry.
+    hash: u64,
 }
 
 impl GoalCheck {
@@ -151,6 +153,7 @@ impl GoalCheck {
             literals,
             facts: g.facts.iter().map(|f| f.to_string()).collect(),
             operators: g.ops.iter().map(|o| o.to_string()).collect(),
+            hash: g.table_hash(),
         })
     }
 
@@ -538,6 +541,8 @@ fn follow(
     };
     let mut last: Option<(u32, u32)> = None;
     let mut epoch: Option<u64> = None;
+    let mut operators_refused = dpdl_rt::Refusals::new("dpdl-run", "an operator command");
+    let mut predicates_refused = dpdl_rt::Refusals::new("dpdl-run", "a predicate state");
     let mut truth: Option<WorldTruth> = None;
     let mut joint: Option<JointState> = None;
     let mut bits: Option<PredicateState> = None;
@@ -648,8 +653,17 @@ fn follow(
         if let Some(j) = joints.latest()? {
             joint = Some(j);
         }
+        // What the supervisor reports comes from the wire too: it takes only messages of
+        // the task's own table (a stray writer's garbage is refused and counted).
         if let Some(p) = predicates.latest()? {
-            bits = Some(p);
+            match p.checked(goal.hash, goal.facts.len()) {
+                Ok(_) => bits = Some(p),
+                Err(why) => {
+                    if let Some(line) = predicates_refused.refuse(why) {
+                        progress.note(line);
+                    }
+                }
+            }
         }
         let sim_s = truth.map_or(0.0, |t| t.header.sim_time_ns as f64 / 1e9);
         outcome.sim_time_s = sim_s;
@@ -659,6 +673,15 @@ fn follow(
         let mut cmds = Vec::new();
         operators.drain(|c| cmds.push(*c))?;
         for c in cmds {
+            let (status, index) = match c.checked(goal.hash, goal.operators.len()) {
+                Ok(checked) => checked,
+                Err(why) => {
+                    if let Some(line) = operators_refused.refuse(why) {
+                        progress.note(line);
+                    }
+                    continue;
+                }
+            };
             if let Some(e) = epoch
                 && c.plan_epoch > e
             {
@@ -670,19 +693,15 @@ fn follow(
                 continue;
             }
             last = Some(key);
-            let what = match c.status() {
-                Some(OperatorStatus::Running) => goal
-                    .operators
-                    .get(c.operator_index as usize)
-                    .cloned()
-                    .unwrap_or_else(|| format!("operator #{}", c.operator_index)),
-                Some(OperatorStatus::GoalReached) => "goal reached".into(),
-                Some(OperatorStatus::NoPlan) => "no plan".into(),
-                Some(OperatorStatus::Idle) => "idle".into(),
-                None => format!("status {}", c.status),
+            let what = match (status, index) {
+                (OperatorStatus::Running, Some(i)) => goal.operators[i].clone(),
+                (OperatorStatus::Running, None) => "running nothing".into(),
+                (OperatorStatus::GoalReached, _) => "goal reached".into(),
+                (OperatorStatus::NoPlan, _) => "no plan".into(),
+                (OperatorStatus::Idle, _) => "idle".into(),
             };
-            goal_claimed = c.status() == Some(OperatorStatus::GoalReached);
-            if c.status() == Some(OperatorStatus::Running) {
+            goal_claimed = status == OperatorStatus::GoalReached;
+            if status == OperatorStatus::Running {
                 outcome.operators.push(what.clone());
                 stall.chosen(&what, c.header.sim_time_ns as f64 / 1e9);
             }

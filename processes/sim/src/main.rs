@@ -18,10 +18,11 @@ mod png_out;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use dpdl_disturb::Resolved;
 use dpdl_kitchen::KitchenConfig;
 use dpdl_render::{Renderer, SceneView};
 use dpdl_rt::{
-    ImageWriter, Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, StreamKind,
+    ImageWriter, Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, Refusals, StreamKind,
     monotonic_ns, shutdown,
 };
 use dpdl_world::{Truth, World};
@@ -175,8 +176,9 @@ struct Sim {
     physics_hz: u32,
     applied: Applied,
     last_frame: (u64, u64),
-    refused: u64,
     running: bool,
+    /// The current episode's number (0: the one started from `--seed`).
+    episode: u64,
 }
 
 impl Sim {
@@ -253,74 +255,92 @@ impl Sim {
         Ok(())
     }
 
-    fn apply(&mut self, d: &Disturbance) -> Result<()> {
-        let ok = match d.kind() {
+    /// Applies a disturbance from the wire, or says why not (any process may send one: an
+    /// unknown kind, object slot, a pose that is no pose or is off the counter, a drawer
+    /// opening outside its travel are refused and nothing changes).
+    fn apply(&mut self, d: &Disturbance) -> Result<(), String> {
+        let resolved = match d.kind() {
             Some(DisturbanceKind::Teleport) => {
                 let p = &d.pose;
                 let q = DQuat::from_array(p.orientation_xyzw);
-                let finite = p
-                    .position_m
-                    .iter()
-                    .chain(&p.orientation_xyzw)
-                    .all(|v| v.is_finite())
-                    && q.length() > 0.5;
-                finite
-                    && self
-                        .world
-                        .teleport(
-                            d.object as usize,
-                            &DAffine3::from_rotation_translation(
-                                q.normalize(),
-                                DVec3::from_array(p.position_m),
-                            ),
-                        )
-                        .is_ok()
+                if !(q.is_finite() && (q.length() - 1.0).abs() < 0.1) {
+                    return Err(format!(
+                        "disturbance {}: orientation {:?} is not a unit quaternion",
+                        d.id, p.orientation_xyzw
+                    ));
+                }
+                Resolved::Teleport(
+                    d.object as usize,
+                    DAffine3::from_rotation_translation(
+                        q.normalize(),
+                        DVec3::from_array(p.position_m),
+                    ),
+                )
             }
-            Some(DisturbanceKind::SetDrawer) if d.drawer_opening_m.is_finite() => {
-                self.world.set_drawer(d.drawer_opening_m);
-                true
-            }
-            Some(DisturbanceKind::DropHeld) => {
-                self.world.release();
-                true
-            }
-            _ => false,
+            Some(DisturbanceKind::SetDrawer) => Resolved::SetDrawer(d.drawer_opening_m),
+            Some(DisturbanceKind::DropHeld) => Resolved::Drop,
+            None => return Err(format!("disturbance {}: unknown kind {}", d.id, d.kind)),
         };
-        if ok {
-            self.applied = Applied {
-                id: d.id,
-                at_ns: monotonic_ns(),
-            };
-        } else {
-            self.refused += 1;
-            eprintln!(
-                "dpdl-sim: refused disturbance {} (kind {}, object {}): not applicable",
-                d.id, d.kind, d.object
-            );
+        dpdl_disturb::check_resolved(&self.scene, &resolved, &format!("disturbance {}", d.id))
+            .map_err(|e| e.to_string())?;
+        match resolved {
+            Resolved::Teleport(i, pose) => {
+                self.world.teleport(i, &pose).map_err(|e| e.to_string())?
+            }
+            Resolved::SetDrawer(o) => self.world.set_drawer(o),
+            Resolved::Drop => self.world.release(),
         }
+        self.applied = Applied {
+            id: d.id,
+            at_ns: monotonic_ns(),
+        };
         Ok(())
     }
 
-    fn episode(&mut self, e: &EpisodeControl) -> Result<()> {
+    /// Follows an episode control from the wire, or says why not. Episodes are numbered
+    /// upwards from the one the sim started with (0): a reset must name a later episode
+    /// (a stale or replayed one is refused), a start or stop the current one.
+    fn episode(&mut self, e: &EpisodeControl) -> Result<(), String> {
+        let current = self.episode;
         match e.command() {
             Some(EpisodeCommand::Reset) => {
+                if e.episode <= current {
+                    return Err(format!(
+                        "reset of episode {}: not after the current episode {current}",
+                        e.episode
+                    ));
+                }
+                let Some(task) = e.task() else {
+                    return Err(format!(
+                        "reset of episode {}: the task name is not UTF-8 within {} bytes",
+                        e.episode,
+                        shm_types::TASK_NAME_LEN
+                    ));
+                };
                 self.world = World::new(
                     &self.scene,
                     &self.scene.sample(e.seed),
                     self.physics_hz as f64,
-                )?;
+                )
+                .map_err(|err| format!("reset of episode {}: {err}", e.episode))?;
                 self.applied = Applied::default();
                 self.running = false;
+                self.episode = e.episode;
                 eprintln!(
-                    "dpdl-sim: episode {} reset (seed {}, task {})",
-                    e.episode,
-                    e.seed,
-                    e.task().unwrap_or("?")
+                    "dpdl-sim: episode {} reset (seed {}, task {task})",
+                    e.episode, e.seed
                 );
             }
-            Some(EpisodeCommand::Start) => self.running = true,
-            Some(EpisodeCommand::Stop) => self.running = false,
-            None => eprintln!("dpdl-sim: ignoring unknown episode command {}", e.command),
+            Some(command @ (EpisodeCommand::Start | EpisodeCommand::Stop)) => {
+                if e.episode != current {
+                    return Err(format!(
+                        "{command:?} of episode {}: the current episode is {current}",
+                        e.episode
+                    ));
+                }
+                self.running = command == EpisodeCommand::Start;
+            }
+            None => return Err(format!("unknown episode command {}", e.command)),
         }
         Ok(())
     }
@@ -343,8 +363,8 @@ fn run(cli: &Cli) -> Result<()> {
         physics_hz: r.physics_hz,
         applied: Applied::default(),
         last_frame: (shm_types::NO_FRAME, 0),
-        refused: 0,
         running: true,
+        episode: 0,
     };
 
     let pipeline = Pipeline::from_config(&config, "sim")?;
@@ -379,18 +399,26 @@ fn run(cli: &Cli) -> Result<()> {
     let state_every = (r.control_hz / r.joint_state_hz).max(1) as u64;
     let mut rate = RateLoop::new(MonotonicClock, r.control_hz as f64)?;
     let mut tick: u64 = 0;
-    let mut commands_refused: u64 = 0;
+    // Any process may write commands, disturbances and episode controls: what cannot be
+    // followed is refused whole, counted, and logged at a falling rate.
+    let mut commands_refused = Refusals::new("dpdl-sim", "a joint command");
+    let mut disturbances_refused = Refusals::new("dpdl-sim", "a disturbance");
+    let mut episodes_refused = Refusals::new("dpdl-sim", "an episode control");
     while !shutdown::requested() && cli.ticks.is_none_or(|n| tick < n) {
         // Inputs first: episode control, disturbances.
         let mut eps = Vec::new();
         episodes.drain(|e| eps.push(*e))?;
         for e in eps {
-            sim.episode(&e)?;
+            if let Err(why) = sim.episode(&e) {
+                episodes_refused.log(why);
+            }
         }
         let mut ds = Vec::new();
         disturbances.drain(|d| ds.push(*d))?;
         for d in ds {
-            sim.apply(&d)?;
+            if let Err(why) = sim.apply(&d) {
+                disturbances_refused.log(why);
+            }
         }
         // Publish tick k: the state first, so that perception already has the state of
         // the frame's tick when the frame arrives (one wake-up less on the reaction path).
@@ -439,15 +467,8 @@ fn run(cli: &Cli) -> Result<()> {
         if let Some(c) = command
             && let Err(why) = sim.world.accept_command(&c.position)
         {
-            // Any process may write commands: one the arm cannot follow is refused (the
-            // previous target holds), counted, and logged at a falling rate.
-            commands_refused += 1;
-            if commands_refused.is_power_of_two() {
-                eprintln!(
-                    "dpdl-sim: refusing a joint command (tick {}): {why}; {commands_refused} refused so far",
-                    c.header.trace.sim_tick
-                );
-            }
+            // The previous target holds.
+            commands_refused.log(format_args!("tick {}: {why}", c.header.trace.sim_tick));
         }
         if sim.running {
             for _ in 0..substeps {
@@ -465,8 +486,12 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let stats = rate.stats();
     eprintln!(
-        "dpdl-sim: stopped at tick {tick} ({} frames, {} disturbances refused, {commands_refused} joint commands refused, {} overruns)",
-        out.frame_seq, sim.refused, stats.overruns
+        "dpdl-sim: stopped at tick {tick} ({} frames, {} joint commands, {} disturbances and {} episode controls refused, {} overruns)",
+        out.frame_seq,
+        commands_refused.count(),
+        disturbances_refused.count(),
+        episodes_refused.count(),
+        stats.overruns
     );
     Ok(())
 }

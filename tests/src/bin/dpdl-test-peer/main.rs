@@ -2,6 +2,8 @@
 //! over real iceoryx2 shared memory, chosen by subcommand, and says on stdout when it is
 //! ready so the test never races it.
 
+mod hostile;
+
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dpdl_rt::{Pipeline, StreamKind, shutdown};
@@ -41,6 +43,24 @@ enum Role {
     },
     /// Publishes JointState messages at 200 Hz until SIGTERM.
     Stream,
+    /// Sends malformed messages on SERVICE for a while (see `hostile.rs`), then runs the
+    /// command after `--` if one is given: the real role it stood in for.
+    Hostile {
+        /// The service to attack, e.g. `robot/joint_command`.
+        service: String,
+        /// The pipeline configuration (for the domain's hash and tables).
+        #[arg(long, default_value = "config/pipeline.toml")]
+        config: std::path::PathBuf,
+        /// How long to attack, s.
+        #[arg(long, default_value_t = 3.0)]
+        attack_s: f64,
+        /// Messages per second.
+        #[arg(long, default_value_t = 200.0)]
+        hz: f64,
+        /// The real role's command, started when the attack is over.
+        #[arg(last = true)]
+        then: Vec<String>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -64,6 +84,17 @@ fn main() -> Result<()> {
         }
         Role::HoldState { value } => hold_state(&pipeline, value),
         Role::Stream => stream(&pipeline),
+        Role::Hostile {
+            service,
+            config,
+            attack_s,
+            hz,
+            then,
+        } => {
+            let result = hostile::run(&pipeline, &config, &service, attack_s, hz, &then);
+            drop(pipeline);
+            result
+        }
     }
 }
 
