@@ -56,9 +56,16 @@ enum Attack {
     },
     /// The peer writes `service` beside the real writers, once the arm moves.
     Beside { service: &'static str },
+    /// As `Beside`, but the peer runs as another user (uid and gid `nobody`).
+    AsAnotherUser { service: &'static str },
 }
 
+/// The user the other-user attack runs as.
+const NOBODY: u32 = 65534;
+
 struct Attacked {
+    /// The peer's own output, when it ran beside the pipeline.
+    peer: Option<std::io::Result<Output>>,
     prefix: String,
     text: String,
     result: serde_json::Value,
@@ -175,36 +182,44 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
         .arg(&record)
         .arg("--logs")
         .arg(&logs);
-    let output: Output = match attack {
+    let (output, peer_output) = match attack {
         Attack::InsteadOf { role, service } => {
             let template = format!(
                 "{role}={} --prefix {{prefix}} hostile {service} --attack-s {attack_s} -- {}",
                 peer(),
                 real_role(role)
             );
-            run.arg("--role").arg(template).output().unwrap()
+            (run.arg("--role").arg(template).output().unwrap(), None)
         }
-        Attack::Beside { service } => {
+        Attack::Beside { service } | Attack::AsAnotherUser { service } => {
             let child = run
                 .stdout(Stdio::piped())
                 .stderr(Stdio::piped())
                 .spawn()
                 .unwrap();
             wait_until_moving(&prefix);
-            let status = Command::new(peer())
-                .current_dir(root())
-                .args([
-                    "--prefix",
-                    &prefix,
-                    "hostile",
-                    service,
-                    "--attack-s",
-                    &attack_s,
-                ])
-                .status()
-                .unwrap();
-            assert!(status.success(), "the hostile peer failed: {status}");
-            child.wait_with_output().unwrap()
+            let mut hostile = Command::new(peer());
+            hostile.current_dir(root()).args([
+                "--prefix",
+                &prefix,
+                "hostile",
+                service,
+                "--attack-s",
+                &attack_s,
+            ]);
+            if matches!(attack, Attack::AsAnotherUser { .. }) {
+                use std::os::unix::process::CommandExt;
+                hostile
+                    .uid(NOBODY)
+                    .gid(NOBODY)
+                    .env("XDG_RUNTIME_DIR", "/tmp");
+            }
+            let peer_output = hostile.output();
+            if matches!(attack, Attack::Beside { .. }) {
+                let out = peer_output.as_ref().unwrap();
+                assert!(out.status.success(), "the hostile peer failed: {out:?}");
+            }
+            (child.wait_with_output().unwrap(), Some(peer_output))
         }
     };
     let text = format!(
@@ -216,6 +231,7 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
     assert_eq!(output.status.code(), Some(0), "dpdl-run failed:\n{text}");
     let result = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     Attacked {
+        peer: peer_output,
         prefix,
         text,
         result,
@@ -226,6 +242,12 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
 
 /// Waits until the pipeline's arm moves (its joint state shows a velocity).
 fn wait_until_moving(prefix: &str) {
+    // The supervisor refuses a prefix that has live nodes: join only once it is there.
+    let run_node = format!("{prefix}/run");
+    let end = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < end && !Pipeline::nodes_of(prefix).unwrap().0.contains(&run_node) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let watcher = Pipeline::new(prefix, "hostile-test-watcher").unwrap();
     let joints = watcher
         .reader::<shm_types::JointState>(
@@ -362,5 +384,44 @@ fn stale_and_malformed_episode_controls_are_refused_by_the_sim() {
     assert!(
         !sim.contains("reset (seed"),
         "a hostile reset was taken:\n{sim}"
+    );
+}
+
+#[test]
+fn another_user_cannot_join_the_pipeline_to_send_it_anything() {
+    // SAFETY: geteuid(2) has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        println!("skipped: only root can run the peer as another user");
+        return;
+    }
+    let a = attacked(
+        "other-user",
+        "put-away-sugar",
+        Attack::AsAnotherUser {
+            service: shm_types::service::DISTURBANCE,
+        },
+        1.0,
+    );
+    a.survived("put-away-sugar");
+    let peer = match a.peer.as_ref().unwrap() {
+        Ok(out) => out,
+        // The checkout is not readable by that user: nothing to show here.
+        Err(e) => {
+            println!("skipped: the peer cannot be started as uid {NOBODY}: {e}");
+            return;
+        }
+    };
+    let err = String::from_utf8_lossy(&peer.stderr);
+    assert!(
+        !peer.status.success(),
+        "the other user's peer joined: {err}"
+    );
+    assert!(err.contains("cannot create node"), "{err}");
+    // Nothing it could have sent arrived.
+    assert_eq!(
+        number_before(&a.log("sim"), " disturbances and"),
+        Some(0),
+        "{}",
+        a.log("sim")
     );
 }

@@ -227,6 +227,28 @@ fn realtime_run_once_moving(prefix: &str, result: &std::path::Path) -> Child {
     run
 }
 
+/// The pid of the `program` process of the pipeline `prefix`, by its command line in /proc.
+fn pid_of(program: &str, prefix: &str) -> i32 {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| {
+            let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+            let words: Vec<String> = cmdline
+                .split(|b| *b == 0)
+                .map(|w| String::from_utf8_lossy(w).to_string())
+                .collect();
+            let is_it = words.first().is_some_and(|w| w.ends_with(program))
+                && words
+                    .windows(2)
+                    .any(|w| w[0] == "--prefix" && w[1] == prefix);
+            is_it.then_some(pid)
+        })
+        .next()
+        .unwrap_or_else(|| panic!("the {program} process of {prefix}"))
+}
+
 /// Waits for a run started by [`realtime_run_once_moving`], checks that it succeeded and
 /// left no node of its prefix, and returns its output and its result JSON.
 fn succeeded_cleanly(
@@ -372,26 +394,7 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
     // Once the arm moves, kill -9 the motion process of this run.
     let run = realtime_run_once_moving(&prefix, &result);
-    // The motion process of this run, by its command line in /proc.
-    let wanted = ["dpdl-motion", "--prefix", prefix.as_str()];
-    let pid: i32 = std::fs::read_dir("/proc")
-        .unwrap()
-        .flatten()
-        .filter_map(|e| {
-            let pid: i32 = e.file_name().to_str()?.parse().ok()?;
-            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
-            let words: Vec<String> = cmdline
-                .split(|b| *b == 0)
-                .map(|w| String::from_utf8_lossy(w).to_string())
-                .collect();
-            let is_motion = words.first().is_some_and(|w| w.ends_with(wanted[0]))
-                && words
-                    .windows(2)
-                    .any(|w| w[0] == wanted[1] && w[1] == wanted[2]);
-            is_motion.then_some(pid)
-        })
-        .next()
-        .expect("the motion process of this run");
+    let pid = pid_of("dpdl-motion", &prefix);
     // SAFETY: kill(2) on a process of this test's own pipeline.
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let (text, r) = succeeded_cleanly(run, &prefix, &result);
@@ -431,4 +434,71 @@ fn perception_swapped_live_mid_episode_and_the_task_completes() {
     );
     assert_eq!(r["swaps"].as_array().unwrap().len(), 1);
     assert_eq!(r["restarts"], serde_json::json!([]));
+}
+
+#[test]
+fn the_sim_killed_mid_episode_ends_the_run_with_its_reason_and_leaves_no_shared_memory() {
+    let prefix = format!("dpdl-test-{}-sim-killed", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    let run = realtime_run_once_moving(&prefix, &result);
+    // SAFETY: kill(2) on a process of this test's own pipeline.
+    unsafe { libc::kill(pid_of("dpdl-sim", &prefix), libc::SIGKILL) };
+    let out = run.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    println!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    // The sim is not restarted (its world would start over): the episode fails, saying why.
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    assert_eq!(r["success"], false);
+    let reason = r["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("the sim role exited (signal: 9 (SIGKILL))"),
+        "{reason}"
+    );
+    // What the killed sim left in shared memory was removed with the rest.
+    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
+}
+
+#[test]
+fn perception_stopped_for_2_s_holds_the_arm_and_the_task_completes_after_sigcont() {
+    let prefix = format!("dpdl-test-{}-sigstop", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    let run = realtime_run_once_moving(&prefix, &result);
+    let perception = pid_of("dpdl-perception", &prefix);
+    // SAFETY: kill(2) on a process of this test's own pipeline.
+    unsafe { libc::kill(perception, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: as above.
+    unsafe { libc::kill(perception, libc::SIGCONT) };
+    let (text, r) = succeeded_cleanly(run, &prefix, &result);
+    assert_eq!(r["restarts"], serde_json::json!([]), "{text}");
+    let motion =
+        std::fs::read_to_string(root().join("target/runs").join(&prefix).join("motion.log"))
+            .unwrap();
+    assert!(
+        motion.contains("watchdog: holding the arm: predicates stream"),
+        "{motion}"
+    );
+}
+
+#[test]
+fn a_second_supervisor_for_a_running_prefix_is_refused_and_the_first_goes_on() {
+    let prefix = format!("dpdl-test-{}-twice", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    let run = realtime_run_once_moving(&prefix, &result);
+    let second = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args(["--task", "open-drawer", "--prefix", &prefix])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_ne!(second.status.code(), Some(0), "{err}");
+    assert!(err.contains("another pipeline runs with prefix"), "{err}");
+    let (text, r) = succeeded_cleanly(run, &prefix, &result);
+    assert_eq!(r["restarts"], serde_json::json!([]), "{text}");
 }
