@@ -114,6 +114,14 @@ impl Executor {
         }
     }
 
+    /// Forgets the trajectory and the operator: the next tick holds the arm where the
+    /// observation says it is (after the world was reset under it: its old setpoint would
+    /// be a jump the sim refuses).
+    pub fn reset(&mut self) {
+        self.last = None;
+        self.active = None;
+    }
+
     /// The operator being executed, if any.
     pub fn active(&self) -> Option<&OperatorKey> {
         self.active.as_ref().map(|a| &a.key)

@@ -563,8 +563,11 @@ impl<T: Message> Reader<T> {
     fn note_seq(&self, seq: u64) {
         if let Some(prev) = self.last_seq.get() {
             // A smaller seq is a restarted publisher, not a loss.
-            if seq > prev + 1 {
-                self.gaps.set(self.gaps.get() + seq - prev - 1);
+            // Saturating: a writer's sequence numbers are wire input like the rest.
+            if let Some(next) = prev.checked_add(1)
+                && seq > next
+            {
+                self.gaps.set(self.gaps.get().saturating_add(seq - next));
             }
         }
         self.last_seq.set(Some(seq));

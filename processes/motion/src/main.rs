@@ -176,6 +176,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut latest = Latest::default();
     let mut reporter = Reporter::default();
     let mut refused = Refusals::new("dpdl-motion", "an operator command");
+    let mut last_sim_ns = 0u64;
     let mut sent = 0u64;
     let start_ns = monotonic_ns();
     // Realtime: control ticks on absolute deadlines (late ones are skipped, not replayed);
@@ -293,6 +294,17 @@ fn run(cli: &Cli) -> Result<()> {
             }
             continue;
         };
+        // An episode reset (sim time going back) puts the arm back at its start pose:
+        // start again from where it is, not from the old setpoint.
+        if js.header.sim_time_ns < last_sim_ns {
+            executor.reset();
+            reporter.say(format!(
+                "the sim was reset ({:.2} s -> {:.2} s of sim time): starting from the current joints",
+                last_sim_ns as f64 / 1e9,
+                js.header.sim_time_ns as f64 / 1e9
+            ));
+        }
+        last_sim_ns = js.header.sim_time_ns;
         let state = WireState::new(&js, &wt);
         let obs = state.observation();
         let (op, trace) = match (&hold_reason, &latest.operator) {

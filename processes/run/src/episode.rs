@@ -157,6 +157,16 @@ impl GoalCheck {
         })
     }
 
+    /// The ground table's hash.
+    pub fn hash(&self) -> u64 {
+        self.hash
+    }
+
+    /// The ground operators' names, in table order.
+    pub fn operators(&self) -> &[String] {
+        &self.operators
+    }
+
     /// Whether the goal already holds in the scene of `seed` as sampled (before any physics):
     /// such a scene tests nothing, so evaluations skip it.
     pub fn holds_at_start(&self, seed: u64) -> bool {
@@ -197,10 +207,16 @@ impl GoalCheck {
 }
 
 /// A started role.
-struct Running {
-    role: &'static str,
-    child: Child,
+pub(crate) struct Running {
+    pub(crate) role: &'static str,
+    pub(crate) child: Child,
     log: PathBuf,
+}
+
+impl Running {
+    pub(crate) fn pid(&self) -> u32 {
+        self.child.id()
+    }
 }
 
 /// One word of a role's command with the run's placeholders filled in.
@@ -304,7 +320,7 @@ fn tail(path: &Path, lines: usize) -> String {
 
 /// Stops every role: SIGTERM (the sim first), then SIGKILL for any still running after
 /// `grace`, then removes what killed ones left in shared memory.
-fn stop_all(running: &mut [Running], prefix: &str, grace: Duration) -> Vec<String> {
+pub(crate) fn stop_all(running: &mut [Running], prefix: &str, grace: Duration) -> Vec<String> {
     let mut notes = Vec::new();
     for r in running.iter_mut().rev() {
         if r.child.try_wait().ok().flatten().is_none() {
@@ -461,22 +477,14 @@ fn wait_for_outputs(
     }
 }
 
-/// Starts the roles, follows the episode to its end and stops them.
-fn follow(
+/// Starts the roles of `spec` in their order (the recorder first and listening, the sim
+/// last once every other role has its output port); on an error stops what started.
+pub(crate) fn start_roles(
     config: &PipelineConfig,
     spec: &Spec,
+    pipeline: &Pipeline,
     progress: &dyn Progress,
-    goal: &GoalCheck,
-) -> Result<Outcome> {
-    let pipeline = Pipeline::new(&spec.prefix, "run")?;
-    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
-    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::State)?;
-    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
-    let waitset = pipeline.waitset()?;
-    let _on_operator = waitset.attach_notification(&operators)?;
-
-    let t0 = Instant::now();
+) -> Result<Vec<Running>> {
     let mut running = Vec::new();
     // The disturbance tool, when there is a scenario, starts before the sim (it waits for
     // the sim's first world truth) and may end before the episode does.
@@ -496,7 +504,7 @@ fn follow(
             // Everything the sim's first tick feeds must be listening and answering by
             // then: in lockstep a frame nobody has subscribed to yet is lost for good, and
             // a role written in a slower-starting language needs longer than ours.
-            if let Err(e) = wait_for_outputs(&pipeline, &mut running, progress) {
+            if let Err(e) = wait_for_outputs(pipeline, &mut running, progress) {
                 stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
                 return Err(e);
             }
@@ -515,12 +523,33 @@ fn follow(
             }
         }
         if role == "record"
-            && let Err(e) = wait_for_recorder(&pipeline, &mut running)
+            && let Err(e) = wait_for_recorder(pipeline, &mut running)
         {
             stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
             return Err(e);
         }
     }
+
+    Ok(running)
+}
+
+/// Starts the roles, follows the episode to its end and stops them.
+fn follow(
+    config: &PipelineConfig,
+    spec: &Spec,
+    progress: &dyn Progress,
+    goal: &GoalCheck,
+) -> Result<Outcome> {
+    let pipeline = Pipeline::new(&spec.prefix, "run")?;
+    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
+    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::State)?;
+    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let waitset = pipeline.waitset()?;
+    let _on_operator = waitset.attach_notification(&operators)?;
+
+    let t0 = Instant::now();
+    let mut running = start_roles(config, spec, &pipeline, progress)?;
 
     let mut outcome = Outcome {
         task: spec.task.clone(),

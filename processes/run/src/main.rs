@@ -11,6 +11,7 @@
 //! time with distinct prefixes, and prints the success table.
 
 mod episode;
+mod soak;
 mod stall;
 
 use anyhow::{Context, Result, bail};
@@ -127,6 +128,35 @@ enum Command {
         #[arg(last = true, required = true)]
         command: Vec<String>,
     },
+    /// One pipeline of long-lived processes runs episodes back to back (scripts/soak):
+    /// each a new random scene (the sim is reset by an episode control, no process is
+    /// restarted), some with a random teleport; reports the success rate and each
+    /// process's resident memory and open file descriptors at the start and the end.
+    Soak {
+        #[command(flatten)]
+        common: Common,
+        /// Episodes, back to back.
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        /// Task of every episode.
+        #[arg(long, default_value = "put-away-sugar")]
+        task: String,
+        /// First scene seed (the next ones follow, skipping scenes where the goal holds).
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
+        /// realtime or lockstep.
+        #[arg(long, default_value = "realtime", value_parser = ["realtime", "lockstep"])]
+        mode: String,
+        /// Share of episodes with a random teleport of one object at 0.5-1.5 s of sim time.
+        #[arg(long, default_value_t = 0.5)]
+        disturb_share: f64,
+        /// Service prefix (default: `dpdl-soak-<pid>`).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Every task over seeded scenes, in lockstep.
     Eval {
         #[command(flatten)]
@@ -217,6 +247,22 @@ fn main() {
             logs,
             command,
         }) => swap(&role, prefix, logs, command),
+        Some(Command::Soak {
+            common,
+            episodes,
+            task,
+            first_seed,
+            mode,
+            disturb_share,
+            prefix,
+            json,
+        }) => soak_command(
+            &common,
+            (episodes, disturb_share),
+            (task, first_seed, mode),
+            prefix,
+            json,
+        ),
         Some(Command::Eval {
             common,
             seeds,
@@ -375,6 +421,77 @@ impl Progress for Terminal {
     fn note(&self, line: String) {
         self.line(format!("note: {line}"));
     }
+}
+
+fn soak_command(
+    common: &Common,
+    (episodes, disturb_share): (usize, f64),
+    (task, first_seed, mode): (String, u64, String),
+    prefix: Option<String>,
+    json: Option<PathBuf>,
+) -> Result<bool> {
+    if episodes == 0 {
+        return Err(Usage("--episodes must be at least 1".into()).into());
+    }
+    if !(0.0..=1.0).contains(&disturb_share) {
+        return Err(Usage("--disturb-share must be within 0..=1".into()).into());
+    }
+    let config = check(common, std::slice::from_ref(&task))?;
+    let prefix = prefix.unwrap_or_else(|| format!("dpdl-soak-{}", std::process::id()));
+    config.clone().set_prefix(&prefix).map_err(Usage)?;
+    let spec = Spec {
+        config_path: common.config.clone(),
+        task,
+        scenario: None,
+        record: None,
+        seed: first_seed,
+        mode,
+        perception: common.perception.clone(),
+        motion: common.motion.clone(),
+        log_dir: PathBuf::from("target/runs").join(&prefix),
+        prefix,
+        timeout_s: common.timeout,
+        max_sim_s: common.max_sim_s,
+        dwell_max_s: None,
+    };
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(ProgressStyle::with_template("{spinner} {msg}").context("progress style")?);
+    let progress = Terminal { bar };
+    progress.line(format!(
+        "DPDL-RT soak: {episodes} episodes of {} in {} mode, perception {}, motion {}, prefix {} (logs in {})",
+        spec.task,
+        spec.mode,
+        spec.perception,
+        spec.motion,
+        spec.prefix,
+        spec.log_dir.display()
+    ));
+    let options = soak::SoakOptions {
+        episodes,
+        disturb_share,
+    };
+    let report = soak::soak(&config, &spec, &options, &progress)?;
+    progress.bar.finish_and_clear();
+    println!(
+        "{} of {} episodes succeeded in {:.1} s of wall time",
+        report.successes, report.episodes, report.wall_time_s
+    );
+    println!("  role        pid  RSS KiB start -> end   fds start -> end");
+    for p in &report.processes {
+        println!(
+            "  {:<10} {:>6}  {:>9} -> {:<9}  {:>4} -> {}",
+            p.role, p.pid, p.rss_kib_start, p.rss_kib_end, p.fds_start, p.fds_end
+        );
+    }
+    println!(
+        "  /dev/shm entries: {} before, {} after",
+        report.shm_entries_start, report.shm_entries_end
+    );
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(report.successes == report.episodes)
 }
 
 fn run_one(a: &RunArgs) -> Result<bool> {

@@ -502,3 +502,60 @@ fn a_second_supervisor_for_a_running_prefix_is_refused_and_the_first_goes_on() {
     let (text, r) = succeeded_cleanly(run, &prefix, &result);
     assert_eq!(r["restarts"], serde_json::json!([]), "{text}");
 }
+
+#[test]
+fn a_soak_runs_episodes_back_to_back_with_the_same_processes_and_leaves_nothing() {
+    let prefix = format!("dpdl-test-{}-soak", std::process::id());
+    let json = std::env::temp_dir().join(format!("{prefix}.json"));
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args([
+            "soak",
+            "--episodes",
+            "3",
+            "--mode",
+            "lockstep",
+            "--task",
+            "pick-sugar",
+        ])
+        .args(["--disturb-share", "1", "--prefix", &prefix, "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{text}");
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(
+        (r["episodes"].as_u64(), r["successes"].as_u64()),
+        (Some(3), Some(3))
+    );
+    // Every episode was a new scene, disturbed, in the processes started once.
+    let runs = r["runs"].as_array().unwrap();
+    assert!(runs.iter().all(|e| e["disturbed"] == true), "{text}");
+    let processes = r["processes"].as_array().unwrap();
+    assert_eq!(processes.len(), 4);
+    for p in processes {
+        assert_eq!(p["fds_start"], p["fds_end"], "{p}");
+        assert!(p["rss_kib_end"].as_u64().unwrap() > 0, "{p}");
+    }
+    let motion =
+        std::fs::read_to_string(root().join("target/runs").join(&prefix).join("motion.log"))
+            .unwrap();
+    assert!(motion.contains("the sim was reset"), "{motion}");
+    assert!(!motion.contains("refusing"), "{motion}");
+    let sim =
+        std::fs::read_to_string(root().join("target/runs").join(&prefix).join("sim.log")).unwrap();
+    assert_eq!(sim.matches("reset (seed").count(), 2, "{sim}");
+    assert!(sim.contains("0 joint commands,"), "{sim}");
+    let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
+}

@@ -1,0 +1,361 @@
+//! `dpdl-run soak` (scripts/soak): one pipeline of long-lived processes runs episodes back
+//! to back, each a new random scene (the sim is reset by `EpisodeControl`, nothing is
+//! restarted), some with a random teleport of an object, and reports the success rate and
+//! what the processes hold at the start and the end: resident memory, open file
+//! descriptors, and the entries of /dev/shm.
+
+use crate::episode::{self, GoalCheck, Progress, Running, Spec};
+use anyhow::{Context, Result, bail};
+use dpdl_kitchen::KitchenConfig;
+use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use glam::{DAffine3, DQuat, DVec3};
+use iceoryx2::prelude::*;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use shm_types::{
+    Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, JointState, OperatorCommand,
+    OperatorStatus, Pose, WorldTruth, service,
+};
+use std::time::{Duration, Instant};
+
+/// What a soak runs.
+pub struct SoakOptions {
+    /// Episodes, back to back.
+    pub episodes: usize,
+    /// Share of episodes with one random teleport of one object, 0..=1.
+    pub disturb_share: f64,
+}
+
+/// What one process held.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessUse {
+    pub role: String,
+    pub pid: u32,
+    pub rss_kib_start: u64,
+    pub rss_kib_end: u64,
+    pub fds_start: u64,
+    pub fds_end: u64,
+}
+
+/// One episode of the soak.
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakEpisode {
+    pub seed: u64,
+    pub success: bool,
+    pub reason: String,
+    pub sim_time_s: f64,
+    pub disturbed: bool,
+}
+
+/// The soak's report (`--json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakReport {
+    pub task: String,
+    pub mode: String,
+    pub episodes: usize,
+    pub successes: usize,
+    pub wall_time_s: f64,
+    pub processes: Vec<ProcessUse>,
+    /// Entries of /dev/shm before the pipeline started and after it stopped (other
+    /// programs' segments count too: compare on an otherwise idle machine).
+    pub shm_entries_start: usize,
+    pub shm_entries_end: usize,
+    pub runs: Vec<SoakEpisode>,
+}
+
+/// Resident memory (KiB) and open file descriptors of `pid`.
+fn usage(pid: u32) -> (u64, u64) {
+    let rss = std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse().ok())
+        })
+        .unwrap_or(0);
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .map(|d| d.count() as u64)
+        .unwrap_or(0);
+    (rss, fds)
+}
+
+fn shm_entries() -> usize {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| d.count())
+        .unwrap_or(0)
+}
+
+/// A random teleport of object `i` to a free place on the counter.
+fn random_teleport(
+    scene: &KitchenConfig,
+    truth: &WorldTruth,
+    id: u64,
+    rng: &mut impl Rng,
+) -> Disturbance {
+    let n = scene.objects.len();
+    let i = rng.random_range(0..n);
+    let others: Vec<DVec3> = (0..n)
+        .filter(|&k| k != i)
+        .map(|k| DVec3::from_array(truth.object_pose[k].position_m))
+        .collect();
+    let pose: DAffine3 = dpdl_disturb::random_counter_pose(scene, i, &others, rng);
+    let (_, rotation, translation) = pose.to_scale_rotation_translation();
+    let q: DQuat = rotation;
+    Disturbance {
+        header: Default::default(),
+        id,
+        kind: DisturbanceKind::Teleport as u32,
+        object: i as u32,
+        pose: Pose {
+            position_m: translation.to_array(),
+            orientation_xyzw: q.to_array(),
+        },
+        drawer_opening_m: 0.0,
+    }
+}
+
+/// Runs the soak: `spec` is episode 0's (its seed the first scene's).
+pub fn soak(
+    config: &PipelineConfig,
+    spec: &Spec,
+    options: &SoakOptions,
+    progress: &dyn Progress,
+) -> Result<SoakReport> {
+    let goal = GoalCheck::load(config, &spec.task)?;
+    std::fs::create_dir_all(&spec.log_dir)
+        .with_context(|| format!("creating {}", spec.log_dir.display()))?;
+    Pipeline::remove_dead_nodes(&spec.prefix)?;
+    let (alive, _) = Pipeline::nodes_of(&spec.prefix)?;
+    if !alive.is_empty() {
+        bail!(
+            "another pipeline runs with prefix {:?} (nodes {}); stop it or choose another --prefix",
+            spec.prefix,
+            alive.join(", ")
+        );
+    }
+    // The scenes: the next seeds whose goal does not already hold.
+    let mut seeds = Vec::with_capacity(options.episodes);
+    let mut seed = spec.seed;
+    while seeds.len() < options.episodes {
+        if !goal.holds_at_start(seed) {
+            seeds.push(seed);
+        }
+        seed += 1;
+    }
+    let shm_entries_start = shm_entries();
+    let t0 = Instant::now();
+    // Every port of this process is gone when `run` returns: the /dev/shm count after it
+    // is what the pipeline left.
+    let (runs, processes, failure) = run(config, spec, options, progress, &goal, &seeds)?;
+    if let Some(why) = failure {
+        bail!("the soak ended early: {why}");
+    }
+    Ok(SoakReport {
+        task: spec.task.clone(),
+        mode: spec.mode.clone(),
+        episodes: runs.len(),
+        successes: runs.iter().filter(|r| r.success).count(),
+        wall_time_s: t0.elapsed().as_secs_f64(),
+        processes,
+        shm_entries_start,
+        shm_entries_end: shm_entries(),
+        runs,
+    })
+}
+
+/// The soak proper: starts the roles, runs the episodes, stops the roles.
+type Ran = (Vec<SoakEpisode>, Vec<ProcessUse>, Option<String>);
+
+fn run(
+    config: &PipelineConfig,
+    spec: &Spec,
+    options: &SoakOptions,
+    progress: &dyn Progress,
+    goal: &GoalCheck,
+    seeds: &[u64],
+) -> Result<Ran> {
+    let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+    let pipeline = Pipeline::new(&spec.prefix, "run")?;
+    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
+    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::State)?;
+    let episodes = pipeline.writer::<EpisodeControl>(service::EPISODE, StreamKind::Queue(8))?;
+    let disturbances =
+        pipeline.writer::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?;
+    let waitset = pipeline.waitset()?;
+    let _on_operator = waitset.attach_notification(&operators)?;
+
+    let first = Spec {
+        seed: seeds[0],
+        ..spec.clone()
+    };
+    let mut running = episode::start_roles(config, &first, &pipeline, progress)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed ^ 0x50A4);
+    let mut runs = Vec::new();
+    let mut starts: Vec<(u64, u64)> = Vec::new();
+    let mut failure = None;
+    for (k, &seed) in seeds.iter().enumerate() {
+        if shutdown::requested() {
+            break;
+        }
+        if k > 0 {
+            let reset = EpisodeControl::new(EpisodeCommand::Reset, k as u64, seed, &spec.task)
+                .context("task name too long for EpisodeControl")?;
+            episodes.publish(&reset)?;
+            // Started once the world of the new scene is out (its sim time back at 0).
+            let deadline = Instant::now() + Duration::from_secs(10);
+            loop {
+                if truths.latest()?.is_some_and(|t| t.header.sim_time_ns == 0) {
+                    break;
+                }
+                if Instant::now() > deadline {
+                    bail!("the sim did not reset to episode {k} (seed {seed}) within 10 s");
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            operators.drain(|_| {})?;
+            let start = EpisodeControl::new(EpisodeCommand::Start, k as u64, seed, &spec.task)
+                .context("task name too long for EpisodeControl")?;
+            episodes.publish(&start)?;
+        }
+        if k == 1 || (k == 0 && options.episodes == 1) {
+            // The processes as they are once the pipeline is up and has run an episode.
+            starts = running.iter().map(|r| usage(r.pid())).collect();
+        }
+        let disturb_at_s =
+            (rng.random::<f64>() < options.disturb_share).then(|| rng.random_range(0.5..1.5));
+        let (run, ended) = follow_one(
+            goal,
+            spec,
+            seed,
+            disturb_at_s,
+            &scene,
+            (&operators, &truths, &joints, &disturbances),
+            &waitset,
+            &mut running,
+            &mut rng,
+            k as u64,
+        )?;
+        progress.note(format!(
+            "episode {k} (seed {seed}{}): {} after {:.1} s of sim time: {}",
+            if run.disturbed { ", teleport" } else { "" },
+            if run.success { "success" } else { "FAILED" },
+            run.sim_time_s,
+            run.reason
+        ));
+        runs.push(run);
+        let stop = EpisodeControl::new(EpisodeCommand::Stop, k as u64, seed, &spec.task)
+            .context("task name too long for EpisodeControl")?;
+        episodes.publish(&stop)?;
+        if let Some(why) = ended {
+            failure = Some(why);
+            break;
+        }
+    }
+    let ends: Vec<(u64, u64)> = running.iter().map(|r| usage(r.pid())).collect();
+    let processes = running
+        .iter()
+        .zip(starts.iter().chain(std::iter::repeat(&(0, 0))))
+        .zip(&ends)
+        .map(|((r, s), e)| ProcessUse {
+            role: r.role.to_string(),
+            pid: r.pid(),
+            rss_kib_start: s.0,
+            rss_kib_end: e.0,
+            fds_start: s.1,
+            fds_end: e.1,
+        })
+        .collect();
+    for n in episode::stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
+        progress.note(n);
+    }
+    Ok((runs, processes, failure))
+}
+
+type Ports<'a> = (
+    &'a dpdl_rt::Reader<OperatorCommand>,
+    &'a dpdl_rt::Reader<WorldTruth>,
+    &'a dpdl_rt::Reader<JointState>,
+    &'a dpdl_rt::Writer<Disturbance>,
+);
+
+/// Follows one episode to its goal (claimed by the arbiter and true in the world) or its
+/// sim-time limit. The second value is set when the soak cannot go on (a role exited).
+#[allow(clippy::too_many_arguments)]
+fn follow_one(
+    goal: &GoalCheck,
+    spec: &Spec,
+    seed: u64,
+    disturb_at_s: Option<f64>,
+    scene: &KitchenConfig,
+    (operators, truths, joints, disturbances): Ports,
+    waitset: &WaitSet<ipc::Service>,
+    running: &mut [Running],
+    rng: &mut impl Rng,
+    episode: u64,
+) -> Result<(SoakEpisode, Option<String>)> {
+    let t0 = Instant::now();
+    let mut disturbed = false;
+    let mut claimed = false;
+    let mut sim_s = 0.0;
+    let (mut truth, mut joint): (Option<WorldTruth>, Option<JointState>) = (None, None);
+    let outcome = |success: bool, reason: String, sim_s: f64, disturbed: bool| SoakEpisode {
+        seed,
+        success,
+        reason,
+        sim_time_s: sim_s,
+        disturbed,
+    };
+    loop {
+        if shutdown::requested() {
+            return Ok((outcome(false, "interrupted".into(), sim_s, disturbed), None));
+        }
+        for r in running.iter_mut() {
+            if let Ok(Some(status)) = r.child.try_wait() {
+                let why = format!("the {} role exited ({status})", r.role);
+                return Ok((outcome(false, why.clone(), sim_s, disturbed), Some(why)));
+            }
+        }
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(20),
+            )
+            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+        if let Some(t) = truths.latest()? {
+            truth = Some(t);
+        }
+        if let Some(j) = joints.latest()? {
+            joint = Some(j);
+        }
+        let (Some(truth), Some(joint)) = (truth, joint) else {
+            continue;
+        };
+        sim_s = truth.header.sim_time_ns as f64 / 1e9;
+        operators.drain(|c| {
+            if let Ok((status, _)) = c.checked(goal.hash(), goal.operators().len()) {
+                claimed = status == OperatorStatus::GoalReached;
+            }
+        })?;
+        if claimed && goal.unmet(&truth, &joint).is_empty() {
+            return Ok((outcome(true, "goal reached".into(), sim_s, disturbed), None));
+        }
+        if let Some(at) = disturb_at_s
+            && !disturbed
+            && sim_s >= at
+        {
+            let d = random_teleport(scene, &truth, 1_000 * (episode + 1), rng);
+            disturbances.publish(&d)?;
+            disturbed = true;
+        }
+        if sim_s > spec.max_sim_s {
+            let why = format!("no success within {:.0} s of sim time", spec.max_sim_s);
+            return Ok((outcome(false, why, sim_s, disturbed), None));
+        }
+        if t0.elapsed().as_secs_f64() > spec.timeout_s {
+            let why = format!("timed out after {:.0} s of wall time", spec.timeout_s);
+            return Ok((outcome(false, why, sim_s, disturbed), None));
+        }
+    }
+}
