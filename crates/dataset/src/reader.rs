@@ -116,9 +116,7 @@ impl Episode {
             None
         };
         let Some(summary) = summary else {
-            let readable = mcap::MessageStream::new(&buf)
-                .map(|s| s.take_while(|m| m.is_ok()).count())
-                .unwrap_or(0);
+            let readable = Messages::new(&buf).take_while(|m| m.is_ok()).count();
             return Err(DatasetError::Truncated { path, readable });
         };
         let mut meta: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
@@ -173,8 +171,7 @@ impl Episode {
             wire(service::PREDICATES),
             wire(service::OPERATOR),
         );
-        let stream = mcap::MessageStream::new(&buf).map_err(|e| corrupt(e.to_string()))?;
-        for m in stream {
+        for m in Messages::new(&buf) {
             let m = m.map_err(|e| corrupt(format!("message: {e}")))?;
             let topic = m.channel.topic.as_str();
             let bad = |what: &str| corrupt(format!("{topic}: {what}"));
@@ -330,6 +327,48 @@ impl Episode {
             None => self.joint_states.last().map(|j| j.position),
         };
         (Some(name), target)
+    }
+}
+
+/// The longest record an episode file may hold (its chunks are a few MB): a damaged length
+/// beyond it is an error, not a reservation of that much memory.
+const MAX_RECORD_BYTES: usize = 256 << 20;
+
+/// The messages of an MCAP file in order. `mcap::MessageStream` bounds no record length
+/// inside a chunk, so a flipped bit in one made it reserve 2^62 bytes and abort the process
+/// (mcap 0.26); this drives the sans-io reader with a record length limit instead.
+struct Messages<'a> {
+    reader: mcap::sans_io::MessageReader,
+    buf: &'a [u8],
+}
+
+impl<'a> Messages<'a> {
+    fn new(buf: &'a [u8]) -> Self {
+        let options =
+            mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(MAX_RECORD_BYTES);
+        Messages {
+            reader: mcap::sans_io::MessageReader::new_with_options(options),
+            buf,
+        }
+    }
+}
+
+impl Iterator for Messages<'_> {
+    type Item = mcap::McapResult<mcap::Message<'static>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            match self.reader.next_event()? {
+                Ok(mcap::sans_io::MessageReadEvent::ReadRequest(need)) => {
+                    let n = need.min(self.buf.len());
+                    self.reader.insert(n).copy_from_slice(&self.buf[..n]);
+                    self.reader.notify_read(n);
+                    self.buf = &self.buf[n..];
+                }
+                Ok(mcap::sans_io::MessageReadEvent::Message(m)) => return Some(Ok(m)),
+                Err(e) => return Some(Err(e)),
+            }
+        }
     }
 }
 

@@ -201,3 +201,36 @@ fn the_scene_split_keeps_every_scene_on_one_side() {
     // One scene: nothing to hold out without emptying training.
     assert_eq!(split_by_scene(&[5, 5], 0.5, 1), (vec![0, 1], vec![]));
 }
+
+#[test]
+fn a_damaged_episode_file_is_an_error_never_a_panic() {
+    use rand::{Rng, SeedableRng};
+    let path = tmp("damaged");
+    write_episode(&path);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut refused = 0;
+    for k in 0..200 {
+        let mut b = bytes.clone();
+        if k % 2 == 0 {
+            b.truncate(rng.random_range(0..b.len()));
+        } else {
+            for _ in 0..rng.random_range(1..8) {
+                let i = rng.random_range(0..b.len());
+                b[i] ^= 1 << rng.random_range(0..8);
+            }
+        }
+        std::fs::write(&path, &b).unwrap();
+        match std::panic::catch_unwind(|| Episode::open(&path)) {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => {
+                assert!(e.to_string().contains("damaged"), "mutation {k}: {e}");
+                refused += 1;
+            }
+            Err(_) => panic!("mutation {k} panicked the reader"),
+        }
+    }
+    // Every cut is refused; a flipped bit inside an image's pixels may go unnoticed.
+    assert!(refused >= 100, "{refused}");
+    std::fs::remove_file(&path).unwrap();
+}
