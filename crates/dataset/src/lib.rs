@@ -83,7 +83,7 @@ pub enum DatasetError {
     },
     /// The file ends before its summary: the recorder was killed, or the copy is partial.
     #[error(
-        "{path}: truncated MCAP file (it ends inside the data, {readable} messages readable before that): was the recorder killed?"
+        "{path}: truncated MCAP file (it ends inside the data, {readable} messages readable before that): was the recorder killed, or its disk full?"
     )]
     Truncated {
         /// The file.

@@ -344,8 +344,8 @@ struct Messages<'a> {
 
 impl<'a> Messages<'a> {
     fn new(buf: &'a [u8]) -> Self {
-        let options =
-            mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(MAX_RECORD_BYTES);
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_record_length_limit(MAX_RECORD_BYTES);
         Messages {
             reader: mcap::sans_io::MessageReader::new_with_options(options),
             buf,

@@ -185,6 +185,16 @@ fn episode_info(cli: &Cli, config: &PipelineConfig, scene: &KitchenConfig) -> Re
     })
 }
 
+/// What the writer thread did: wrote everything (the writer, to finish), or stopped at a
+/// write error and counted what came after it.
+enum Written<W> {
+    All(W),
+    Cut {
+        error: anyhow::Error,
+        lost: BTreeMap<String, u64>,
+    },
+}
+
 /// Hands a record to the writer thread, or counts it as dropped when the queue is full.
 fn offer(tx: &SyncSender<Record>, drops: &mut BTreeMap<String, u64>, r: Record) -> Result<()> {
     let topic = r.topic();
@@ -236,6 +246,10 @@ fn info(file: &std::path::Path) -> Result<()> {
 
 fn run(cli: &Cli) -> Result<()> {
     let out_path = cli.out.clone().context("--out is required")?;
+    // A file size limit (RLIMIT_FSIZE) reached is then an EFBIG write error, handled like
+    // a full disk, instead of SIGXFSZ killing the process.
+    // SAFETY: setting a signal's disposition to SIG_IGN, before any thread is started.
+    unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
     if !(cli.rate >= 0.0 && cli.rate.is_finite()) {
         bail!("--rate must be 0 (every frame) or a positive number of frames per second");
     }
@@ -251,19 +265,40 @@ fn run(cli: &Cli) -> Result<()> {
 
     let (tx, rx) = sync_channel::<Record>(cli.queue.max(1));
     let out = out_path.clone();
+    let file_of_writer = out_path.clone();
+    // A write that fails (the disk is full, the file size limit is reached) ends the file
+    // where it is: what was written stays readable up to the cut, and the recorder goes on
+    // draining the pipeline's streams, counting what it could not write, so the episode
+    // is not held up.
     let writer_thread = std::thread::Builder::new()
         .name("mcap-writer".into())
-        .spawn(move || -> Result<EpisodeWriter<_>> {
+        .spawn(move || -> Written<_> {
+            let mut failed: Option<(anyhow::Error, BTreeMap<String, u64>)> = None;
             for r in rx {
-                match r {
-                    Record::Joint(m) => writer.joint_state(&m)?,
-                    Record::Truth(m) => writer.world_truth(&m)?,
-                    Record::Predicates(m) => writer.predicates(&m)?,
-                    Record::Operator(m) => writer.operator(&m)?,
-                    Record::Image(kind, h, pixels) => writer.image(kind, &h, &pixels)?,
+                if let Some((_, lost)) = failed.as_mut() {
+                    *lost.entry(r.topic().to_string()).or_default() += 1;
+                    continue;
+                }
+                let topic = r.topic();
+                let written = match r {
+                    Record::Joint(m) => writer.joint_state(&m),
+                    Record::Truth(m) => writer.world_truth(&m),
+                    Record::Predicates(m) => writer.predicates(&m),
+                    Record::Operator(m) => writer.operator(&m),
+                    Record::Image(kind, h, pixels) => writer.image(kind, &h, &pixels),
+                };
+                if let Err(e) = written {
+                    eprintln!(
+                        "dpdl-record: cannot write to {}: {e}; the file ends here, the rest of the episode is counted as lost",
+                        file_of_writer.display()
+                    );
+                    failed = Some((e.into(), BTreeMap::from([(topic.to_string(), 1)])));
                 }
             }
-            Ok(writer)
+            match failed {
+                None => Written::All(writer),
+                Some((error, lost)) => Written::Cut { error, lost },
+            }
         })
         .context("starting the writer thread")?;
 
@@ -395,9 +430,9 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     drop(tx);
-    let writer = writer_thread
+    let written = writer_thread
         .join()
-        .map_err(|_| anyhow::anyhow!("the writer thread panicked"))??;
+        .map_err(|_| anyhow::anyhow!("the writer thread panicked"))?;
     // Lost before they were read: the state streams' sequence gaps, the images' own.
     for (topic, gaps) in [
         (topics::JOINT_STATES, joints.seq_gaps()),
@@ -411,6 +446,18 @@ fn run(cli: &Cli) -> Result<()> {
         *drops.entry(kind.topic().to_string()).or_default() += gaps;
     }
     drops.retain(|_, n| *n > 0);
+    let writer = match written {
+        Written::All(writer) => writer,
+        Written::Cut { error, lost } => {
+            let lost_total: u64 = lost.values().sum();
+            bail!(
+                "{}: recording cut short ({error:#}); {lost_total} messages lost after the cut ({lost:?}), {} dropped before it ({drops:?}), {} images refused; the file is readable up to the cut (dpdl-record info)",
+                out.display(),
+                drops.values().sum::<u64>(),
+                images_refused.count()
+            );
+        }
+    };
     let counts = writer.finish(&drops)?;
     let total: u64 = counts.values().sum();
     let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);

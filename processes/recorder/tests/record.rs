@@ -171,3 +171,55 @@ fn ctrl_c_leaves_a_complete_file_and_a_cut_one_is_refused() {
         std::fs::remove_file(f).unwrap();
     }
 }
+
+#[test]
+fn a_full_disk_cuts_the_file_the_episode_goes_on_and_the_loss_is_reported() {
+    let prefix = format!("dpdl-test-{}-record-full", std::process::id());
+    let file = tmp("full.mcap");
+    let result = tmp("full.json");
+    // A 1 MiB file size limit (dash counts 512-byte blocks) stands for a full disk: a
+    // write past it fails with EFBIG, as one on a full disk fails with ENOSPC.
+    let record = "record=sh -c 'ulimit -f 2048; exec target/release/dpdl-record --config {config} \
+                  --prefix {prefix} --mode {mode} --task {task} --seed {seed} --out {record} \
+                  --rate {record_rate}'";
+    let out = Command::new(bin("dpdl-run"))
+        .current_dir(root())
+        .args(["--mode", "lockstep", "--task", "pick-sugar", "--seed", "0"])
+        .args(["--prefix", &prefix, "--timeout", "120", "--record"])
+        .arg(&file)
+        .arg("--result")
+        .arg(&result)
+        .args(["--role", record])
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{text}");
+    // The episode went on to its goal ...
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    assert_eq!(run["success"], true);
+    // ... the recorder said what it lost ...
+    let log = std::fs::read_to_string(root().join("target/runs").join(&prefix).join("record.log"))
+        .unwrap();
+    assert!(log.contains("recording cut short"), "{log}");
+    assert!(log.contains("messages lost after the cut"), "{log}");
+    // ... and the file is readable up to the cut.
+    assert!(std::fs::metadata(&file).unwrap().len() <= 1 << 20);
+    match Episode::open(&file) {
+        Err(dpdl_dataset::DatasetError::Truncated { readable, .. }) => {
+            assert!(readable > 10, "{readable} messages readable")
+        }
+        other => panic!("expected a truncated file, got {:?}", other.map(|_| ())),
+    }
+    let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();
+    assert!(
+        alive.is_empty() && dead.is_empty(),
+        "left: {alive:?} {dead:?}"
+    );
+    std::fs::remove_file(&file).unwrap();
+}
