@@ -24,23 +24,40 @@ fn pose(a: &glam::DAffine3) -> Pose {
     }
 }
 
-/// A pipeline configuration for `prefix` with absolute domain and task paths.
+/// `text` with `from` replaced by `to`, where `from` must occur: a test config that
+/// silently kept the shipped value would test something else.
+fn replaced(text: &str, from: &str, to: &str) -> String {
+    assert!(
+        text.contains(from),
+        "config/pipeline.toml no longer has {from:?}"
+    );
+    text.replace(from, to)
+}
+
+/// A pipeline configuration for `prefix` with absolute domain and task paths and a 64x64
+/// camera (the frames these tests publish).
 fn config_for(prefix: &str) -> PathBuf {
-    let text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
+    let mut text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
     let cfg = std::env::temp_dir().join(format!("{prefix}.toml"));
-    let text = text
-        .replace("prefix = \"dpdl\"", &format!("prefix = \"{prefix}\""))
-        .replace(
+    let domain = root().join("config/domain/kitchen.pddl");
+    let tasks = root().join("config/tasks");
+    for (from, to) in [
+        ("prefix = \"dpdl\"", format!("prefix = \"{prefix}\"")),
+        (
             "domain = \"domain/kitchen.pddl\"",
-            &format!(
-                "domain = \"{}\"",
-                root().join("config/domain/kitchen.pddl").display()
-            ),
-        )
-        .replace(
+            format!("domain = \"{}\"", domain.display()),
+        ),
+        (
             "tasks_dir = \"tasks\"",
-            &format!("tasks_dir = \"{}\"", root().join("config/tasks").display()),
-        );
+            format!("tasks_dir = \"{}\"", tasks.display()),
+        ),
+        (
+            "width = 256\nheight = 256",
+            "width = 64\nheight = 64".into(),
+        ),
+    ] {
+        text = replaced(&text, from, &to);
+    }
     std::fs::write(&cfg, text).unwrap();
     cfg
 }
