@@ -11,6 +11,7 @@
 //! - [`PipelineConfig`]: `config/pipeline.toml`, with errors that name file, key and
 //!   expectation;
 //! - [`Refusals`]: untrusted input refused whole, counted, logged at a falling rate;
+//! - [`exit`]: one exit-status convention (0 done, 1 failed, 2 [`Refused`] input);
 //! - [`shutdown`]: SIGINT/SIGTERM end loops cleanly, so ports are dropped and their shared
 //!   memory released.
 
@@ -18,6 +19,7 @@ pub mod anticipate;
 pub mod clock;
 pub mod config;
 mod error;
+pub mod exit;
 pub mod ports;
 pub mod rate;
 pub mod refusals;
@@ -29,6 +31,7 @@ pub use anticipate::{AnticipateStats, Anticipator, Next, WakeLateness, wait_for_
 pub use clock::{Clock, MonotonicClock, SimClock, Wake, monotonic_ns};
 pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy};
 pub use error::RtError;
+pub use exit::Refused;
 pub use ports::{ImageReader, ImageSample, ImageWriter, Pipeline, Reader, StreamKind, Writer};
 pub use rate::{RateLoop, RateStats, Tick};
 pub use refusals::Refusals;

@@ -12,7 +12,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dpdl_rt::{
-    Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
+    Pipeline, PipelineConfig, Refusals, Refused, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, Dwell, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
@@ -86,7 +86,7 @@ enum Command {
     },
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Some(Command::Plan {
@@ -99,34 +99,16 @@ fn main() {
         Some(Command::Export { out }) => export(&cli, out),
         None => run(&cli),
     };
-    if let Err(e) = result {
-        eprintln!("dpdl-arbiter: {e:#}");
-        std::process::exit(if e.downcast_ref::<Unsolvable>().is_some() {
-            2
-        } else {
-            1
-        });
-    }
+    dpdl_rt::exit::finish("dpdl-arbiter", result.map(|()| true))
 }
-
-/// Marks "the problem has no plan" (exit status 2), as opposed to bad input or I/O.
-#[derive(Debug)]
-struct Unsolvable;
-
-impl std::fmt::Display for Unsolvable {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "the problem is unsolvable")
-    }
-}
-
-impl std::error::Error for Unsolvable {}
 
 fn plan_or_unsolvable(task: &GroundTask, search: SearchKind) -> Result<dpdl_symbolic::Plan> {
     match plan(task, &task.init, &task.goal, search, Limits::default()) {
         Ok(p) => Ok(p),
-        Err(e @ dpdl_symbolic::SymbolicError::NoPlan(_)) => {
-            Err(anyhow::Error::new(Unsolvable).context(e.to_string()))
-        }
+        Err(e @ dpdl_symbolic::SymbolicError::NoPlan(_)) => Err(anyhow::Error::new(Refused::new(
+            "the problem is unsolvable",
+        ))
+        .context(e.to_string())),
         Err(e) => Err(e.into()),
     }
 }

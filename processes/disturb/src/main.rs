@@ -13,7 +13,7 @@ use dpdl_disturb::{
     Action, Resolved, Runner, Scenario, Target, check_teleport, object_index, resolve,
 };
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, monotonic_ns, shutdown};
+use dpdl_rt::{Pipeline, PipelineConfig, Refused, StreamKind, monotonic_ns, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use glam::DVec3;
 use iceoryx2::prelude::*;
@@ -80,25 +80,10 @@ enum Command {
     },
 }
 
-/// A request refused before anything was sent (exit status 2, like a usage error).
-#[derive(Debug)]
-struct Refused(String);
-
-impl std::fmt::Display for Refused {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for Refused {}
-
-fn main() {
-    if let Err(e) = run(&Cli::parse()) {
-        eprintln!("dpdl-disturb: {e:#}");
-        let refused = e.downcast_ref::<Refused>().is_some()
-            || e.downcast_ref::<dpdl_disturb::DisturbError>().is_some();
-        std::process::exit(if refused { 2 } else { 1 });
-    }
+fn main() -> std::process::ExitCode {
+    // A request the checks refuse (dpdl_disturb's errors) is refused input: nothing was sent.
+    let result = run(&Cli::parse()).map(|()| true);
+    dpdl_rt::exit::finish_refusing::<dpdl_disturb::DisturbError>("dpdl-disturb", result)
 }
 
 struct Ports {
@@ -214,7 +199,7 @@ fn run(cli: &Cli) -> Result<()> {
             let target = match (to, random) {
                 (Some(v), false) => {
                     if !(3..=4).contains(&v.len()) {
-                        return Err(Refused(format!(
+                        return Err(Refused::new(format!(
                             "--to: expected X,Y,Z[,YAW], got {} numbers",
                             v.len()
                         ))
@@ -226,9 +211,7 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 (None, true) => Target::Random,
                 _ => {
-                    return Err(
-                        Refused("teleport needs --to X,Y,Z[,YAW] or --random".into()).into(),
-                    );
+                    return Err(Refused::new("teleport needs --to X,Y,Z[,YAW] or --random").into());
                 }
             };
             Some(Action::Teleport {
@@ -240,7 +223,7 @@ fn run(cli: &Cli) -> Result<()> {
         Command::OpenDrawer { opening } => {
             let o = opening.unwrap_or(scene.drawer.travel_m);
             if !(o.is_finite() && (0.0..=scene.drawer.travel_m).contains(&o)) {
-                return Err(Refused(format!(
+                return Err(Refused::new(format!(
                     "--opening {o}: expected 0..={} m",
                     scene.drawer.travel_m
                 ))

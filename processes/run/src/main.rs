@@ -16,7 +16,7 @@ mod stall;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use dpdl_rt::PipelineConfig;
+use dpdl_rt::{PipelineConfig, Refused};
 use episode::{Outcome, Progress, Quiet, Spec};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -226,19 +226,7 @@ const COLLECT_TASKS: [&str; 5] = [
     "pick-spam",
 ];
 
-/// Bad arguments: exit status 2.
-#[derive(Debug)]
-struct Usage(String);
-
-impl std::fmt::Display for Usage {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for Usage {}
-
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Swap {
@@ -292,18 +280,7 @@ fn main() {
         ),
         None => run_one(&cli.run),
     };
-    match result {
-        Ok(true) => {}
-        Ok(false) => std::process::exit(1),
-        Err(e) => {
-            eprintln!("dpdl-run: {e:#}");
-            std::process::exit(if e.downcast_ref::<Usage>().is_some() {
-                2
-            } else {
-                1
-            });
-        }
-    }
+    dpdl_rt::exit::finish("dpdl-run", result)
 }
 
 /// The scenario file `--scenario` names (a file, or a name in config/scenarios), and the
@@ -319,7 +296,7 @@ fn scenario(common: &Common) -> Result<Option<(PathBuf, String)>> {
         PathBuf::from("config/scenarios").join(format!("{name}.toml"))
     };
     let text = std::fs::read_to_string(&path).map_err(|e| {
-        Usage(format!(
+        Refused::new(format!(
             "--scenario {name}: cannot read {}: {e}",
             path.display()
         ))
@@ -328,7 +305,8 @@ fn scenario(common: &Common) -> Result<Option<(PathBuf, String)>> {
     struct Head {
         task: String,
     }
-    let head: Head = toml_task(&text).map_err(|e| Usage(format!("{}: {e}", path.display())))?;
+    let head: Head =
+        toml_task(&text).map_err(|e| Refused::new(format!("{}: {e}", path.display())))?;
     Ok(Some((path, head.task)))
 }
 
@@ -343,15 +321,16 @@ fn toml_task<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
 
 /// The pipeline configuration with the command line's `--role` overrides.
 fn load_config(common: &Common) -> Result<PipelineConfig> {
-    let mut config = PipelineConfig::load(&common.config).map_err(|e| Usage(e.to_string()))?;
+    let mut config =
+        PipelineConfig::load(&common.config).map_err(|e| Refused::new(e.to_string()))?;
     for r in &common.roles {
         let (role, command) = r
             .split_once('=')
-            .ok_or_else(|| Usage(format!("--role {r:?}: expected ROLE=COMMAND")))?;
+            .ok_or_else(|| Refused::new(format!("--role {r:?}: expected ROLE=COMMAND")))?;
         config
             .roles
             .set(role.trim(), command)
-            .map_err(|e| Usage(format!("--role: {e}")))?;
+            .map_err(|e| Refused::new(format!("--role: {e}")))?;
     }
     Ok(config)
 }
@@ -362,7 +341,7 @@ fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
     let dir = config.resolve(&config.arbiter.tasks_dir);
     for t in tasks {
         if !dir.join(format!("{t}.toml")).exists() {
-            return Err(Usage(format!(
+            return Err(Refused::new(format!(
                 "--task: no task {t:?} in {} (known: {})",
                 dir.display(),
                 TASKS.join(", ")
@@ -371,21 +350,21 @@ fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
         }
     }
     if !PERCEPTION.contains(&common.perception.as_str()) {
-        return Err(Usage(format!(
+        return Err(Refused::new(format!(
             "--perception: expected one of {PERCEPTION:?}, got {:?}",
             common.perception
         ))
         .into());
     }
     if !MOTION.contains(&common.motion.as_str()) {
-        return Err(Usage(format!(
+        return Err(Refused::new(format!(
             "--motion: expected one of {MOTION:?}, got {:?}",
             common.motion
         ))
         .into());
     }
     if !(common.timeout > 0.0 && common.max_sim_s > 0.0) {
-        return Err(Usage("--timeout and --max-sim-s must be above 0".into()).into());
+        return Err(Refused::new("--timeout and --max-sim-s must be above 0").into());
     }
     Ok(config)
 }
@@ -431,14 +410,14 @@ fn soak_command(
     json: Option<PathBuf>,
 ) -> Result<bool> {
     if episodes == 0 {
-        return Err(Usage("--episodes must be at least 1".into()).into());
+        return Err(Refused::new("--episodes must be at least 1").into());
     }
     if !(0.0..=1.0).contains(&disturb_share) {
-        return Err(Usage("--disturb-share must be within 0..=1".into()).into());
+        return Err(Refused::new("--disturb-share must be within 0..=1").into());
     }
     let config = check(common, std::slice::from_ref(&task))?;
     let prefix = prefix.unwrap_or_else(|| format!("dpdl-soak-{}", std::process::id()));
-    config.clone().set_prefix(&prefix).map_err(Usage)?;
+    config.clone().set_prefix(&prefix).map_err(Refused)?;
     let spec = Spec {
         config_path: common.config.clone(),
         task,
@@ -487,6 +466,9 @@ fn soak_command(
         "  /dev/shm entries: {} before, {} after",
         report.shm_entries_start, report.shm_entries_end
     );
+    if let (Some(ticks), Some(overruns)) = (report.sim_ticks, report.sim_overruns) {
+        println!("  sim: {ticks} control ticks, {overruns} overran their period");
+    }
     if let Some(path) = json {
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -509,7 +491,7 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("dpdl-run-{}", std::process::id()));
-    config.clone().set_prefix(&prefix).map_err(Usage)?;
+    config.clone().set_prefix(&prefix).map_err(Refused)?;
     let spec = Spec {
         config_path: a.common.config.clone(),
         task,
@@ -570,7 +552,7 @@ fn swap(
     command: Vec<String>,
 ) -> Result<bool> {
     if !episode::ROLES.contains(&role) {
-        return Err(Usage(format!(
+        return Err(Refused::new(format!(
             "no role {role:?} (roles: {})",
             episode::ROLES.join(", ")
         ))
@@ -597,7 +579,7 @@ fn swap(
                     runs.display()
                 ),
                 many => {
-                    return Err(Usage(format!(
+                    return Err(Refused::new(format!(
                         "several runs are going on ({}): pass --prefix",
                         many.join(", ")
                     ))
@@ -900,13 +882,13 @@ fn collect(
     };
     let config = check(common, &tasks)?;
     if jobs == 0 || episodes == 0 {
-        return Err(Usage("--jobs and --episodes must be at least 1".into()).into());
+        return Err(Refused::new("--jobs and --episodes must be at least 1").into());
     }
     if !(rate > 0.0 && rate.is_finite()) {
-        return Err(Usage("--rate must be above 0 (frames per second of sim time)".into()).into());
+        return Err(Refused::new("--rate must be above 0 (frames per second of sim time)").into());
     }
     if !(dwell_max_s.is_finite() && (0.0..=60.0).contains(&dwell_max_s)) {
-        return Err(Usage("--dwell-max-s must be within 0..=60 s".into()).into());
+        return Err(Refused::new("--dwell-max-s must be within 0..=60 s").into());
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // Tasks in turn, each on the next seed whose scene does not already satisfy its goal:
@@ -1024,7 +1006,7 @@ fn eval(
     };
     let config = check(common, &tasks)?;
     if jobs == 0 || seeds == 0 {
-        return Err(Usage("--jobs and --seeds must be at least 1".into()).into());
+        return Err(Refused::new("--jobs and --seeds must be at least 1").into());
     }
     // The first `seeds` scenes of each task from `first_seed` on whose sampled start is not
     // already at the goal (open-drawer's goal holds in every scene sampled with the drawer

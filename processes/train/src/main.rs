@@ -8,6 +8,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use dpdl_rt::Refused;
 use dpdl_vtcn::cache::{self, Cache};
 use dpdl_vtcn::train::{self, Event, TrainOptions};
 use dpdl_vtcn::{Manifest, VtcnConfig, facts_hash};
@@ -105,17 +106,7 @@ struct PerceptionArgs {
     init: Option<PathBuf>,
 }
 
-/// Refused input: exit status 2.
-#[derive(Debug)]
-struct Refused(String);
-impl std::fmt::Display for Refused {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-impl std::error::Error for Refused {}
-
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Perception(a) => perception(a),
@@ -134,10 +125,7 @@ fn main() {
             )
         }),
     };
-    if let Err(e) = result {
-        eprintln!("dpdl-train: {e:#}");
-        std::process::exit(if e.is::<Refused>() { 2 } else { 1 });
-    }
+    dpdl_rt::exit::finish("dpdl-train", result.map(|()| true))
 }
 
 fn evaluate(model: &Path, data: &Path, json: Option<&Path>, threads: Option<usize>) -> Result<()> {
@@ -232,7 +220,7 @@ fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     if files.is_empty() {
-        return Err(Refused(format!(
+        return Err(Refused::new(format!(
             "{} has no .mcap episodes (scripts/collect makes them)",
             data.display()
         ))
@@ -291,9 +279,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         || !(0.0..=1.0).contains(&a.joint_dropout)
         || !(0.0..=1.0).contains(&a.joint_noise_rad)
     {
-        return Err(Refused(
-            "--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]".into(),
-        )
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]")
         .into());
     }
     let probe = VtcnConfig::shipped(1);
@@ -304,7 +290,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         probe.input_px
     });
     if input_px < 32 || !input_px.is_multiple_of(32) {
-        return Err(Refused(format!("--input-px {input_px} must be a multiple of 32")).into());
+        return Err(Refused::new(format!("--input-px {input_px} must be a multiple of 32")).into());
     }
     let cache = open_cache(&a.data, input_px, input_px / 2)?;
     let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
@@ -314,7 +300,7 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         .iter()
         .find(|e| e.seed < FIRST_TRAINING_SEED)
     {
-        return Err(Refused(format!(
+        return Err(Refused::new(format!(
             "{} is from scene seed {}: seeds below {FIRST_TRAINING_SEED} are evaluation scenes and are never trained on",
             e.file, e.seed
         ))
@@ -333,9 +319,9 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         Some(dir) => {
             let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
             m.check_facts(&cache.header.facts, dir)
-                .map_err(|e| Refused(e.to_string()))?;
+                .map_err(|e| Refused::new(e.to_string()))?;
             if m.architecture != architecture {
-                return Err(Refused(format!(
+                return Err(Refused::new(format!(
                     "--init {}: its architecture {:?} is not the one trained here {:?}",
                     dir.display(),
                     m.architecture,
