@@ -60,7 +60,29 @@ pub struct SoakReport {
     /// programs' segments count too: compare on an otherwise idle machine).
     pub shm_entries_start: usize,
     pub shm_entries_end: usize,
+    /// The sim's own count at its exit: control ticks run, and of those the ones that
+    /// overran their period (realtime only); `None` when its log has no final line.
+    pub sim_ticks: Option<u64>,
+    pub sim_overruns: Option<u64>,
     pub runs: Vec<SoakEpisode>,
+}
+
+/// The sim's ticks and overruns from the last line it writes when it stops:
+/// `dpdl-sim: stopped at tick T (..., O overruns)`.
+fn sim_counts(log: &str) -> Option<(u64, u64)> {
+    let line = log
+        .lines()
+        .rev()
+        .find(|l| l.starts_with("dpdl-sim: stopped at tick"))?;
+    let mut words = line.split_whitespace();
+    let ticks = words.nth(4)?.parse().ok()?;
+    let overruns = line
+        .rsplit(", ")
+        .next()?
+        .strip_suffix(" overruns)")?
+        .parse()
+        .ok()?;
+    Some((ticks, overruns))
 }
 
 /// Resident memory (KiB) and open file descriptors of `pid`.
@@ -151,6 +173,8 @@ pub fn soak(
     if let Some(why) = failure {
         bail!("the soak ended early: {why}");
     }
+    let sim_log = std::fs::read_to_string(spec.log_dir.join("sim.log")).unwrap_or_default();
+    let counts = sim_counts(&sim_log);
     Ok(SoakReport {
         task: spec.task.clone(),
         mode: spec.mode.clone(),
@@ -160,6 +184,8 @@ pub fn soak(
         processes,
         shm_entries_start,
         shm_entries_end: shm_entries(),
+        sim_ticks: counts.map(|c| c.0),
+        sim_overruns: counts.map(|c| c.1),
         runs,
     })
 }
@@ -357,5 +383,19 @@ fn follow_one(
             let why = format!("timed out after {:.0} s of wall time", spec.timeout_s);
             return Ok((outcome(false, why, sim_s, disturbed), None));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sim_counts;
+
+    #[test]
+    fn the_sims_last_line_gives_its_ticks_and_overruns() {
+        let log = "dpdl-sim: started\n\
+            dpdl-sim: stopped at tick 2400 (80 frames, 0 joint commands, 1 disturbances and 0 episode controls refused, 7 overruns)\n";
+        assert_eq!(sim_counts(log), Some((2400, 7)));
+        assert_eq!(sim_counts("dpdl-sim: started\n"), None);
+        assert_eq!(sim_counts("dpdl-sim: stopped at tick x (7 overruns)"), None);
     }
 }
