@@ -33,15 +33,14 @@ where
         Ok(false) => ExitCode::FAILURE,
         Err(e) => {
             eprintln!("{program}: {e:#}");
-            let refused = e.chain().any(|c| c.is::<Refused>() || c.is::<E>());
-            ExitCode::from(if refused { 2 } else { 1 })
+            ExitCode::from(status_of::<E>(&e))
         }
     }
 }
 
-/// 2 when `e` is, or was caused by, a [`Refused`]; 1 otherwise.
-pub fn status_of(e: &anyhow::Error) -> u8 {
-    if e.chain().any(|c| c.is::<Refused>()) {
+/// 2 when `e` is, or was caused by, a [`Refused`] or an `E`; 1 otherwise.
+pub fn status_of<E: std::error::Error + 'static>(e: &anyhow::Error) -> u8 {
+    if e.chain().any(|c| c.is::<Refused>() || c.is::<E>()) {
         2
     } else {
         1
@@ -51,21 +50,17 @@ pub fn status_of(e: &anyhow::Error) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use anyhow::Context;
 
     #[test]
     fn refused_input_exits_2_wherever_it_sits_in_the_chain_and_anything_else_1() {
-        let refused: anyhow::Result<()> = Err(Refused::new("--seeds must be at least 1").into());
-        assert_eq!(status_of(&refused.unwrap_err()), 2);
-        let wrapped: anyhow::Result<()> = Err(anyhow::Error::new(Refused::new("no plan")))
-            .context("planning config/tasks/pick-sugar.toml");
-        let e = wrapped.unwrap_err();
-        assert_eq!(status_of(&e), 2);
-        assert_eq!(
-            format!("{e:#}"),
-            "planning config/tasks/pick-sugar.toml: no plan"
-        );
-        let io: anyhow::Result<()> = Err(std::io::Error::other("disk gone")).context("writing");
-        assert_eq!(status_of(&io.unwrap_err()), 1);
+        let refused = anyhow::Error::new(Refused::new("--seeds must be at least 1"));
+        assert_eq!(status_of::<Refused>(&refused), 2);
+        let wrapped =
+            anyhow::Error::new(Refused::new("no plan")).context("planning pick-sugar.toml");
+        assert_eq!(status_of::<Refused>(&wrapped), 2);
+        assert_eq!(format!("{wrapped:#}"), "planning pick-sugar.toml: no plan");
+        let io = anyhow::Error::new(std::io::Error::other("disk gone")).context("writing");
+        assert_eq!(status_of::<Refused>(&io), 1);
+        assert_eq!(status_of::<std::io::Error>(&io), 2);
     }
 }

@@ -52,11 +52,8 @@ struct Cli {
     lockstep_timeout_s: f64,
 }
 
-fn main() {
-    if let Err(e) = run(&Cli::parse()) {
-        eprintln!("dpdl-motion: {e:#}");
-        std::process::exit(1);
-    }
+fn main() -> std::process::ExitCode {
+    dpdl_rt::exit::finish("dpdl-motion", run(&Cli::parse()).map(|()| true))
 }
 
 /// The newest input of each stream.

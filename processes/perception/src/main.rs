@@ -59,11 +59,8 @@ const WAIT_NS: u64 = 500_000_000;
 /// Frames held while waiting for their state (below the reader's borrow limit).
 const MAX_HELD_FRAMES: usize = dpdl_rt::ports::MAX_BORROWED - 1;
 
-fn main() {
-    if let Err(e) = run(&Cli::parse()) {
-        eprintln!("dpdl-perception: {e:#}");
-        std::process::exit(1);
-    }
+fn main() -> std::process::ExitCode {
+    dpdl_rt::exit::finish("dpdl-perception", run(&Cli::parse()).map(|()| true))
 }
 
 fn run(cli: &Cli) -> Result<()> {

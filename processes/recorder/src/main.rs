@@ -93,16 +93,13 @@ impl Record {
     }
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Some(Command::Info { file }) => info(file),
         None => run(&cli),
     };
-    if let Err(e) = result {
-        eprintln!("dpdl-record: {e:#}");
-        std::process::exit(1);
-    }
+    dpdl_rt::exit::finish("dpdl-record", result.map(|()| true))
 }
 
 /// What the file says about the run: tables, names, camera, static frames, attachments.

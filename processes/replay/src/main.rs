@@ -45,11 +45,8 @@ enum Event<'a> {
     Image(ImageKind, ImageHeader, &'a [u8]),
 }
 
-fn main() {
-    if let Err(e) = run(&Cli::parse()) {
-        eprintln!("dpdl-replay: {e:#}");
-        std::process::exit(1);
-    }
+fn main() -> std::process::ExitCode {
+    dpdl_rt::exit::finish("dpdl-replay", run(&Cli::parse()).map(|()| true))
 }
 
 fn run(cli: &Cli) -> Result<()> {

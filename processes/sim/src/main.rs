@@ -81,7 +81,7 @@ enum Command {
     },
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Some(Command::Snapshot { out, width, height }) => snapshot(&cli, out, *width, *height),
@@ -91,10 +91,7 @@ fn main() {
             .map(|r| println!("{}", r.adapter())),
         None => run(&cli),
     };
-    if let Err(e) = result {
-        eprintln!("dpdl-sim: {e:#}");
-        std::process::exit(1);
-    }
+    dpdl_rt::exit::finish("dpdl-sim", result.map(|()| true))
 }
 
 fn snapshot(
