@@ -11,6 +11,7 @@
 
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::Pipeline;
+use dpdl_test_support::root;
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
@@ -18,10 +19,6 @@ use std::time::{Duration, Instant};
 
 /// One realtime pipeline at a time: on 2 cores, parallel ones would test the machine.
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 fn peer() -> &'static str {
     env!("CARGO_BIN_EXE_dpdl-test-peer")

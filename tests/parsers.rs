@@ -3,12 +3,9 @@
 //! seeded), gives a value or an error naming the file, and never a panic. (The MCAP
 //! reader's counterpart is in crates/dataset/tests/roundtrip.rs.)
 
+use dpdl_test_support::root;
 use rand::{Rng, SeedableRng};
-use std::path::{Path, PathBuf};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use std::path::Path;
 
 /// Tokens that break parsers in interesting places.
 const TOKENS: &[&str] = &[

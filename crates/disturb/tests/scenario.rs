@@ -2,11 +2,7 @@
 
 use dpdl_disturb::{Action, Resolved, Runner, Scenario, Target, Trigger};
 use dpdl_kitchen::KitchenConfig;
-use std::path::PathBuf;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+use dpdl_test_support::root;
 
 fn scene() -> KitchenConfig {
     KitchenConfig::load(root().join("config/kitchen.toml")).unwrap()

@@ -3,13 +3,9 @@
 
 use dpdl_kitchen::{KitchenConfig, Observation, Panda};
 use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_test_support::root;
 use glam::{DAffine3, DMat3, DQuat, DVec3};
 use std::collections::HashMap;
-use std::path::PathBuf;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 struct State {
     objects: Vec<DAffine3>,

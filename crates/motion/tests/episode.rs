@@ -9,12 +9,8 @@ use dpdl_motion::{Executor, JointLimits, OperatorKey};
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, GroundTask, Limits, SearchKind, Task, Thresholds, plan,
 };
+use dpdl_test_support::root;
 use dpdl_world::World;
-use std::path::PathBuf;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 /// Franka's published joint acceleration limits, rad/s² (fingers m/s²).
 const ACCELERATION: [f64; 9] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0, 1.0, 1.0];

@@ -4,13 +4,10 @@ use dpdl_symbolic::{
     Arbiter, BitSet, Decision, Domain, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
     Thresholds, crisp, plan,
 };
+use dpdl_test_support::root;
 use proptest::prelude::*;
 use std::collections::{HashSet, VecDeque};
 use std::path::PathBuf;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn kitchen() -> Domain {
     Domain::load(root().join("config/domain/kitchen.pddl")).unwrap()

@@ -2,12 +2,9 @@
 //! only as a tool, never vendored (GPL). `scripts/crosscheck-planner` installs it in a
 //! scratch virtual environment and runs this test; without it the test says it skipped.
 
+use dpdl_test_support::root;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn arbiter_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_dpdl-arbiter"))

@@ -3,6 +3,7 @@
 
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_symbolic::{Domain, GroundTask, Limits, SearchKind, Task, crisp, plan};
+use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{OperatorCommand, OperatorStatus, PredicateState, service};
 use std::io::{BufRead, BufReader};
@@ -10,10 +11,6 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 /// The `dpdl-arbiter` binary built for these tests.
 fn arbiter_bin() -> PathBuf {
@@ -28,24 +25,9 @@ fn ground(task: &str) -> GroundTask {
 
 /// A pipeline config for this test: its own prefix, absolute paths.
 fn config(prefix: &str) -> PathBuf {
-    let text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
-    let text = text
-        .replace("prefix = \"dpdl\"", &format!("prefix = \"{prefix}\""))
-        .replace(
-            "domain = \"domain/kitchen.pddl\"",
-            &format!(
-                "domain = \"{}\"",
-                root().join("config/domain/kitchen.pddl").display()
-            ),
-        )
-        .replace(
-            "tasks_dir = \"tasks\"",
-            &format!("tasks_dir = \"{}\"", root().join("config/tasks").display()),
-        )
-        .replace("heartbeat_hz = 10.0", "heartbeat_hz = 50.0");
-    let path = std::env::temp_dir().join(format!("{prefix}.toml"));
-    std::fs::write(&path, text).unwrap();
-    path
+    TestConfig::shipped()
+        .set("arbiter.heartbeat_hz", 50.0)
+        .write(prefix)
 }
 
 #[test]

@@ -2,14 +2,10 @@
 //! and each disturbance changes the sim's world truth as asked (a real `dpdl-sim`).
 
 use dpdl_rt::{Pipeline, StreamKind};
+use dpdl_test_support::root;
 use shm_types::{WorldTruth, service};
-use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn disturb(prefix: &str, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dpdl-disturb"))

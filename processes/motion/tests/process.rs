@@ -2,13 +2,9 @@
 //! with no sim it sends nothing and stops cleanly on SIGTERM, leaving nothing of its pipeline behind. (Driving the arm is
 //! tested with the whole pipeline in processes/run/tests.)
 
-use std::path::PathBuf;
+use dpdl_test_support::root;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn motion() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_dpdl-motion"));

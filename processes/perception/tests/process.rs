@@ -4,6 +4,7 @@
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::{ImageWriter, Pipeline, Reader, StreamKind, Writer};
 use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
     ImageEncoding, ImageHeader, JointState, NO_OBJECT, Pose, PredicateState, WorldTruth, service,
@@ -11,10 +12,6 @@ use shm_types::{
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn pose(a: &glam::DAffine3) -> Pose {
     let (_, r, t) = a.to_scale_rotation_translation();
@@ -24,42 +21,13 @@ fn pose(a: &glam::DAffine3) -> Pose {
     }
 }
 
-/// `text` with `from` replaced by `to`, where `from` must occur: a test config that
-/// silently kept the shipped value would test something else.
-fn replaced(text: &str, from: &str, to: &str) -> String {
-    assert!(
-        text.contains(from),
-        "config/pipeline.toml no longer has {from:?}"
-    );
-    text.replace(from, to)
-}
-
-/// A pipeline configuration for `prefix` with absolute domain and task paths and a 64x64
-/// camera (the frames these tests publish).
+/// A pipeline configuration for `prefix` with a 64x64 camera (the frames these tests
+/// publish).
 fn config_for(prefix: &str) -> PathBuf {
-    let mut text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
-    let cfg = std::env::temp_dir().join(format!("{prefix}.toml"));
-    let domain = root().join("config/domain/kitchen.pddl");
-    let tasks = root().join("config/tasks");
-    for (from, to) in [
-        ("prefix = \"dpdl\"", format!("prefix = \"{prefix}\"")),
-        (
-            "domain = \"domain/kitchen.pddl\"",
-            format!("domain = \"{}\"", domain.display()),
-        ),
-        (
-            "tasks_dir = \"tasks\"",
-            format!("tasks_dir = \"{}\"", tasks.display()),
-        ),
-        (
-            "width = 256\nheight = 256",
-            "width = 64\nheight = 64".into(),
-        ),
-    ] {
-        text = replaced(&text, from, &to);
-    }
-    std::fs::write(&cfg, text).unwrap();
-    cfg
+    TestConfig::shipped()
+        .set("camera.width", 64)
+        .set("camera.height", 64)
+        .write(prefix)
 }
 
 /// The sim's side of a perception test: its output ports and the predicates' reader.

@@ -3,13 +3,10 @@
 
 use dpdl_dataset::{DatasetError, Episode};
 use dpdl_rt::Pipeline;
+use dpdl_test_support::root;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn bin(name: &str) -> PathBuf {
     let path = root().join("target/release").join(name);

@@ -4,15 +4,12 @@
 
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
+use dpdl_test_support::root;
 use shm_types::{OperatorCommand, service};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn bin(name: &str) -> PathBuf {
     let path = root().join("target/release").join(name);

@@ -3,14 +3,11 @@
 //! in real time when the arbiter goes away and comes back.
 
 use dpdl_rt::{Pipeline, StreamKind};
+use dpdl_test_support::root;
 use shm_types::{JointState, OperatorCommand, OperatorStatus, service};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 /// A role's binary, built by `cargo test --workspace --release` (which builds every
 /// binary of the workspace before any test runs).
@@ -538,6 +535,9 @@ fn a_soak_runs_episodes_back_to_back_with_the_same_processes_and_leaves_nothing(
     // Every episode was a new scene, disturbed, in the processes started once.
     let runs = r["runs"].as_array().unwrap();
     assert!(runs.iter().all(|e| e["disturbed"] == true), "{text}");
+    // Lockstep never overruns; the count comes from the sim's own last line.
+    assert!(r["sim_ticks"].as_u64().unwrap() > 0, "{text}");
+    assert_eq!(r["sim_overruns"], 0, "{text}");
     let processes = r["processes"].as_array().unwrap();
     assert_eq!(processes.len(), 4);
     for p in processes {

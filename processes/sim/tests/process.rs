@@ -1,6 +1,7 @@
 //! `dpdl-sim` as a real process, against a test process that plays motion over iceoryx2.
 
 use dpdl_rt::{Pipeline, StreamKind};
+use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
     Disturbance, DisturbanceKind, Header, JointCommand, JointState, Pose, WorldTruth, service,
@@ -9,19 +10,8 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
 fn config(prefix: &str) -> PathBuf {
-    let text = std::fs::read_to_string(root().join("config/pipeline.toml")).unwrap();
-    let path = std::env::temp_dir().join(format!("{prefix}.toml"));
-    std::fs::write(
-        &path,
-        text.replace("prefix = \"dpdl\"", &format!("prefix = \"{prefix}\"")),
-    )
-    .unwrap();
-    path
+    TestConfig::shipped().write(prefix)
 }
 
 fn sim(prefix: &str, args: &[&str]) -> Child {

@@ -1,0 +1,150 @@
+//! What the tests of every crate share: the repository root, and pipeline configurations
+//! made from the shipped `config/pipeline.toml` by setting typed values (not by replacing
+//! its text, which silently stops testing anything once the text changes).
+//!
+//! ```no_run
+//! let cfg = dpdl_test_support::TestConfig::shipped()
+//!     .set("camera.width", 64)
+//!     .set("camera.height", 64)
+//!     .write("dpdl-test-1234");
+//! ```
+
+use std::path::{Path, PathBuf};
+
+/// The repository's root directory.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The keys of `config/pipeline.toml` that hold paths relative to its directory: made
+/// absolute, so that a copy written elsewhere still finds the domain, tasks and scene.
+const PATH_KEYS: [&str; 3] = ["arbiter.domain", "arbiter.tasks_dir", "motion.scene"];
+
+/// A pipeline configuration: the shipped one with some values changed.
+#[derive(Debug, Clone)]
+pub struct TestConfig {
+    table: toml::Table,
+}
+
+impl TestConfig {
+    /// `config/pipeline.toml` as shipped, its relative paths made absolute.
+    pub fn shipped() -> Self {
+        let path = root().join("config/pipeline.toml");
+        let text = std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+        let table: toml::Table = text
+            .parse()
+            .unwrap_or_else(|e| panic!("parsing {}: {e}", path.display()));
+        let mut config = Self { table };
+        let dir = root().join("config");
+        for key in PATH_KEYS {
+            let relative = match config.get(key) {
+                toml::Value::String(s) => s.clone(),
+                other => panic!("config/pipeline.toml: {key} is {other}, not a path"),
+            };
+            let absolute = dir.join(relative).display().to_string();
+            config = config.set(key, absolute);
+        }
+        config
+    }
+
+    /// Sets the dotted `key` (`"camera.width"`) to `value`. The key must be in the shipped
+    /// file and keep its type: a test that set a key the configuration no longer has, or
+    /// an integer where a float is read, would test something else than it says.
+    pub fn set(mut self, key: &str, value: impl Into<toml::Value>) -> Self {
+        let value = value.into();
+        let slot = self.slot(key);
+        assert!(
+            slot.same_type(&value),
+            "config/pipeline.toml: {key} is {slot}, a test may not set it to {value}"
+        );
+        *slot = value;
+        self
+    }
+
+    /// The value of the dotted `key`.
+    pub fn get(&self, key: &str) -> &toml::Value {
+        let mut table = &self.table;
+        let mut parts = key.split('.').peekable();
+        while let Some(part) = parts.next() {
+            let value = table
+                .get(part)
+                .unwrap_or_else(|| panic!("config/pipeline.toml has no {key}"));
+            if parts.peek().is_none() {
+                return value;
+            }
+            table = value
+                .as_table()
+                .unwrap_or_else(|| panic!("config/pipeline.toml: {part} in {key} is no table"));
+        }
+        panic!("an empty key")
+    }
+
+    fn slot(&mut self, key: &str) -> &mut toml::Value {
+        let (tables, last) = match key.rsplit_once('.') {
+            Some((tables, last)) => (Some(tables), last),
+            None => (None, key),
+        };
+        let mut table = &mut self.table;
+        for part in tables.into_iter().flat_map(|t| t.split('.')) {
+            table = table
+                .get_mut(part)
+                .and_then(toml::Value::as_table_mut)
+                .unwrap_or_else(|| panic!("config/pipeline.toml has no table {part} of {key}"));
+        }
+        table
+            .get_mut(last)
+            .unwrap_or_else(|| panic!("config/pipeline.toml has no {key}"))
+    }
+
+    /// Writes the configuration, with `prefix` as its prefix, to the temporary directory
+    /// as `<prefix>.toml`, and returns its path.
+    pub fn write(self, prefix: &str) -> PathBuf {
+        let this = self.set("prefix", prefix);
+        let path = std::env::temp_dir().join(format!("{prefix}.toml"));
+        std::fs::write(
+            &path,
+            toml::to_string(&this.table).expect("a TOML table serializes"),
+        )
+        .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+        path
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_written_config_has_the_values_set_and_absolute_paths() {
+        let path = TestConfig::shipped()
+            .set("camera.width", 64)
+            .set("arbiter.heartbeat_hz", 50.0)
+            .write(&format!("dpdl-support-{}", std::process::id()));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let table: toml::Table = text.parse().unwrap();
+        let config = TestConfig { table };
+        assert_eq!(config.get("camera.width").as_integer(), Some(64));
+        assert_eq!(config.get("camera.height").as_integer(), Some(256));
+        assert_eq!(config.get("arbiter.heartbeat_hz").as_float(), Some(50.0));
+        let domain = PathBuf::from(config.get("arbiter.domain").as_str().unwrap());
+        assert!(
+            domain.is_absolute() && domain.exists(),
+            "{}",
+            domain.display()
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "has no camera.widht")]
+    fn a_key_the_shipped_config_lacks_is_refused() {
+        let _ = TestConfig::shipped().set("camera.widht", 64);
+    }
+
+    #[test]
+    #[should_panic(expected = "may not set it")]
+    fn a_value_of_another_type_is_refused() {
+        let _ = TestConfig::shipped().set("arbiter.heartbeat_hz", 50);
+    }
+}
