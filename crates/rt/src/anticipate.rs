@@ -247,6 +247,36 @@ pub fn wait_for_input(
     Ok(())
 }
 
+/// Blocks on `waitset` until `ready` gives a value, `deadline` passes or a shutdown is
+/// asked for (`None` then), checking `ready` first and on every wake-up (and at least
+/// every 50 ms, so a value that comes without a notification is not missed for long).
+/// The one "wait for X or a deadline" of the sim's lockstep answer, the disturbance tool
+/// and the supervisor.
+pub fn wait_until<T, E>(
+    waitset: &WaitSet<Ipc>,
+    deadline: std::time::Instant,
+    mut ready: impl FnMut() -> Result<Option<T>, E>,
+) -> Result<Option<T>, E>
+where
+    E: From<RtError>,
+{
+    loop {
+        if let Some(v) = ready()? {
+            return Ok(Some(v));
+        }
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        if left.is_zero() || crate::shutdown::requested() {
+            return Ok(None);
+        }
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                left.min(Duration::from_millis(50)),
+            )
+            .map_err(|e| RtError::io("WaitSet", "wait", e))?;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -27,7 +27,9 @@ pub mod sched;
 pub mod shutdown;
 pub mod stats;
 
-pub use anticipate::{AnticipateStats, Anticipator, Next, WakeLateness, wait_for_input};
+pub use anticipate::{
+    AnticipateStats, Anticipator, Next, WakeLateness, wait_for_input, wait_until,
+};
 pub use clock::{Clock, MonotonicClock, SimClock, Wake, monotonic_ns};
 pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy};
 pub use error::RtError;

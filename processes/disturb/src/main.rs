@@ -7,7 +7,7 @@
 //! published its world truth); the tool then waits until the sim says it applied it (the
 //! disturbance id in the trace of its world truth).
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use dpdl_disturb::{
     Action, Resolved, Runner, Scenario, Target, check_teleport, object_index, resolve,
@@ -136,53 +136,32 @@ fn describe(scene: &KitchenConfig, r: &Resolved) -> String {
 /// The newest world truth, waiting up to `wait` for one (a sim must be running).
 fn truth(p: &Ports, wait: Duration, prefix: &str) -> Result<WorldTruth> {
     let deadline = Instant::now() + wait;
-    loop {
-        if let Some(t) = p.truths.latest()? {
-            return Ok(t);
-        }
-        let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() || shutdown::requested() {
-            bail!(
-                "no sim is running with prefix {prefix:?} (no world truth within {wait:?}); nothing was sent"
-            );
-        }
-        p.waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                left.min(Duration::from_millis(50)),
-            )
-            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
-    }
+    dpdl_rt::wait_until(&p.waitset, deadline, || p.truths.latest())?.with_context(|| {
+        format!(
+            "no sim is running with prefix {prefix:?} (no world truth within {wait:?}); nothing was sent"
+        )
+    })
 }
 
 /// Sends one disturbance and waits until the sim has applied it; returns the sim time.
 fn send(p: &Ports, d: &Disturbance, wait: Duration) -> Result<f64> {
     p.out.publish(d)?;
     let deadline = Instant::now() + wait;
-    loop {
+    let applied = dpdl_rt::wait_until(&p.waitset, deadline, || {
         let mut applied = None;
         p.truths.drain(|t| {
             if t.header.trace.disturbance_id >= d.id {
                 applied = Some(t.header.sim_time_ns as f64 / 1e9);
             }
         })?;
-        if let Some(t) = applied {
-            return Ok(t);
-        }
-        let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() || shutdown::requested() {
-            bail!(
-                "the sim did not apply disturbance {} within {wait:?} (its log says why: it refuses what it cannot apply)",
-                d.id
-            );
-        }
-        p.waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                left.min(Duration::from_millis(50)),
-            )
-            .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
-    }
+        anyhow::Ok(applied)
+    })?;
+    applied.with_context(|| {
+        format!(
+            "the sim did not apply disturbance {} within {wait:?} (its log says why: it refuses what it cannot apply)",
+            d.id
+        )
+    })
 }
 
 fn run(cli: &Cli) -> Result<()> {

@@ -27,7 +27,6 @@ use dpdl_rt::{
 };
 use dpdl_world::{Truth, World};
 use glam::{DAffine3, DQuat, DVec3};
-use iceoryx2::prelude::*;
 use shm_types::{
     Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, ImageEncoding, ImageHeader,
     JointCommand, JointState, NO_OBJECT, Pose, Trace, WorldTruth, service,
@@ -429,29 +428,20 @@ fn run(cli: &Cli) -> Result<()> {
         let command = match mode {
             Mode::Lockstep => {
                 let deadline = Instant::now() + Duration::from_secs_f64(cli.lockstep_timeout_s);
-                let mut answer = None;
-                while answer.is_none() {
+                let answer = dpdl_rt::wait_until(&waitset, deadline, || {
+                    let mut answer = None;
                     commands.drain(|c| {
                         if c.header.trace.sim_tick == tick {
                             answer = Some(*c);
                         }
                     })?;
-                    if answer.is_some() || shutdown::requested() {
-                        break;
-                    }
-                    let left = deadline.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        bail!(
-                            "lockstep: no joint command answered tick {tick} within {} s",
-                            cli.lockstep_timeout_s
-                        );
-                    }
-                    waitset
-                        .wait_and_process_once_with_timeout(
-                            |_| CallbackProgression::Continue,
-                            left.min(Duration::from_millis(100)),
-                        )
-                        .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
+                    anyhow::Ok(answer)
+                })?;
+                if answer.is_none() && !shutdown::requested() {
+                    bail!(
+                        "lockstep: no joint command answered tick {tick} within {} s",
+                        cli.lockstep_timeout_s
+                    );
                 }
                 answer
             }
