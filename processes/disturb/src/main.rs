@@ -19,8 +19,7 @@ use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
 use shm_types::{
-    Disturbance, DisturbanceKind, NO_OBJECT, OperatorCommand, OperatorStatus, Pose, WorldTruth,
-    service,
+    Disturbance, DisturbanceKind, NO_OBJECT, OperatorCommand, Pose, WorldTruth, service,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -276,11 +275,12 @@ fn run_scenario(
             )
             .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         p.operators.drain(|c| {
-            active = (c.status() == Some(OperatorStatus::Running)
-                && c.domain_hash == ground.table_hash())
-            .then(|| ground.ops.get(c.operator_index as usize))
-            .flatten()
-            .map(|o| (o.name.clone(), o.args.clone()));
+            // A command of another table or beyond it (any process may write them) names
+            // no operator: no scenario event fires on it.
+            active = match c.checked(ground.table_hash(), ground.ops.len()) {
+                Ok((_, Some(i))) => Some((ground.ops[i].name.clone(), ground.ops[i].args.clone())),
+                _ => None,
+            };
         })?;
         let Some(t) = p.truths.latest()? else {
             continue;
