@@ -357,8 +357,7 @@ impl Pipeline {
             name: full,
             subscriber,
             listener,
-            last_seq: Cell::new(None),
-            gaps: Cell::new(0),
+            gaps: SeqGaps::default(),
         })
     }
 
@@ -404,6 +403,7 @@ impl Pipeline {
             name: full,
             subscriber,
             listener,
+            gaps: SeqGaps::default(),
         })
     }
 }
@@ -522,9 +522,35 @@ pub struct Reader<T: Message> {
     name: String,
     subscriber: Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
-    // Cells so that draining needs only `&self` while the reader is attached to a WaitSet.
-    last_seq: Cell<Option<u64>>,
+    gaps: SeqGaps,
+}
+
+/// Messages a reader never saw, counted from the writer's `Header::seq`: one family of
+/// counting for [`Reader`] and [`ImageReader`]. Cells, so that receiving needs only `&self`
+/// while the reader is attached to a WaitSet.
+#[derive(Debug, Default)]
+struct SeqGaps {
+    last: Cell<Option<u64>>,
     gaps: Cell<u64>,
+}
+
+impl SeqGaps {
+    fn note(&self, seq: u64) {
+        if let Some(prev) = self.last.get() {
+            // A smaller seq is a restarted publisher, not a loss.
+            // Saturating: a writer's sequence numbers are wire input like the rest.
+            if let Some(next) = prev.checked_add(1)
+                && seq > next
+            {
+                self.gaps.set(self.gaps.get().saturating_add(seq - next));
+            }
+        }
+        self.last.set(Some(seq));
+    }
+
+    fn count(&self) -> u64 {
+        self.gaps.get()
+    }
 }
 
 impl<T: Message> Reader<T> {
@@ -539,7 +565,7 @@ impl<T: Message> Reader<T> {
             .map_err(|e| RtError::io(&self.name, "receive", e))?
         {
             let msg = sample.payload();
-            self.note_seq(msg.header().seq);
+            self.gaps.note(msg.header().seq);
             f(msg);
             n += 1;
         }
@@ -560,23 +586,10 @@ impl<T: Message> Reader<T> {
         Ok(last)
     }
 
-    fn note_seq(&self, seq: u64) {
-        if let Some(prev) = self.last_seq.get() {
-            // A smaller seq is a restarted publisher, not a loss.
-            // Saturating: a writer's sequence numbers are wire input like the rest.
-            if let Some(next) = prev.checked_add(1)
-                && seq > next
-            {
-                self.gaps.set(self.gaps.get().saturating_add(seq - next));
-            }
-        }
-        self.last_seq.set(Some(seq));
-    }
-
     /// Messages skipped according to `Header::seq` (expected for state services, where a
     /// newer value replaces an unread one).
     pub fn seq_gaps(&self) -> u64 {
-        self.gaps.get()
+        self.gaps.count()
     }
 
     /// The listener to attach to a WaitSet.
@@ -732,6 +745,7 @@ pub struct ImageReader {
     name: String,
     subscriber: Subscriber<Ipc, [u8], ImageHeader>,
     listener: Listener<Ipc>,
+    gaps: SeqGaps,
 }
 
 impl ImageReader {
@@ -748,6 +762,8 @@ impl ImageReader {
             return Ok(None);
         };
         let h = *sample.user_header();
+        // Counted before the checks: a refused image was not lost.
+        self.gaps.note(h.header.seq);
         let Some(encoding) = h.encoding() else {
             return Err(RtError::BadImage {
                 service: self.name.clone(),
@@ -785,6 +801,12 @@ impl ImageReader {
             .map_err(|e| RtError::io(&self.name, "check for samples", e))
     }
 
+    /// Images never received according to `ImageHeader::header.seq` (the writer sent
+    /// them while the reader's queue was full, or before it connected mid-stream).
+    pub fn seq_gaps(&self) -> u64 {
+        self.gaps.count()
+    }
+
     /// Clears pending wake-ups; call before draining with [`ImageReader::receive`].
     pub fn clear_events(&self) -> Result<(), RtError> {
         drain_events(&self.listener, &self.name, event::SAMPLE_SENT).map(|_| ())
@@ -812,5 +834,27 @@ impl SynchronousMultiplexing for ImageReader {}
 impl core::fmt::Debug for ImageReader {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "ImageReader({})", self.name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SeqGaps;
+
+    #[test]
+    fn sequence_gaps_count_what_was_skipped_not_restarts_and_never_overflow() {
+        let g = SeqGaps::default();
+        for seq in [0, 1, 2, 5, 6] {
+            g.note(seq);
+        }
+        assert_eq!(g.count(), 2, "3 and 4 were skipped");
+        g.note(0); // a restarted writer counts from 0 again: nothing lost
+        g.note(1);
+        assert_eq!(g.count(), 2);
+        g.note(u64::MAX); // a hostile writer's absurd seq saturates
+        g.note(u64::MAX);
+        g.note(2);
+        g.note(u64::MAX);
+        assert_eq!(g.count(), u64::MAX);
     }
 }

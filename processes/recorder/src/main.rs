@@ -350,8 +350,6 @@ fn run(cli: &Cli) -> Result<()> {
     let mut next_due_ns: Option<u64> = None;
     // Frame seq -> recorded or not, decided once per frame for all three images.
     let mut decided: BTreeMap<u64, bool> = BTreeMap::new();
-    let mut last_image_seq: BTreeMap<ImageKind, u64> = BTreeMap::new();
-    let mut image_gaps: BTreeMap<ImageKind, u64> = BTreeMap::new();
     let mut images_refused = dpdl_rt::Refusals::new("dpdl-record", "a camera image");
     let mut drops: BTreeMap<String, u64> = BTreeMap::new();
     let mut stopping = false;
@@ -391,13 +389,6 @@ fn run(cli: &Cli) -> Result<()> {
                 };
                 let h = *f.header();
                 let seq = h.header.seq;
-                if let Some(prev) = last_image_seq.insert(*kind, seq)
-                    && let Some(next) = prev.checked_add(1)
-                    && seq > next
-                {
-                    let gaps = image_gaps.entry(*kind).or_default();
-                    *gaps = gaps.saturating_add(seq - next);
-                }
                 let t = h.header.sim_time_ns;
                 let record = *decided.entry(seq).or_insert_with(|| {
                     let due = period_ns == 0 || next_due_ns.is_none_or(|d| t >= d);
@@ -439,8 +430,8 @@ fn run(cli: &Cli) -> Result<()> {
     ] {
         *drops.entry(topic.to_string()).or_default() += gaps;
     }
-    for (kind, gaps) in image_gaps {
-        *drops.entry(kind.topic().to_string()).or_default() += gaps;
+    for (kind, reader) in &images {
+        *drops.entry(kind.topic().to_string()).or_default() += reader.seq_gaps();
     }
     drops.retain(|_, n| *n > 0);
     let writer = match written {
