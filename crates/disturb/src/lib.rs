@@ -331,16 +331,11 @@ impl Scenario {
 
     /// [`Scenario::load`] from text; `file` names it in errors.
     pub fn parse(text: &str, file: &str, scene: &KitchenConfig) -> Result<Self, DisturbError> {
-        let raw: ScenarioFile = toml::from_str(text).map_err(|e| {
-            let at = e.span().map(|s| {
-                let line = text[..s.start].matches('\n').count() + 1;
-                format!(":{line}")
-            });
-            DisturbError::Scenario {
-                file: format!("{file}{}", at.unwrap_or_default()),
-                message: e.message().to_string(),
-            }
-        })?;
+        let raw: ScenarioFile =
+            dpdl_toml::from_str(text, file).map_err(|e| DisturbError::Scenario {
+                file: format!("{file}:{}:{}", e.line, e.column),
+                message: e.what(),
+            })?;
         let mut events = Vec::new();
         for (k, e) in raw.event.iter().enumerate() {
             let ctx = format!("{file}: event {}", k + 1);

@@ -176,15 +176,11 @@ impl KitchenConfig {
             file: file.clone(),
             message: e.to_string(),
         })?;
-        let mut c: KitchenConfig = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map_or(0, |s| {
-                text[..s.start.min(text.len())].matches('\n').count() + 1
-            });
-            KitchenError::Config {
-                file: format!("{file}:{line}"),
-                message: e.message().to_string(),
-            }
-        })?;
+        let mut c: KitchenConfig =
+            dpdl_toml::from_str(&text, &file).map_err(|e| KitchenError::Config {
+                file: format!("{file}:{}:{}", e.line, e.column),
+                message: e.what(),
+            })?;
         c.dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         c.validate()
             .map_err(|message| KitchenError::Config { file, message })?;

@@ -271,7 +271,7 @@ impl PipelineConfig {
 
     fn validate(&self, text: &str, file: &Path) -> Result<(), ConfigError> {
         let fail = |key: &str, message: String| {
-            let (line, column) = find_key(text, key);
+            let (line, column) = dpdl_toml::find_key(text, key);
             Err(ConfigError::Invalid {
                 file: file.to_path_buf(),
                 line,
@@ -464,64 +464,13 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
     text: &str,
     file: &Path,
 ) -> Result<T, ConfigError> {
-    let invalid = |span: Option<std::ops::Range<usize>>, key: String, message: String| {
-        let (line, column) = span.map_or((0, 0), |s| line_column(text, s.start));
-        ConfigError::Invalid {
-            file: file.to_path_buf(),
-            line,
-            column,
-            key,
-            message,
-        }
-    };
-    let de = toml::de::Deserializer::parse(text)
-        .map_err(|e| invalid(e.span(), ".".into(), e.message().to_string()))?;
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let mut key = e.path().to_string();
-        let inner = e.into_inner();
-        let message = inner.message().to_string();
-        // For a missing key serde reports the enclosing table; name the key itself.
-        if let Some(name) = quoted_name(&message)
-            && message.starts_with("missing field")
-            && !key.ends_with(&name)
-        {
-            key = if key == "." {
-                name
-            } else {
-                format!("{key}.{name}")
-            };
-        }
-        invalid(inner.span(), key, message)
+    dpdl_toml::from_str(text, &file.display().to_string()).map_err(|e| ConfigError::Invalid {
+        file: file.to_path_buf(),
+        line: e.line,
+        column: e.column,
+        key: e.key,
+        message: e.message,
     })
-}
-
-fn quoted_name(message: &str) -> Option<String> {
-    let start = message.find('`')? + 1;
-    let len = message[start..].find('`')?;
-    Some(message[start..start + len].to_string())
-}
-
-fn line_column(text: &str, offset: usize) -> (usize, usize) {
-    let before = &text[..offset.min(text.len())];
-    let line = before.matches('\n').count() + 1;
-    let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-    (line, column)
-}
-
-/// Line and column of a dotted key's last segment, for errors found after parsing.
-fn find_key(text: &str, dotted: &str) -> (usize, usize) {
-    let name = dotted.rsplit('.').next().unwrap_or(dotted);
-    let mut offset = 0;
-    for line in text.split_inclusive('\n') {
-        let trimmed = line.trim_start();
-        if let Some(rest) = trimmed.strip_prefix(name)
-            && rest.trim_start().starts_with('=')
-        {
-            return line_column(text, offset + (line.len() - trimmed.len()));
-        }
-        offset += line.len();
-    }
-    (0, 0)
 }
 
 #[cfg(test)]

@@ -48,15 +48,12 @@ impl Task {
         name: &str,
         domain: &Domain,
     ) -> Result<Self, SymbolicError> {
-        let tf: TaskFile = toml::from_str(text).map_err(|e| {
-            let pos = e.span().map_or(Pos::default(), |s| {
-                let before = &text[..s.start.min(text.len())];
-                Pos {
-                    line: before.matches('\n').count() + 1,
-                    col: before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1,
-                }
-            });
-            ParseError::new(file, pos, e.message().to_string())
+        let tf: TaskFile = dpdl_toml::from_str(text, file).map_err(|e| {
+            let pos = Pos {
+                line: e.line,
+                col: e.column,
+            };
+            ParseError::new(file, pos, e.what())
         })?;
         let problem = Problem::from_parts(domain, name, &tf.start, &tf.goal, file)?;
         Ok(Self {
