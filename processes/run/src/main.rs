@@ -466,8 +466,14 @@ fn soak_command(
         "  /dev/shm entries: {} before, {} after",
         report.shm_entries_start, report.shm_entries_end
     );
-    if let (Some(ticks), Some(overruns)) = (report.sim_ticks, report.sim_overruns) {
-        println!("  sim: {ticks} control ticks, {overruns} overran their period");
+    if let (Some(ticks), Some(overruns), Some(refused)) = (
+        report.sim_ticks,
+        report.sim_overruns,
+        report.sim_commands_refused,
+    ) {
+        println!(
+            "  sim: {ticks} control ticks, {overruns} overran their period, {refused} joint commands refused"
+        );
     }
     if let Some(path) = json {
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)

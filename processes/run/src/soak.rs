@@ -64,25 +64,36 @@ pub struct SoakReport {
     /// overran their period (realtime only); `None` when its log has no final line.
     pub sim_ticks: Option<u64>,
     pub sim_overruns: Option<u64>,
+    /// Joint commands the sim refused (not finite, beyond the limits or a jump).
+    pub sim_commands_refused: Option<u64>,
     pub runs: Vec<SoakEpisode>,
 }
 
-/// The sim's ticks and overruns from the last line it writes when it stops:
-/// `dpdl-sim: stopped at tick T (..., O overruns)`.
-fn sim_counts(log: &str) -> Option<(u64, u64)> {
+/// What the sim counted, from the last line it writes when it stops: `dpdl-sim: stopped
+/// at tick T (F frames, C joint commands, ... refused, ..., O overruns)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SimCounts {
+    ticks: u64,
+    commands_refused: u64,
+    overruns: u64,
+}
+
+fn sim_counts(log: &str) -> Option<SimCounts> {
     let line = log
         .lines()
         .rev()
         .find(|l| l.starts_with("dpdl-sim: stopped at tick"))?;
-    let mut words = line.split_whitespace();
-    let ticks = words.nth(4)?.parse().ok()?;
-    let overruns = line
-        .rsplit(", ")
-        .next()?
-        .strip_suffix(" overruns)")?
-        .parse()
-        .ok()?;
-    Some((ticks, overruns))
+    let ticks = line.split_whitespace().nth(4)?.parse().ok()?;
+    // The number before a label, in the list within the parentheses.
+    let count = |label: &str| -> Option<u64> {
+        let before = &line[..line.find(label)?];
+        before.rsplit([' ', '(']).next()?.parse().ok()
+    };
+    Some(SimCounts {
+        ticks,
+        commands_refused: count(" joint commands")?,
+        overruns: count(" overruns)")?,
+    })
 }
 
 /// Resident memory (KiB) and open file descriptors of `pid`.
@@ -184,8 +195,9 @@ pub fn soak(
         processes,
         shm_entries_start,
         shm_entries_end: shm_entries(),
-        sim_ticks: counts.map(|c| c.0),
-        sim_overruns: counts.map(|c| c.1),
+        sim_ticks: counts.map(|c| c.ticks),
+        sim_overruns: counts.map(|c| c.overruns),
+        sim_commands_refused: counts.map(|c| c.commands_refused),
         runs,
     })
 }
@@ -388,13 +400,14 @@ fn follow_one(
 
 #[cfg(test)]
 mod tests {
-    use super::sim_counts;
+    use super::*;
 
     #[test]
-    fn the_sims_last_line_gives_its_ticks_and_overruns() {
+    fn the_sims_last_line_gives_its_ticks_refusals_and_overruns() {
         let log = "dpdl-sim: started\n\
-            dpdl-sim: stopped at tick 2400 (80 frames, 0 joint commands, 1 disturbances and 0 episode controls refused, 7 overruns)\n";
-        assert_eq!(sim_counts(log), Some((2400, 7)));
+            dpdl-sim: stopped at tick 2400 (80 frames, 3 joint commands, 1 disturbances and 0 episode controls refused, 2 stale commands of an earlier episode dropped, 7 overruns)\n";
+        let c = sim_counts(log).unwrap();
+        assert_eq!((c.ticks, c.commands_refused, c.overruns), (2400, 3, 7));
         assert_eq!(sim_counts("dpdl-sim: started\n"), None);
         assert_eq!(sim_counts("dpdl-sim: stopped at tick x (7 overruns)"), None);
     }

@@ -538,6 +538,8 @@ fn a_soak_runs_episodes_back_to_back_with_the_same_processes_and_leaves_nothing(
     // Lockstep never overruns; the count comes from the sim's own last line.
     assert!(r["sim_ticks"].as_u64().unwrap() > 0, "{text}");
     assert_eq!(r["sim_overruns"], 0, "{text}");
+    // Motion answers each tick of a new episode from the new world: nothing to refuse.
+    assert_eq!(r["sim_commands_refused"], 0, "{text}");
     let processes = r["processes"].as_array().unwrap();
     assert_eq!(processes.len(), 4);
     for p in processes {

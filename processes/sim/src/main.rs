@@ -400,13 +400,20 @@ fn run(cli: &Cli) -> Result<()> {
     let mut commands_refused = Refusals::new("dpdl-sim", "a joint command");
     let mut disturbances_refused = Refusals::new("dpdl-sim", "a disturbance");
     let mut episodes_refused = Refusals::new("dpdl-sim", "an episode control");
+    // The tick goes on across resets. A command that answers a tick before the current
+    // episode began was decided on the previous episode's world (motion has not seen the
+    // reset yet): it is stale, dropped and counted, never applied or taken for a jump.
+    let mut episode_first_tick: u64 = 0;
+    let mut stale_commands: u64 = 0;
     while !shutdown::requested() && cli.ticks.is_none_or(|n| tick < n) {
         // Inputs first: episode control, disturbances.
         let mut eps = Vec::new();
         episodes.drain(|e| eps.push(*e))?;
         for e in eps {
-            if let Err(why) = sim.episode(&e) {
-                episodes_refused.log(why);
+            match sim.episode(&e) {
+                Ok(()) if e.command() == Some(EpisodeCommand::Reset) => episode_first_tick = tick,
+                Ok(()) => {}
+                Err(why) => episodes_refused.log(why),
             }
         }
         let mut ds = Vec::new();
@@ -447,7 +454,13 @@ fn run(cli: &Cli) -> Result<()> {
             }
             Mode::Realtime => {
                 let mut newest = None;
-                commands.drain(|c| newest = Some(*c))?;
+                commands.drain(|c| {
+                    if c.header.trace.sim_tick >= episode_first_tick {
+                        newest = Some(*c);
+                    } else {
+                        stale_commands += 1;
+                    }
+                })?;
                 newest
             }
         };
@@ -473,7 +486,7 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let stats = rate.stats();
     eprintln!(
-        "dpdl-sim: stopped at tick {tick} ({} frames, {} joint commands, {} disturbances and {} episode controls refused, {} overruns)",
+        "dpdl-sim: stopped at tick {tick} ({} frames, {} joint commands, {} disturbances and {} episode controls refused, {stale_commands} stale commands of an earlier episode dropped, {} overruns)",
         out.frame_seq,
         commands_refused.count(),
         disturbances_refused.count(),
