@@ -250,8 +250,8 @@ pub fn wait_for_input(
 /// Blocks on `waitset` until `ready` gives a value, `deadline` passes or a shutdown is
 /// asked for (`None` then), checking `ready` first and on every wake-up (and at least
 /// every 50 ms, so a value that comes without a notification is not missed for long).
-/// The one "wait for X or a deadline" of the sim's lockstep answer, the disturbance tool
-/// and the supervisor.
+/// The one "wait for X or a deadline" of the sim's lockstep answer and the disturbance
+/// tool.
 pub fn wait_until<T, E>(
     waitset: &WaitSet<Ipc>,
     deadline: std::time::Instant,
