@@ -63,6 +63,8 @@ const NOBODY: u32 = 65534;
 struct Attacked {
     /// The peer's own output, when it ran beside the pipeline.
     peer: Option<std::io::Result<Output>>,
+    /// The other user's live-swap request (`dpdl-run swap`), for `AsAnotherUser`.
+    swap: Option<std::io::Result<Output>>,
     prefix: String,
     text: String,
     result: serde_json::Value,
@@ -179,14 +181,18 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
         .arg(&record)
         .arg("--logs")
         .arg(&logs);
-    let (output, peer_output) = match attack {
+    let (output, peer_output, swap) = match attack {
         Attack::InsteadOf { role, service } => {
             let template = format!(
                 "{role}={} --prefix {{prefix}} hostile {service} --attack-s {attack_s} -- {}",
                 peer(),
                 real_role(role)
             );
-            (run.arg("--role").arg(template).output().unwrap(), None)
+            (
+                run.arg("--role").arg(template).output().unwrap(),
+                None,
+                None,
+            )
         }
         Attack::Beside { service } | Attack::AsAnotherUser { service } => {
             let child = run
@@ -212,11 +218,25 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
                     .env("XDG_RUNTIME_DIR", "/tmp");
             }
             let peer_output = hostile.output();
+            // The other user also asks for a live swap of perception (to a command of
+            // its own): the request goes through the supervisor's log directory.
+            let swap = matches!(attack, Attack::AsAnotherUser { .. }).then(|| {
+                use std::os::unix::process::CommandExt;
+                Command::new(root().join("target/release/dpdl-run"))
+                    .current_dir(root())
+                    .args(["swap", "perception", "--prefix", &prefix, "--logs"])
+                    .arg(&logs)
+                    .args(["--", "/bin/true"])
+                    .uid(NOBODY)
+                    .gid(NOBODY)
+                    .env("XDG_RUNTIME_DIR", "/tmp")
+                    .output()
+            });
             if matches!(attack, Attack::Beside { .. }) {
                 let out = peer_output.as_ref().unwrap();
                 assert!(out.status.success(), "the hostile peer failed: {out:?}");
             }
-            (child.wait_with_output().unwrap(), Some(peer_output))
+            (child.wait_with_output().unwrap(), Some(peer_output), swap)
         }
     };
     let text = format!(
@@ -229,6 +249,7 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
     let result = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     Attacked {
         peer: peer_output,
+        swap,
         prefix,
         text,
         result,
@@ -421,4 +442,19 @@ fn another_user_cannot_join_the_pipeline_to_send_it_anything() {
         "{}",
         a.log("sim")
     );
+    // Nor could it swap a role: the request cannot be left where the supervisor looks.
+    let swap = match a.swap.as_ref().unwrap() {
+        Ok(out) => out,
+        Err(e) => {
+            println!("skipped the swap: dpdl-run cannot be started as uid {NOBODY}: {e}");
+            return;
+        }
+    };
+    let err = String::from_utf8_lossy(&swap.stderr);
+    assert!(
+        !swap.status.success(),
+        "the other user's swap was taken: {err}"
+    );
+    assert!(err.contains("Permission denied"), "{err}");
+    assert_eq!(a.result["swaps"], serde_json::json!([]), "{}", a.text);
 }
