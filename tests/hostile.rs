@@ -11,7 +11,7 @@
 
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::Pipeline;
-use dpdl_test_support::root;
+use dpdl_test_support::{printed, root};
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
@@ -239,12 +239,7 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
             (child.wait_with_output().unwrap(), Some(peer_output), swap)
         }
     };
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
-    println!("{text}");
+    let text = printed(&output);
     assert_eq!(output.status.code(), Some(0), "dpdl-run failed:\n{text}");
     let result = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     Attacked {

@@ -16,6 +16,18 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// A finished process's stdout followed by its stderr, printed (the test harness shows it
+/// when the test fails) and returned for the assertions' messages.
+pub fn printed(out: &std::process::Output) -> String {
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{text}");
+    text
+}
+
 /// The keys of `config/pipeline.toml` that hold paths relative to its directory: made
 /// absolute, so that a copy written elsewhere still finds the domain, tasks and scene.
 const PATH_KEYS: [&str; 3] = ["arbiter.domain", "arbiter.tasks_dir", "motion.scene"];

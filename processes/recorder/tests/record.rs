@@ -3,7 +3,7 @@
 
 use dpdl_dataset::{DatasetError, Episode};
 use dpdl_rt::Pipeline;
-use dpdl_test_support::root;
+use dpdl_test_support::{printed, root};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -41,11 +41,7 @@ fn a_recorded_lockstep_episode_reads_back_as_published() {
         .arg(&result)
         .output()
         .unwrap();
-    println!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    printed(&out);
     assert_eq!(out.status.code(), Some(0));
     let run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
@@ -189,12 +185,7 @@ fn a_full_disk_cuts_the_file_the_episode_goes_on_and_the_loss_is_reported() {
         .args(["--role", record])
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    println!("{text}");
+    let text = printed(&out);
     // The episode went on to its goal ...
     assert_eq!(out.status.code(), Some(0), "{text}");
     let run: serde_json::Value =

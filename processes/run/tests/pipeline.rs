@@ -3,7 +3,7 @@
 //! in real time when the arbiter goes away and comes back.
 
 use dpdl_rt::{Pipeline, StreamKind};
-use dpdl_test_support::root;
+use dpdl_test_support::{printed, root};
 use shm_types::{JointState, OperatorCommand, OperatorStatus, service};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -519,12 +519,7 @@ fn a_soak_runs_episodes_back_to_back_with_the_same_processes_and_leaves_nothing(
         .arg(&json)
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    println!("{text}");
+    let text = printed(&out);
     assert_eq!(out.status.code(), Some(0), "{text}");
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
