@@ -10,7 +10,9 @@ pub mod wire;
 
 pub use expert::{ExpertPolicy, PolicyError, Waypoint};
 pub use panda::{IkOptions, JointKind, LinkShape, Panda};
-pub use predicates::{Observation, PredicateThresholds};
+pub use predicates::{
+    Fact, FactTable, GoalLiterals, Observation, PredicateThresholds, Thing, UnknownFact,
+};
 pub use scene::{KitchenConfig, ObjectShape, SceneState};
 
 /// What the kitchen crate can fail at.

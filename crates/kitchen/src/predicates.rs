@@ -5,7 +5,8 @@
 //!
 //! The fact order on the wire belongs to the symbolic layer's grounding; this module
 //! answers by name (`evaluate("obj-in-drawer", &["sugar_box"])`), so the two never have to
-//! agree on anything but the domain's vocabulary.
+//! agree on anything but the domain's vocabulary. Per-frame users resolve the names once
+//! into a [`FactTable`].
 
 use crate::scene::KitchenConfig;
 use glam::{DAffine3, DQuat, DVec3};
@@ -75,8 +76,10 @@ pub struct Observation<'a> {
 
 /// A thing a predicate can be about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Thing {
+pub enum Thing {
+    /// An object, by scene index.
     Object(usize),
+    /// The drawer's handle.
     Handle,
 }
 
@@ -187,7 +190,8 @@ impl KitchenConfig {
     }
 
     /// The truth value of a ground predicate, or `None` if the name or arguments are not
-    /// the kitchen domain's.
+    /// the kitchen domain's. Resolves the name on every call: code that evaluates the
+    /// same facts on every frame resolves them once with [`FactTable`].
     pub fn evaluate(
         &self,
         predicate: &str,
@@ -195,125 +199,302 @@ impl KitchenConfig {
         obs: &Observation,
         th: &PredicateThresholds,
     ) -> Option<bool> {
-        let tcp = obs.tcp.translation;
-        let handle = self.handle_center(obs.drawer_opening_m);
-        let top = self.counter_top_m();
-        // In front of the drawer: the volume before its front, from the bar's plane out
-        // to `handle_approach_max_m`, from the bar's height up as far, and no wider than
-        // the bar's reach sideways.
-        let in_front_of_drawer = || {
-            let dx = handle.x - tcp.x;
-            let dz = tcp.z - handle.z;
-            (-th.handle_lateral_m..=th.handle_approach_max_m).contains(&dx)
-                && (-th.handle_lateral_m..=th.handle_approach_max_m).contains(&dz)
-                && (tcp.y - handle.y).abs() <= th.handle_lateral_m
-        };
-        // The handle's pre-grasp region: above the bar (it is grasped from above).
-        let above_handle = || {
-            (th.handle_approach_min_m..=th.handle_approach_max_m).contains(&(tcp.z - handle.z))
-                && (tcp - handle).truncate().length() <= th.handle_lateral_m
-        };
-        let one = |args: &[&str]| match args {
+        Some(self.holds(self.fact(predicate, args)?, obs, th))
+    }
+
+    /// A ground predicate resolved against this scene's things, or `None` if the name or
+    /// arguments are not the kitchen domain's.
+    pub fn fact(&self, predicate: &str, args: &[&str]) -> Option<Fact> {
+        let one = || match args {
             [a] => self.thing(a),
             _ => None,
         };
-        let object = |args: &[&str]| match one(args) {
+        let object = || match one() {
             Some(Thing::Object(i)) => Some(i),
             _ => None,
         };
-        let value = match (predicate, args.len()) {
-            ("gripper-open", 0) => obs.gripper_opening_m >= th.gripper_open_min_m,
-            ("arm-free", 0) => obs.attached.is_none(),
-            ("arm-moving", 0) => obs.joint_velocities[..7]
+        Some(match (predicate, args.len()) {
+            ("gripper-open", 0) => Fact::GripperOpen,
+            ("arm-free", 0) => Fact::ArmFree,
+            ("arm-moving", 0) => Fact::ArmMoving,
+            ("arm-in-driving-posture", 0) => Fact::ArmInDrivingPosture,
+            ("arm-above-counter", 0) => Fact::ArmAboveCounter,
+            ("arm-in-front-of-drawer", 0) => Fact::ArmInFrontOfDrawer,
+            ("arm-near-handle", 0) => Fact::ArmNearHandle,
+            ("arm-in-approach-region", 1) => Fact::ArmInApproachRegion(one()?),
+            ("arm-around", 1) => Fact::ArmAround(one()?),
+            ("arm-near", 1) => Fact::ArmNear(object()?),
+            ("arm-around-handle-loose", 0) => Fact::ArmAroundHandleLoose,
+            ("attached", 1) => Fact::Attached(one()?),
+            ("arm-clear-above-counter", 0) => Fact::ArmClearAboveCounter,
+            ("obj-clear-above-counter", 1) => Fact::ObjClearAboveCounter(object()?),
+            ("arm-over-drawer", 0) => Fact::ArmOverDrawer,
+            ("arm-in-drawer", 0) => Fact::ArmInDrawer,
+            ("obj-over-drawer", 1) => Fact::ObjOverDrawer(object()?),
+            ("obj-in-drawer", 1) => Fact::ObjInDrawer(object()?),
+            ("obj-on-counter", 1) => Fact::ObjOnCounter(object()?),
+            ("obj-detected", 1) => Fact::ObjDetected(object()?),
+            ("obj-tracked", 1) => Fact::ObjTracked(object()?),
+            ("drawer-open", 0) => Fact::DrawerOpen,
+            ("drawer-closed", 0) => Fact::DrawerClosed,
+            ("drawer-open-and-detached", 0) => Fact::DrawerOpenAndDetached,
+            _ => return None,
+        })
+    }
+
+    /// Whether a resolved fact holds in `obs`.
+    pub fn holds(&self, fact: Fact, obs: &Observation, th: &PredicateThresholds) -> bool {
+        let tcp = obs.tcp.translation;
+        let handle = self.handle_center(obs.drawer_opening_m);
+        let top = self.counter_top_m();
+        match fact {
+            Fact::GripperOpen => obs.gripper_opening_m >= th.gripper_open_min_m,
+            Fact::ArmFree => obs.attached.is_none(),
+            Fact::ArmMoving => obs.joint_velocities[..7]
                 .iter()
                 .any(|v| v.abs() > th.moving_min_rad_s),
-            ("arm-in-driving-posture", 0) => obs.joints[..7]
+            Fact::ArmInDrivingPosture => obs.joints[..7]
                 .iter()
                 .zip(&self.robot.home[..7])
                 .all(|(q, h)| (q - h).abs() <= th.driving_posture_tolerance_rad),
-            ("arm-above-counter", 0) => self.over_counter(tcp) && tcp.z > top,
-            ("arm-in-front-of-drawer", 0) => in_front_of_drawer(),
-            ("arm-near-handle", 0) => (tcp - handle).length() <= th.near_handle_m,
-            ("arm-in-approach-region", 1) => match one(args)? {
-                Thing::Handle => above_handle(),
-                Thing::Object(i) => {
-                    let o = obs.objects[i].translation;
-                    let above = tcp.z - (o.z + self.objects[i].size_m[2] / 2.0);
-                    (th.approach_height_min_m..=th.approach_height_max_m).contains(&above)
-                        && (tcp - o).truncate().length() <= th.approach_lateral_m
-                }
-            },
-            ("arm-around", 1) => self.around(one(args)?, obs, th),
+            Fact::ArmAboveCounter => self.over_counter(tcp) && tcp.z > top,
+            // In front of the drawer: the volume before its front, from the bar's plane out
+            // to `handle_approach_max_m`, from the bar's height up as far, and no wider than
+            // the bar's reach sideways.
+            Fact::ArmInFrontOfDrawer => {
+                let dx = handle.x - tcp.x;
+                let dz = tcp.z - handle.z;
+                (-th.handle_lateral_m..=th.handle_approach_max_m).contains(&dx)
+                    && (-th.handle_lateral_m..=th.handle_approach_max_m).contains(&dz)
+                    && (tcp.y - handle.y).abs() <= th.handle_lateral_m
+            }
+            Fact::ArmNearHandle => (tcp - handle).length() <= th.near_handle_m,
+            // The handle's pre-grasp region: above the bar (it is grasped from above).
+            Fact::ArmInApproachRegion(Thing::Handle) => {
+                (th.handle_approach_min_m..=th.handle_approach_max_m).contains(&(tcp.z - handle.z))
+                    && (tcp - handle).truncate().length() <= th.handle_lateral_m
+            }
+            Fact::ArmInApproachRegion(Thing::Object(i)) => {
+                let o = obs.objects[i].translation;
+                let above = tcp.z - (o.z + self.objects[i].size_m[2] / 2.0);
+                (th.approach_height_min_m..=th.approach_height_max_m).contains(&above)
+                    && (tcp - o).truncate().length() <= th.approach_lateral_m
+            }
+            Fact::ArmAround(thing) => self.around(thing, obs, th),
             // Over the object: from its pre-grasp region down to around it.
-            ("arm-near", 1) => {
-                let i = object(args)?;
+            Fact::ArmNear(i) => {
                 let o = obs.objects[i].translation;
                 let top = o.z + self.objects[i].size_m[2] / 2.0;
                 (tcp - o).truncate().length() <= th.near_object_m
                     && tcp.z >= o.z
                     && tcp.z <= top + th.approach_height_max_m
             }
-            ("arm-around-handle-loose", 0) => {
-                // Around the handle, but the fingers close along the bar instead of across it.
+            // Around the handle, but the fingers close along the bar instead of across it.
+            Fact::ArmAroundHandleLoose => {
                 let close = obs.tcp.matrix3 * DVec3::Y;
                 (tcp - handle).length() <= 0.03 && close.dot(DVec3::Y).abs() > 0.5
             }
-            ("attached", 1) => {
-                let n = self.objects.len();
+            Fact::Attached(thing) => {
                 obs.attached
-                    == Some(match one(args)? {
+                    == Some(match thing {
                         Thing::Object(i) => i,
-                        Thing::Handle => n,
+                        Thing::Handle => self.objects.len(),
                     })
             }
-            ("arm-clear-above-counter", 0) => {
+            Fact::ArmClearAboveCounter => {
                 self.over_counter(tcp) && tcp.z >= top + th.arm_clear_height_m
             }
-            ("obj-clear-above-counter", 1) => {
-                let i = object(args)?;
+            Fact::ObjClearAboveCounter(i) => {
                 let o = obs.objects[i].translation;
                 self.over_counter(o)
                     && !self.over_drawer_interior(o, obs.drawer_opening_m)
                     && self.bottom_m(i, obs) >= top + th.obj_clear_height_m
             }
-            ("arm-over-drawer", 0) => {
+            Fact::ArmOverDrawer => {
                 self.over_drawer_interior(tcp, obs.drawer_opening_m)
                     && tcp.z > self.drawer_top_m(obs.drawer_opening_m) + 0.03
             }
-            ("arm-in-drawer", 0) => {
+            Fact::ArmInDrawer => {
                 self.over_drawer_interior(tcp, obs.drawer_opening_m)
                     && tcp.z <= self.drawer_top_m(obs.drawer_opening_m) + 0.03
             }
-            ("obj-over-drawer", 1) => {
-                let i = object(args)?;
+            Fact::ObjOverDrawer(i) => {
                 self.over_drawer_interior(obs.objects[i].translation, obs.drawer_opening_m)
                     && self.bottom_m(i, obs) > self.drawer_top_m(obs.drawer_opening_m)
             }
-            ("obj-in-drawer", 1) => {
-                let i = object(args)?;
+            Fact::ObjInDrawer(i) => {
                 let bottom = self.bottom_m(i, obs);
                 self.over_drawer_interior(obs.objects[i].translation, obs.drawer_opening_m)
                     && bottom >= self.drawer_floor_m(obs.drawer_opening_m) - th.rest_tolerance_m
                     && bottom <= self.drawer_top_m(obs.drawer_opening_m)
             }
-            ("obj-on-counter", 1) => {
-                let i = object(args)?;
+            Fact::ObjOnCounter(i) => {
                 self.over_counter(obs.objects[i].translation)
                     && (self.bottom_m(i, obs) - top).abs() <= th.rest_tolerance_m
             }
             // The oracle sees an object when its centre is in the camera's view (occlusion is
             // not modelled) and tracks whatever it sees.
-            ("obj-detected", 1) | ("obj-tracked", 1) => {
-                self.in_view(obs.objects[object(args)?].translation)
-            }
-            ("drawer-open", 0) => obs.drawer_opening_m >= th.drawer_open_min_m,
-            ("drawer-closed", 0) => obs.drawer_opening_m <= th.drawer_closed_max_m,
-            ("drawer-open-and-detached", 0) => {
+            Fact::ObjDetected(i) | Fact::ObjTracked(i) => self.in_view(obs.objects[i].translation),
+            Fact::DrawerOpen => obs.drawer_opening_m >= th.drawer_open_min_m,
+            Fact::DrawerClosed => obs.drawer_opening_m <= th.drawer_closed_max_m,
+            Fact::DrawerOpenAndDetached => {
                 obs.drawer_opening_m >= th.drawer_open_min_m
                     && obs.attached != Some(self.objects.len())
             }
-            _ => return None,
-        };
-        Some(value)
+        }
+    }
+}
+
+/// A ground fact of the kitchen domain, resolved against a scene: the predicate, and its
+/// argument as an object index or the handle. Made by [`KitchenConfig::fact`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fact {
+    GripperOpen,
+    ArmFree,
+    ArmMoving,
+    ArmInDrivingPosture,
+    ArmAboveCounter,
+    ArmInFrontOfDrawer,
+    ArmNearHandle,
+    ArmInApproachRegion(Thing),
+    ArmAround(Thing),
+    ArmNear(usize),
+    ArmAroundHandleLoose,
+    Attached(Thing),
+    ArmClearAboveCounter,
+    ObjClearAboveCounter(usize),
+    ArmOverDrawer,
+    ArmInDrawer,
+    ObjOverDrawer(usize),
+    ObjInDrawer(usize),
+    ObjOnCounter(usize),
+    ObjDetected(usize),
+    ObjTracked(usize),
+    DrawerOpen,
+    DrawerClosed,
+    DrawerOpenAndDetached,
+}
+
+/// A ground fact the kitchen cannot compute.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the kitchen cannot compute {0}")]
+pub struct UnknownFact(pub String);
+
+/// The ground-truth evaluator of a fixed list of ground facts (the wire's fact order):
+/// names resolved once at start, one [`FactTable::eval`] per frame.
+#[derive(Debug, Clone)]
+pub struct FactTable {
+    scene: KitchenConfig,
+    facts: Vec<Fact>,
+}
+
+impl FactTable {
+    /// Resolves `(predicate, args)` facts; the first one the kitchen cannot compute is
+    /// refused.
+    pub fn new<S: AsRef<str>>(
+        scene: KitchenConfig,
+        facts: &[(S, Vec<S>)],
+    ) -> Result<Self, UnknownFact> {
+        let facts = facts
+            .iter()
+            .map(|(p, args)| {
+                let a: Vec<&str> = args.iter().map(AsRef::as_ref).collect();
+                scene.fact(p.as_ref(), &a).ok_or_else(|| {
+                    UnknownFact(format!("({} {})", p.as_ref(), a.join(" ")).replace(" )", ")"))
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Self { scene, facts })
+    }
+
+    /// Resolves facts written as the wire's fact table writes them: `(attached sugar_box)`.
+    pub fn from_names<S: AsRef<str>>(
+        scene: KitchenConfig,
+        names: &[S],
+    ) -> Result<Self, UnknownFact> {
+        let parsed: Vec<(&str, Vec<&str>)> = names
+            .iter()
+            .map(|n| {
+                let inner = n
+                    .as_ref()
+                    .trim()
+                    .trim_start_matches('(')
+                    .trim_end_matches(')');
+                let mut words = inner.split_whitespace();
+                (words.next().unwrap_or(""), words.collect())
+            })
+            .collect();
+        Self::new(scene, &parsed)
+    }
+
+    /// The scene the facts were resolved against.
+    pub fn scene(&self) -> &KitchenConfig {
+        &self.scene
+    }
+
+    /// How many facts.
+    pub fn len(&self) -> usize {
+        self.facts.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.facts.is_empty()
+    }
+
+    /// Every fact's truth value in `obs`, in table order, with the scene's thresholds.
+    pub fn eval(&self, obs: &Observation) -> Vec<bool> {
+        self.facts
+            .iter()
+            .map(|&f| self.scene.holds(f, obs, &self.scene.predicates))
+            .collect()
+    }
+}
+
+/// A conjunction of ground literals (a task's goal), checked against the truth.
+#[derive(Debug, Clone)]
+pub struct GoalLiterals {
+    table: FactTable,
+    /// Each literal as a reader writes it: `(obj-in-drawer sugar_box)`, `not (...)`.
+    names: Vec<String>,
+    positive: Vec<bool>,
+}
+
+impl GoalLiterals {
+    /// Resolves `(predicate, args, must hold)` literals.
+    pub fn new(
+        scene: KitchenConfig,
+        literals: &[(String, Vec<String>, bool)],
+    ) -> Result<Self, UnknownFact> {
+        let facts: Vec<(&str, Vec<&str>)> = literals
+            .iter()
+            .map(|(p, args, _)| (p.as_str(), args.iter().map(String::as_str).collect()))
+            .collect();
+        Ok(Self {
+            table: FactTable::new(scene, &facts)?,
+            names: literals
+                .iter()
+                .map(|(p, args, positive)| {
+                    format!(
+                        "{}({p} {})",
+                        if *positive { "" } else { "not " },
+                        args.join(" ")
+                    )
+                })
+                .collect(),
+            positive: literals.iter().map(|l| l.2).collect(),
+        })
+    }
+
+    /// The literals that do not hold in `obs`, as a reader writes them.
+    pub fn unmet(&self, obs: &Observation) -> Vec<String> {
+        self.table
+            .eval(obs)
+            .into_iter()
+            .zip(&self.positive)
+            .zip(&self.names)
+            .filter(|((v, positive), _)| v != *positive)
+            .map(|(_, name)| name.clone())
+            .collect()
     }
 }

@@ -53,3 +53,14 @@ impl WireState {
         }
     }
 }
+
+impl crate::predicates::FactTable {
+    /// Every fact's truth value at one tick of the wire's state (the paper's Oracle), or
+    /// `None` when the truth carries fewer objects than the scene has (nothing to judge
+    /// the missing ones by).
+    pub fn eval_wire(&self, js: &JointState, wt: &WorldTruth) -> Option<Vec<bool>> {
+        let state = WireState::new(js, wt);
+        (state.objects().len() >= self.scene().objects.len())
+            .then(|| self.eval(&state.observation()))
+    }
+}

@@ -1,7 +1,7 @@
 //! Ground-truth predicates on constructed world states: every ground predicate of the
 //! domain is defined, and each is true in some state and false in another.
 
-use dpdl_kitchen::{KitchenConfig, Observation, Panda};
+use dpdl_kitchen::{FactTable, KitchenConfig, Observation, Panda};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use dpdl_test_support::root;
 use glam::{DAffine3, DMat3, DQuat, DVec3};
@@ -198,4 +198,35 @@ fn every_ground_predicate_is_defined_and_takes_both_values() {
         ),
         None
     );
+}
+
+#[test]
+fn a_fact_table_resolves_the_wire_names_once_and_agrees_with_evaluate() {
+    let c = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
+    let t = Task::load(root().join("config/tasks/put-away-both.toml"), &d).unwrap();
+    let g = GroundTask::new(&d, &t.problem).unwrap();
+    // The names as the wire's fact table (and a recording) writes them.
+    let names: Vec<String> = g.facts.iter().map(|f| f.to_string()).collect();
+    let table = FactTable::from_names(c.clone(), &names).unwrap();
+    assert_eq!(table.len(), g.facts.len());
+    for (name, s) in states(&c, 0).into_iter().chain(states(&c, 1)) {
+        let by_name: Vec<bool> = g
+            .facts
+            .iter()
+            .map(|f| {
+                let args: Vec<&str> = f.args.iter().map(|a| a.as_str()).collect();
+                c.evaluate(&f.predicate, &args, &s.obs(), &c.predicates)
+                    .unwrap()
+            })
+            .collect();
+        assert_eq!(table.eval(&s.obs()), by_name, "{name}");
+    }
+    // A name the kitchen cannot compute is refused, named.
+    let e = FactTable::from_names(c.clone(), &["(arm-free)", "(obj-in-drawer toaster)"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("(obj-in-drawer toaster)"), "{e}");
+    let e = FactTable::from_names(c, &["(drawer-open x)"]).unwrap_err().to_string();
+    assert!(e.contains("(drawer-open x)"), "{e}");
 }

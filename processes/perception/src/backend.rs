@@ -1,9 +1,7 @@
 //! Perception backends: what turns a camera frame (and, for the oracle alone, privileged
 //! truth) into predicate probabilities.
 
-use dpdl_kitchen::wire::WireState;
-use dpdl_kitchen::{KitchenConfig, Observation};
-use glam::DAffine3;
+use dpdl_kitchen::{FactTable, KitchenConfig};
 use shm_types::{ImageHeader, JointState, WorldTruth};
 
 /// What every backend sees of one camera frame: its header (sequence number, sim time,
@@ -98,56 +96,24 @@ impl Learned for Vtcn {
 
 /// The paper's oracle: the ground-truth predicates of the frame's world truth, as 0 or 1.
 pub struct Oracle {
-    scene: KitchenConfig,
-    /// `(predicate, args)` of every ground fact, in wire order.
-    facts: Vec<(String, Vec<String>)>,
+    facts: FactTable,
 }
 
 impl Oracle {
     /// An oracle for the ground facts `facts` of the kitchen domain. Fails if one of them
     /// is not a predicate the kitchen knows how to compute.
     pub fn new(scene: KitchenConfig, facts: Vec<(String, Vec<String>)>) -> anyhow::Result<Self> {
-        let objects = vec![DAffine3::IDENTITY; scene.objects.len()];
-        let probe = Observation {
-            objects: &objects,
-            tcp: DAffine3::IDENTITY,
-            drawer_opening_m: 0.0,
-            gripper_opening_m: 0.0,
-            attached: None,
-            joints: [0.0; 9],
-            joint_velocities: [0.0; 9],
-        };
-        for (p, args) in &facts {
-            let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
-            if scene.evaluate(p, &a, &probe, &scene.predicates).is_none() {
-                anyhow::bail!("the oracle cannot compute ({p} {})", args.join(" "));
-            }
-        }
-        Ok(Self { scene, facts })
+        Ok(Self {
+            facts: FactTable::new(scene, &facts)?,
+        })
     }
-}
 
-impl Oracle {
-    /// The ground truth of the frame's tick as 0 or 1 (all false without a truth).
+    /// The ground truth of the frame's tick as 0 or 1 (all false without a truth, or when
+    /// it lacks some of the scene's objects).
     fn predicates(&mut self, frame: &FrameInput, truth: Option<&WorldTruth>) -> Vec<f32> {
-        let Some(truth) = truth else {
-            return vec![0.0; self.facts.len()];
-        };
-        let state = WireState::new(frame.joints, truth);
-        let obs = state.observation();
-        // Objects missing from the truth (fewer than the scene has) read as false.
-        let complete = state.objects().len() >= self.scene.objects.len();
-        self.facts
-            .iter()
-            .map(|(p, args)| {
-                let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
-                let v = if complete {
-                    self.scene.evaluate(p, &a, &obs, &self.scene.predicates)
-                } else {
-                    None
-                };
-                if v == Some(true) { 1.0 } else { 0.0 }
-            })
-            .collect()
+        match truth.and_then(|t| self.facts.eval_wire(frame.joints, t)) {
+            Some(v) => v.into_iter().map(|v| if v { 1.0 } else { 0.0 }).collect(),
+            None => vec![0.0; self.facts.len()],
+        }
     }
 }

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::wire::WireState;
-use dpdl_kitchen::{KitchenConfig, Observation};
+use dpdl_kitchen::{GoalLiterals, KitchenConfig, Observation};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
@@ -118,8 +118,7 @@ pub struct GoalCheck {
     scene: KitchenConfig,
     /// For the TCP of a sampled scene (`holds_at_start`).
     panda: dpdl_kitchen::Panda,
-    /// `(predicate, args, must hold)`.
-    literals: Vec<(String, Vec<String>, bool)>,
+    goal: GoalLiterals,
     facts: Vec<String>,
     operators: Vec<String>,
     /// The ground table's hash: what the arbiter's and perception's messages must carry.
@@ -136,7 +135,7 @@ impl GoalCheck {
         let t = Task::load(&path, &domain)?;
         let g = GroundTask::new(&domain, &t.problem)?;
         let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
-        let literals = g
+        let literals: Vec<_> = g
             .goal
             .literals()
             .map(|(f, positive)| {
@@ -147,10 +146,12 @@ impl GoalCheck {
                 )
             })
             .collect();
+        let goal = GoalLiterals::new(scene.clone(), &literals)
+            .with_context(|| format!("the goal of {}", path.display()))?;
         Ok(Self {
             panda: dpdl_kitchen::Panda::load(scene.urdf_path())?,
             scene,
-            literals,
+            goal,
             facts: g.facts.iter().map(|f| f.to_string()).collect(),
             operators: g.ops.iter().map(|o| o.to_string()).collect(),
             hash: g.table_hash(),
@@ -184,20 +185,7 @@ impl GoalCheck {
     }
 
     fn unmet_in(&self, obs: &Observation) -> Vec<String> {
-        self.literals
-            .iter()
-            .filter(|(p, args, positive)| {
-                let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
-                self.scene.evaluate(p, &a, obs, &self.scene.predicates) != Some(*positive)
-            })
-            .map(|(p, args, positive)| {
-                format!(
-                    "{}({p} {})",
-                    if *positive { "" } else { "not " },
-                    args.join(" ")
-                )
-            })
-            .collect()
+        self.goal.unmet(obs)
     }
 
     /// The goal literals that do not hold in the world's truth.
