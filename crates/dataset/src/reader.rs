@@ -67,6 +67,10 @@ pub struct Sample<'a> {
     pub operator: Option<&'a str>,
     /// The joint configuration reached when that operator ended: the low-level target.
     pub target_joints: Option<[f64; shm_types::JOINTS]>,
+    /// The joint state and world truth of the newest frame's tick, as the oracle saw them
+    /// (`None` when the recording lacks that tick's messages): ground truth to label the
+    /// frame with, whichever perception ran when it was recorded.
+    pub truth: Option<(&'a JointState, &'a WorldTruth)>,
 }
 
 fn list(
@@ -266,6 +270,16 @@ impl Episode {
                 .partition_point(|j| j.header.trace.sim_tick <= tick);
             i.checked_sub(1).map(|i| self.joint_states[i].position)
         };
+        let state_of: BTreeMap<u64, &JointState> = self
+            .joint_states
+            .iter()
+            .map(|j| (j.header.trace.sim_tick, j))
+            .collect();
+        let truth_of: BTreeMap<u64, &WorldTruth> = self
+            .truths
+            .iter()
+            .map(|t| (t.header.trace.sim_tick, t))
+            .collect();
         let labels_of: BTreeMap<u64, &PredicateState> = self
             .predicates
             .iter()
@@ -288,12 +302,15 @@ impl Episode {
                 continue;
             };
             let (operator, target_joints) = self.operator_and_target(f.header.header.sim_time_ns);
+            let tick = f.header.header.trace.sim_tick;
+            let truth = state_of.get(&tick).zip(truth_of.get(&tick));
             out.push(Sample {
                 frames,
                 joints,
                 labels: (0..self.facts.len()).map(|k| p.get(k)).collect(),
                 operator,
                 target_joints,
+                truth: truth.map(|(j, t)| (*j, *t)),
             });
         }
         out

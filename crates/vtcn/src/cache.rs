@@ -15,7 +15,18 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Version of the layout below; a cache of another version is rebuilt, never misread.
-pub const CACHE_VERSION: u32 = 1;
+/// (2: `labels` names where the labels came from.)
+pub const CACHE_VERSION: u32 = 2;
+
+/// A frame's labels, in the episode's fact order, from the sample the reader gives; `None`
+/// leaves the frame out (e.g. its tick's world truth is missing from the recording).
+pub type Labeler<'l> = &'l dyn Fn(&dpdl_dataset::Sample<'_>) -> Option<Vec<bool>>;
+
+/// The labels the recording carries: the predicates published when it was recorded (the
+/// oracle's, for a demonstration of the expert with the oracle).
+pub fn recorded_labels(s: &dpdl_dataset::Sample<'_>) -> Option<Vec<bool>> {
+    Some(s.labels.clone())
+}
 
 /// One episode's place in the cache.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -28,6 +39,10 @@ pub struct CacheEpisode {
     /// Index of its first record and how many it has.
     pub first: usize,
     pub len: usize,
+    /// Which of the builder's episode groups it came from (one per data directory): the
+    /// training split holds out scenes within each group, so a group's split does not move
+    /// when another group is added.
+    pub group: usize,
 }
 
 /// `cache.json`.
@@ -40,6 +55,10 @@ pub struct CacheHeader {
     pub target_px: usize,
     /// Ground facts in wire order (every episode's table must be this one).
     pub facts: Vec<String>,
+    /// Where the labels came from (the builder's word: `recorded`, `truth`).
+    pub labels: String,
+    /// Frames left out because their labels could not be made.
+    pub unlabelled: usize,
     /// Episodes in record order.
     pub episodes: Vec<CacheEpisode>,
 }
@@ -152,13 +171,16 @@ impl Cache {
     }
 }
 
-/// Builds a cache at `out` from episode files: every frame with labels becomes a record.
-/// Returns the header. Episodes whose fact table differs from the first one's are refused.
+/// Builds a cache at `out` from episode files: every frame that `labeler` labels becomes
+/// a record (`labels_from` names the labeler in the header). Each file comes with its
+/// group ([`CacheEpisode::group`]). Returns the header. Episodes whose fact table differs
+/// from the first one's are refused.
 pub fn build(
-    episodes: &[PathBuf],
+    episodes: &[(PathBuf, usize)],
     out: impl AsRef<Path>,
     input_px: usize,
     target_px: usize,
+    (labels_from, labeler): (&str, Labeler),
     mut progress: impl FnMut(usize, &Path),
 ) -> Result<CacheHeader, VtcnError> {
     let out = out.as_ref();
@@ -170,10 +192,12 @@ pub fn build(
         input_px,
         target_px,
         facts: Vec::new(),
+        labels: labels_from.to_string(),
+        unlabelled: 0,
         episodes: Vec::new(),
     };
     let mut first = 0usize;
-    for (n, path) in episodes.iter().enumerate() {
+    for (n, (path, group)) in episodes.iter().enumerate() {
         progress(n, path);
         let ep = dpdl_dataset::Episode::open(path)?;
         if header.episodes.is_empty() && header.facts.is_empty() {
@@ -187,7 +211,11 @@ pub fn build(
         }
         let mut len = 0usize;
         for s in ep.samples(1) {
-            let rec = record(&s, input_px, target_px)?;
+            let Some(labels) = labeler(&s) else {
+                header.unlabelled += 1;
+                continue;
+            };
+            let rec = record(&s, &labels, input_px, target_px)?;
             w.write_all(&rec).map_err(io(&bin))?;
             len += 1;
         }
@@ -203,6 +231,7 @@ pub fn build(
                 .unwrap_or(0),
             first,
             len,
+            group: *group,
         });
         first += len;
     }
@@ -216,9 +245,10 @@ pub fn build(
     Ok(header)
 }
 
-/// One sample's newest frame as a cache record.
+/// One sample's newest frame with its labels as a cache record.
 pub fn record(
     s: &dpdl_dataset::Sample<'_>,
+    labels: &[bool],
     input_px: usize,
     target_px: usize,
 ) -> Result<Vec<u8>, VtcnError> {
@@ -239,6 +269,6 @@ pub fn record(
     for q in joints {
         rec.extend((q as f32).to_le_bytes());
     }
-    rec.extend(s.labels.iter().map(|&l| l as u8));
+    rec.extend(labels.iter().map(|&l| l as u8));
     Ok(rec)
 }

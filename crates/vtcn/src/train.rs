@@ -326,8 +326,24 @@ pub fn positive_weights(cache: &Cache, samples: &[(usize, usize)], max: f64) -> 
 /// The validation split: by scene (the dataset's `split_by_scene`), so no scene has
 /// frames on both sides and validation measures scenes the model never saw.
 pub fn split(cache: &Cache, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
-    let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
-    dpdl_dataset::split_by_scene(&seeds, fraction, seed)
+    // Within each group (data directory) on its own: adding a directory of new episodes
+    // leaves the split of the old ones as it was, so a model fine-tuned on both is not
+    // validated on scenes its starting point was trained on.
+    let eps = &cache.header.episodes;
+    let mut groups: Vec<usize> = eps.iter().map(|e| e.group).collect();
+    groups.sort_unstable();
+    groups.dedup();
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for g in groups {
+        let members: Vec<usize> = (0..eps.len()).filter(|&i| eps[i].group == g).collect();
+        let seeds: Vec<u64> = members.iter().map(|&i| eps[i].seed).collect();
+        let (t, v) = dpdl_dataset::split_by_scene(&seeds, fraction, seed);
+        train.extend(t.into_iter().map(|k| members[k]));
+        val.extend(v.into_iter().map(|k| members[k]));
+    }
+    train.sort_unstable();
+    val.sort_unstable();
+    (train, val)
 }
 
 /// Validates `model` (no autodiff) on `samples`: the mean of the latent, as at run time.

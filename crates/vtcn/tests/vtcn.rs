@@ -121,6 +121,11 @@ fn data(name: &str, episodes: u64) -> (PathBuf, Vec<PathBuf>) {
     (dir, files)
 }
 
+/// Every file in group 0.
+fn grouped(files: &[PathBuf]) -> Vec<(PathBuf, usize)> {
+    files.iter().map(|f| (f.clone(), 0)).collect()
+}
+
 fn options(epochs: usize) -> TrainOptions {
     TrainOptions {
         architecture: VtcnConfig::tiny(2),
@@ -139,7 +144,15 @@ fn options(epochs: usize) -> TrainOptions {
 #[test]
 fn the_cache_holds_what_the_episode_reader_gives() {
     let (dir, files) = data("cache", 2);
-    let header = cache::build(&files, dir.join("cache"), 32, 16, |_, _| {}).unwrap();
+    let header = cache::build(
+        &grouped(&files),
+        dir.join("cache"),
+        32,
+        16,
+        ("recorded", &cache::recorded_labels),
+        |_, _| {},
+    )
+    .unwrap();
     assert_eq!(header.facts, facts());
     assert_eq!(header.frames(), 2 * FRAMES as usize);
     let c = Cache::open(dir.join("cache")).unwrap();
@@ -151,7 +164,7 @@ fn the_cache_holds_what_the_episode_reader_gives() {
         assert_eq!(singles.len(), FRAMES as usize);
         for (i, s) in singles.iter().enumerate() {
             let v = c.frame(c.header.episodes[e].first + i);
-            let rec = cache::record(s, 32, 16).unwrap();
+            let rec = cache::record(s, &s.labels, 32, 16).unwrap();
             let mine = [v.rgb, v.depth, v.seg].concat();
             assert_eq!(&rec[..mine.len()], &mine[..], "episode {e} frame {i}");
             assert_eq!(
@@ -185,7 +198,15 @@ fn the_cache_holds_what_the_episode_reader_gives() {
 #[test]
 fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
     let (dir, files) = data("train", 6);
-    cache::build(&files, dir.join("cache"), 32, 16, |_, _| {}).unwrap();
+    cache::build(
+        &grouped(&files),
+        dir.join("cache"),
+        32,
+        16,
+        ("recorded", &cache::recorded_labels),
+        |_, _| {},
+    )
+    .unwrap();
     let c = Cache::open(dir.join("cache")).unwrap();
     let out = dir.join("run");
     let mut steps = 0;

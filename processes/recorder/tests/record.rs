@@ -2,6 +2,7 @@
 //! pipeline published, Ctrl-C leaves a complete file, a cut file is refused clearly.
 
 use dpdl_dataset::{DatasetError, Episode};
+use dpdl_kitchen::{FactTable, KitchenConfig};
 use dpdl_rt::Pipeline;
 use dpdl_test_support::{printed, root};
 use std::path::PathBuf;
@@ -100,6 +101,19 @@ fn a_recorded_lockstep_episode_reads_back_as_published() {
             .iter()
             .any(|s| s.operator == Some("(grasp-obj sugar_box)"))
     );
+    // Each frame's labels can be made again from the truth recorded with it: what the
+    // oracle published is what the kitchen computes from that tick's truth and joints
+    // (training labels closed-loop runs of a learned perception this way).
+    let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let table = FactTable::from_names(scene, &ep.facts).unwrap();
+    let mut positives = 0;
+    for (i, s) in samples.iter().enumerate() {
+        let (js, wt) = s.truth.expect("every labelled frame's tick is recorded");
+        let truth = table.eval_wire(js, wt).unwrap();
+        assert_eq!(truth, s.labels, "frame {i}");
+        positives += truth.iter().filter(|&&v| v).count();
+    }
+    assert!(positives > samples.len(), "some facts hold: {positives}");
     let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
     assert!(
         alive.is_empty() && dead.is_empty(),

@@ -960,6 +960,10 @@ fn collect(
     let median_bytes = median(bytes.clone());
     let summary = serde_json::json!({
         "episodes": index,
+        // What made the labels: training keeps the failed episodes of a learned
+        // perception's runs, and leaves out the oracle's.
+        "perception": common.perception,
+        "motion": common.motion,
         "rate_hz": rate,
         "dwell_max_s": dwell_max_s,
         "shared_scenes": shared_scenes,

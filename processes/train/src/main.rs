@@ -8,6 +8,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use dpdl_kitchen::FactTable;
 use dpdl_rt::Refused;
 use dpdl_vtcn::cache::{self, Cache};
 use dpdl_vtcn::train::{self, Event, TrainOptions};
@@ -40,8 +41,8 @@ enum Command {
         /// The model directory.
         #[arg(long, default_value = "models/vtcn-perception")]
         model: PathBuf,
-        #[arg(long)]
-        data: PathBuf,
+        #[command(flatten)]
+        data: DataArgs,
         /// Write the metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -50,19 +51,56 @@ enum Command {
     },
     /// Only build the training cache of a data directory.
     Cache {
-        #[arg(long)]
-        data: PathBuf,
+        #[command(flatten)]
+        data: DataArgs,
         /// Input size, px.
         #[arg(long, default_value_t = 96)]
         input_px: usize,
     },
 }
 
+/// Where a frame's labels come from.
+#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
+enum Labels {
+    /// The ground-truth predicates of the frame's tick, computed from the recorded world
+    /// truth and joint state (the paper's Oracle, with today's `[predicates]`): right
+    /// whichever perception ran while recording (DAgger-style data from closed-loop runs
+    /// of a learned perception).
+    Truth,
+    /// The predicates published while recording.
+    Recorded,
+}
+
+impl Labels {
+    fn word(self) -> &'static str {
+        match self {
+            Labels::Truth => "truth",
+            Labels::Recorded => "recorded",
+        }
+    }
+}
+
+/// The episodes a command reads.
+#[derive(clap::Args)]
+struct DataArgs {
+    /// Directory of MCAP episodes (scripts/collect's output); repeat to train on several.
+    /// The episodes index.json flags as failed are left out of a directory recorded with
+    /// the oracle perception (the expert stuck in one situation), and kept from one
+    /// recorded with a learned perception (its failures are what it must learn).
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
+    /// Where the labels come from.
+    #[arg(long, value_enum, default_value = "truth")]
+    labels: Labels,
+    /// The kitchen scene whose predicate definitions make the truth labels.
+    #[arg(long, default_value = "config/kitchen.toml")]
+    scene: PathBuf,
+}
+
 #[derive(clap::Args)]
 struct PerceptionArgs {
-    /// Directory of MCAP episodes (scripts/collect's output).
-    #[arg(long)]
-    data: PathBuf,
+    #[command(flatten)]
+    data: DataArgs,
     /// Where the model, its manifest, metrics, curves and checkpoints go.
     #[arg(long)]
     out: PathBuf,
@@ -118,17 +156,24 @@ fn main() -> std::process::ExitCode {
         } => evaluate(model, data, json.as_deref(), *threads),
         Command::Cache { data, input_px } => open_cache(data, *input_px, *input_px / 2).map(|c| {
             println!(
-                "{}: {} episodes, {} frames",
+                "{}: {} episodes, {} frames ({} labels, {} frames unlabelled)",
                 cache_dir(data, *input_px).display(),
                 c.header.episodes.len(),
-                c.header.frames()
+                c.header.frames(),
+                c.header.labels,
+                c.header.unlabelled
             )
         }),
     };
     dpdl_rt::exit::finish("dpdl-train", result.map(|()| true))
 }
 
-fn evaluate(model: &Path, data: &Path, json: Option<&Path>, threads: Option<usize>) -> Result<()> {
+fn evaluate(
+    model: &Path,
+    data: &DataArgs,
+    json: Option<&Path>,
+    threads: Option<usize>,
+) -> Result<()> {
     if let Some(t) = threads {
         // SAFETY: before burn's first use, no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
@@ -170,7 +215,7 @@ fn evaluate(model: &Path, data: &Path, json: Option<&Path>, threads: Option<usiz
     }
     if let Some(path) = json {
         let out = serde_json::json!({
-            "model": model, "data": data, "seeds": [seeds.first(), seeds.last()],
+            "model": model, "data": data.data, "labels": data.labels.word(), "seeds": [seeds.first(), seeds.last()],
             "episodes": cache.header.episodes.len(), "validation": v,
         });
         std::fs::write(path, serde_json::to_string_pretty(&out)?)
@@ -179,11 +224,29 @@ fn evaluate(model: &Path, data: &Path, json: Option<&Path>, threads: Option<usiz
     Ok(())
 }
 
-fn cache_dir(data: &Path, input_px: usize) -> PathBuf {
-    data.join(format!("cache-{input_px}px"))
+/// The cache of one data directory is in it; the cache of several is in the first, named
+/// after the others; recorded labels are a cache of their own.
+fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
+    let others: String = data
+        .data
+        .iter()
+        .skip(1)
+        .map(|d| {
+            format!(
+                "+{}",
+                d.file_name().map_or("".into(), |n| n.to_string_lossy())
+            )
+        })
+        .collect();
+    let labels = match data.labels {
+        Labels::Truth => "",
+        Labels::Recorded => "-recorded",
+    };
+    data.data[0].join(format!("cache-{input_px}px{others}{labels}"))
 }
 
-/// The episode files of a data directory, sorted.
+/// The episode files of a data directory, sorted, less the failed episodes of an oracle
+/// recording (see [`DataArgs::data`]).
 fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(data)
         .with_context(|| format!("reading {}", data.display()))?
@@ -191,12 +254,12 @@ fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
     files.sort();
-    // scripts/collect flags the episodes whose expert did not reach the goal: such an
-    // episode mostly repeats one stuck situation until the time limit, so it is left out.
     let index = data.join("index.json");
     if let Ok(text) = std::fs::read_to_string(&index) {
         let v: serde_json::Value =
             serde_json::from_str(&text).with_context(|| format!("reading {}", index.display()))?;
+        // Collections older than the `perception` key were all made with the oracle.
+        let perception = v["perception"].as_str().unwrap_or("oracle");
         let failed: Vec<String> = v["episodes"]
             .as_array()
             .map(|a| {
@@ -206,7 +269,13 @@ fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
                     .collect()
             })
             .unwrap_or_default();
-        if !failed.is_empty() {
+        if perception != "oracle" {
+            eprintln!(
+                "dpdl-train: keeping the {} failed episode(s) of {} (recorded with the {perception} perception)",
+                failed.len(),
+                data.display()
+            );
+        } else if !failed.is_empty() {
             eprintln!(
                 "dpdl-train: leaving out {} failed episode(s) flagged in {}: {}",
                 failed.len(),
@@ -229,16 +298,39 @@ fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-/// The cache of `data`, built first when it is missing or stale (fewer episodes).
-fn open_cache(data: &Path, input_px: usize, target_px: usize) -> Result<Cache> {
-    let files = episodes(data)?;
+/// The cache of `data`, built first when it is missing or stale (other episodes, labels or
+/// sizes).
+fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cache> {
+    let mut files: Vec<(PathBuf, usize)> = Vec::new();
+    for (group, dir) in data.data.iter().enumerate() {
+        files.extend(episodes(dir)?.into_iter().map(|f| (f, group)));
+    }
     let dir = cache_dir(data, input_px);
     if let Ok(c) = Cache::open(&dir)
         && c.header.episodes.len() == files.len()
         && c.header.target_px == target_px
+        && c.header.labels == data.labels.word()
     {
         return Ok(c);
     }
+    let truth = match data.labels {
+        Labels::Truth => {
+            let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
+                .with_context(|| format!("--scene {}", data.scene.display()))?;
+            let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
+            Some(FactTable::from_names(scene, &facts).with_context(|| {
+                format!(
+                    "labelling the facts of {} from the truth",
+                    files[0].0.display()
+                )
+            })?)
+        }
+        Labels::Recorded => None,
+    };
+    let labeler = |s: &dpdl_dataset::Sample<'_>| match &truth {
+        Some(t) => s.truth.and_then(|(js, wt)| t.eval_wire(js, wt)),
+        None => Some(s.labels.clone()),
+    };
     let bar = ProgressBar::new(files.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -247,19 +339,28 @@ fn open_cache(data: &Path, input_px: usize, target_px: usize) -> Result<Cache> {
         .context("progress style")?,
     );
     let t0 = std::time::Instant::now();
-    let header = cache::build(&files, &dir, input_px, target_px, |n, p| {
-        bar.set_position(n as u64);
-        bar.set_message(
-            p.file_name()
-                .map_or(String::new(), |f| f.to_string_lossy().into_owned()),
-        );
-    })?;
+    let header = cache::build(
+        &files,
+        &dir,
+        input_px,
+        target_px,
+        (data.labels.word(), &labeler),
+        |n, p| {
+            bar.set_position(n as u64);
+            bar.set_message(
+                p.file_name()
+                    .map_or(String::new(), |f| f.to_string_lossy().into_owned()),
+            );
+        },
+    )?;
     bar.finish_and_clear();
     eprintln!(
-        "dpdl-train: cache {} built: {} episodes, {} frames, {:.0} MB, {:.1} s",
+        "dpdl-train: cache {} built: {} episodes, {} frames ({} labels, {} frames without them left out), {:.0} MB, {:.1} s",
         dir.display(),
         header.episodes.len(),
         header.frames(),
+        header.labels,
+        header.unlabelled,
         (header.frames() * header.record_len()) as f64 / 1e6,
         t0.elapsed().as_secs_f64()
     );
@@ -488,6 +589,8 @@ fn ship(
             "validation_frames": val_frames,
             "tasks": tasks,
             "cache_input_px": cache.header.input_px,
+            "dirs": a.data.data,
+            "labels": cache.header.labels,
         }),
         command: std::env::args().collect::<Vec<_>>().join(" "),
         commit,
