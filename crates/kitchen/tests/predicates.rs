@@ -227,6 +227,8 @@ fn a_fact_table_resolves_the_wire_names_once_and_agrees_with_evaluate() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("(obj-in-drawer toaster)"), "{e}");
-    let e = FactTable::from_names(c, &["(drawer-open x)"]).unwrap_err().to_string();
+    let e = FactTable::from_names(c, &["(drawer-open x)"])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("(drawer-open x)"), "{e}");
 }

@@ -112,6 +112,10 @@ pub struct ArbiterConfig {
     pub stay_threshold: f32,
     /// The operator is republished at this rate when it does not change, Hz.
     pub heartbeat_hz: f64,
+    /// Decision debounce: a change of operator is published once the same new choice has
+    /// been made for this long, s of sim time (0: at once).
+    #[serde(default)]
+    pub confirm_s: f64,
 }
 
 /// Motion execution's settings (processes/motion).
@@ -343,6 +347,12 @@ impl PipelineConfig {
                 format!("expected a rate above 0 Hz, got {}", a.heartbeat_hz),
             );
         }
+        if !(a.confirm_s.is_finite() && (0.0..=60.0).contains(&a.confirm_s)) {
+            return fail(
+                "arbiter.confirm_s",
+                format!("expected 0..=60 s, got {}", a.confirm_s),
+            );
+        }
         if !["astar", "gbfs"].contains(&a.search.as_str()) {
             return fail(
                 "arbiter.search",
@@ -543,6 +553,15 @@ restart = ["perception", "arbiter", "motion"]
             c.resolve(&c.arbiter.domain)
         );
         assert_eq!(PipelineConfig::parse(GOOD, "x").unwrap().camera.width, 256);
+    }
+
+    #[test]
+    fn a_negative_decision_debounce_is_named() {
+        let e = err(&GOOD.replace(
+            "heartbeat_hz = 10.0",
+            "heartbeat_hz = 10.0\nconfirm_s = -0.2",
+        ));
+        assert!(e.contains("key `arbiter.confirm_s`"), "{e}");
     }
 
     #[test]

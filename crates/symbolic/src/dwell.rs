@@ -6,6 +6,10 @@
 //! resting arm and the closed loop stalls). When collecting, the arbiter keeps publishing
 //! its previous decision for a uniform random 0..`max` of sim time after the choice
 //! changes; the arm finishes its trajectory and rests. Not for evaluation runs.
+//!
+//! [`Confirm`] is the run-time sibling: a change of decision passes once the new choice
+//! has been made on every frame for a fixed time, so that a predicate flickering for a
+//! frame or two (a learned perception's noise) cannot switch operators back and forth.
 
 /// Holds each change of a keyed value for a seeded random dwell of sim time.
 #[derive(Debug, Clone)]
@@ -89,6 +93,66 @@ impl<K: Copy + PartialEq, V: Copy> Dwell<K, V> {
     }
 }
 
+/// Holds each change of a keyed value until the same new key has been chosen for
+/// `confirm` of sim time without a break (a debounce).
+#[derive(Debug, Clone)]
+pub struct Confirm<K, V> {
+    confirm_ns: u64,
+    held: Option<(K, V)>,
+    /// The new key being confirmed, and since when it has been chosen.
+    pending: Option<(K, u64)>,
+}
+
+impl<K: Copy + PartialEq, V: Copy> Confirm<K, V> {
+    /// Changes confirmed over `confirm_s` seconds (0, negative or NaN: every change at
+    /// once); the first choice passes at once.
+    pub fn new(confirm_s: f64) -> Self {
+        let s = if confirm_s.is_finite() {
+            confirm_s.clamp(0.0, 60.0)
+        } else {
+            0.0
+        };
+        Self {
+            confirm_ns: (s * 1e9) as u64,
+            held: None,
+            pending: None,
+        }
+    }
+
+    /// What to publish at sim time `now_ns` when the arbiter chose `(key, value)`.
+    pub fn pace(&mut self, key: K, value: V, now_ns: u64) -> (K, V) {
+        let Some((held_key, held_value)) = self.held else {
+            self.held = Some((key, value));
+            return (key, value);
+        };
+        if held_key == key {
+            self.pending = None;
+            self.held = Some((key, value));
+            return (key, value);
+        }
+        let since = match self.pending {
+            Some((k, since)) if k == key => since,
+            // A new candidate (or another one than the one being confirmed) starts over.
+            _ => {
+                self.pending = Some((key, now_ns));
+                now_ns
+            }
+        };
+        if now_ns.saturating_sub(since) >= self.confirm_ns {
+            self.pending = None;
+            self.held = Some((key, value));
+            (key, value)
+        } else {
+            (held_key, held_value)
+        }
+    }
+
+    /// Whether a change is being confirmed now.
+    pub fn holding(&self) -> bool {
+        self.pending.is_some()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -167,5 +231,47 @@ mod tests {
         assert_eq!(a, waits(11));
         assert_ne!(a, waits(12));
         assert!(a.windows(2).any(|w| w[0] != w[1]), "{a:?}");
+    }
+
+    #[test]
+    fn a_change_passes_once_chosen_for_the_confirm_time_without_a_break() {
+        let mut c = Confirm::new(0.3);
+        assert_eq!(c.pace(1, 'a', 0), (1, 'a'), "the first choice at once");
+        assert_eq!(c.pace(2, 'b', 100 * MS), (1, 'a'));
+        assert!(c.holding());
+        assert_eq!(c.pace(2, 'b', 399 * MS), (1, 'a'));
+        assert_eq!(c.pace(2, 'b', 400 * MS), (2, 'b'));
+        assert!(!c.holding());
+        assert_eq!(
+            c.pace(2, 'c', 401 * MS),
+            (2, 'c'),
+            "the held key's value follows"
+        );
+    }
+
+    #[test]
+    fn a_flicker_shorter_than_the_confirm_time_changes_nothing() {
+        let mut c = Confirm::new(0.3);
+        c.pace(1, (), 0);
+        // 2 for 0.2 s, back to 1: cancelled; 2 again starts over.
+        assert_eq!(c.pace(2, (), 100 * MS).0, 1);
+        assert_eq!(c.pace(1, (), 300 * MS).0, 1);
+        assert!(!c.holding());
+        assert_eq!(c.pace(2, (), 350 * MS).0, 1);
+        assert_eq!(c.pace(2, (), 600 * MS).0, 1);
+        // A third choice restarts the confirmation too.
+        assert_eq!(c.pace(3, (), 640 * MS).0, 1);
+        assert_eq!(c.pace(3, (), 900 * MS).0, 1);
+        assert_eq!(c.pace(3, (), 940 * MS).0, 3);
+    }
+
+    #[test]
+    fn zero_confirm_passes_every_change_at_once() {
+        for s in [0.0, -1.0, f64::NAN] {
+            let mut c = Confirm::new(s);
+            c.pace(1, (), 0);
+            assert_eq!(c.pace(2, (), 0).0, 2);
+            assert_eq!(c.pace(3, (), 0).0, 3);
+        }
     }
 }

@@ -8,7 +8,8 @@
 //! - [`rlds`]: the RLDS chain (entry and run conditions by goal regression);
 //! - [`choose`]: operator choice per the paper's Algorithm 1, with hysteresis;
 //! - [`task`]: task files;
-//! - [`dwell`]: demonstration pacing (a change of decision held back a random time).
+//! - [`dwell`]: demonstration pacing (a change of decision held back a random time), and
+//!   the run-time debounce of decisions ([`Confirm`]).
 
 pub mod bitset;
 pub mod choose;
@@ -23,7 +24,7 @@ pub mod task;
 
 pub use bitset::BitSet;
 pub use choose::{Arbiter, Decision, Thresholds, cond_holds, crisp};
-pub use dwell::Dwell;
+pub use dwell::{Confirm, Dwell};
 pub use error::{ParseError, Pos, SymbolicError};
 pub use ground::{Cond, GroundOp, GroundTask};
 pub use pddl::{Domain, Problem};

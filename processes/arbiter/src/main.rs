@@ -15,8 +15,8 @@ use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, Refused, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
 use dpdl_symbolic::{
-    Arbiter, Decision, Domain, Dwell, GroundTask, Limits, Problem, RldsChain, SearchKind, Task,
-    Thresholds, plan,
+    Arbiter, Confirm, Decision, Domain, Dwell, GroundTask, Limits, Problem, RldsChain, SearchKind,
+    Task, Thresholds, plan,
 };
 use shm_types::{
     MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
@@ -56,6 +56,11 @@ struct Cli {
     /// Seed of the dwell times (scripts/collect passes the scene seed).
     #[arg(long, default_value_t = 0)]
     dwell_seed: u64,
+    /// Decision debounce: a change of operator is published once the arbiter has made the
+    /// new choice on every frame for S seconds of sim time (0: at once). Default: the
+    /// configured `[arbiter] confirm_s`.
+    #[arg(long, value_name = "S")]
+    confirm_s: Option<f64>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -301,6 +306,16 @@ fn run(cli: &Cli) -> Result<()> {
         op: NO_OPERATOR,
         epoch: arbiter.epoch(),
     };
+    let confirm_s = cli.confirm_s.unwrap_or(a.confirm_s);
+    if !(confirm_s.is_finite() && (0.0..=60.0).contains(&confirm_s)) {
+        bail!("--confirm-s must be within 0..=60 s, not {confirm_s}");
+    }
+    let mut confirm = (confirm_s > 0.0).then(|| Confirm::new(confirm_s));
+    if confirm_s > 0.0 {
+        eprintln!(
+            "dpdl-arbiter: a change of operator is published once chosen for {confirm_s} s of sim time"
+        );
+    }
     let mut dwell = cli
         .dwell_max_s
         .map(|max_s| Dwell::starting_with(max_s, cli.dwell_seed, idle_key, idle));
@@ -375,6 +390,14 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
             }
+            let (published, cmd) = match confirm.as_mut() {
+                Some(c) => {
+                    let (key, mut held) = c.pace(published, cmd, p.header.sim_time_ns);
+                    held.header = cmd.header;
+                    (key, held)
+                }
+                None => (published, cmd),
+            };
             let (published, cmd) = match dwell.as_mut() {
                 Some(d) => {
                     let (key, mut held) = d.pace(published, cmd, p.header.sim_time_ns);
