@@ -116,6 +116,10 @@ pub struct ArbiterConfig {
     /// been made for this long, s of sim time (0: at once).
     #[serde(default)]
     pub confirm_s: f64,
+    /// The debounce when the perception is a learned one (the supervisor passes it as
+    /// `--confirm-s`), s of sim time: its predicates flicker, the oracle's do not.
+    #[serde(default)]
+    pub learned_confirm_s: f64,
 }
 
 /// Motion execution's settings (processes/motion).
@@ -347,11 +351,13 @@ impl PipelineConfig {
                 format!("expected a rate above 0 Hz, got {}", a.heartbeat_hz),
             );
         }
-        if !(a.confirm_s.is_finite() && (0.0..=60.0).contains(&a.confirm_s)) {
-            return fail(
-                "arbiter.confirm_s",
-                format!("expected 0..=60 s, got {}", a.confirm_s),
-            );
+        for (key, v) in [
+            ("arbiter.confirm_s", a.confirm_s),
+            ("arbiter.learned_confirm_s", a.learned_confirm_s),
+        ] {
+            if !(v.is_finite() && (0.0..=60.0).contains(&v)) {
+                return fail(key, format!("expected 0..=60 s, got {v}"));
+            }
         }
         if !["astar", "gbfs"].contains(&a.search.as_str()) {
             return fail(

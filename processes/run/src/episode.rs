@@ -263,6 +263,13 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
     if out.is_empty() {
         bail!("roles.{role} in {} is empty", spec.config_path.display());
     }
+    // A learned perception's predicates flicker: its arbiter debounces its decisions.
+    if role == "arbiter" && spec.perception != "oracle" && config.arbiter.learned_confirm_s > 0.0 {
+        out.extend([
+            "--confirm-s".into(),
+            config.arbiter.learned_confirm_s.to_string(),
+        ]);
+    }
     if role == "arbiter"
         && let Some(max_s) = spec.dwell_max_s
     {
