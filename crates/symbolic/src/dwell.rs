@@ -11,6 +11,25 @@
 //! has been made on every frame for a fixed time, so that a predicate flickering for a
 //! frame or two (a learned perception's noise) cannot switch operators back and forth.
 
+/// What to publish at sim time `now_ns` when the arbiter chose `(key, value)`: the choice,
+/// or the one held while a change is held back ([`Dwell`], [`Confirm`]).
+pub trait Pace<K, V> {
+    /// What to publish now.
+    fn pace(&mut self, key: K, value: V, now_ns: u64) -> (K, V);
+}
+
+impl<K: Copy + PartialEq, V: Copy> Pace<K, V> for Dwell<K, V> {
+    fn pace(&mut self, key: K, value: V, now_ns: u64) -> (K, V) {
+        Dwell::pace(self, key, value, now_ns)
+    }
+}
+
+impl<K: Copy + PartialEq, V: Copy> Pace<K, V> for Confirm<K, V> {
+    fn pace(&mut self, key: K, value: V, now_ns: u64) -> (K, V) {
+        Confirm::pace(self, key, value, now_ns)
+    }
+}
+
 /// Holds each change of a keyed value for a seeded random dwell of sim time.
 #[derive(Debug, Clone)]
 pub struct Dwell<K, V> {

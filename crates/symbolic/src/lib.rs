@@ -24,7 +24,7 @@ pub mod task;
 
 pub use bitset::BitSet;
 pub use choose::{Arbiter, Decision, Thresholds, cond_holds, crisp};
-pub use dwell::{Confirm, Dwell};
+pub use dwell::{Confirm, Dwell, Pace};
 pub use error::{ParseError, Pos, SymbolicError};
 pub use ground::{Cond, GroundOp, GroundTask};
 pub use pddl::{Domain, Problem};

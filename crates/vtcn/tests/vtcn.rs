@@ -121,9 +121,18 @@ fn data(name: &str, episodes: u64) -> (PathBuf, Vec<PathBuf>) {
     (dir, files)
 }
 
-/// Every file in group 0.
-fn grouped(files: &[PathBuf]) -> Vec<(PathBuf, usize)> {
-    files.iter().map(|f| (f.clone(), 0)).collect()
+/// A 32 px cache of `files` (one group, their recorded labels) in `dir/cache`.
+fn build_cache(files: &[PathBuf], dir: &Path) -> cache::CacheHeader {
+    let grouped: Vec<(PathBuf, usize)> = files.iter().map(|f| (f.clone(), 0)).collect();
+    cache::build(
+        &grouped,
+        dir.join("cache"),
+        32,
+        16,
+        ("recorded", &cache::recorded_labels),
+        |_, _| {},
+    )
+    .unwrap()
 }
 
 fn options(epochs: usize) -> TrainOptions {
@@ -144,15 +153,7 @@ fn options(epochs: usize) -> TrainOptions {
 #[test]
 fn the_cache_holds_what_the_episode_reader_gives() {
     let (dir, files) = data("cache", 2);
-    let header = cache::build(
-        &grouped(&files),
-        dir.join("cache"),
-        32,
-        16,
-        ("recorded", &cache::recorded_labels),
-        |_, _| {},
-    )
-    .unwrap();
+    let header = build_cache(&files, &dir);
     assert_eq!(header.facts, facts());
     assert_eq!(header.frames(), 2 * FRAMES as usize);
     let c = Cache::open(dir.join("cache")).unwrap();
@@ -198,15 +199,7 @@ fn the_cache_holds_what_the_episode_reader_gives() {
 #[test]
 fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
     let (dir, files) = data("train", 6);
-    cache::build(
-        &grouped(&files),
-        dir.join("cache"),
-        32,
-        16,
-        ("recorded", &cache::recorded_labels),
-        |_, _| {},
-    )
-    .unwrap();
+    build_cache(&files, &dir);
     let c = Cache::open(dir.join("cache")).unwrap();
     let out = dir.join("run");
     let mut steps = 0;

@@ -15,8 +15,8 @@ use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, Refused, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
 use dpdl_symbolic::{
-    Arbiter, Confirm, Decision, Domain, Dwell, GroundTask, Limits, Problem, RldsChain, SearchKind,
-    Task, Thresholds, plan,
+    Arbiter, Confirm, Decision, Domain, Dwell, GroundTask, Limits, Pace, Problem, RldsChain,
+    SearchKind, Task, Thresholds, plan,
 };
 use shm_types::{
     MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
@@ -310,16 +310,22 @@ fn run(cli: &Cli) -> Result<()> {
     if !(confirm_s.is_finite() && (0.0..=60.0).contains(&confirm_s)) {
         bail!("--confirm-s must be within 0..=60 s, not {confirm_s}");
     }
-    let mut confirm = (confirm_s > 0.0).then(|| Confirm::new(confirm_s));
+    // What holds a change of choice back, in order: the run-time debounce, then the
+    // demonstration pacing.
+    let mut pacers: Vec<Box<dyn Pace<Published, OperatorCommand>>> = Vec::new();
     if confirm_s > 0.0 {
+        pacers.push(Box::new(Confirm::new(confirm_s)));
         eprintln!(
             "dpdl-arbiter: a change of operator is published once chosen for {confirm_s} s of sim time"
         );
     }
-    let mut dwell = cli
-        .dwell_max_s
-        .map(|max_s| Dwell::starting_with(max_s, cli.dwell_seed, idle_key, idle));
     if let Some(max_s) = cli.dwell_max_s {
+        pacers.push(Box::new(Dwell::starting_with(
+            max_s,
+            cli.dwell_seed,
+            idle_key,
+            idle,
+        )));
         eprintln!(
             "dpdl-arbiter: demonstration pacing: each change of choice held 0..{max_s} s of sim time"
         );
@@ -390,23 +396,13 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
             }
-            let (published, cmd) = match confirm.as_mut() {
-                Some(c) => {
-                    let (key, mut held) = c.pace(published, cmd, p.header.sim_time_ns);
-                    held.header = cmd.header;
-                    (key, held)
-                }
-                None => (published, cmd),
-            };
-            let (published, cmd) = match dwell.as_mut() {
-                Some(d) => {
-                    let (key, mut held) = d.pace(published, cmd, p.header.sim_time_ns);
-                    // The held choice answers this frame (lockstep matches ticks).
-                    held.header = cmd.header;
-                    (key, held)
-                }
-                None => (published, cmd),
-            };
+            let (mut published, mut cmd) = (published, cmd);
+            for pacer in &mut pacers {
+                let (key, mut held) = pacer.pace(published, cmd, p.header.sim_time_ns);
+                // The held choice answers this frame (lockstep matches ticks).
+                held.header = cmd.header;
+                (published, cmd) = (key, held);
+            }
             // A new disturbance is announced at once even when the choice stays the same,
             // so everything downstream (and the reaction benchmark) sees when it was seen.
             let new_disturbance = last.is_none_or(|(_, c)| {
