@@ -24,6 +24,7 @@ NO_OBJECT = 0xFFFFFFFF
 
 # Services (shm_types::service).
 CAMERA_RGB = "camera/rgb"
+CAMERA_SEG = "camera/seg"
 JOINT_STATE = "robot/joint_state"
 WORLD_TRUTH = "world/truth"
 PREDICATES = "perception/predicates"
@@ -47,8 +48,9 @@ MAX_BORROWED = 4
 MAX_EVENT_PORTS = 32
 SERVICE_HISTORY = 1
 
-# ImageEncoding::Rgb8
+# ImageEncoding::Rgb8, ImageEncoding::SegU8
 RGB8 = 1
+SEG_U8 = 3
 
 
 def sole_writer(service):

@@ -2,7 +2,8 @@
 """A perception process in Python: stands in for `dpdl-perception --backend oracle`.
 
 For every camera frame it views the RGB image in shared memory as a numpy array (no copy),
-takes the joint state and world truth of the frame's control tick, computes the kitchen's
+takes the joint state and world truth of the frame's control tick and the pixel counts of
+its segmentation image (for obj-detected and obj-tracked), computes the kitchen's
 ground-truth predicates (a port of crates/kitchen/src/predicates.rs) and publishes one
 `PredicateState` in the domain's fact order. A learned backend would replace `Oracle` and
 read `rgb` instead of the truth.
@@ -49,15 +50,6 @@ def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def normalize(a):
-    n = math.sqrt(dot(a, a))
-    return (a[0] / n, a[1] / n, a[2] / n)
-
-
 def rotation_columns(q):
     """The rotated x, y and z axes of the unit quaternion `q` = (x, y, z, w)."""
     x, y, z, w = q
@@ -94,11 +86,8 @@ class Oracle:
         self.names = [o["name"] for o in scene["objects"]]
         self.sizes = [tuple(o["size_m"]) for o in scene["objects"]]
         self.facts = facts
-        cam = scene["camera"]
-        eye = tuple(cam["eye_m"])
-        forward = normalize(sub(tuple(cam["target_m"]), eye))
-        right = normalize(cross(forward, (0.0, 0.0, 1.0)))
-        self.camera = (eye, forward, right, cross(right, forward))
+        self.last_seen_ns = [None] * len(self.names)
+        self.last_frame_ns = None
         for predicate, args in facts:
             if not self.knows(predicate, args):
                 raise SystemExit(f"the oracle cannot compute ({predicate} {' '.join(args)})")
@@ -153,18 +142,32 @@ class Oracle:
         d = self.scene["drawer"]
         return self.drawer_center(opening)[2] - d["size_m"][2] / 2 + d["wall_m"]
 
-    def in_view(self, p):
-        cam = self.scene["camera"]
-        eye, forward, right, up = self.camera
-        d = sub(p, eye)
-        depth = dot(d, forward)
-        if depth < cam["near_m"] or depth > cam["far_m"]:
-            return False
-        t = math.tan(cam["fov_y_rad"] / 2) * depth
-        return abs(dot(d, up)) <= t and abs(dot(d, right)) <= t
+    def visible_pixels(self, seg):
+        """Pixels of each object's id in a segmentation frame (crates/kitchen/src/sightings.rs)."""
+        counts = np.bincount(seg.ravel(), minlength=256)
+        return [int(counts[o["seg_id"]]) for o in self.scene["objects"]]
 
-    def evaluate(self, js, wt):
-        """One probability (0 or 1) per fact, in wire order."""
+    def see(self, sim_time_ns, visible_px, frame_px):
+        """obj-detected (enough of the object's pixels in this frame) and obj-tracked
+        (detected at most tracked_hold_s ago); sim time going back forgets every sighting."""
+        if self.last_frame_ns is not None and sim_time_ns < self.last_frame_ns:
+            self.last_seen_ns = [None] * len(self.names)
+        self.last_frame_ns = sim_time_ns
+        min_px = self.th["detected_min_fraction"] * frame_px
+        hold_ns = round(self.th["tracked_hold_s"] * 1e9)
+        detected, tracked = [], []
+        for k, n in enumerate(visible_px):
+            d = n > 0 and n >= min_px
+            if d:
+                self.last_seen_ns[k] = sim_time_ns
+            last = self.last_seen_ns[k]
+            detected.append(d)
+            tracked.append(last is not None and sim_time_ns - last <= hold_ns)
+        return detected, tracked
+
+    def evaluate(self, js, wt, sightings):
+        """One probability (0 or 1) per fact, in wire order; `sightings` is what `see`
+        returned for the frame."""
         th = self.th
         n = len(self.names)
         if wt.object_count < n:
@@ -274,8 +277,10 @@ class Oracle:
                         and b <= self.drawer_top(opening))
             if predicate == "obj-on-counter":
                 return self.over_counter(o) and abs(bottom(thing) - top) <= th["rest_tolerance_m"]
-            if predicate in ("obj-detected", "obj-tracked"):
-                return self.in_view(o)
+            if predicate == "obj-detected":
+                return sightings[0][thing]
+            if predicate == "obj-tracked":
+                return sightings[1][thing]
             raise AssertionError(f"unchecked predicate {predicate}")
 
         return [1.0 if value(pr, args) else 0.0 for pr, args in self.facts]
@@ -313,16 +318,20 @@ def main():
     oracle = Oracle(scene, facts)
 
     ports = wire.Ports(prefix, "perception")
+    # The segmentation's reader first: a supervisor takes the RGB subscriber as "perception
+    # is listening", and images have no history for a late reader.
+    segs = ports.image_reader(wire.CAMERA_SEG, 4)
     frames = ports.image_reader(wire.CAMERA_RGB, 4)
     joints = ports.queue_reader(wire.JOINT_STATE, wire.JointState)
     truths = ports.queue_reader(wire.WORLD_TRUTH, wire.WorldTruth)
     predicates = ports.state_writer(wire.PREDICATES, wire.PredicateState)
     waitset = ports.waitset()
-    guards = [waitset.attach_notification(r.listener) for r in (frames, truths)]
+    guards = [waitset.attach_notification(r.listener) for r in (frames, segs, truths)]
     guards.append(waitset.attach_notification(predicates.connect_listener))
     log(f"{len(facts)} ground facts, table hash {table['table_hash']:#018x}, prefix {prefix}")
 
     by_tick_joints, by_tick_truth = {}, {}
+    by_tick_visible = {}  # each segmentation frame reduced to its objects' pixel counts
     pending = []  # frames waiting for their tick's state, still in shared memory
     published = 0
     compute_us = []
@@ -339,6 +348,14 @@ def main():
         for s in truths.receive():
             t = wire.WorldTruth.from_buffer_copy(s.payload().contents)
             by_tick_truth[t.header.trace.sim_tick] = t
+        for f in segs.receive():
+            h = f.user_header().contents
+            if h.encoding != wire.SEG_U8:
+                raise SystemExit(f"camera/seg: encoding {h.encoding}, expected SegU8")
+            flat = np.frombuffer(f.payload().as_memory_view(), dtype=np.uint8)
+            rows = flat[: h.height * h.row_stride_bytes].reshape(h.height, h.row_stride_bytes)
+            by_tick_visible[h.header.trace.sim_tick] = oracle.visible_pixels(rows[:, : h.width])
+            del flat, rows, f
         for f in frames.receive():
             if len(pending) >= MAX_HELD_FRAMES:
                 pending.pop(0)  # a reader holds only a few samples: the oldest goes
@@ -348,7 +365,8 @@ def main():
             h = f.user_header().contents
             tick = h.header.trace.sim_tick
             j, t = by_tick_joints.get(tick), by_tick_truth.get(tick)
-            if j is None or t is None:
+            visible = by_tick_visible.get(tick)
+            if j is None or t is None or visible is None:
                 waiting.append(f)
                 continue
             if h.encoding != wire.RGB8:
@@ -357,7 +375,8 @@ def main():
             if published == 0:
                 log(f"first frame {rgb.shape} viewed in place, mean intensity {rgb.mean():.1f}")
             started = time.perf_counter_ns()
-            probs = oracle.evaluate(j, t)
+            seen = oracle.see(h.header.sim_time_ns, visible, h.width * h.height)
+            probs = oracle.evaluate(j, t, seen)
             msg = wire.PredicateState()
             msg.domain_hash = table["table_hash"]
             msg.count = len(probs)
@@ -374,7 +393,7 @@ def main():
             predicates.publish(msg)
             published += 1
         pending = waiting
-        for d in (by_tick_joints, by_tick_truth):
+        for d in (by_tick_joints, by_tick_truth, by_tick_visible):
             for k in sorted(d)[:-KEEP_TICKS]:
                 del d[k]
     if compute_us:

@@ -6,6 +6,7 @@ pub mod expert;
 pub mod panda;
 pub mod predicates;
 pub mod scene;
+pub mod sightings;
 pub mod wire;
 
 pub use expert::{ExpertPolicy, PolicyError, Waypoint};
@@ -14,6 +15,7 @@ pub use predicates::{
     Fact, FactTable, GoalLiterals, Observation, PredicateThresholds, Thing, UnknownFact,
 };
 pub use scene::{KitchenConfig, ObjectShape, SceneState};
+pub use sightings::{SegImage, Sightings, Tracker, visible_pixels};
 
 /// What the kitchen crate can fail at.
 #[derive(Debug, thiserror::Error)]

@@ -9,6 +9,7 @@
 //! into a [`FactTable`].
 
 use crate::scene::KitchenConfig;
+use crate::sightings::Sightings;
 use glam::{DAffine3, DQuat, DVec3};
 use serde::Deserialize;
 
@@ -53,6 +54,11 @@ pub struct PredicateThresholds {
     pub drawer_open_min_m: f64,
     /// `drawer-closed`: opening at most this, m.
     pub drawer_closed_max_m: f64,
+    /// `obj-detected ?o`: at least this fraction of the frame's pixels show `?o` in the
+    /// rendered segmentation (0..1).
+    pub detected_min_fraction: f64,
+    /// `obj-tracked ?o`: `?o` was detected at most this long ago, s of sim time.
+    pub tracked_hold_s: f64,
 }
 
 /// Privileged state, as the sim publishes it in `WorldTruth` and `JointState`.
@@ -72,6 +78,9 @@ pub struct Observation<'a> {
     pub joints: [f64; 9],
     /// Joint velocities.
     pub joint_velocities: [f64; 9],
+    /// What the camera saw of each object at this frame (`obj-detected`, `obj-tracked`);
+    /// `None` without a camera frame, where neither holds.
+    pub sightings: Option<&'a Sightings>,
 }
 
 /// A thing a predicate can be about.
@@ -125,23 +134,6 @@ impl KitchenConfig {
     /// Height of the drawer's inside floor at `opening`, m.
     pub(crate) fn drawer_floor_m(&self, opening_m: f64) -> f64 {
         self.drawer_center(opening_m).z - self.drawer.size_m[2] / 2.0 + self.drawer.wall_m
-    }
-
-    /// Whether the point projects into the camera image (in front of the camera).
-    fn in_view(&self, p: DVec3) -> bool {
-        let c = &self.camera;
-        let eye = DVec3::from_array(c.eye_m);
-        let forward = (DVec3::from_array(c.target_m) - eye).normalize();
-        let right = forward.cross(DVec3::Z).normalize();
-        let up = right.cross(forward);
-        let d = p - eye;
-        let depth = d.dot(forward);
-        if depth < c.near_m || depth > c.far_m {
-            return false;
-        }
-        // The scene's camera images are square or wider: the vertical FOV bounds both axes.
-        let t = (c.fov_y_rad / 2.0).tan() * depth;
-        d.dot(up).abs() <= t && d.dot(right).abs() <= t
     }
 
     /// Centre of `thing` now.
@@ -332,9 +324,13 @@ impl KitchenConfig {
                 self.over_counter(obs.objects[i].translation)
                     && (self.bottom_m(i, obs) - top).abs() <= th.rest_tolerance_m
             }
-            // The oracle sees an object when its centre is in the camera's view (occlusion is
-            // not modelled) and tracks whatever it sees.
-            Fact::ObjDetected(i) | Fact::ObjTracked(i) => self.in_view(obs.objects[i].translation),
+            // From the rendered segmentation (crate::sightings): occlusion counts.
+            Fact::ObjDetected(i) => obs
+                .sightings
+                .is_some_and(|s| s.detected.get(i) == Some(&true)),
+            Fact::ObjTracked(i) => obs
+                .sightings
+                .is_some_and(|s| s.tracked.get(i) == Some(&true)),
             Fact::DrawerOpen => obs.drawer_opening_m >= th.drawer_open_min_m,
             Fact::DrawerClosed => obs.drawer_opening_m <= th.drawer_closed_max_m,
             Fact::DrawerOpenAndDetached => {

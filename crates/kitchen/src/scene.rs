@@ -229,6 +229,19 @@ impl KitchenConfig {
         if !(self.drawer.travel_m.is_finite() && self.drawer.travel_m > 0.0) {
             return Err("drawer.travel_m must be positive".into());
         }
+        let th = &self.predicates;
+        if !(0.0..=1.0).contains(&th.detected_min_fraction) {
+            return Err(format!(
+                "predicates.detected_min_fraction: expected 0..=1, got {}",
+                th.detected_min_fraction
+            ));
+        }
+        if !(th.tracked_hold_s.is_finite() && th.tracked_hold_s >= 0.0) {
+            return Err(format!(
+                "predicates.tracked_hold_s: expected a duration >= 0 s, got {}",
+                th.tracked_hold_s
+            ));
+        }
         Ok(())
     }
 

@@ -4,6 +4,7 @@
 
 use crate::pose_from_parts;
 use crate::predicates::Observation;
+use crate::sightings::Sightings;
 use glam::DAffine3;
 use shm_types::{JointState, NO_OBJECT, WorldTruth};
 
@@ -39,7 +40,8 @@ impl WireState {
         &self.objects
     }
 
-    /// As the predicates and the expert read it.
+    /// As the predicates and the expert read it (without sightings: `obj-detected` and
+    /// `obj-tracked` need the camera's frame, [`Observation::sightings`]).
     pub fn observation(&self) -> Observation<'_> {
         let wt = &self.wt;
         Observation {
@@ -50,17 +52,28 @@ impl WireState {
             attached: (wt.attached_object != NO_OBJECT).then_some(wt.attached_object as usize),
             joints: self.js.position,
             joint_velocities: self.js.velocity,
+            sightings: None,
         }
     }
 }
 
 impl crate::predicates::FactTable {
-    /// Every fact's truth value at one tick of the wire's state (the paper's Oracle), or
-    /// `None` when the truth carries fewer objects than the scene has (nothing to judge
-    /// the missing ones by).
-    pub fn eval_wire(&self, js: &JointState, wt: &WorldTruth) -> Option<Vec<bool>> {
+    /// Every fact's truth value at one tick of the wire's state and what the camera saw
+    /// then (the paper's Oracle), or `None` when the truth carries fewer objects than the
+    /// scene has (nothing to judge the missing ones by). Without `sightings` no object is
+    /// detected or tracked.
+    pub fn eval_wire(
+        &self,
+        js: &JointState,
+        wt: &WorldTruth,
+        sightings: Option<&Sightings>,
+    ) -> Option<Vec<bool>> {
         let state = WireState::new(js, wt);
-        (state.objects().len() >= self.scene().objects.len())
-            .then(|| self.eval(&state.observation()))
+        (state.objects().len() >= self.scene().objects.len()).then(|| {
+            self.eval(&Observation {
+                sightings,
+                ..state.observation()
+            })
+        })
     }
 }

@@ -1,7 +1,7 @@
 //! Ground-truth predicates on constructed world states: every ground predicate of the
 //! domain is defined, and each is true in some state and false in another.
 
-use dpdl_kitchen::{FactTable, KitchenConfig, Observation, Panda};
+use dpdl_kitchen::{FactTable, KitchenConfig, Observation, Panda, Sightings};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use dpdl_test_support::root;
 use glam::{DAffine3, DMat3, DQuat, DVec3};
@@ -15,6 +15,8 @@ struct State {
     attached: Option<usize>,
     joints: [f64; 9],
     velocities: [f64; 9],
+    /// What the camera saw (both objects, unless a state says otherwise).
+    seen: Sightings,
 }
 
 impl State {
@@ -27,6 +29,7 @@ impl State {
             attached: self.attached,
             joints: self.joints,
             joint_velocities: self.velocities,
+            sightings: Some(&self.seen),
         }
     }
 }
@@ -57,6 +60,10 @@ fn states(c: &KitchenConfig, k: usize) -> Vec<(&'static str, State)> {
         drawer_opening_m: 0.0,
         gripper_opening_m: 0.08,
         attached: None,
+        seen: Sightings {
+            detected: vec![true; 2],
+            tracked: vec![true; 2],
+        },
         joints: c.robot.home,
         velocities: [0.0; 9],
     };
@@ -132,6 +139,8 @@ fn states(c: &KitchenConfig, k: usize) -> Vec<(&'static str, State)> {
     s.tcp = DAffine3::from_mat3_translation(down, DVec3::new(0.7, 0.0, top + 0.1));
     s.objects[k] = DAffine3::from_translation(DVec3::new(-3.0, 4.0, 0.0));
     s.gripper_opening_m = 0.0;
+    s.seen.detected[k] = false;
+    s.seen.tracked[k] = false;
     out.push(("drawer open, can gone from view, gripper shut", s));
     out
 }

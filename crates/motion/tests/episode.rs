@@ -85,6 +85,7 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
             attached: t.attached,
             joints: t.joints,
             joint_velocities: t.joint_velocities,
+            sightings: None,
         };
         if tick % 4 == 0 {
             let probs: Vec<f32> = facts

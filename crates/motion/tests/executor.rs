@@ -47,6 +47,7 @@ fn observe<'a>(
         attached: None,
         joints,
         joint_velocities: [0.0; 9],
+        sightings: None,
     }
 }
 

@@ -73,3 +73,77 @@ fn the_same_seed_renders_byte_identical_images() {
     assert_eq!(frame(&mut r2, &c, 3), a, "and across renderers");
     assert_ne!(frame(&mut r, &c, 4), a, "different seeds differ");
 }
+
+#[test]
+fn an_object_hidden_behind_another_is_not_detected() {
+    use dpdl_kitchen::{FactTable, Observation, SegImage, Tracker, visible_pixels};
+    use glam::{DAffine3, DVec3};
+    let c = config();
+    let (w, h) = (256u32, 256u32);
+    let mut r = Renderer::new(&c, w, h).unwrap();
+    let s = c.sample(0);
+    let panda = Panda::load(c.urdf_path()).unwrap();
+    let links = panda.link_poses(s.base, &s.joints);
+    let tcp = panda.tcp_pose(s.base, &s.joints);
+    let (sugar, can) = (0, 1);
+    assert_eq!(c.objects[can].name, "potted_meat_can");
+    // The can stands on the counter; the sugar box floats halfway between it and the
+    // camera, on the line of sight to the can's centre, so it covers the can in the image.
+    let can_at = DVec3::new(
+        0.62,
+        0.15,
+        c.counter_top_m() + c.objects[can].size_m[2] / 2.0,
+    );
+    let eye = DVec3::from_array(c.camera.eye_m);
+    let table = FactTable::from_names(
+        c.clone(),
+        &["(obj-detected sugar_box)", "(obj-detected potted_meat_can)"],
+    )
+    .unwrap();
+    let detected = |box_at: DVec3, r: &mut Renderer| {
+        let mut objects = vec![DAffine3::IDENTITY; 2];
+        objects[can] = DAffine3::from_translation(can_at);
+        objects[sugar] = DAffine3::from_translation(box_at);
+        let f = r
+            .render(&SceneView {
+                links: &links,
+                objects: &objects,
+                drawer_opening_m: 0.0,
+            })
+            .unwrap();
+        let px = visible_pixels(
+            &c,
+            &SegImage {
+                ids: &f.seg,
+                width: w as usize,
+                height: h as usize,
+                stride: w as usize,
+            },
+        );
+        let seen = Tracker::new(&c).see(0, &px, (w * h) as usize);
+        let obs = Observation {
+            objects: &objects,
+            tcp,
+            drawer_opening_m: 0.0,
+            gripper_opening_m: 0.08,
+            attached: None,
+            joints: s.joints,
+            joint_velocities: [0.0; 9],
+            sightings: Some(&seen),
+        };
+        (table.eval(&obs), px)
+    };
+    assert!(r.project(can_at).is_some(), "the can's centre is in view");
+    let (hidden, px) = detected(can_at + (eye - can_at) * 0.5, &mut r);
+    eprintln!("pixels (sugar box, can), the can hidden: {px:?}");
+    assert_eq!(hidden, vec![true, false], "behind the box: {px:?} px");
+    // The same can with the box set down beside it is detected.
+    let beside = DVec3::new(
+        0.62,
+        -0.02,
+        c.counter_top_m() + c.objects[sugar].size_m[2] / 2.0,
+    );
+    let (shown, px) = detected(beside, &mut r);
+    eprintln!("pixels (sugar box, can), in plain view: {px:?}");
+    assert_eq!(shown, vec![true, true], "in plain view: {px:?} px");
+}

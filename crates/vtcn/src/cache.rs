@@ -14,9 +14,11 @@ use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// Version of the layout below; a cache of another version is rebuilt, never misread.
-/// (2: `labels` names where the labels came from.)
-pub const CACHE_VERSION: u32 = 2;
+/// Version of the layout and labels below; a cache of another version is rebuilt, never
+/// misread. (2: `labels` names where the labels came from. 3: truth labels of
+/// `obj-detected` and `obj-tracked` come from the recorded segmentation, occlusion
+/// counting, no longer from the object's centre being in view.)
+pub const CACHE_VERSION: u32 = 3;
 
 /// A frame's labels, in the episode's fact order, from the sample the reader gives; `None`
 /// leaves the frame out (e.g. its tick's world truth is missing from the recording).

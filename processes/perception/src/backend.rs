@@ -1,7 +1,7 @@
 //! Perception backends: what turns a camera frame (and, for the oracle alone, privileged
 //! truth) into predicate probabilities.
 
-use dpdl_kitchen::{FactTable, KitchenConfig};
+use dpdl_kitchen::{FactTable, KitchenConfig, Tracker};
 use shm_types::{ImageHeader, JointState, WorldTruth};
 
 /// What every backend sees of one camera frame: its header (sequence number, sim time,
@@ -49,7 +49,7 @@ impl Backend {
     }
 
     /// The frame's probabilities; `truth` is read by the oracle only.
-    pub fn predicates(&mut self, frame: &FrameInput, truth: Option<&WorldTruth>) -> Vec<f32> {
+    pub fn predicates(&mut self, frame: &FrameInput, truth: Option<&Privileged>) -> Vec<f32> {
         match self {
             Backend::Oracle(o) => o.predicates(frame, truth),
             Backend::Learned(b) => b.predicates(frame),
@@ -94,9 +94,19 @@ impl Learned for Vtcn {
     }
 }
 
+/// What the sim knows of a frame's tick and a camera cannot: the world truth, and how many
+/// pixels of each object the frame's rendered segmentation shows (for `obj-detected`).
+pub struct Privileged<'a> {
+    /// The world truth of the frame's tick.
+    pub truth: &'a WorldTruth,
+    /// Pixels of each scene object in the frame's segmentation, scene order.
+    pub visible_px: &'a [u32],
+}
+
 /// The paper's oracle: the ground-truth predicates of the frame's world truth, as 0 or 1.
 pub struct Oracle {
     facts: FactTable,
+    tracker: Tracker,
 }
 
 impl Oracle {
@@ -104,14 +114,24 @@ impl Oracle {
     /// is not a predicate the kitchen knows how to compute.
     pub fn new(scene: KitchenConfig, facts: Vec<(String, Vec<String>)>) -> anyhow::Result<Self> {
         Ok(Self {
+            tracker: Tracker::new(&scene),
             facts: FactTable::new(scene, &facts)?,
         })
     }
 
     /// The ground truth of the frame's tick as 0 or 1 (all false without a truth, or when
-    /// it lacks some of the scene's objects).
-    fn predicates(&mut self, frame: &FrameInput, truth: Option<&WorldTruth>) -> Vec<f32> {
-        match truth.and_then(|t| self.facts.eval_wire(frame.joints, t)) {
+    /// it lacks some of the scene's objects). Frames come in order, so the tracker's
+    /// window (`obj-tracked`) spans the frames before this one.
+    fn predicates(&mut self, frame: &FrameInput, truth: Option<&Privileged>) -> Vec<f32> {
+        let h = frame.header;
+        let seen = truth.map(|t| {
+            self.tracker.see(
+                h.header.sim_time_ns,
+                t.visible_px,
+                h.width as usize * h.height as usize,
+            )
+        });
+        match truth.and_then(|t| self.facts.eval_wire(frame.joints, t.truth, seen.as_ref())) {
             Some(v) => v.into_iter().map(|v| if v { 1.0 } else { 0.0 }).collect(),
             None => vec![0.0; self.facts.len()],
         }

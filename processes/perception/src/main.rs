@@ -1,17 +1,19 @@
 //! `dpdl-perception`: one `PredicateState` for every camera frame.
 //!
 //! For each RGB frame it takes the joint state of the frame's control tick
-//! (`trace.sim_tick`; for the oracle also that tick's world truth), runs the backend, and
+//! (`trace.sim_tick`; for the oracle also that tick's world truth and the frame's
+//! segmentation image, whose pixels say which objects are visible), runs the backend, and
 //! publishes the probabilities and truth bits in the domain's ground fact order, with the
 //! frame's trace and the table hash of the grounding (so the arbiter can refuse predicates
-//! of another domain). Learned backends never open the world truth's service.
+//! of another domain). Learned backends never open the world truth's or the
+//! segmentation's service.
 
 mod backend;
 
 use anyhow::{Context, Result, bail};
-use backend::{Backend, FrameInput, Oracle};
+use backend::{Backend, FrameInput, Oracle, Privileged};
 use clap::Parser;
-use dpdl_kitchen::KitchenConfig;
+use dpdl_kitchen::{KitchenConfig, SegImage, visible_pixels};
 use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, RtError, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
@@ -89,7 +91,7 @@ fn run(cli: &Cli) -> Result<()> {
         );
     }
     let mut backend = match cli.backend.as_str() {
-        "oracle" => Backend::Oracle(Box::new(Oracle::new(scene, facts.clone())?)),
+        "oracle" => Backend::Oracle(Box::new(Oracle::new(scene.clone(), facts.clone())?)),
         "vtcn" => {
             // Before burn's first use: its thread pool reads this once.
             // SAFETY: no other thread exists yet.
@@ -116,6 +118,13 @@ fn run(cli: &Cli) -> Result<()> {
         eprintln!("dpdl-perception: {warning}");
     }
     let pipeline = Pipeline::from_config(&config, "perception")?;
+    // The segmentation's reader before the RGB's: a supervisor takes an RGB subscriber as
+    // "perception is listening", and images have no history for a late reader.
+    let segs = if backend.needs_truth() {
+        Some(pipeline.image_reader(service::CAMERA_SEG, 4)?)
+    } else {
+        None
+    };
     let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;
     let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
     let truths = if backend.needs_truth() {
@@ -129,6 +138,10 @@ fn run(cli: &Cli) -> Result<()> {
     let _on_truth = truths
         .as_ref()
         .map(|t| waitset.attach_notification(t))
+        .transpose()?;
+    let _on_seg = segs
+        .as_ref()
+        .map(|s| waitset.attach_notification(s))
         .transpose()?;
     let _on_joiner =
         waitset.attach_notification(predicates.connect_listener().context("state writer")?)?;
@@ -150,6 +163,8 @@ fn run(cli: &Cli) -> Result<()> {
 
     let mut by_tick_joints: BTreeMap<u64, JointState> = BTreeMap::new();
     let mut by_tick_truth: BTreeMap<u64, WorldTruth> = BTreeMap::new();
+    // Each segmentation frame is reduced to its objects' pixel counts on arrival.
+    let mut by_tick_visible: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
     // Frames waiting for their tick's state, still in shared memory (no copy).
     let mut pending: Vec<dpdl_rt::ImageSample> = Vec::new();
     let mut published = 0u64;
@@ -174,6 +189,32 @@ fn run(cli: &Cli) -> Result<()> {
                 by_tick_truth.insert(t.header.trace.sim_tick, *t);
             })?;
         }
+        if let Some(segs) = &segs {
+            segs.clear_events()?;
+            loop {
+                let s = match segs.receive() {
+                    Ok(Some(s)) => s,
+                    Ok(None) => break,
+                    Err(e @ RtError::BadImage { .. }) => {
+                        refused.log(e);
+                        continue;
+                    }
+                    Err(e) => return Err(e.into()),
+                };
+                let h = *s.header();
+                if let Err(why) = camera.check(&h, ImageEncoding::SegU8) {
+                    refused.log(why);
+                    continue;
+                }
+                let seg = SegImage {
+                    ids: s.pixels(),
+                    width: h.width as usize,
+                    height: h.height as usize,
+                    stride: h.row_stride_bytes as usize,
+                };
+                by_tick_visible.insert(h.header.trace.sim_tick, visible_pixels(&scene, &seg));
+            }
+        }
         frames.clear_events()?;
         loop {
             // Any process may publish images: one that does not match its header, or is
@@ -187,7 +228,7 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 Err(e) => return Err(e.into()),
             };
-            if let Err(why) = camera.check(f.header()) {
+            if let Err(why) = camera.check(f.header(), ImageEncoding::Rgb8) {
                 refused.log(why);
                 continue;
             }
@@ -207,17 +248,18 @@ fn run(cli: &Cli) -> Result<()> {
             let Some(j) = by_tick_joints.get(&tick) else {
                 return true;
             };
-            let truth = by_tick_truth.get(&tick);
-            if backend.needs_truth() && truth.is_none() {
-                return true;
-            }
+            let truth = match (by_tick_truth.get(&tick), by_tick_visible.get(&tick)) {
+                (Some(truth), Some(visible_px)) => Some(Privileged { truth, visible_px }),
+                _ if backend.needs_truth() => return true,
+                _ => None,
+            };
             let frame = FrameInput {
                 header: &h,
                 rgb: f.pixels(),
                 joints: j,
             };
             let started = std::time::Instant::now();
-            let probs = backend.predicates(&frame, truth);
+            let probs = backend.predicates(&frame, truth.as_ref());
             let mut msg = PredicateState {
                 domain_hash: hash,
                 count: probs.len() as u32,
@@ -244,6 +286,9 @@ fn run(cli: &Cli) -> Result<()> {
         while by_tick_truth.len() > KEEP_TICKS {
             by_tick_truth.pop_first();
         }
+        while by_tick_visible.len() > KEEP_TICKS {
+            by_tick_visible.pop_first();
+        }
     }
     let polling = anticipate.map_or(String::new(), |a| format!("; frames {}", a.stats()));
     eprintln!(
@@ -253,17 +298,17 @@ fn run(cli: &Cli) -> Result<()> {
     Ok(())
 }
 
-/// The image every backend is built for: the configured camera's RGB8.
+/// The images a backend is built for: the configured camera's size.
 struct ExpectedImage {
     width: u32,
     height: u32,
 }
 
 impl ExpectedImage {
-    fn check(&self, h: &ImageHeader) -> Result<(), String> {
-        if h.encoding() != Some(ImageEncoding::Rgb8) {
+    fn check(&self, h: &ImageHeader, encoding: ImageEncoding) -> Result<(), String> {
+        if h.encoding() != Some(encoding) {
             return Err(format!(
-                "frame {}: encoding {}, expected RGB8",
+                "frame {}: encoding {}, expected {encoding:?}",
                 h.header.seq, h.encoding
             ));
         }

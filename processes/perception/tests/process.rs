@@ -36,6 +36,7 @@ struct TestSim {
     joints: Writer<JointState>,
     truths: Writer<WorldTruth>,
     rgb: ImageWriter,
+    seg: ImageWriter,
     predicates: Reader<PredicateState>,
 }
 
@@ -52,6 +53,7 @@ impl TestSim {
             rgb: pipeline
                 .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
                 .unwrap(),
+            seg: pipeline.image_writer(service::CAMERA_SEG, 64 * 64).unwrap(),
             predicates: pipeline
                 .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
                 .unwrap(),
@@ -125,6 +127,7 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         joints,
         truths,
         mut rgb,
+        mut seg,
         predicates,
     } = TestSim::new(&prefix);
 
@@ -149,8 +152,14 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
     let g = GroundTask::new(&d, &t.problem).unwrap();
     let fact = |p: &str, a: &[&str]| g.fact(p, a).unwrap();
 
+    // The first frame's segmentation shows the sugar box's id on 200 pixels (of 4096,
+    // above the detection threshold) and the can's on one; the second shows neither.
+    let sugar_id = scene.objects[0].seg_id;
+    let can_id = scene.objects[1].seg_id;
     let mut answers = Vec::new();
-    for (tick, attached) in [(0u64, NO_OBJECT), (4, 0)] {
+    for (tick, attached, sim_time_ns, sugar_px) in
+        [(0u64, NO_OBJECT, 0u64, 200usize), (4, 0, 200_000_000, 0)]
+    {
         let mut js = JointState {
             position: scene.robot.home,
             ..Default::default()
@@ -169,7 +178,16 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         // The frame first, then the state of its tick: perception must wait for both.
         let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
         meta.header.trace.sim_tick = tick;
+        meta.header.sim_time_ns = sim_time_ns;
         let frame_seq = rgb.publish_from_fn(&meta, |i| i as u8).unwrap();
+        let mut seg_meta = ImageHeader::packed(64, 64, ImageEncoding::SegU8);
+        seg_meta.header = meta.header;
+        seg.publish_from_fn(&seg_meta, |i| match i {
+            i if i < sugar_px => sugar_id,
+            i if i == 4095 && sugar_px > 0 => can_id,
+            _ => 0,
+        })
+        .unwrap();
         joints.publish(&js).unwrap();
         truths.publish(&wt).unwrap();
         answers.push(
@@ -201,6 +219,19 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         "the second tick's truth"
     );
     assert_eq!(b.header.trace.sim_tick, 4);
+    // Visibility from the segmentation: detected where enough pixels show the object,
+    // tracked for a while after.
+    let detected = |p: &PredicateState, o: &str| p.get(fact("obj-detected", &[o]));
+    let tracked = |p: &PredicateState, o: &str| p.get(fact("obj-tracked", &[o]));
+    assert!(detected(&a, "sugar_box") && tracked(&a, "sugar_box"));
+    assert!(
+        !detected(&a, "potted_meat_can") && !tracked(&a, "potted_meat_can"),
+        "one pixel is not a detection"
+    );
+    assert!(
+        !detected(&b, "sugar_box") && tracked(&b, "sugar_box"),
+        "gone from the frame, seen 0.2 s ago"
+    );
 
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
@@ -254,6 +285,7 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
             joints,
             truths,
             mut rgb,
+            seg: _,
             predicates,
         } = TestSim::new(&prefix);
         let model = dir.join("model");

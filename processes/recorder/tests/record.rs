@@ -2,7 +2,7 @@
 //! pipeline published, Ctrl-C leaves a complete file, a cut file is refused clearly.
 
 use dpdl_dataset::{DatasetError, Episode};
-use dpdl_kitchen::{FactTable, KitchenConfig};
+use dpdl_kitchen::{FactTable, KitchenConfig, SegImage, Tracker, visible_pixels};
 use dpdl_rt::Pipeline;
 use dpdl_test_support::{printed, root};
 use std::path::PathBuf;
@@ -104,16 +104,47 @@ fn a_recorded_lockstep_episode_reads_back_as_published() {
     // Each frame's labels can be made again from the truth recorded with it: what the
     // oracle published is what the kitchen computes from that tick's truth and joints
     // (training labels closed-loop runs of a learned perception this way).
+    // `obj-detected` comes from the recorded segmentation; `obj-tracked` from the recorded
+    // frames' sightings, which the oracle saw at the camera's full rate: whenever the
+    // recorded frames say an object is tracked, the oracle said so too.
     let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
-    let table = FactTable::from_names(scene, &ep.facts).unwrap();
-    let mut positives = 0;
+    let table = FactTable::from_names(scene.clone(), &ep.facts).unwrap();
+    let tracked: Vec<bool> = ep
+        .facts
+        .iter()
+        .map(|f| f.starts_with("(obj-tracked"))
+        .collect();
+    let mut tracker = Tracker::new(&scene);
+    let (mut positives, mut detections) = (0, 0);
     for (i, s) in samples.iter().enumerate() {
         let (js, wt) = s.truth.expect("every labelled frame's tick is recorded");
-        let truth = table.eval_wire(js, wt).unwrap();
-        assert_eq!(truth, s.labels, "frame {i}");
+        let f = s.frames.last().unwrap();
+        let ids = f.seg.as_deref().expect("segmentation recorded");
+        let (w, h) = (f.header.width as usize, f.header.height as usize);
+        let seg = SegImage {
+            ids,
+            width: w,
+            height: h,
+            stride: ids.len() / h,
+        };
+        let seen = tracker.see(
+            f.header.header.sim_time_ns,
+            &visible_pixels(&scene, &seg),
+            w * h,
+        );
+        detections += seen.detected.iter().filter(|&&d| d).count();
+        let truth = table.eval_wire(js, wt, Some(&seen)).unwrap();
+        for (k, (t, published)) in truth.iter().zip(&s.labels).enumerate() {
+            if tracked[k] {
+                assert!(!t || *published, "frame {i}: {}", ep.facts[k]);
+            } else {
+                assert_eq!(t, published, "frame {i}: {}", ep.facts[k]);
+            }
+        }
         positives += truth.iter().filter(|&&v| v).count();
     }
     assert!(positives > samples.len(), "some facts hold: {positives}");
+    assert!(detections > 0, "the objects were seen");
     let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
     assert!(
         alive.is_empty() && dead.is_empty(),

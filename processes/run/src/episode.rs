@@ -180,6 +180,7 @@ impl GoalCheck {
             attached: None,
             joints: s.joints,
             joint_velocities: [0.0; 9],
+            sightings: None,
         };
         self.unmet_in(&obs).is_empty()
     }

@@ -327,9 +327,32 @@ fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cach
         }
         Labels::Recorded => None,
     };
-    let labeler = |s: &dpdl_dataset::Sample<'_>| match &truth {
-        Some(t) => s.truth.and_then(|(js, wt)| t.eval_wire(js, wt)),
-        None => Some(s.labels.clone()),
+    // Episodes are read in order, frame after frame: the tracker's window (`obj-tracked`)
+    // spans an episode's recorded frames, and each episode's sim time starting again at 0
+    // resets it.
+    let tracker = truth
+        .as_ref()
+        .map(|t| std::cell::RefCell::new(dpdl_kitchen::Tracker::new(t.scene())));
+    let labeler = |s: &dpdl_dataset::Sample<'_>| match (&truth, &tracker) {
+        (Some(t), Some(tracker)) => {
+            let (js, wt) = s.truth?;
+            let f = s.frames.last()?;
+            let h = &f.header;
+            let ids = f.seg.as_deref()?;
+            let seg = dpdl_kitchen::SegImage {
+                ids,
+                width: h.width as usize,
+                height: h.height as usize,
+                stride: ids.len() / (h.height as usize).max(1),
+            };
+            let seen = tracker.borrow_mut().see(
+                h.header.sim_time_ns,
+                &dpdl_kitchen::visible_pixels(t.scene(), &seg),
+                seg.width * seg.height,
+            );
+            t.eval_wire(js, wt, Some(&seen))
+        }
+        _ => Some(s.labels.clone()),
     };
     let bar = ProgressBar::new(files.len() as u64);
     bar.set_style(

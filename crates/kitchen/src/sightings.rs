@@ -1,0 +1,109 @@
+//! What the camera saw of the objects, for the two "observed" object predicates:
+//!
+//! - `obj-detected ?o`: at least `[predicates] detected_min_fraction` of the frame's pixels
+//!   carry `?o`'s segmentation id in the rendered segmentation image. Occlusion counts: an
+//!   object behind another, under the hand or inside the shut drawer is not detected,
+//!   although its centre may be in the camera's view.
+//! - `obj-tracked ?o`: `?o` was detected in a frame at most `[predicates] tracked_hold_s`
+//!   of sim time ago (this frame included): a pose estimate from a recent sighting is
+//!   still current.
+//!
+//! [`visible_pixels`] counts the pixels of one frame; a [`Tracker`] turns a sequence of
+//! frames into [`Sightings`], which an [`crate::Observation`] carries to the predicates.
+//! The tracker remembers the last frame that detected each object, so the window depends
+//! on which frames it is shown: the oracle sees every camera frame, a data set's labeller
+//! the recorded ones (5 Hz), whose last sighting can be up to one recorded frame older.
+
+use crate::scene::KitchenConfig;
+
+/// A segmentation image: one id per pixel (0 = background), rows `stride` bytes apart.
+#[derive(Debug, Clone, Copy)]
+pub struct SegImage<'a> {
+    /// The ids, rows top to bottom.
+    pub ids: &'a [u8],
+    /// Width, px.
+    pub width: usize,
+    /// Height, px.
+    pub height: usize,
+    /// Bytes from one row's start to the next (at least `width`).
+    pub stride: usize,
+}
+
+/// How many pixels of each scene object's id `seg` shows, scene order. Rows the buffer
+/// does not hold count as empty.
+pub fn visible_pixels(scene: &KitchenConfig, seg: &SegImage) -> Vec<u32> {
+    // One pass over the image with a 256-entry table, then one lookup per object.
+    let mut per_id = [0u32; 256];
+    let stride = seg.stride.max(seg.width);
+    for row in seg.ids.chunks(stride).take(seg.height) {
+        for &id in &row[..seg.width.min(row.len())] {
+            per_id[id as usize] += 1;
+        }
+    }
+    scene
+        .objects
+        .iter()
+        .map(|o| per_id[o.seg_id as usize])
+        .collect()
+}
+
+/// What the camera saw of each object at one frame, scene order.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Sightings {
+    /// `obj-detected`: enough of the object's pixels are in this frame.
+    pub detected: Vec<bool>,
+    /// `obj-tracked`: the object was detected within the tracking window.
+    pub tracked: Vec<bool>,
+}
+
+/// Turns frames' pixel counts into [`Sightings`], remembering when each object was last
+/// detected. Sim time going backwards (an episode reset) forgets every sighting.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    min_fraction: f64,
+    hold_ns: u64,
+    last_seen_ns: Vec<Option<u64>>,
+    last_frame_ns: Option<u64>,
+}
+
+impl Tracker {
+    /// A tracker for `scene`'s objects with its `[predicates]` thresholds.
+    pub fn new(scene: &KitchenConfig) -> Self {
+        let th = &scene.predicates;
+        Self {
+            min_fraction: th.detected_min_fraction,
+            hold_ns: (th.tracked_hold_s * 1e9).round() as u64,
+            last_seen_ns: vec![None; scene.objects.len()],
+            last_frame_ns: None,
+        }
+    }
+
+    /// Forgets every sighting (a new episode).
+    pub fn reset(&mut self) {
+        self.last_seen_ns.iter_mut().for_each(|s| *s = None);
+        self.last_frame_ns = None;
+    }
+
+    /// The sightings of a frame taken at `sim_time_ns` whose `width` x `height` pixels
+    /// show `visible_px` pixels of each object (scene order, as [`visible_pixels`] counts).
+    pub fn see(&mut self, sim_time_ns: u64, visible_px: &[u32], frame_px: usize) -> Sightings {
+        if self.last_frame_ns.is_some_and(|t| sim_time_ns < t) {
+            self.reset();
+        }
+        self.last_frame_ns = Some(sim_time_ns);
+        let min_px = self.min_fraction * frame_px as f64;
+        let mut s = Sightings::default();
+        for (k, last) in self.last_seen_ns.iter_mut().enumerate() {
+            let detected = visible_px
+                .get(k)
+                .is_some_and(|&n| n > 0 && n as f64 >= min_px);
+            if detected {
+                *last = Some(sim_time_ns);
+            }
+            s.detected.push(detected);
+            s.tracked
+                .push(last.is_some_and(|t| sim_time_ns.saturating_sub(t) <= self.hold_ns));
+        }
+        s
+    }
+}
