@@ -7,7 +7,7 @@
 //! the recorded pace divided by `--rate`. Headers keep their sim time and trace (so
 //! perception matches frames to states by `trace.sim_tick` as it does live); sequence
 //! numbers are this publisher's own, and a frame's capture time is the moment it is
-//! replayed.
+//! replayed. `--zero-truth` keeps each truth's header and blanks the rest.
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -36,6 +36,11 @@ struct Cli {
     /// world truth each (waits at most 30 s).
     #[arg(long, default_value_t = 1)]
     wait_subscribers: usize,
+    /// Publish every world truth with its header alone (object, handle and hand poses,
+    /// drawer and gripper openings zeroed, nothing attached): what a backend that claims not
+    /// to read the truth is checked against.
+    #[arg(long)]
+    zero_truth: bool,
 }
 
 /// One thing to publish, in the order the sim published them.
@@ -139,13 +144,18 @@ fn run(cli: &Cli) -> Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     eprintln!(
-        "dpdl-replay: {} ({} frames, {} joint states, {:.2} s of sim time) at {}x into prefix {}",
+        "dpdl-replay: {} ({} frames, {} joint states, {:.2} s of sim time) at {}x into prefix {}{}",
         cli.file.display(),
         ep.frames.len(),
         ep.joint_states.len(),
         events.last().map_or(0, |e| e.0 - t0) as f64 * 1e-9,
         cli.rate,
-        pipeline.prefix()
+        pipeline.prefix(),
+        if cli.zero_truth {
+            ", world truth zeroed"
+        } else {
+            ""
+        }
     );
 
     let start = Instant::now();
@@ -168,6 +178,14 @@ fn run(cli: &Cli) -> Result<()> {
         match event {
             Event::Joint(j) => {
                 joints.publish(j)?;
+            }
+            Event::Truth(w) if cli.zero_truth => {
+                truths.publish(&WorldTruth {
+                    header: w.header,
+                    object_count: w.object_count,
+                    attached_object: shm_types::NO_OBJECT,
+                    ..Default::default()
+                })?;
             }
             Event::Truth(w) => {
                 truths.publish(w)?;
