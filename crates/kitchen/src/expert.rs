@@ -79,6 +79,9 @@ pub enum PolicyError {
         /// Its TCP position, m.
         at_m: [f64; 3],
     },
+    /// The policy plans from the sim's privileged state and was given none.
+    #[error("the expert policy needs the world truth, and this tick has none")]
+    NoTruth,
 }
 
 /// One waypoint: joints (7 arm rad, 2 fingers m) and what it is, for logs.

@@ -1,21 +1,15 @@
 //! The operator executor (copper-style: `step(input) -> output`, no transport).
 //!
-//! On a new operator it asks the expert policy for waypoints and plans a trajectory from
-//! where the last command left the arm (stopping smoothly first if it was moving); each
-//! control tick it samples that trajectory. With no operator to run (goal reached, no plan,
-//! a stale input) it stops and holds. It re-plans the same operator when the thing the
-//! operator goes to has moved (a teleported object, a drawer pushed), so the expert reacts
-//! to disturbances as well as to operator switches.
+//! Each control tick it asks its [`Policy`] whether to (re)plan the operator to run: on a
+//! new operator always, otherwise when the policy says so (the expert: its target moved; a
+//! learned policy: a new frame). A plan becomes a trajectory from where the last command
+//! left the arm (stopping smoothly first if it was moving), checked against the joint
+//! limits; each tick samples it. With no operator to run (goal reached, no plan, a stale
+//! input) it stops and holds; a refused plan holds the arm until the operator changes.
 
+use crate::policy::{Policy, PolicyInput};
 use crate::trajectory::{JointLimits, TargetError, Trajectory};
-use dpdl_kitchen::{ExpertPolicy, Observation, PolicyError};
-use glam::{DAffine3, DVec3};
-
-/// Re-plan when the operator's target thing moved this far since planning, m ...
-const REPLAN_MOVED_M: f64 = 0.02;
-/// ... or turned this far about the vertical (its grasp side turned; a half turn is the
-/// same grasp), rad.
-const REPLAN_TURNED_RAD: f64 = 0.15;
+use dpdl_kitchen::PolicyError;
 
 /// An operator to run: name and arguments, as in the domain.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -76,23 +70,14 @@ pub enum ExecError {
 
 struct Active {
     key: OperatorKey,
-    /// Pose of the thing the operator goes to, when planned.
-    anchor: Option<DAffine3>,
     /// Waypoint names, and when each ends (s after `t0_s`).
     names: Vec<(&'static str, f64)>,
     failed: bool,
 }
 
-/// Whether a thing moved or turned enough since `then` that its grasp must be re-planned.
-fn moved_or_turned(then: &DAffine3, now: &DAffine3) -> bool {
-    let side = |p: &DAffine3| (p.matrix3 * DVec3::X).truncate().normalize_or_zero();
-    let cos = side(then).dot(side(now)).abs().min(1.0);
-    then.translation.distance(now.translation) > REPLAN_MOVED_M || cos.acos() > REPLAN_TURNED_RAD
-}
-
 /// The executor.
 pub struct Executor {
-    policy: ExpertPolicy,
+    policy: Box<dyn Policy + Send>,
     limits: JointLimits,
     trajectory: Trajectory,
     t0_s: f64,
@@ -102,8 +87,8 @@ pub struct Executor {
 }
 
 impl Executor {
-    /// An executor driving within `limits` with the expert `policy`.
-    pub fn new(policy: ExpertPolicy, limits: JointLimits) -> Self {
+    /// An executor driving within `limits` with `policy`.
+    pub fn new(policy: Box<dyn Policy + Send>, limits: JointLimits) -> Self {
         Self {
             policy,
             limits,
@@ -127,22 +112,9 @@ impl Executor {
         self.active.as_ref().map(|a| &a.key)
     }
 
-    /// The thing `op` goes to, and where it is now.
-    fn anchor(&self, op: &OperatorKey, obs: &Observation) -> Option<DAffine3> {
-        let scene = self.policy.scene();
-        match op.name.as_str() {
-            "approach-obj" | "approach-obj-in-drawer" | "cage-obj" => {
-                let i = scene
-                    .objects
-                    .iter()
-                    .position(|o| Some(&o.name) == op.args.first())?;
-                obs.objects.get(i).copied()
-            }
-            "approach-drawer" | "cage-handle" => Some(DAffine3::from_translation(
-                scene.handle_center(obs.drawer_opening_m),
-            )),
-            _ => None,
-        }
+    /// The policy's name.
+    pub fn policy_name(&self) -> &'static str {
+        self.policy.name()
     }
 
     fn replan(
@@ -157,20 +129,20 @@ impl Executor {
     }
 
     /// One control tick at `now_s` (any monotonic clock, s): the operator to run (`None`:
-    /// hold) and the privileged observation. An error means the operator cannot be run;
-    /// the returned command of the next ticks holds the arm until the operator changes.
+    /// hold) and what the policy sees. An error means the operator cannot be run; the
+    /// returned command of the next ticks holds the arm until the operator changes.
     pub fn step(
         &mut self,
         now_s: f64,
         op: Option<&OperatorKey>,
-        obs: &Observation,
+        input: &PolicyInput,
     ) -> Result<Command, ExecError> {
         let from = match self.last {
             Some(_) => self.trajectory.sample(now_s - self.t0_s),
             None => {
-                self.trajectory = Trajectory::hold(obs.joints);
+                self.trajectory = Trajectory::hold(*input.joints);
                 self.t0_s = now_s;
-                (obs.joints, [0.0; 9])
+                (*input.joints, [0.0; 9])
             }
         };
         let mut result = Ok(());
@@ -186,36 +158,30 @@ impl Executor {
                 }
             }
             Some(op) => {
-                let anchor = self.anchor(op, obs);
-                let moved = match (&self.active, anchor) {
-                    (Some(a), Some(now)) if a.key == *op && !a.failed => {
-                        a.anchor.is_some_and(|then| moved_or_turned(&then, &now))
-                    }
-                    _ => false,
+                let started = self.active.as_ref().is_none_or(|a| a.key != *op);
+                // A refused operator is not asked again until it changes.
+                let failed = !started && self.active.as_ref().is_some_and(|a| a.failed);
+                let plan = if failed {
+                    Ok(None)
+                } else {
+                    self.policy.plan(op, started, input)
                 };
-                let same = self.active.as_ref().is_some_and(|a| a.key == *op);
-                if !same || moved {
-                    let args: Vec<&str> = op.args.iter().map(|s| s.as_str()).collect();
-                    let planned = self
-                        .policy
-                        .waypoints(&op.name, &args, obs)
-                        .map_err(ExecError::from)
-                        .and_then(|wps| {
-                            let joints: Vec<[f64; 9]> = wps.iter().map(|w| w.joints).collect();
-                            self.replan(now_s, from, &joints).map_err(|source| {
-                                ExecError::Target {
-                                    op: op.to_string(),
-                                    source,
-                                }
+                if let Some(planned) = plan.map_err(ExecError::from).transpose() {
+                    let planned = planned.and_then(|wps| {
+                        let joints: Vec<[f64; 9]> = wps.iter().map(|w| w.joints).collect();
+                        self.replan(now_s, from, &joints)
+                            .map_err(|source| ExecError::Target {
+                                op: op.to_string(),
+                                source,
                             })?;
-                            // Each waypoint's end time, for the status line.
-                            let names = wps
-                                .iter()
-                                .map(|w| w.what)
-                                .zip(self.trajectory.waypoint_ends_s())
-                                .collect();
-                            Ok(names)
-                        });
+                        // Each waypoint's end time, for the status line.
+                        let names = wps
+                            .iter()
+                            .map(|w| w.what)
+                            .zip(self.trajectory.waypoint_ends_s())
+                            .collect();
+                        Ok(names)
+                    });
                     let (names, failed) = match planned {
                         Ok(n) => (n, false),
                         Err(e) => {
@@ -227,7 +193,6 @@ impl Executor {
                     };
                     self.active = Some(Active {
                         key: op.clone(),
-                        anchor,
                         names,
                         failed,
                     });

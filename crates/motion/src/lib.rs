@@ -1,13 +1,16 @@
 //! DPDL-RT motion execution, pure: no IPC. `processes/motion` wires it to the wire.
 //!
 //! - [`trajectory`]: joint trajectories within position, velocity and acceleration limits;
-//! - [`Executor`]: operator in, joint command out, over the expert policy;
+//! - [`Executor`]: operator in, joint command out, over a [`Policy`];
+//! - [`policy`]: the policy seam and the [`Expert`];
 //! - [`Watchdog`]: which input stream is too old to act on.
 
 pub mod executor;
+pub mod policy;
 pub mod trajectory;
 pub mod watchdog;
 
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
+pub use policy::{Expert, Policy, PolicyInput};
 pub use trajectory::{JointLimits, TargetError, Trajectory};
 pub use watchdog::{Stream, Watchdog};

@@ -5,7 +5,7 @@
 //! failure shows here first and deterministically.
 
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda};
-use dpdl_motion::{Executor, JointLimits, OperatorKey};
+use dpdl_motion::{Executor, Expert, JointLimits, OperatorKey, PolicyInput};
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, GroundTask, Limits, SearchKind, Task, Thresholds, plan,
 };
@@ -68,7 +68,10 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
         acceleration: ACCELERATION,
     };
     let mut world = World::new(&scene, &scene.sample(seed), 240.0).unwrap();
-    let mut exec = Executor::new(ExpertPolicy::new(scene.clone(), panda), limits);
+    let mut exec = Executor::new(
+        Box::new(Expert::new(ExpertPolicy::new(scene.clone(), panda))),
+        limits,
+    );
     let mut ops: Vec<String> = Vec::new();
     let mut op: Option<OperatorKey> = None;
     let mut error = None;
@@ -131,7 +134,11 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
                 }
             }
         }
-        match exec.step(tick as f64 / 120.0, op.as_ref(), &obs) {
+        match exec.step(
+            tick as f64 / 120.0,
+            op.as_ref(),
+            &PolicyInput::with_truth(&obs),
+        ) {
             Ok(c) => {
                 if std::env::var("DPDL_DEBUG").is_ok() && tick % 15 == 0 {
                     println!(

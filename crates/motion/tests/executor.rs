@@ -1,25 +1,37 @@
 //! The executor's behaviour at its edges: refused operators hold the arm, a moved target
-//! is re-planned, no operator means a smooth stop.
+//! is re-planned, no operator means a smooth stop, any policy plugs in and what it returns
+//! is checked.
 
-use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda, PolicyError};
-use dpdl_motion::{ExecError, Executor, JointLimits, OperatorKey, Status};
+use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda, PolicyError, Waypoint};
+use dpdl_motion::{
+    ExecError, Executor, Expert, JointLimits, OperatorKey, Policy, PolicyInput, Status,
+};
 use glam::{DAffine3, DVec3};
 use std::path::PathBuf;
+
+/// The Panda's limits, with the accelerations the tests drive at.
+fn exec_limits(scene: &KitchenConfig) -> JointLimits {
+    let panda = Panda::load(scene.urdf_path()).unwrap();
+    let (lower, upper) = panda.position_limits();
+    JointLimits {
+        lower,
+        upper,
+        velocity: panda.velocity_limits(),
+        acceleration: [10.0, 5.0, 10.0, 10.0, 10.0, 10.0, 10.0, 1.0, 1.0],
+    }
+}
 
 fn setup() -> (KitchenConfig, Executor) {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     let scene = KitchenConfig::load(root.join("config/kitchen.toml")).unwrap();
     let panda = Panda::load(scene.urdf_path()).unwrap();
-    let (lower, upper) = panda.position_limits();
-    let limits = JointLimits {
-        lower,
-        upper,
-        velocity: panda.velocity_limits(),
-        acceleration: [10.0, 5.0, 10.0, 10.0, 10.0, 10.0, 10.0, 1.0, 1.0],
-    };
+    let limits = exec_limits(&scene);
     (
         scene.clone(),
-        Executor::new(ExpertPolicy::new(scene, panda), limits),
+        Executor::new(
+            Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
+            limits,
+        ),
     )
 }
 
@@ -58,18 +70,24 @@ fn an_unknown_operator_is_refused_once_and_the_arm_holds() {
     let home = scene.robot.home;
     let obs = observe(&scene, &objects, home);
     let bad = op("juggle", &[]);
-    match exec.step(0.0, Some(&bad), &obs) {
+    match exec.step(0.0, Some(&bad), &PolicyInput::with_truth(&obs)) {
         Err(ExecError::Policy(PolicyError::UnknownOperator(n))) => assert_eq!(n, "juggle"),
         other => panic!("{other:?}"),
     }
     for k in 1..10 {
-        let c = exec.step(k as f64 / 120.0, Some(&bad), &obs).unwrap();
+        let c = exec
+            .step(k as f64 / 120.0, Some(&bad), &PolicyInput::with_truth(&obs))
+            .unwrap();
         assert_eq!(c.position, home);
         assert_eq!(c.status, Status::Holding);
     }
     // An object name the scene does not have is refused the same way.
     let err = exec
-        .step(0.1, Some(&op("cage-obj", &["teapot"])), &obs)
+        .step(
+            0.1,
+            Some(&op("cage-obj", &["teapot"])),
+            &PolicyInput::with_truth(&obs),
+        )
         .unwrap_err();
     assert!(err.to_string().contains("teapot"), "{err}");
 }
@@ -81,7 +99,11 @@ fn a_target_that_moves_is_replanned_and_no_operator_stops_smoothly() {
     let home = scene.robot.home;
     let approach = op("approach-obj", &["sugar_box"]);
     let first = exec
-        .step(0.0, Some(&approach), &observe(&scene, &objects, home))
+        .step(
+            0.0,
+            Some(&approach),
+            &PolicyInput::with_truth(&observe(&scene, &objects, home)),
+        )
         .unwrap();
     assert!(matches!(first.status, Status::Moving(_)));
     let mut t = 0.0;
@@ -89,7 +111,11 @@ fn a_target_that_moves_is_replanned_and_no_operator_stops_smoothly() {
     for _ in 0..60 {
         t += 1.0 / 120.0;
         last = exec
-            .step(t, Some(&approach), &observe(&scene, &objects, home))
+            .step(
+                t,
+                Some(&approach),
+                &PolicyInput::with_truth(&observe(&scene, &objects, home)),
+            )
             .unwrap()
             .position;
     }
@@ -102,7 +128,7 @@ fn a_target_that_moves_is_replanned_and_no_operator_stops_smoothly() {
                 .step(
                     k as f64 / 120.0,
                     Some(&approach),
-                    &observe(&scene, &objects, home),
+                    &PolicyInput::with_truth(&observe(&scene, &objects, home)),
                 )
                 .unwrap()
                 .position;
@@ -116,7 +142,7 @@ fn a_target_that_moves_is_replanned_and_no_operator_stops_smoothly() {
             .step(
                 t + k as f64 / 120.0,
                 Some(&approach),
-                &observe(&scene, &objects, home),
+                &PolicyInput::with_truth(&observe(&scene, &objects, home)),
             )
             .unwrap()
             .position;
@@ -131,12 +157,112 @@ fn a_target_that_moves_is_replanned_and_no_operator_stops_smoothly() {
     // With no operator it comes to rest and stays.
     let t = t + 2000.0 / 120.0;
     let a = exec
-        .step(t, None, &observe(&scene, &objects, home))
+        .step(
+            t,
+            None,
+            &PolicyInput::with_truth(&observe(&scene, &objects, home)),
+        )
         .unwrap();
     let b = exec
-        .step(t + 1.0, None, &observe(&scene, &objects, home))
+        .step(
+            t + 1.0,
+            None,
+            &PolicyInput::with_truth(&observe(&scene, &objects, home)),
+        )
         .unwrap();
     assert_eq!(a.position, b.position);
     assert_eq!(b.velocity, [0.0; 9]);
     assert_eq!(b.status, Status::Holding);
+}
+
+/// A policy that answers from a script, as a learned one would (no truth): the target of
+/// the k-th call, or `None` to keep the plan.
+struct Scripted {
+    targets: Vec<Option<[f64; 9]>>,
+    calls: usize,
+}
+
+impl Policy for Scripted {
+    fn name(&self) -> &'static str {
+        "scripted"
+    }
+
+    fn plan(
+        &mut self,
+        _op: &OperatorKey,
+        started: bool,
+        input: &PolicyInput,
+    ) -> Result<Option<Vec<Waypoint>>, PolicyError> {
+        assert!(input.truth.is_none(), "this policy is given no truth");
+        assert_eq!(started, self.calls == 0, "started on the first call only");
+        let target = self.targets.get(self.calls).copied().flatten();
+        self.calls += 1;
+        Ok(target.map(|joints| {
+            vec![Waypoint {
+                joints,
+                what: "predicted",
+            }]
+        }))
+    }
+}
+
+#[test]
+fn any_policy_plugs_in_and_a_non_finite_target_it_returns_holds_the_arm() {
+    let (scene, _) = setup();
+    let limits = exec_limits(&scene);
+    let home = scene.robot.home;
+    let mut a = home;
+    a[0] += 0.2;
+    let mut bad = a;
+    bad[3] = f64::NAN;
+    let mut exec = Executor::new(
+        Box::new(Scripted {
+            // Plan a, keep it for 199 ticks, then a NaN target.
+            targets: std::iter::once(Some(a))
+                .chain(std::iter::repeat_n(None, 199))
+                .chain([Some(bad)])
+                .collect(),
+            calls: 0,
+        }),
+        limits,
+    );
+    assert_eq!(exec.policy_name(), "scripted");
+    let cage = op("cage-obj", &["sugar_box"]);
+    let input = PolicyInput {
+        joints: &home,
+        truth: None,
+    };
+    let mut last = home;
+    for k in 0..200 {
+        let c = exec.step(k as f64 / 120.0, Some(&cage), &input).unwrap();
+        last = c.position;
+    }
+    assert!(
+        (last[0] - a[0]).abs() < 1e-6,
+        "the arm went to the policy's target: {last:?}"
+    );
+    let err = exec.step(200.0 / 120.0, Some(&cage), &input).unwrap_err();
+    assert!(matches!(err, ExecError::Target { .. }), "{err}");
+    for k in 201..210 {
+        let c = exec.step(k as f64 / 120.0, Some(&cage), &input).unwrap();
+        assert!(c.position.iter().all(|q| q.is_finite()), "never sent");
+        assert!((c.position[0] - a[0]).abs() < 1e-6, "holds where it was");
+        assert_eq!(c.status, Status::Holding);
+    }
+}
+
+#[test]
+fn the_expert_refuses_a_tick_without_the_truth() {
+    let (scene, mut exec) = setup();
+    let input = PolicyInput {
+        joints: &scene.robot.home,
+        truth: None,
+    };
+    let err = exec
+        .step(0.0, Some(&op("approach-drawer", &[])), &input)
+        .unwrap_err();
+    assert!(
+        matches!(err, ExecError::Policy(PolicyError::NoTruth)),
+        "{err}"
+    );
 }

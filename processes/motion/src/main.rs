@@ -19,7 +19,9 @@ use anyhow::{Result, bail};
 use clap::Parser;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
-use dpdl_motion::{Command, Executor, JointLimits, OperatorKey, Stream, Watchdog};
+use dpdl_motion::{
+    Command, Executor, Expert, JointLimits, OperatorKey, PolicyInput, Stream, Watchdog,
+};
 use dpdl_rt::{
     Mode, Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
@@ -121,7 +123,10 @@ fn run(cli: &Cli) -> Result<()> {
         velocity,
         acceleration,
     };
-    let mut executor = Executor::new(ExpertPolicy::new(scene, panda), limits);
+    let mut executor = Executor::new(
+        Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
+        limits,
+    );
     // The ground operators do not depend on the task (the kitchen's things are domain
     // constants): the configured task's grounding gives the operator table.
     let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
@@ -304,6 +309,7 @@ fn run(cli: &Cli) -> Result<()> {
         last_sim_ns = js.header.sim_time_ns;
         let state = WireState::new(&js, &wt);
         let obs = state.observation();
+        let input = PolicyInput::with_truth(&obs);
         let (op, trace) = match (&hold_reason, &latest.operator) {
             (None, Some(cmd)) => match operators.key(cmd) {
                 Ok(op) => (op, cmd.header.trace),
@@ -321,7 +327,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
             (None, None) => (None, Trace::default()),
         };
-        let command = match executor.step(time_s, op.as_ref(), &obs) {
+        let command = match executor.step(time_s, op.as_ref(), &input) {
             Ok(c) => {
                 if hold_reason.is_none() {
                     match &op {
@@ -334,7 +340,7 @@ fn run(cli: &Cli) -> Result<()> {
             Err(e) => {
                 // Refused targets are never sent: the executor holds where it was.
                 reporter.say(format!("refused: {e}"));
-                match executor.step(time_s, op.as_ref(), &obs) {
+                match executor.step(time_s, op.as_ref(), &input) {
                     Ok(c) => c,
                     Err(e) => bail!("cannot even hold: {e}"),
                 }
