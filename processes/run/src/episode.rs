@@ -74,7 +74,9 @@ pub struct Outcome {
     pub success: bool,
     /// Why it ended.
     pub reason: String,
-    /// Sim time at the end, s.
+    /// Sim time at the end, s: for a success, that of the arbiter's decision reporting the
+    /// goal (in lockstep a function of the seed; the supervisor reads the truth a few ticks
+    /// later, however busy the machine is).
     pub sim_time_s: f64,
     /// Wall time from the first process start to the end, s.
     pub wall_time_s: f64,
@@ -574,6 +576,7 @@ fn follow(
     let mut bits_at_decision: Option<PredicateState> = None;
     let mut said_disagree = false;
     let mut goal_claimed = false;
+    let mut claimed_at_s = 0.0;
     let mut stall = crate::stall::Stall::default();
     let reason = loop {
         if shutdown::requested() {
@@ -726,6 +729,9 @@ fn follow(
                 (OperatorStatus::Idle, _) => "idle".into(),
             };
             goal_claimed = status == OperatorStatus::GoalReached;
+            if goal_claimed {
+                claimed_at_s = c.header.sim_time_ns as f64 / 1e9;
+            }
             if status == OperatorStatus::Running {
                 outcome.operators.push(what.clone());
                 stall.chosen(&what, c.header.sim_time_ns as f64 / 1e9);
@@ -741,6 +747,7 @@ fn follow(
             let unmet = goal.unmet(t, j);
             if unmet.is_empty() {
                 outcome.success = true;
+                outcome.sim_time_s = claimed_at_s;
                 break "goal reached".into();
             }
             if !said_disagree {
