@@ -12,6 +12,7 @@
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::Pipeline;
 use dpdl_test_support::{printed, root};
+use shm_types::topic;
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
@@ -263,10 +264,7 @@ fn wait_until_moving(prefix: &str) {
     }
     let watcher = Pipeline::new(prefix, "hostile-test-watcher").unwrap();
     let joints = watcher
-        .reader::<shm_types::JointState>(
-            shm_types::service::JOINT_STATE,
-            dpdl_rt::StreamKind::State,
-        )
+        .reader(topic::JOINT_STATE, dpdl_rt::StreamKind::State)
         .unwrap();
     let end = Instant::now() + Duration::from_secs(60);
     while Instant::now() < end {

@@ -4,7 +4,7 @@
 use dpdl_rt::{Pipeline, StreamKind};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
-use shm_types::{JointCommand, JointState, Trace, WorldTruth, service};
+use shm_types::{JointCommand, Trace, WorldTruth, topic};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
@@ -134,13 +134,11 @@ fn nodes_of(pid: u32) -> (usize, usize) {
 fn fixed_payloads_and_image_slices_make_a_round_trip() {
     let prefix = prefix("roundtrip");
     let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
-    let commands = pipeline
-        .writer::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))
-        .unwrap();
+    let commands = pipeline.writer(topic::JOINT_COMMAND).unwrap();
     let states = pipeline
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))
+        .reader(topic::JOINT_STATE, StreamKind::Queue(8))
         .unwrap();
-    let images = pipeline.image_reader(service::CAMERA_RGB, 4).unwrap();
+    let images = pipeline.image_reader(topic::CAMERA_RGB, 4).unwrap();
     let (w, h) = (64u32, 48u32);
     let peer = Peer::start(
         &prefix,
@@ -220,9 +218,7 @@ fn fixed_payloads_and_image_slices_make_a_round_trip() {
 fn a_payload_type_mismatch_is_a_clear_error_naming_the_service() {
     let prefix = prefix("mismatch");
     let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
-    let _states = pipeline
-        .writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))
-        .unwrap();
+    let _states = pipeline.writer(topic::JOINT_STATE).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_dpdl-test-peer"))
         .args(["--prefix", &prefix, "wrong-type"])
         .output()
@@ -248,10 +244,10 @@ fn pipelines_with_different_prefixes_do_not_see_each_other() {
     let pa = Pipeline::new(&a, "test-a").unwrap();
     let pb = Pipeline::new(&b, "test-b").unwrap();
     let ra = pa
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))
+        .reader(topic::JOINT_STATE, StreamKind::Queue(16))
         .unwrap();
     let rb = pb
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))
+        .reader(topic::JOINT_STATE, StreamKind::Queue(16))
         .unwrap();
     let peer = Peer::start(&a, &["stream"]);
     let mut got_a = 0;
@@ -279,7 +275,7 @@ fn a_late_joiner_gets_the_last_state_at_once_and_shutdown_cleans_up() {
     // the value can only arrive because the writer serves the joiner.
     let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
     let truth = pipeline
-        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .reader(topic::WORLD_TRUTH, StreamKind::State)
         .unwrap();
     let t = wait_for(&pipeline, &truth).expect("the last state arrives");
     assert_eq!(t.drawer_opening_m, 0.125);
@@ -325,7 +321,7 @@ fn a_killed_process_leaves_a_dead_node_that_is_cleaned_up() {
     assert_eq!(nodes_of(pid), (0, 0), "its resources are gone");
     // And the service works again with a new publisher.
     let r = pipeline
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))
+        .reader(topic::JOINT_STATE, StreamKind::Queue(8))
         .unwrap();
     let peer2 = Peer::start(&prefix, &["stream"]);
     assert!(wait_for(&pipeline, &r).is_some());
@@ -338,14 +334,12 @@ fn state_and_queue_ports_share_a_service_in_either_order() {
     let pipeline = Pipeline::new(&prefix, "test-main").unwrap();
     // A queue reader first (a recorder, say), then the state writer, then a state reader.
     let queued = pipeline
-        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(8))
+        .reader(topic::WORLD_TRUTH, StreamKind::Queue(8))
         .unwrap();
-    let writer = pipeline
-        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
-        .unwrap();
+    let writer = pipeline.writer(topic::WORLD_TRUTH).unwrap();
     writer.publish(&WorldTruth::default()).unwrap();
     let late = pipeline
-        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .reader(topic::WORLD_TRUTH, StreamKind::State)
         .unwrap();
     writer.serve_late_joiners().unwrap();
     assert_eq!(queued.drain(|_| {}).unwrap(), 1);
@@ -361,7 +355,7 @@ fn a_one_writer_service_refuses_a_second_writer_until_the_first_is_gone() {
     let peer = Peer::start(&prefix, &["hold-state", "--value", "0.25"]);
     let pipeline = Pipeline::new(&prefix, "test-stray").unwrap();
     let err = pipeline
-        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .writer(topic::WORLD_TRUTH)
         .err()
         .expect("a second writer on world/truth is refused")
         .to_string();
@@ -370,15 +364,13 @@ fn a_one_writer_service_refuses_a_second_writer_until_the_first_is_gone() {
         "{err}"
     );
     // Services that several tools write take more than one writer.
-    let _a = pipeline
-        .writer::<shm_types::Disturbance>(service::DISTURBANCE, StreamKind::Queue(4))
-        .unwrap();
+    let _a = pipeline.writer(topic::DISTURBANCE).unwrap();
     let _b = pipeline
-        .writer::<shm_types::Disturbance>(service::DISTURBANCE, StreamKind::Queue(4))
+        .writer(topic::DISTURBANCE)
         .expect("disturbances may come from several tools");
     let (status, stderr) = peer.terminate();
     assert!(status.success(), "{stderr}");
     pipeline
-        .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .writer(topic::WORLD_TRUTH)
         .expect("a writer connects once the old one is gone");
 }

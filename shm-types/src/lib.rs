@@ -723,5 +723,95 @@ pub mod service {
     }
 }
 
+/// How a topic's writer treats readers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Only the latest value matters: a reader that joins late is handed the last one.
+    State,
+    /// Every message matters: readers queue them, and a late reader starts with the next.
+    Stream,
+}
+
+/// The payload of an image topic: `[u8]` pixels with an [`ImageHeader`] user header.
+#[derive(Debug, Clone, Copy)]
+pub enum Image {}
+
+/// A publish-subscribe service declared once: its name (under a pipeline prefix), the
+/// payload it carries (`P`: a message type, or [`Image`]) and its [`Delivery`]. Ports are
+/// opened from a topic, so a port cannot pair a service's name with another payload type.
+#[derive(Debug)]
+pub struct Topic<P> {
+    name: &'static str,
+    delivery: Delivery,
+    payload: std::marker::PhantomData<fn() -> P>,
+}
+
+// By hand: a derive would ask `P: Clone`, and `Image` is never a value.
+impl<P> Clone for Topic<P> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<P> Copy for Topic<P> {}
+
+impl<P> Topic<P> {
+    /// A state topic: the latest value matters.
+    pub const fn state(name: &'static str) -> Self {
+        Self {
+            name,
+            delivery: Delivery::State,
+            payload: std::marker::PhantomData,
+        }
+    }
+
+    /// A stream topic: every message matters.
+    pub const fn stream(name: &'static str) -> Self {
+        Self {
+            name,
+            delivery: Delivery::Stream,
+            payload: std::marker::PhantomData,
+        }
+    }
+
+    /// The service name, without the prefix (`robot/joint_state`).
+    pub const fn name(self) -> &'static str {
+        self.name
+    }
+
+    /// How its writer treats readers.
+    pub const fn delivery(self) -> Delivery {
+        self.delivery
+    }
+}
+
+/// The pipeline's topics: every service of [`service`] with its payload and delivery.
+pub mod topic {
+    use super::{
+        Disturbance, EpisodeControl, Image, JointCommand, JointState, OperatorCommand,
+        PredicateState, Topic, WorldTruth, service,
+    };
+
+    /// The camera's RGB image, encoding `Rgb8`, at the camera rate.
+    pub const CAMERA_RGB: Topic<Image> = Topic::stream(service::CAMERA_RGB);
+    /// The camera's depth image, encoding `DepthF32M`.
+    pub const CAMERA_DEPTH: Topic<Image> = Topic::stream(service::CAMERA_DEPTH);
+    /// The camera's segmentation image, `SegU8`/`SegU16`.
+    pub const CAMERA_SEG: Topic<Image> = Topic::stream(service::CAMERA_SEG);
+    /// The robot's joint state, at the joint-state rate.
+    pub const JOINT_STATE: Topic<JointState> = Topic::state(service::JOINT_STATE);
+    /// Joint commands to the sim, one per control tick.
+    pub const JOINT_COMMAND: Topic<JointCommand> = Topic::stream(service::JOINT_COMMAND);
+    /// The sim's privileged world state.
+    pub const WORLD_TRUTH: Topic<WorldTruth> = Topic::state(service::WORLD_TRUTH);
+    /// Predicate probabilities, one per camera frame.
+    pub const PREDICATES: Topic<PredicateState> = Topic::state(service::PREDICATES);
+    /// The arbiter's decision.
+    pub const OPERATOR: Topic<OperatorCommand> = Topic::state(service::OPERATOR);
+    /// Disturbances for the sim (from any tool).
+    pub const DISTURBANCE: Topic<Disturbance> = Topic::stream(service::DISTURBANCE);
+    /// Episode controls for the sim (from any tool).
+    pub const EPISODE: Topic<EpisodeControl> = Topic::stream(service::EPISODE);
+}
+
 #[cfg(test)]
 mod tests;

@@ -297,3 +297,38 @@ fn operator_commands_name_an_operator_of_the_table_or_are_refused() {
             .contains("arguments")
     );
 }
+
+#[test]
+fn every_service_has_one_topic_with_its_delivery() {
+    use crate::{Delivery, topic};
+    let names = [
+        topic::CAMERA_RGB.name(),
+        topic::CAMERA_DEPTH.name(),
+        topic::CAMERA_SEG.name(),
+        topic::JOINT_STATE.name(),
+        topic::JOINT_COMMAND.name(),
+        topic::WORLD_TRUTH.name(),
+        topic::PREDICATES.name(),
+        topic::OPERATOR.name(),
+        topic::DISTURBANCE.name(),
+        topic::EPISODE.name(),
+    ];
+    assert_eq!(names, service::ALL);
+    // State topics serve late joiners: what a reader needs at once to act on.
+    for (state, name) in [
+        (topic::JOINT_STATE.delivery(), "joint state"),
+        (topic::WORLD_TRUTH.delivery(), "world truth"),
+        (topic::PREDICATES.delivery(), "predicates"),
+        (topic::OPERATOR.delivery(), "operator"),
+    ] {
+        assert_eq!(state, Delivery::State, "{name}");
+    }
+    for d in [
+        topic::CAMERA_RGB.delivery(),
+        topic::JOINT_COMMAND.delivery(),
+        topic::DISTURBANCE.delivery(),
+        topic::EPISODE.delivery(),
+    ] {
+        assert_eq!(d, Delivery::Stream);
+    }
+}

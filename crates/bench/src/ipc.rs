@@ -30,8 +30,8 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Service name (under a per-run prefix) of the benchmark's frames.
-const FRAMES: &str = "bench/frames";
+/// The benchmark's own image topic (under a per-run prefix).
+const FRAMES: shm_types::Topic<shm_types::Image> = shm_types::Topic::stream("bench/frames");
 /// Frames sent before measuring (connection set-up, page faults, caches).
 const WARMUP: u64 = 20;
 

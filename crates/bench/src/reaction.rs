@@ -21,10 +21,7 @@ use dpdl_rt::{
 };
 use iceoryx2::prelude::*;
 use rand::{Rng, SeedableRng};
-use shm_types::{
-    Disturbance, DisturbanceKind, JointCommand, OperatorCommand, Pose, PredicateState, WorldTruth,
-    service,
-};
+use shm_types::{Disturbance, DisturbanceKind, Pose, topic};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -250,14 +247,12 @@ fn measure(
     let prefix = format!("dpdl-bench-reaction-{}", std::process::id());
     let bin = |name: &str| std::env::current_exe().map(|p| p.with_file_name(name));
     let pipeline = Pipeline::new(&prefix, "bench")?;
-    let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;
-    let predicates =
-        pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(64))?;
-    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
-    let commands =
-        pipeline.reader::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(64))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
-    let out = pipeline.writer::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?;
+    let frames = pipeline.image_reader(topic::CAMERA_RGB, 4)?;
+    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::Queue(64))?;
+    let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?;
+    let commands = pipeline.reader(topic::JOINT_COMMAND, StreamKind::Queue(64))?;
+    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?;
+    let out = pipeline.writer(topic::DISTURBANCE)?;
     let waitset = pipeline.waitset()?;
     let _a = waitset.attach_notification(&frames)?;
     let _b = waitset.attach_notification(&predicates)?;

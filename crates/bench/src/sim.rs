@@ -9,7 +9,7 @@ use dpdl_render::{Renderer, SceneView};
 use dpdl_rt::{LatencyHistogram, Pipeline, monotonic_ns};
 use dpdl_world::World;
 use serde::Serialize;
-use shm_types::{ImageEncoding, ImageHeader, service};
+use shm_types::{ImageEncoding, ImageHeader, topic};
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -127,15 +127,11 @@ fn publish(frame: &dpdl_render::Frame) -> Result<f64> {
         "bench-sim",
     )?;
     let bytes = (frame.width * frame.height * 4) as usize;
-    let mut rgb = pipeline.image_writer(service::CAMERA_RGB, bytes)?;
-    let mut depth = pipeline.image_writer(service::CAMERA_DEPTH, bytes)?;
-    let mut seg = pipeline.image_writer(service::CAMERA_SEG, bytes)?;
-    let readers = [
-        service::CAMERA_RGB,
-        service::CAMERA_DEPTH,
-        service::CAMERA_SEG,
-    ]
-    .map(|s| pipeline.image_reader(s, 2));
+    let mut rgb = pipeline.image_writer(topic::CAMERA_RGB, bytes)?;
+    let mut depth = pipeline.image_writer(topic::CAMERA_DEPTH, bytes)?;
+    let mut seg = pipeline.image_writer(topic::CAMERA_SEG, bytes)?;
+    let readers = [topic::CAMERA_RGB, topic::CAMERA_DEPTH, topic::CAMERA_SEG]
+        .map(|t| pipeline.image_reader(t, 2));
     let mut hist = LatencyHistogram::new();
     for _ in 0..500 {
         let t0 = monotonic_ns();

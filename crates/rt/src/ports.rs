@@ -21,7 +21,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use shm_types::{ImageEncoding, ImageHeader, Message, event, service};
+use shm_types::{Delivery, Image, ImageEncoding, ImageHeader, Message, Topic, event, service};
 
 /// The iceoryx2 service variant of the pipeline: inter-process.
 pub type Ipc = ipc::Service;
@@ -273,12 +273,10 @@ impl Pipeline {
             })
     }
 
-    /// A writer of fixed-size messages on `service` (a name from [`shm_types::service`]).
-    pub fn writer<T: Message>(
-        &self,
-        service: &str,
-        kind: StreamKind,
-    ) -> Result<Writer<T>, RtError> {
+    /// A writer of `topic`'s messages (one of [`shm_types::topic`], or a tool's own); a
+    /// state topic's writer hands its last message to readers that join late.
+    pub fn writer<T: Message>(&self, topic: Topic<T>) -> Result<Writer<T>, RtError> {
+        let service = topic.name();
         let full = self.service_name(service);
         let pubsub = self.fixed_service::<T>(service)?;
         let publisher = pubsub
@@ -295,9 +293,9 @@ impl Pipeline {
             })?;
         let events = self.events(&full)?;
         let notifier = notifier(&events, &full)?;
-        let connect_listener = match kind {
-            StreamKind::State => Some(listener(&events, &full)?),
-            StreamKind::Queue(_) => None,
+        let connect_listener = match topic.delivery() {
+            Delivery::State => Some(listener(&events, &full)?),
+            Delivery::Stream => None,
         };
         Ok(Writer {
             name: full,
@@ -308,38 +306,39 @@ impl Pipeline {
         })
     }
 
-    /// How many publishers the fixed-size service `service` has now: whether the process
-    /// that writes it has its output port yet (a supervisor's readiness check).
-    pub fn publishers<T: Message>(&self, service: &str) -> Result<usize, RtError> {
+    /// How many publishers `topic` has now: whether the process that writes it has its
+    /// output port yet (a supervisor's readiness check).
+    pub fn publishers<T: Message>(&self, topic: Topic<T>) -> Result<usize, RtError> {
         Ok(self
-            .fixed_service::<T>(service)?
+            .fixed_service::<T>(topic.name())?
             .dynamic_config()
             .number_of_publishers())
     }
 
-    /// How many subscribers the fixed-size service `service` has now.
-    pub fn subscribers<T: Message>(&self, service: &str) -> Result<usize, RtError> {
+    /// How many subscribers `topic` has now.
+    pub fn subscribers<T: Message>(&self, topic: Topic<T>) -> Result<usize, RtError> {
         Ok(self
-            .fixed_service::<T>(service)?
+            .fixed_service::<T>(topic.name())?
             .dynamic_config()
             .number_of_subscribers())
     }
 
-    /// How many subscribers the image service `service` has now (a supervisor's check
-    /// that a reader is listening before anything is published).
-    pub fn image_subscribers(&self, service: &str) -> Result<usize, RtError> {
+    /// How many subscribers the image topic has now (a supervisor's check that a reader is
+    /// listening before anything is published).
+    pub fn image_subscribers(&self, topic: Topic<Image>) -> Result<usize, RtError> {
         Ok(self
-            .image_service(service)?
+            .image_service(topic.name())?
             .dynamic_config()
             .number_of_subscribers())
     }
 
-    /// A reader of fixed-size messages on `service`.
+    /// A reader of `topic`'s messages, keeping the latest (`State`) or a queue of them.
     pub fn reader<T: Message>(
         &self,
-        service: &str,
+        topic: Topic<T>,
         kind: StreamKind,
     ) -> Result<Reader<T>, RtError> {
+        let service = topic.name();
         let full = self.service_name(service);
         let pubsub = self.fixed_service::<T>(service)?;
         let subscriber = pubsub
@@ -361,9 +360,14 @@ impl Pipeline {
         })
     }
 
-    /// A writer of camera images on `service`, sized for `max_bytes` a frame (larger frames
-    /// are still accepted: the writer grows its memory).
-    pub fn image_writer(&self, service: &str, max_bytes: usize) -> Result<ImageWriter, RtError> {
+    /// A writer of an image topic, sized for `max_bytes` a frame (larger frames are still
+    /// accepted: the writer grows its memory).
+    pub fn image_writer(
+        &self,
+        topic: Topic<Image>,
+        max_bytes: usize,
+    ) -> Result<ImageWriter, RtError> {
+        let service = topic.name();
         let full = self.service_name(service);
         let pubsub = self.image_service(service)?;
         let publisher = pubsub
@@ -389,8 +393,9 @@ impl Pipeline {
         })
     }
 
-    /// A reader of camera images on `service` that queues up to `depth` frames.
-    pub fn image_reader(&self, service: &str, depth: usize) -> Result<ImageReader, RtError> {
+    /// A reader of an image topic that queues up to `depth` frames.
+    pub fn image_reader(&self, topic: Topic<Image>, depth: usize) -> Result<ImageReader, RtError> {
+        let service = topic.name();
         let full = self.service_name(service);
         let pubsub = self.image_service(service)?;
         let subscriber = pubsub

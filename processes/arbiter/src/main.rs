@@ -20,7 +20,7 @@ use dpdl_symbolic::{
 };
 use shm_types::{
     MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
-    service,
+    topic,
 };
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -267,8 +267,8 @@ fn run(cli: &Cli) -> Result<()> {
         eprintln!("dpdl-arbiter: {warning}");
     }
     let pipeline = Pipeline::from_config(&config, "arbiter")?;
-    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
-    let operator = pipeline.writer::<OperatorCommand>(service::OPERATOR, StreamKind::State)?;
+    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::State)?;
+    let operator = pipeline.writer(topic::OPERATOR)?;
     let waitset = pipeline.waitset()?;
     let _on_predicates = waitset.attach_notification(&predicates)?;
     let _on_joiner =

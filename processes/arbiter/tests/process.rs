@@ -5,7 +5,7 @@ use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_symbolic::{Domain, GroundTask, Limits, SearchKind, Task, crisp, plan};
 use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
-use shm_types::{OperatorCommand, OperatorStatus, PredicateState, service};
+use shm_types::{OperatorCommand, OperatorStatus, PredicateState, topic};
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -57,12 +57,8 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
 
     let t = ground("put-away-sugar");
     let pipeline = Pipeline::new(&prefix, "test-perception").unwrap();
-    let mut predicates = pipeline
-        .writer::<PredicateState>(service::PREDICATES, StreamKind::State)
-        .unwrap();
-    let commands = pipeline
-        .reader::<OperatorCommand>(service::OPERATOR, StreamKind::State)
-        .unwrap();
+    let mut predicates = pipeline.writer(topic::PREDICATES).unwrap();
+    let commands = pipeline.reader(topic::OPERATOR, StreamKind::State).unwrap();
     let waitset = pipeline.waitset().unwrap();
     let _g = waitset.attach_notification(&commands).unwrap();
 

@@ -19,7 +19,7 @@ use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
 use shm_types::{
-    Disturbance, DisturbanceKind, NO_OBJECT, OperatorCommand, Pose, WorldTruth, service,
+    Disturbance, DisturbanceKind, NO_OBJECT, OperatorCommand, Pose, WorldTruth, topic,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -219,9 +219,9 @@ fn run(cli: &Cli) -> Result<()> {
 
     let pipeline = Pipeline::from_config(&config, &format!("disturb-{}", std::process::id()))?;
     let ports = Ports {
-        truths: pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?,
-        operators: pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?,
-        out: pipeline.writer::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?,
+        truths: pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?,
+        operators: pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?,
+        out: pipeline.writer(topic::DISTURBANCE)?,
         waitset: pipeline.waitset()?,
     };
     let _on_truth = ports.waitset.attach_notification(&ports.truths)?;

@@ -3,7 +3,7 @@
 
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_test_support::root;
-use shm_types::{WorldTruth, service};
+use shm_types::topic;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -94,7 +94,7 @@ fn each_disturbance_changes_the_world_truth_as_asked() {
         .expect("dpdl-sim is built by `cargo test --workspace --release`"));
     let watcher = Pipeline::new(&prefix, "test").unwrap();
     let truths = watcher
-        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
+        .reader(topic::WORLD_TRUTH, StreamKind::State)
         .unwrap();
     // The truth once the disturbance is applied, after 150 ms more to settle (disturbance
     // ids are the sender's CLOCK_MONOTONIC time, so each is larger than the one before).

@@ -27,9 +27,7 @@ use dpdl_rt::{
 };
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
-use shm_types::{
-    JointCommand, JointState, OperatorCommand, PredicateState, Trace, WorldTruth, service,
-};
+use shm_types::{JointCommand, JointState, OperatorCommand, Trace, WorldTruth, topic};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -144,14 +142,11 @@ fn run(cli: &Cli) -> Result<()> {
         eprintln!("dpdl-motion: {warning}");
     }
     let pipeline = Pipeline::from_config(&config, "motion")?;
-    let joint_states =
-        pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?;
-    let operator_commands =
-        pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(16))?;
-    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
-    let joint_commands =
-        pipeline.writer::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
+    let joint_states = pipeline.reader(topic::JOINT_STATE, StreamKind::Queue(16))?;
+    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::Queue(16))?;
+    let operator_commands = pipeline.reader(topic::OPERATOR, StreamKind::Queue(16))?;
+    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::State)?;
+    let joint_commands = pipeline.writer(topic::JOINT_COMMAND)?;
     let waitset = pipeline.waitset()?;
     let _on_state = waitset.attach_notification(&joint_states)?;
     let _on_truth = waitset.attach_notification(&truths)?;

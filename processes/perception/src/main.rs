@@ -19,7 +19,7 @@ use dpdl_rt::{
 };
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use shm_types::{
-    ImageEncoding, ImageHeader, JointState, MAX_PREDICATES, PredicateState, WorldTruth, service,
+    ImageEncoding, ImageHeader, JointState, MAX_PREDICATES, PredicateState, WorldTruth, topic,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -121,18 +121,18 @@ fn run(cli: &Cli) -> Result<()> {
     // The segmentation's reader before the RGB's: a supervisor takes an RGB subscriber as
     // "perception is listening", and images have no history for a late reader.
     let segs = if backend.needs_truth() {
-        Some(pipeline.image_reader(service::CAMERA_SEG, 4)?)
+        Some(pipeline.image_reader(topic::CAMERA_SEG, 4)?)
     } else {
         None
     };
-    let frames = pipeline.image_reader(service::CAMERA_RGB, 4)?;
-    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
+    let frames = pipeline.image_reader(topic::CAMERA_RGB, 4)?;
+    let joints = pipeline.reader(topic::JOINT_STATE, StreamKind::Queue(16))?;
     let truths = if backend.needs_truth() {
-        Some(pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?)
+        Some(pipeline.reader(topic::WORLD_TRUTH, StreamKind::Queue(16))?)
     } else {
         None
     };
-    let predicates = pipeline.writer::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let predicates = pipeline.writer(topic::PREDICATES)?;
     let waitset = pipeline.waitset()?;
     let _on_frame = waitset.attach_notification(&frames)?;
     let _on_truth = truths

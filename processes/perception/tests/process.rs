@@ -7,7 +7,7 @@ use dpdl_symbolic::{Domain, GroundTask, Task};
 use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
-    ImageEncoding, ImageHeader, JointState, NO_OBJECT, Pose, PredicateState, WorldTruth, service,
+    ImageEncoding, ImageHeader, JointState, NO_OBJECT, Pose, PredicateState, WorldTruth, topic,
 };
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -44,18 +44,14 @@ impl TestSim {
     fn new(prefix: &str) -> Self {
         let pipeline = Pipeline::new(prefix, "test-sim").unwrap();
         Self {
-            joints: pipeline
-                .writer::<JointState>(service::JOINT_STATE, StreamKind::State)
-                .unwrap(),
-            truths: pipeline
-                .writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)
-                .unwrap(),
+            joints: pipeline.writer(topic::JOINT_STATE).unwrap(),
+            truths: pipeline.writer(topic::WORLD_TRUTH).unwrap(),
             rgb: pipeline
-                .image_writer(service::CAMERA_RGB, 64 * 64 * 3)
+                .image_writer(topic::CAMERA_RGB, 64 * 64 * 3)
                 .unwrap(),
-            seg: pipeline.image_writer(service::CAMERA_SEG, 64 * 64).unwrap(),
+            seg: pipeline.image_writer(topic::CAMERA_SEG, 64 * 64).unwrap(),
             predicates: pipeline
-                .reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(8))
+                .reader(topic::PREDICATES, StreamKind::Queue(8))
                 .unwrap(),
             pipeline,
         }

@@ -18,7 +18,7 @@ use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
-use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth, service};
+use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth, topic};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
@@ -300,25 +300,18 @@ fn run(cli: &Cli) -> Result<()> {
         .context("starting the writer thread")?;
 
     let pipeline = Pipeline::from_config(&config, "record")?;
-    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))?;
-    let predicates =
-        pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::Queue(16))?;
-    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(16))?;
+    let joints = pipeline.reader(topic::JOINT_STATE, StreamKind::Queue(16))?;
+    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::Queue(16))?;
+    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::Queue(16))?;
+    let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(16))?;
     // RGB last: a supervisor takes its subscriber as "the recorder is listening".
     let images = [
-        (
-            ImageKind::Seg,
-            pipeline.image_reader(service::CAMERA_SEG, 8)?,
-        ),
+        (ImageKind::Seg, pipeline.image_reader(topic::CAMERA_SEG, 8)?),
         (
             ImageKind::Depth,
-            pipeline.image_reader(service::CAMERA_DEPTH, 8)?,
+            pipeline.image_reader(topic::CAMERA_DEPTH, 8)?,
         ),
-        (
-            ImageKind::Rgb,
-            pipeline.image_reader(service::CAMERA_RGB, 8)?,
-        ),
+        (ImageKind::Rgb, pipeline.image_reader(topic::CAMERA_RGB, 8)?),
     ];
     let waitset = pipeline.waitset()?;
     let _guards = (

@@ -13,8 +13,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_dataset::{Episode, ImageKind};
 use dpdl_rt::clock::monotonic_ns;
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
-use shm_types::{ImageEncoding, ImageHeader, JointState, WorldTruth, service};
+use dpdl_rt::{Pipeline, PipelineConfig, shutdown};
+use shm_types::{ImageEncoding, ImageHeader, JointState, WorldTruth, service, topic};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -104,29 +104,29 @@ fn run(cli: &Cli) -> Result<()> {
     };
 
     let pipeline = Pipeline::from_config(&config, "replay")?;
-    let joints = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::State)?;
-    let truths = pipeline.writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let joints = pipeline.writer(topic::JOINT_STATE)?;
+    let truths = pipeline.writer(topic::WORLD_TRUTH)?;
     let frame_bytes = ep.frames.first().map_or(1, |f| f.rgb.len() * 2);
     let mut images = [
         (
             ImageKind::Rgb,
-            pipeline.image_writer(service::CAMERA_RGB, frame_bytes)?,
+            pipeline.image_writer(topic::CAMERA_RGB, frame_bytes)?,
         ),
         (
             ImageKind::Depth,
-            pipeline.image_writer(service::CAMERA_DEPTH, frame_bytes * 2)?,
+            pipeline.image_writer(topic::CAMERA_DEPTH, frame_bytes * 2)?,
         ),
         (
             ImageKind::Seg,
-            pipeline.image_writer(service::CAMERA_SEG, frame_bytes)?,
+            pipeline.image_writer(topic::CAMERA_SEG, frame_bytes)?,
         ),
     ];
     let waited = Instant::now();
     let fewest = || -> Result<usize> {
         Ok(pipeline
-            .image_subscribers(service::CAMERA_RGB)?
-            .min(pipeline.subscribers::<JointState>(service::JOINT_STATE)?)
-            .min(pipeline.subscribers::<WorldTruth>(service::WORLD_TRUTH)?))
+            .image_subscribers(topic::CAMERA_RGB)?
+            .min(pipeline.subscribers(topic::JOINT_STATE)?)
+            .min(pipeline.subscribers(topic::WORLD_TRUTH)?))
     };
     while fewest()? < cli.wait_subscribers {
         if shutdown::requested() {

@@ -6,7 +6,7 @@
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
 use dpdl_test_support::root;
-use shm_types::{OperatorCommand, PredicateState, service};
+use shm_types::topic;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -85,11 +85,7 @@ fn replaying_an_episode_reproduces_its_predicates_and_operators() {
     let arbiter = spawn("dpdl-arbiter", &["--prefix", &p, "--task", "pick-sugar"]);
     let watch = Pipeline::new(&p, "test").unwrap();
     let t0 = Instant::now();
-    while watch
-        .publishers::<OperatorCommand>(service::OPERATOR)
-        .unwrap()
-        == 0
-    {
+    while watch.publishers(topic::OPERATOR).unwrap() == 0 {
         assert!(
             t0.elapsed() < Duration::from_secs(20),
             "the arbiter did not start"
@@ -171,11 +167,8 @@ fn the_learned_perception_gives_the_same_predicates_with_the_world_truth_zeroed(
         // perception opens its writer after its readers.
         let watch = Pipeline::new(&p, "test").unwrap();
         let t0 = Instant::now();
-        while watch.image_subscribers(service::CAMERA_RGB).unwrap() < 2
-            || watch
-                .publishers::<PredicateState>(service::PREDICATES)
-                .unwrap()
-                == 0
+        while watch.image_subscribers(topic::CAMERA_RGB).unwrap() < 2
+            || watch.publishers(topic::PREDICATES).unwrap() == 0
         {
             assert!(
                 t0.elapsed() < Duration::from_secs(30),

@@ -7,9 +7,7 @@ use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::{Domain, GroundTask, Task};
 use iceoryx2::prelude::*;
 use serde::Serialize;
-use shm_types::{
-    JointCommand, JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, service,
-};
+use shm_types::{JointState, OperatorStatus, PredicateState, WorldTruth, service, topic};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -388,7 +386,7 @@ pub fn run(config: &PipelineConfig, spec: &Spec, progress: &dyn Progress) -> Res
 /// Waits until the recorder subscribed to the camera (the last port it opens).
 fn wait_for_recorder(pipeline: &Pipeline, running: &mut [Running]) -> Result<()> {
     let t0 = Instant::now();
-    while pipeline.image_subscribers(service::CAMERA_RGB)? == 0 {
+    while pipeline.image_subscribers(topic::CAMERA_RGB)? == 0 {
         for r in running.iter_mut() {
             if let Ok(Some(status)) = r.child.try_wait() {
                 bail!(
@@ -425,17 +423,17 @@ fn wait_for_outputs(
             (
                 "perception",
                 service::PREDICATES,
-                pipeline.publishers::<PredicateState>(service::PREDICATES)?,
+                pipeline.publishers(topic::PREDICATES)?,
             ),
             (
                 "arbiter",
                 service::OPERATOR,
-                pipeline.publishers::<OperatorCommand>(service::OPERATOR)?,
+                pipeline.publishers(topic::OPERATOR)?,
             ),
             (
                 "motion",
                 service::JOINT_COMMAND,
-                pipeline.publishers::<JointCommand>(service::JOINT_COMMAND)?,
+                pipeline.publishers(topic::JOINT_COMMAND)?,
             ),
         ]
         .into_iter()
@@ -539,10 +537,10 @@ fn follow(
     goal: &GoalCheck,
 ) -> Result<Outcome> {
     let pipeline = Pipeline::new(&spec.prefix, "run")?;
-    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
-    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::State)?;
-    let predicates = pipeline.reader::<PredicateState>(service::PREDICATES, StreamKind::State)?;
+    let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?;
+    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?;
+    let joints = pipeline.reader(topic::JOINT_STATE, StreamKind::State)?;
+    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::State)?;
     let waitset = pipeline.waitset()?;
     let _on_operator = waitset.attach_notification(&operators)?;
 

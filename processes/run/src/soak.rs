@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shm_types::{
     Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, JointState, OperatorCommand,
-    OperatorStatus, Pose, WorldTruth, service,
+    OperatorStatus, Pose, WorldTruth, topic,
 };
 use std::time::{Duration, Instant};
 
@@ -215,12 +215,11 @@ fn run(
 ) -> Result<Ran> {
     let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
     let pipeline = Pipeline::new(&spec.prefix, "run")?;
-    let operators = pipeline.reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))?;
-    let truths = pipeline.reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
-    let joints = pipeline.reader::<JointState>(service::JOINT_STATE, StreamKind::State)?;
-    let episodes = pipeline.writer::<EpisodeControl>(service::EPISODE, StreamKind::Queue(8))?;
-    let disturbances =
-        pipeline.writer::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?;
+    let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?;
+    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?;
+    let joints = pipeline.reader(topic::JOINT_STATE, StreamKind::State)?;
+    let episodes = pipeline.writer(topic::EPISODE)?;
+    let disturbances = pipeline.writer(topic::DISTURBANCE)?;
     let waitset = pipeline.waitset()?;
     let _on_operator = waitset.attach_notification(&operators)?;
 

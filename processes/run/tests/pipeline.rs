@@ -4,7 +4,7 @@
 
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_test_support::{printed, root};
-use shm_types::{JointState, OperatorCommand, OperatorStatus, service};
+use shm_types::{OperatorStatus, topic};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -209,7 +209,7 @@ fn realtime_run_once_moving(prefix: &str, result: &std::path::Path) -> Child {
     }
     let watcher = Pipeline::new(prefix, "test").unwrap();
     let joints = watcher
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .reader(topic::JOINT_STATE, StreamKind::State)
         .unwrap();
     let end = Instant::now() + Duration::from_secs(30);
     let mut moving = false;
@@ -323,10 +323,10 @@ fn motion_holds_the_arm_while_the_arbiter_is_gone_and_resumes_when_it_is_back() 
     };
     let watcher = Pipeline::new(&prefix, "test").unwrap();
     let joints = watcher
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .reader(topic::JOINT_STATE, StreamKind::State)
         .unwrap();
     let operators = watcher
-        .reader::<OperatorCommand>(service::OPERATOR, StreamKind::Queue(64))
+        .reader(topic::OPERATOR, StreamKind::Queue(64))
         .unwrap();
     let arbiter_args = ["--task", "open-drawer", "--mode", "realtime"];
     roles.start("perception", "dpdl-perception", &[]);

@@ -29,7 +29,7 @@ use dpdl_world::{Truth, World};
 use glam::{DAffine3, DQuat, DVec3};
 use shm_types::{
     Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, ImageEncoding, ImageHeader,
-    JointCommand, JointState, NO_OBJECT, Pose, Trace, WorldTruth, service,
+    JointState, NO_OBJECT, Pose, Trace, WorldTruth, topic,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -366,17 +366,16 @@ fn run(cli: &Cli) -> Result<()> {
     let pipeline = Pipeline::from_config(&config, "sim")?;
     let frame_bytes = (config.camera.width * config.camera.height * 4) as usize;
     let mut out = Outputs {
-        joint_state: pipeline.writer(service::JOINT_STATE, StreamKind::State)?,
-        truth: pipeline.writer(service::WORLD_TRUTH, StreamKind::State)?,
-        rgb: pipeline.image_writer(service::CAMERA_RGB, frame_bytes)?,
-        depth: pipeline.image_writer(service::CAMERA_DEPTH, frame_bytes)?,
-        seg: pipeline.image_writer(service::CAMERA_SEG, frame_bytes)?,
+        joint_state: pipeline.writer(topic::JOINT_STATE)?,
+        truth: pipeline.writer(topic::WORLD_TRUTH)?,
+        rgb: pipeline.image_writer(topic::CAMERA_RGB, frame_bytes)?,
+        depth: pipeline.image_writer(topic::CAMERA_DEPTH, frame_bytes)?,
+        seg: pipeline.image_writer(topic::CAMERA_SEG, frame_bytes)?,
         frame_seq: 0,
     };
-    let commands = pipeline.reader::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
-    let disturbances =
-        pipeline.reader::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(16))?;
-    let episodes = pipeline.reader::<EpisodeControl>(service::EPISODE, StreamKind::Queue(8))?;
+    let commands = pipeline.reader(topic::JOINT_COMMAND, StreamKind::Queue(8))?;
+    let disturbances = pipeline.reader(topic::DISTURBANCE, StreamKind::Queue(16))?;
+    let episodes = pipeline.reader(topic::EPISODE, StreamKind::Queue(8))?;
     let waitset = pipeline.waitset()?;
     let _on_command = waitset.attach_notification(&commands)?;
     eprintln!(

@@ -3,9 +3,7 @@
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
-use shm_types::{
-    Disturbance, DisturbanceKind, Header, JointCommand, JointState, Pose, WorldTruth, service,
-};
+use shm_types::{Disturbance, DisturbanceKind, Header, JointCommand, Pose, WorldTruth, topic};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -88,15 +86,13 @@ fn lockstep_episode(
     let prefix = format!("dpdl-test-{}-{tag}", std::process::id());
     let pipeline = Pipeline::new(&prefix, "test-motion").unwrap();
     let states = pipeline
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::Queue(16))
+        .reader(topic::JOINT_STATE, StreamKind::Queue(16))
         .unwrap();
     let truths = pipeline
-        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))
+        .reader(topic::WORLD_TRUTH, StreamKind::Queue(16))
         .unwrap();
-    let images = pipeline.image_reader(service::CAMERA_RGB, 16).unwrap();
-    let commands = pipeline
-        .writer::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))
-        .unwrap();
+    let images = pipeline.image_reader(topic::CAMERA_RGB, 16).unwrap();
+    let commands = pipeline.writer(topic::JOINT_COMMAND).unwrap();
     let waitset = pipeline.waitset().unwrap();
     let _g = waitset.attach_notification(&states).unwrap();
     let child = sim(
@@ -200,14 +196,10 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
     let prefix = format!("dpdl-test-{}-realtime", std::process::id());
     let pipeline = Pipeline::new(&prefix, "test-tool").unwrap();
     let truths = pipeline
-        .reader::<WorldTruth>(service::WORLD_TRUTH, StreamKind::Queue(16))
+        .reader(topic::WORLD_TRUTH, StreamKind::Queue(16))
         .unwrap();
-    let commands = pipeline
-        .writer::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))
-        .unwrap();
-    let disturb = pipeline
-        .writer::<Disturbance>(service::DISTURBANCE, StreamKind::Queue(8))
-        .unwrap();
+    let commands = pipeline.writer(topic::JOINT_COMMAND).unwrap();
+    let disturb = pipeline.writer(topic::DISTURBANCE).unwrap();
     let child = sim(
         &prefix,
         &["--mode", "realtime", "--seed", "1", "--ticks", "360"],
@@ -308,7 +300,7 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
 /// The arm joints the sim reports now.
 fn joints_of(pipeline: &Pipeline) -> [f64; 7] {
     let states = pipeline
-        .reader::<JointState>(service::JOINT_STATE, StreamKind::State)
+        .reader(topic::JOINT_STATE, StreamKind::State)
         .unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
     while Instant::now() < deadline {

@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use shm_types::{
     Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, ImageEncoding, ImageHeader,
     JointCommand, JointState, MAX_PREDICATES, NO_OBJECT, NO_OPERATOR, OperatorCommand,
-    OperatorStatus, PredicateState, TASK_NAME_LEN, event, service,
+    OperatorStatus, PredicateState, TASK_NAME_LEN, event, service, topic,
 };
 use std::path::Path;
 use std::process::{Child, Command};
@@ -139,20 +139,14 @@ impl Attack {
         let table = *table;
         Ok(match target {
             service::JOINT_COMMAND => Attack::JointCommand {
-                writer: pipeline.writer(target, StreamKind::Queue(8))?,
-                joints: pipeline.reader(service::JOINT_STATE, StreamKind::State)?,
+                writer: pipeline.writer(topic::JOINT_COMMAND)?,
+                joints: pipeline.reader(topic::JOINT_STATE, StreamKind::State)?,
                 last: [0.0; 9],
             },
-            service::PREDICATES => {
-                Attack::Predicates(pipeline.writer(target, StreamKind::State)?, table)
-            }
-            service::OPERATOR => {
-                Attack::Operator(pipeline.writer(target, StreamKind::State)?, table)
-            }
-            service::DISTURBANCE => {
-                Attack::Disturbance(pipeline.writer(target, StreamKind::Queue(16))?)
-            }
-            service::EPISODE => Attack::Episode(pipeline.writer(target, StreamKind::Queue(8))?),
+            service::PREDICATES => Attack::Predicates(pipeline.writer(topic::PREDICATES)?, table),
+            service::OPERATOR => Attack::Operator(pipeline.writer(topic::OPERATOR)?, table),
+            service::DISTURBANCE => Attack::Disturbance(pipeline.writer(topic::DISTURBANCE)?),
+            service::EPISODE => Attack::Episode(pipeline.writer(topic::EPISODE)?),
             service::CAMERA_RGB => Attack::Image(RawImageWriter::open(pipeline, target)?),
             other => bail!(
                 "no attack on {other:?}: one of {}, {}, {}, {}, {}, {}",

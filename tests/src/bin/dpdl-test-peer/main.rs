@@ -8,7 +8,9 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dpdl_rt::{Pipeline, StreamKind, shutdown};
 use iceoryx2::prelude::*;
-use shm_types::{ImageEncoding, ImageHeader, JointCommand, JointState, WorldTruth, service};
+use shm_types::{
+    ImageEncoding, ImageHeader, JointCommand, JointState, Topic, WorldTruth, service, topic,
+};
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -73,7 +75,10 @@ fn main() -> Result<()> {
             count,
         } => mirror(&pipeline, width, height, count),
         Role::WrongType => {
-            let r = pipeline.reader::<JointCommand>(service::JOINT_STATE, StreamKind::Queue(4));
+            // The shipped topics cannot pair a name with another payload, so this peer
+            // declares its own, as a foreign process could: iceoryx2 refuses it.
+            let mistyped = Topic::<JointCommand>::stream(service::JOINT_STATE);
+            let r = pipeline.reader(mistyped, StreamKind::Queue(4));
             match r {
                 Ok(_) => bail!("opening with the wrong type unexpectedly succeeded"),
                 Err(e) => {
@@ -103,10 +108,10 @@ fn ready() {
 }
 
 fn mirror(pipeline: &Pipeline, width: u32, height: u32, count: u64) -> Result<()> {
-    let commands = pipeline.reader::<JointCommand>(service::JOINT_COMMAND, StreamKind::Queue(8))?;
-    let states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
+    let commands = pipeline.reader(topic::JOINT_COMMAND, StreamKind::Queue(8))?;
+    let states = pipeline.writer(topic::JOINT_STATE)?;
     let meta = ImageHeader::packed(width, height, ImageEncoding::Rgb8);
-    let mut images = pipeline.image_writer(service::CAMERA_RGB, meta.payload_len())?;
+    let mut images = pipeline.image_writer(topic::CAMERA_RGB, meta.payload_len())?;
     let waitset = pipeline.waitset()?;
     let _guard = waitset.attach_notification(&commands)?;
     ready();
@@ -138,7 +143,7 @@ fn mirror(pipeline: &Pipeline, width: u32, height: u32, count: u64) -> Result<()
 }
 
 fn hold_state(pipeline: &Pipeline, value: f64) -> Result<()> {
-    let truth = pipeline.writer::<WorldTruth>(service::WORLD_TRUTH, StreamKind::State)?;
+    let truth = pipeline.writer(topic::WORLD_TRUTH)?;
     let msg = WorldTruth {
         drawer_opening_m: value,
         ..Default::default()
@@ -166,7 +171,7 @@ fn hold_state(pipeline: &Pipeline, value: f64) -> Result<()> {
 }
 
 fn stream(pipeline: &Pipeline) -> Result<()> {
-    let states = pipeline.writer::<JointState>(service::JOINT_STATE, StreamKind::Queue(8))?;
+    let states = pipeline.writer(topic::JOINT_STATE)?;
     let mut rate = dpdl_rt::RateLoop::new(dpdl_rt::MonotonicClock, 200.0)?;
     ready();
     while !shutdown::requested() {
