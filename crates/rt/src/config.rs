@@ -255,6 +255,16 @@ impl PipelineConfig {
         }
     }
 
+    /// The planning domain's file (`[arbiter] domain`, resolved).
+    pub fn domain_file(&self) -> PathBuf {
+        self.resolve(&self.arbiter.domain)
+    }
+
+    /// The task files' directory (`[arbiter] tasks_dir`, resolved).
+    pub fn tasks_dir(&self) -> PathBuf {
+        self.resolve(&self.arbiter.tasks_dir)
+    }
+
     /// Reads and checks a configuration file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();

@@ -67,4 +67,14 @@ pub enum SymbolicError {
     /// A plan whose regression fails.
     #[error("invalid plan: {0}")]
     InvalidPlan(String),
+    /// A task name with no task file.
+    #[error("unknown task `{name}`: no {file} (known: {})", known.join(", "))]
+    UnknownTask {
+        /// The name asked for.
+        name: String,
+        /// The file it would be.
+        file: String,
+        /// The tasks there are.
+        known: Vec<String>,
+    },
 }

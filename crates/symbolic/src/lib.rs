@@ -7,7 +7,7 @@
 //! - [`search`]: A* with h_max (optimal) and greedy best-first with h_FF;
 //! - [`rlds`]: the RLDS chain (entry and run conditions by goal regression);
 //! - [`choose`]: operator choice per the paper's Algorithm 1, with hysteresis;
-//! - [`task`]: task files;
+//! - [`task`]: task files, and [`TaskWorld`] (domain + task + grounding, loaded at once);
 //! - [`dwell`]: demonstration pacing (a change of decision held back a random time), and
 //!   the run-time debounce of decisions ([`Confirm`]).
 
@@ -30,4 +30,4 @@ pub use ground::{Cond, GroundOp, GroundTask};
 pub use pddl::{Domain, Problem};
 pub use rlds::{ChainStep, RldsChain};
 pub use search::{Limits, Plan, SearchKind, plan};
-pub use task::Task;
+pub use task::{Task, TaskWorld};

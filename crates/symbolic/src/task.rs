@@ -2,6 +2,7 @@
 //! line of description. A task is data: a new goal needs no code.
 
 use crate::error::{ParseError, Pos, SymbolicError};
+use crate::ground::GroundTask;
 use crate::pddl::{Domain, Problem};
 use serde::Deserialize;
 use std::path::Path;
@@ -60,6 +61,55 @@ impl Task {
             name: name.to_string(),
             description: tf.description,
             problem,
+        })
+    }
+}
+
+/// The configured domain with one of its tasks, grounded: what every process that speaks
+/// the wire's fact or operator tables loads at start. (The kitchen's things are domain
+/// constants, so every task of the domain grounds the same fact and operator tables.)
+#[derive(Debug, Clone)]
+pub struct TaskWorld {
+    /// The domain.
+    pub domain: Domain,
+    /// The task.
+    pub task: Task,
+    /// Its grounding: the wire's fact and operator order.
+    pub ground: GroundTask,
+}
+
+impl TaskWorld {
+    /// Loads `domain`, the task `<tasks_dir>/<name>.toml` and grounds it. A name with no
+    /// file is [`SymbolicError::UnknownTask`], listing the tasks there are.
+    pub fn load(domain: &Path, tasks_dir: &Path, name: &str) -> Result<Self, SymbolicError> {
+        let domain = Domain::load(domain)?;
+        let path = tasks_dir.join(format!("{name}.toml"));
+        if !path.exists() {
+            let mut known: Vec<String> = std::fs::read_dir(tasks_dir)
+                .map(|rd| {
+                    rd.filter_map(|e| {
+                        let p = e.ok()?.path();
+                        if p.extension()? != "toml" {
+                            return None;
+                        }
+                        Some(p.file_stem()?.to_string_lossy().into_owned())
+                    })
+                    .collect()
+                })
+                .unwrap_or_default();
+            known.sort();
+            return Err(SymbolicError::UnknownTask {
+                name: name.to_string(),
+                file: path.display().to_string(),
+                known,
+            });
+        }
+        let task = Task::load(&path, &domain)?;
+        let ground = GroundTask::new(&domain, &task.problem)?;
+        Ok(Self {
+            domain,
+            task,
+            ground,
         })
     }
 }

@@ -601,3 +601,19 @@ fn exported_pddl_parses_back_to_the_same_task() {
         }
     }
 }
+
+#[test]
+fn a_task_world_loads_domain_task_and_grounding_and_names_unknown_tasks() {
+    let domain = root().join("config/domain/kitchen.pddl");
+    let tasks = root().join("config/tasks");
+    let w = dpdl_symbolic::TaskWorld::load(&domain, &tasks, "pick-spam").unwrap();
+    assert_eq!(w.task.name, "pick-spam");
+    let direct = GroundTask::new(&kitchen(), &w.task.problem).unwrap();
+    assert_eq!(w.ground.table_hash(), direct.table_hash());
+    let e = dpdl_symbolic::TaskWorld::load(&domain, &tasks, "make-coffee")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown task `make-coffee`"), "{e}");
+    assert!(e.contains("make-coffee.toml"), "names the file: {e}");
+    assert!(e.contains("open-drawer, pick-spam"), "lists the known ones: {e}");
+}

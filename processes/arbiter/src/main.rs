@@ -16,7 +16,7 @@ use dpdl_rt::{
 };
 use dpdl_symbolic::{
     Arbiter, Confirm, Decision, Domain, Dwell, GroundTask, Limits, Pace, Problem, RldsChain,
-    SearchKind, Task, Thresholds, plan,
+    SearchKind, Task, TaskWorld, Thresholds, plan,
 };
 use shm_types::{
     MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
@@ -137,31 +137,9 @@ fn load(cli: &Cli) -> Result<(PipelineConfig, Task, GroundTask, SearchKind)> {
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
     let a = &config.arbiter;
-    let domain = Domain::load(config.resolve(&a.domain))?;
     let name = cli.task.clone().unwrap_or_else(|| a.task.clone());
-    let dir = config.resolve(&a.tasks_dir);
-    let path = dir.join(format!("{name}.toml"));
-    if !path.exists() {
-        let mut known: Vec<String> = std::fs::read_dir(&dir)
-            .map(|rd| {
-                rd.filter_map(|e| {
-                    e.ok()?
-                        .path()
-                        .file_stem()
-                        .map(|s| s.to_string_lossy().to_string())
-                })
-                .collect()
-            })
-            .unwrap_or_default();
-        known.sort();
-        bail!(
-            "unknown task `{name}`: no {} (known: {})",
-            path.display(),
-            known.join(", ")
-        );
-    }
-    let task = Task::load(&path, &domain)?;
-    let ground = GroundTask::new(&domain, &task.problem)?;
+    let TaskWorld { task, ground, .. } =
+        TaskWorld::load(&config.domain_file(), &config.tasks_dir(), &name)?;
     let search = match cli.search {
         Some(s) => s,
         None => a.search.parse().map_err(anyhow::Error::msg)?,

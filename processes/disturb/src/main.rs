@@ -14,7 +14,7 @@ use dpdl_disturb::{
 };
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, Refused, StreamKind, monotonic_ns, shutdown};
-use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_symbolic::TaskWorld;
 use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
@@ -248,16 +248,9 @@ fn run_scenario(
     wait: Duration,
 ) -> Result<()> {
     // Operator indices to names: the domain's ground operators (task-independent).
-    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
-    let task_file = config
-        .resolve(&config.arbiter.tasks_dir)
-        .join(format!("{}.toml", scenario.task));
-    let ground = GroundTask::new(
-        &domain,
-        &Task::load(&task_file, &domain)
-            .context("the scenario's task")?
-            .problem,
-    )?;
+    let ground = TaskWorld::load(&config.domain_file(), &config.tasks_dir(), &scenario.task)
+        .context("the scenario's task")?
+        .ground;
     eprintln!(
         "dpdl-disturb: scenario {} ({} events): {}",
         scenario.file.display(),

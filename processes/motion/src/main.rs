@@ -25,7 +25,7 @@ use dpdl_motion::{
 use dpdl_rt::{
     Mode, Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
-use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_symbolic::{GroundTask, TaskWorld};
 use iceoryx2::prelude::*;
 use shm_types::{JointCommand, JointState, OperatorCommand, Trace, WorldTruth, topic};
 use std::path::PathBuf;
@@ -127,11 +127,12 @@ fn run(cli: &Cli) -> Result<()> {
     );
     // The ground operators do not depend on the task (the kitchen's things are domain
     // constants): the configured task's grounding gives the operator table.
-    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
-    let task_file = config
-        .resolve(&config.arbiter.tasks_dir)
-        .join(format!("{}.toml", config.arbiter.task));
-    let ground = GroundTask::new(&domain, &Task::load(&task_file, &domain)?.problem)?;
+    let ground = TaskWorld::load(
+        &config.domain_file(),
+        &config.tasks_dir(),
+        &config.arbiter.task,
+    )?
+    .ground;
     let operators = Operators {
         hash: ground.table_hash(),
         ground,

@@ -17,7 +17,7 @@ use dpdl_kitchen::{KitchenConfig, SegImage, visible_pixels};
 use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, RtError, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
-use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_symbolic::TaskWorld;
 use shm_types::{
     ImageEncoding, ImageHeader, JointState, MAX_PREDICATES, PredicateState, WorldTruth, topic,
 };
@@ -73,12 +73,12 @@ fn run(cli: &Cli) -> Result<()> {
     let scene = KitchenConfig::load(&cli.scene)?;
     // The ground facts do not depend on the task (the kitchen's things are domain
     // constants), so the configured task's grounding gives the wire order.
-    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
-    let task_file = config
-        .resolve(&config.arbiter.tasks_dir)
-        .join(format!("{}.toml", config.arbiter.task));
-    let task = Task::load(&task_file, &domain)?;
-    let ground = GroundTask::new(&domain, &task.problem)?;
+    let ground = TaskWorld::load(
+        &config.domain_file(),
+        &config.tasks_dir(),
+        &config.arbiter.task,
+    )?
+    .ground;
     let facts: Vec<(String, Vec<String>)> = ground
         .facts
         .iter()

@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{GoalLiterals, KitchenConfig, Observation};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
-use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_symbolic::TaskWorld;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shm_types::{JointState, OperatorStatus, PredicateState, WorldTruth, service, topic};
@@ -128,12 +128,7 @@ pub struct GoalCheck {
 impl GoalCheck {
     /// Loads the domain, the task and the scene named by `config`.
     pub fn load(config: &PipelineConfig, task: &str) -> Result<Self> {
-        let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
-        let path = config
-            .resolve(&config.arbiter.tasks_dir)
-            .join(format!("{task}.toml"));
-        let t = Task::load(&path, &domain)?;
-        let g = GroundTask::new(&domain, &t.problem)?;
+        let g = TaskWorld::load(&config.domain_file(), &config.tasks_dir(), task)?.ground;
         let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
         let literals: Vec<_> = g
             .goal
@@ -147,7 +142,7 @@ impl GoalCheck {
             })
             .collect();
         let goal = GoalLiterals::new(scene.clone(), &literals)
-            .with_context(|| format!("the goal of {}", path.display()))?;
+            .with_context(|| format!("the goal of task {task}"))?;
         Ok(Self {
             panda: dpdl_kitchen::Panda::load(scene.urdf_path())?,
             scene,
