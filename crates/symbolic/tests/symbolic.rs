@@ -615,5 +615,8 @@ fn a_task_world_loads_domain_task_and_grounding_and_names_unknown_tasks() {
         .to_string();
     assert!(e.contains("unknown task `make-coffee`"), "{e}");
     assert!(e.contains("make-coffee.toml"), "names the file: {e}");
-    assert!(e.contains("open-drawer, pick-spam"), "lists the known ones: {e}");
+    assert!(
+        e.contains("open-drawer, pick-spam"),
+        "lists the known ones: {e}"
+    );
 }

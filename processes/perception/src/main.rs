@@ -191,21 +191,8 @@ fn run(cli: &Cli) -> Result<()> {
         }
         if let Some(segs) = &segs {
             segs.clear_events()?;
-            loop {
-                let s = match segs.receive() {
-                    Ok(Some(s)) => s,
-                    Ok(None) => break,
-                    Err(e @ RtError::BadImage { .. }) => {
-                        refused.log(e);
-                        continue;
-                    }
-                    Err(e) => return Err(e.into()),
-                };
+            while let Some(s) = camera.next(segs, ImageEncoding::SegU8, &mut refused)? {
                 let h = *s.header();
-                if let Err(why) = camera.check(&h, ImageEncoding::SegU8) {
-                    refused.log(why);
-                    continue;
-                }
                 let seg = SegImage {
                     ids: s.pixels(),
                     width: h.width as usize,
@@ -216,22 +203,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
         frames.clear_events()?;
-        loop {
-            // Any process may publish images: one that does not match its header, or is
-            // not the configured camera's RGB image, is refused and counted.
-            let f = match frames.receive() {
-                Ok(Some(f)) => f,
-                Ok(None) => break,
-                Err(e @ RtError::BadImage { .. }) => {
-                    refused.log(e);
-                    continue;
-                }
-                Err(e) => return Err(e.into()),
-            };
-            if let Err(why) = camera.check(f.header(), ImageEncoding::Rgb8) {
-                refused.log(why);
-                continue;
-            }
+        while let Some(f) = camera.next(&frames, ImageEncoding::Rgb8, &mut refused)? {
             if let Some(a) = anticipate.as_mut() {
                 a.arrived(f.header().header.publish_ns);
             }
@@ -305,6 +277,28 @@ struct ExpectedImage {
 }
 
 impl ExpectedImage {
+    /// The next image of `reader` that matches its header and is the camera's, in
+    /// `encoding`. Any process may publish images: the others are refused, counted and
+    /// skipped.
+    fn next(
+        &self,
+        reader: &dpdl_rt::ImageReader,
+        encoding: ImageEncoding,
+        refused: &mut Refusals,
+    ) -> Result<Option<dpdl_rt::ImageSample>> {
+        loop {
+            match reader.receive() {
+                Ok(Some(image)) => match self.check(image.header(), encoding) {
+                    Ok(()) => return Ok(Some(image)),
+                    Err(why) => refused.log(why),
+                },
+                Ok(None) => return Ok(None),
+                Err(e @ RtError::BadImage { .. }) => refused.log(e),
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+
     fn check(&self, h: &ImageHeader, encoding: ImageEncoding) -> Result<(), String> {
         if h.encoding() != Some(encoding) {
             return Err(format!(

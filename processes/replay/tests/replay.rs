@@ -35,6 +35,21 @@ fn spawn(name: &str, args: &[&str]) -> Child {
         .unwrap()
 }
 
+/// A recorder of the pick-sugar task's topics on prefix `p`, into `out`.
+fn record_into(p: &str, out: &std::path::Path) -> Child {
+    spawn(
+        "dpdl-record",
+        &[
+            "--prefix",
+            p,
+            "--task",
+            "pick-sugar",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    )
+}
+
 fn stop(mut c: Child) {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
@@ -70,17 +85,7 @@ fn replaying_an_episode_reproduces_its_predicates_and_operators() {
 
     // Perception, the arbiter and a recorder; replay in place of the sim.
     let p = format!("dpdl-test-{}-replay", std::process::id());
-    let rec = spawn(
-        "dpdl-record",
-        &[
-            "--prefix",
-            &p,
-            "--task",
-            "pick-sugar",
-            "--out",
-            replayed.to_str().unwrap(),
-        ],
-    );
+    let rec = record_into(&p, &replayed);
     let perception = spawn("dpdl-perception", &["--prefix", &p]);
     let arbiter = spawn("dpdl-arbiter", &["--prefix", &p, "--task", "pick-sugar"]);
     let watch = Pipeline::new(&p, "test").unwrap();
@@ -151,17 +156,7 @@ fn the_learned_perception_gives_the_same_predicates_with_the_world_truth_zeroed(
     let replay = |label: &str, zero_truth: bool| -> BTreeMap<u64, Vec<f32>> {
         let p = format!("dpdl-test-{}-replay-vtcn-{label}", std::process::id());
         let out = tmp(&format!("vtcn-{label}.mcap"));
-        let rec = spawn(
-            "dpdl-record",
-            &[
-                "--prefix",
-                &p,
-                "--task",
-                "pick-sugar",
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        );
+        let rec = record_into(&p, &out);
         let perception = spawn("dpdl-perception", &["--prefix", &p, "--backend", "vtcn"]);
         // Both listen before the replay starts: the recorder subscribes to RGB last, the
         // perception opens its writer after its readers.
