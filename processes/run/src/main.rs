@@ -198,8 +198,8 @@ enum Command {
         /// seeds below), so the default is the training range's start.
         #[arg(long, default_value_t = TRAINING_FIRST_SEED)]
         first_seed: u64,
-        /// Tasks, taken in turn, comma-separated (default: each object's put-away and pick,
-        /// and open-drawer: one object handled per episode).
+        /// Tasks, taken in turn, comma-separated (default: the `--scenario`'s task, else
+        /// each object's put-away and pick, and open-drawer: one object handled per episode).
         #[arg(long, value_delimiter = ',')]
         tasks: Vec<String>,
         /// The arbiter holds each change of operator for a random 0..S s of sim time, so
@@ -881,10 +881,11 @@ fn collect(
     (first_seed, shared_scenes): (u64, bool),
     tasks: Vec<String>,
 ) -> Result<bool> {
-    let tasks: Vec<String> = if tasks.is_empty() {
-        COLLECT_TASKS.iter().map(|s| s.to_string()).collect()
-    } else {
-        tasks
+    // As eval: a scenario without --tasks demonstrates the scenario's own task.
+    let tasks: Vec<String> = match (scenario(common)?, tasks.is_empty()) {
+        (_, false) => tasks,
+        (Some((_, t)), true) => vec![t],
+        (None, true) => COLLECT_TASKS.iter().map(|s| s.to_string()).collect(),
     };
     let config = check(common, &tasks)?;
     if jobs == 0 || episodes == 0 {
