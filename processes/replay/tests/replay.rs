@@ -50,6 +50,17 @@ fn record_into(p: &str, out: &std::path::Path) -> Child {
     )
 }
 
+/// Plays `live` back with `dpdl-replay` and `args`, to its end.
+fn replay_file(live: &std::path::Path, args: &[&str]) {
+    let status = Command::new(env!("CARGO_BIN_EXE_dpdl-replay"))
+        .current_dir(root())
+        .arg(live)
+        .args(args)
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
 fn stop(mut c: Child) {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
@@ -98,13 +109,10 @@ fn replaying_an_episode_reproduces_its_predicates_and_operators() {
         std::thread::sleep(Duration::from_millis(10));
     }
     drop(watch);
-    let status = Command::new(env!("CARGO_BIN_EXE_dpdl-replay"))
-        .current_dir(root())
-        .arg(&live)
-        .args(["--prefix", &p, "--wait-subscribers", "2", "--rate", "1.0"])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    replay_file(
+        &live,
+        &["--prefix", &p, "--wait-subscribers", "2", "--rate", "1.0"],
+    );
     std::thread::sleep(Duration::from_millis(300));
     stop(arbiter);
     stop(perception);
@@ -176,13 +184,7 @@ fn the_learned_perception_gives_the_same_predicates_with_the_world_truth_zeroed(
         if zero_truth {
             args.push("--zero-truth");
         }
-        let status = Command::new(env!("CARGO_BIN_EXE_dpdl-replay"))
-            .current_dir(root())
-            .arg(&live)
-            .args(&args)
-            .status()
-            .unwrap();
-        assert!(status.success());
+        replay_file(&live, &args);
         std::thread::sleep(Duration::from_millis(500));
         stop(perception);
         stop(rec);
