@@ -34,17 +34,22 @@ pub struct SegImage<'a> {
 pub fn visible_pixels(scene: &KitchenConfig, seg: &SegImage) -> Vec<u32> {
     // One pass over the image with a 256-entry table, then one lookup per object.
     let mut per_id = [0u32; 256];
+    count_ids(seg, &mut per_id);
+    scene
+        .objects
+        .iter()
+        .map(|o| per_id[o.seg_id as usize])
+        .collect()
+}
+
+/// Adds each pixel's id of `seg` to `per_id`.
+fn count_ids(seg: &SegImage, per_id: &mut [u32; 256]) {
     let stride = seg.stride.max(seg.width);
     for row in seg.ids.chunks(stride).take(seg.height) {
         for &id in &row[..seg.width.min(row.len())] {
             per_id[id as usize] += 1;
         }
     }
-    scene
-        .objects
-        .iter()
-        .map(|o| per_id[o.seg_id as usize])
-        .collect()
 }
 
 /// What the camera saw of each object at one frame, scene order.
@@ -60,6 +65,8 @@ pub struct Sightings {
 /// detected. Sim time going backwards (an episode reset) forgets every sighting.
 #[derive(Debug, Clone)]
 pub struct Tracker {
+    /// Each object's segmentation id, scene order.
+    seg_ids: Vec<u8>,
     min_fraction: f64,
     hold_ns: u64,
     last_seen_ns: Vec<Option<u64>>,
@@ -71,6 +78,7 @@ impl Tracker {
     pub fn new(scene: &KitchenConfig) -> Self {
         let th = &scene.predicates;
         Self {
+            seg_ids: scene.objects.iter().map(|o| o.seg_id).collect(),
             min_fraction: th.detected_min_fraction,
             hold_ns: (th.tracked_hold_s * 1e9).round() as u64,
             last_seen_ns: vec![None; scene.objects.len()],
@@ -82,6 +90,15 @@ impl Tracker {
     pub fn reset(&mut self) {
         self.last_seen_ns.iter_mut().for_each(|s| *s = None);
         self.last_frame_ns = None;
+    }
+
+    /// The sightings of the segmentation frame `seg` taken at `sim_time_ns` (counts its
+    /// pixels, then [`Tracker::see`]).
+    pub fn see_image(&mut self, sim_time_ns: u64, seg: &SegImage) -> Sightings {
+        let mut per_id = [0u32; 256];
+        count_ids(seg, &mut per_id);
+        let px: Vec<u32> = self.seg_ids.iter().map(|&id| per_id[id as usize]).collect();
+        self.see(sim_time_ns, &px, seg.width * seg.height)
     }
 
     /// The sightings of a frame taken at `sim_time_ns` whose `width` x `height` pixels

@@ -2,7 +2,7 @@
 //! pipeline published, Ctrl-C leaves a complete file, a cut file is refused clearly.
 
 use dpdl_dataset::{DatasetError, Episode};
-use dpdl_kitchen::{FactTable, KitchenConfig, SegImage, Tracker, visible_pixels};
+use dpdl_kitchen::{FactTable, KitchenConfig, SegImage, Tracker};
 use dpdl_rt::Pipeline;
 use dpdl_test_support::{printed, root};
 use std::path::PathBuf;
@@ -127,11 +127,7 @@ fn a_recorded_lockstep_episode_reads_back_as_published() {
             height: h,
             stride: ids.len() / h,
         };
-        let seen = tracker.see(
-            f.header.header.sim_time_ns,
-            &visible_pixels(&scene, &seg),
-            w * h,
-        );
+        let seen = tracker.see_image(f.header.header.sim_time_ns, &seg);
         detections += seen.detected.iter().filter(|&&d| d).count();
         let truth = table.eval_wire(js, wt, Some(&seen)).unwrap();
         for (k, (t, published)) in truth.iter().zip(&s.labels).enumerate() {

@@ -345,11 +345,7 @@ fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cach
                 height: h.height as usize,
                 stride: ids.len() / (h.height as usize).max(1),
             };
-            let seen = tracker.borrow_mut().see(
-                h.header.sim_time_ns,
-                &dpdl_kitchen::visible_pixels(t.scene(), &seg),
-                seg.width * seg.height,
-            );
+            let seen = tracker.borrow_mut().see_image(h.header.sim_time_ns, &seg);
             t.eval_wire(js, wt, Some(&seen))
         }
         _ => Some(s.labels.clone()),
