@@ -10,6 +10,9 @@
 //! [`Confirm`] is the run-time sibling: a change of decision passes once the new choice
 //! has been made on every frame for a fixed time, so that a predicate flickering for a
 //! frame or two (a learned perception's noise) cannot switch operators back and forth.
+//! Some choices may pass it at once ([`Confirm::passing_at_once`]): the arbiter's "goal
+//! reached", which a learned perception may see only now and then once the object is shut
+//! away in the drawer, and which ends the episode only where the world agrees.
 
 /// What to publish at sim time `now_ns` when the arbiter chose `(key, value)`: the choice,
 /// or the one held while a change is held back ([`Dwell`], [`Confirm`]).
@@ -120,6 +123,8 @@ pub struct Confirm<K, V> {
     held: Option<(K, V)>,
     /// The new key being confirmed, and since when it has been chosen.
     pending: Option<(K, u64)>,
+    /// Keys that pass without confirmation.
+    at_once: Option<fn(&K) -> bool>,
 }
 
 impl<K: Copy + PartialEq, V: Copy> Confirm<K, V> {
@@ -135,6 +140,16 @@ impl<K: Copy + PartialEq, V: Copy> Confirm<K, V> {
             confirm_ns: (s * 1e9) as u64,
             held: None,
             pending: None,
+            at_once: None,
+        }
+    }
+
+    /// The same, but a change to a key for which `at_once` holds passes without waiting
+    /// (a change away from it is confirmed as any other).
+    pub fn passing_at_once(self, at_once: fn(&K) -> bool) -> Self {
+        Self {
+            at_once: Some(at_once),
+            ..self
         }
     }
 
@@ -144,7 +159,7 @@ impl<K: Copy + PartialEq, V: Copy> Confirm<K, V> {
             self.held = Some((key, value));
             return (key, value);
         };
-        if held_key == key {
+        if held_key == key || self.at_once.is_some_and(|f| f(&key)) {
             self.pending = None;
             self.held = Some((key, value));
             return (key, value);
@@ -282,6 +297,17 @@ mod tests {
         assert_eq!(c.pace(3, (), 640 * MS).0, 1);
         assert_eq!(c.pace(3, (), 900 * MS).0, 1);
         assert_eq!(c.pace(3, (), 940 * MS).0, 3);
+    }
+
+    #[test]
+    fn a_key_passing_at_once_is_not_held_but_leaving_it_is() {
+        let mut c = Confirm::new(0.3).passing_at_once(|k: &u32| *k == 9);
+        c.pace(1, (), 0);
+        assert_eq!(c.pace(2, (), 100 * MS).0, 1, "others wait");
+        assert_eq!(c.pace(9, (), 150 * MS).0, 9, "9 passes at once");
+        assert!(!c.holding(), "and cancels the pending change");
+        assert_eq!(c.pace(1, (), 200 * MS).0, 9, "leaving 9 is confirmed");
+        assert_eq!(c.pace(1, (), 500 * MS).0, 1);
     }
 
     #[test]

@@ -9,7 +9,8 @@
 //! - [`choose`]: operator choice per the paper's Algorithm 1, with hysteresis;
 //! - [`task`]: task files, and [`TaskWorld`] (domain + task + grounding, loaded at once);
 //! - [`dwell`]: demonstration pacing (a change of decision held back a random time), and
-//!   the run-time debounce of decisions ([`Confirm`]).
+//!   the run-time debounce of decisions ([`Confirm`]);
+//! - [`step`]: the arbiter process's step (decide, pace, whether to publish), transport-free.
 
 pub mod bitset;
 pub mod choose;
@@ -20,6 +21,7 @@ pub mod pddl;
 pub mod rlds;
 pub mod search;
 mod sexpr;
+pub mod step;
 pub mod task;
 
 pub use bitset::BitSet;
@@ -30,4 +32,5 @@ pub use ground::{Cond, GroundOp, GroundTask};
 pub use pddl::{Domain, Problem};
 pub use rlds::{ChainStep, RldsChain};
 pub use search::{Limits, Plan, SearchKind, plan};
+pub use step::{ArbiterStep, Choice, ChoiceKind, Frame, Step};
 pub use task::{Task, TaskWorld};

@@ -11,17 +11,15 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use dpdl_codec::OperatorTable;
 use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, Refused, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
 use dpdl_symbolic::{
-    Arbiter, Confirm, Decision, Domain, Dwell, GroundTask, Limits, Pace, Problem, RldsChain,
+    Arbiter, ArbiterStep, Decision, Domain, Frame, GroundTask, Limits, Problem, RldsChain,
     SearchKind, Task, TaskWorld, Thresholds, plan,
 };
-use shm_types::{
-    MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
-    topic,
-};
+use shm_types::{Header, OperatorCommand, PredicateState, topic};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -207,14 +205,6 @@ fn export(cli: &Cli, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The last decision, as published.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Published {
-    status: OperatorStatus,
-    op: u32,
-    epoch: u64,
-}
-
 fn run(cli: &Cli) -> Result<()> {
     let (config, task, ground, search) = load(cli)?;
     let lockstep = config.mode == dpdl_rt::Mode::Lockstep;
@@ -231,14 +221,21 @@ fn run(cli: &Cli) -> Result<()> {
         shm_types::MAX_PREDICATES
     );
     let initial = plan_or_unsolvable(&ground, search)?;
-    let mut arbiter =
-        Arbiter::with_plan(ground, &initial.ops, thresholds, search, Limits::default())?;
+    let arbiter = Arbiter::with_plan(ground, &initial.ops, thresholds, search, Limits::default())?;
     let mut trace = match &cli.trace {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
         )),
         None => None,
     };
+
+    // Predicates come at the camera's rate: rate-aware, sleep until they are due, then poll.
+    let mut anticipate = config
+        .realtime
+        .anticipator(config.mode, config.rates.camera_hz as f64)?;
+    let publish_every = lockstep || anticipate.is_some();
+    let table = OperatorTable::new(arbiter.task());
+    let mut step = paced(cli, a.confirm_s, ArbiterStep::new(arbiter, publish_every))?;
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
     if let Some(warning) = config.realtime.apply(config.mode) {
@@ -253,11 +250,6 @@ fn run(cli: &Cli) -> Result<()> {
         waitset.attach_notification(operator.connect_listener().context("state writer")?)?;
     let heartbeat_period = Duration::from_secs_f64(1.0 / a.heartbeat_hz);
     let _heartbeat = waitset.attach_interval(heartbeat_period)?;
-    // Predicates come at the camera's rate: rate-aware, sleep until they are due, then poll.
-    let mut anticipate = config
-        .realtime
-        .anticipator(config.mode, config.rates.camera_hz as f64)?;
-    let publish_every = lockstep || anticipate.is_some();
     eprintln!(
         "dpdl-arbiter: task {} ({} operators planned), prefix {}, table hash {hash:#018x}",
         task.name,
@@ -265,51 +257,7 @@ fn run(cli: &Cli) -> Result<()> {
         pipeline.prefix()
     );
 
-    if let Some(max_s) = cli.dwell_max_s
-        && !(max_s.is_finite() && (0.0..=60.0).contains(&max_s))
-    {
-        bail!("--dwell-max-s must be within 0..=60 s, not {max_s}");
-    }
-    // From "no decision yet", so that the first operator waits too: demonstrations then
-    // also show the arm at rest in its start pose, where every evaluation begins.
-    let idle = OperatorCommand {
-        domain_hash: hash,
-        plan_epoch: arbiter.epoch(),
-        operator_index: NO_OPERATOR,
-        status: OperatorStatus::Idle as u32,
-        ..Default::default()
-    };
-    let idle_key = Published {
-        status: OperatorStatus::Idle,
-        op: NO_OPERATOR,
-        epoch: arbiter.epoch(),
-    };
-    let confirm_s = cli.confirm_s.unwrap_or(a.confirm_s);
-    if !(confirm_s.is_finite() && (0.0..=60.0).contains(&confirm_s)) {
-        bail!("--confirm-s must be within 0..=60 s, not {confirm_s}");
-    }
-    // What holds a change of choice back, in order: the run-time debounce, then the
-    // demonstration pacing.
-    let mut pacers: Vec<Box<dyn Pace<Published, OperatorCommand>>> = Vec::new();
-    if confirm_s > 0.0 {
-        pacers.push(Box::new(Confirm::new(confirm_s)));
-        eprintln!(
-            "dpdl-arbiter: a change of operator is published once chosen for {confirm_s} s of sim time"
-        );
-    }
-    if let Some(max_s) = cli.dwell_max_s {
-        pacers.push(Box::new(Dwell::starting_with(
-            max_s,
-            cli.dwell_seed,
-            idle_key,
-            idle,
-        )));
-        eprintln!(
-            "dpdl-arbiter: demonstration pacing: each change of choice held 0..{max_s} s of sim time"
-        );
-    }
-
-    let mut last: Option<(Published, OperatorCommand)> = None;
+    let mut last: Option<OperatorCommand> = None;
     let mut last_sent = Instant::now();
     let mut refused = Refusals::new("dpdl-arbiter", "a predicate state");
     while !shutdown::requested() {
@@ -342,60 +290,28 @@ fn run(cli: &Cli) -> Result<()> {
                     continue;
                 }
             };
-            let decision = arbiter.decide(probs);
-            let (status, op) = match decision {
-                Decision::GoalReached => (OperatorStatus::GoalReached, None),
-                Decision::Run { op, .. } => (OperatorStatus::Running, Some(op)),
-                Decision::NoPlan => (OperatorStatus::NoPlan, None),
+            let frame = Frame {
+                probs,
+                sim_time_ns: p.header.sim_time_ns,
+                disturbance_id: p.header.trace.disturbance_id,
             };
-            let published = Published {
-                status,
-                op: op.map_or(NO_OPERATOR, |o| o as u32),
-                epoch: arbiter.epoch(),
-            };
-            let mut cmd = OperatorCommand {
-                domain_hash: hash,
-                plan_epoch: arbiter.epoch(),
-                operator_index: published.op,
-                status: status as u32,
+            let out = step.step(frame, beat);
+            // The command answers this frame (lockstep matches ticks), held choice or not.
+            let header = Header {
+                trace: p.header.trace,
+                sim_time_ns: p.header.sim_time_ns,
                 ..Default::default()
             };
-            cmd.header.trace = p.header.trace;
-            cmd.header.sim_time_ns = p.header.sim_time_ns;
-            if let Some(o) = op {
-                let args = &arbiter.task().ops[o].args;
-                for (slot, name) in cmd.args.iter_mut().zip(args.iter().take(MAX_OPERATOR_ARGS)) {
-                    *slot = arbiter
-                        .task()
-                        .objects
-                        .iter()
-                        .position(|x| &x.name == name)
-                        .map_or(NO_OBJECT, |i| i as u32);
-                }
-                cmd.arg_count = args.len().min(MAX_OPERATOR_ARGS) as u32;
-            }
-            let (mut published, mut cmd) = (published, cmd);
-            for pacer in &mut pacers {
-                let (key, mut held) = pacer.pace(published, cmd, p.header.sim_time_ns);
-                // The held choice answers this frame (lockstep matches ticks).
-                held.header = cmd.header;
-                (published, cmd) = (key, held);
-            }
-            // A new disturbance is announced at once even when the choice stays the same,
-            // so everything downstream (and the reaction benchmark) sees when it was seen.
-            let new_disturbance = last.is_none_or(|(_, c)| {
-                c.header.trace.disturbance_id != p.header.trace.disturbance_id
-            });
-            let changed = last.map(|(l, _)| l) != Some(published);
-            if changed || publish_every || new_disturbance || beat {
+            let cmd = table.encode(out.choice, header);
+            if out.publish {
                 operator.publish(&cmd)?;
                 last_sent = Instant::now();
             }
             if let Some(w) = trace.as_mut() {
-                write_trace(w, &arbiter, &p, probs, decision, changed)?;
+                write_trace(w, step.arbiter(), &p, probs, out.decision, out.changed)?;
             }
-            last = Some((published, cmd));
-        } else if beat && let Some((_, cmd)) = &last {
+            last = Some(cmd);
+        } else if beat && let Some(cmd) = &last {
             operator.publish(cmd)?;
             last_sent = Instant::now();
         }
@@ -405,10 +321,35 @@ fn run(cli: &Cli) -> Result<()> {
     }
     eprintln!(
         "dpdl-arbiter: stopped ({} replans, {} predicate states refused)",
-        arbiter.replans(),
+        step.arbiter().replans(),
         refused.count()
     );
     Ok(())
+}
+
+/// The step with the debounce (`--confirm-s`, else the configured one) and, when
+/// collecting, the demonstration pacing, in that order.
+fn paced(cli: &Cli, configured_confirm_s: f64, step: ArbiterStep) -> Result<ArbiterStep> {
+    let confirm_s = cli.confirm_s.unwrap_or(configured_confirm_s);
+    if !(confirm_s.is_finite() && (0.0..=60.0).contains(&confirm_s)) {
+        bail!("--confirm-s must be within 0..=60 s, not {confirm_s}");
+    }
+    let mut step = step.with_debounce(confirm_s);
+    if confirm_s > 0.0 {
+        eprintln!(
+            "dpdl-arbiter: a change of operator is published once chosen for {confirm_s} s of sim time (the goal's being reached at once)"
+        );
+    }
+    if let Some(max_s) = cli.dwell_max_s {
+        if !(max_s.is_finite() && (0.0..=60.0).contains(&max_s)) {
+            bail!("--dwell-max-s must be within 0..=60 s, not {max_s}");
+        }
+        step = step.with_pacing(max_s, cli.dwell_seed);
+        eprintln!(
+            "dpdl-arbiter: demonstration pacing: each change of choice held 0..{max_s} s of sim time"
+        );
+    }
+    Ok(step)
 }
 
 fn write_trace(

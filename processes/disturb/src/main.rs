@@ -9,6 +9,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use dpdl_codec::OperatorTable;
 use dpdl_disturb::{
     Action, Resolved, Runner, Scenario, Target, check_teleport, object_index, resolve,
 };
@@ -251,6 +252,7 @@ fn run_scenario(
     let ground = TaskWorld::load(&config.domain_file(), &config.tasks_dir(), &scenario.task)
         .context("the scenario's task")?
         .ground;
+    let table = OperatorTable::new(&ground);
     eprintln!(
         "dpdl-disturb: scenario {} ({} events): {}",
         scenario.file.display(),
@@ -270,9 +272,9 @@ fn run_scenario(
         p.operators.drain(|c| {
             // A command of another table or beyond it (any process may write them) names
             // no operator: no scenario event fires on it.
-            active = match c.checked(ground.table_hash(), ground.ops.len()) {
-                Ok((_, Some(i))) => Some((ground.ops[i].name.clone(), ground.ops[i].args.clone())),
-                _ => None,
+            active = match table.decode(c) {
+                Ok(d) => d.op.map(|o| (o.name.clone(), o.args.clone())),
+                Err(_) => None,
             };
         })?;
         let Some(t) = p.truths.latest()? else {

@@ -17,6 +17,7 @@
 
 use anyhow::{Result, bail};
 use clap::Parser;
+use dpdl_codec::OperatorTable;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{
@@ -25,7 +26,7 @@ use dpdl_motion::{
 use dpdl_rt::{
     Mode, Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
-use dpdl_symbolic::{GroundTask, TaskWorld};
+use dpdl_symbolic::TaskWorld;
 use iceoryx2::prelude::*;
 use shm_types::{JointCommand, JointState, OperatorCommand, Trace, WorldTruth, topic};
 use std::path::PathBuf;
@@ -64,20 +65,13 @@ struct Latest {
     operator: Option<OperatorCommand>,
 }
 
-/// Turns operator commands into operator names, refusing another domain's.
-struct Operators {
-    ground: GroundTask,
-    hash: u64,
-}
-
-impl Operators {
-    fn key(&self, cmd: &OperatorCommand) -> Result<Option<OperatorKey>> {
-        let (_, index) = cmd.checked(self.hash, self.ground.ops.len())?;
-        Ok(index.map(|i| OperatorKey {
-            name: self.ground.ops[i].name.clone(),
-            args: self.ground.ops[i].args.clone(),
-        }))
-    }
+/// The operator a command names (none when it is not `Running`), refusing another
+/// table's command.
+fn operator_key(table: &OperatorTable, cmd: &OperatorCommand) -> Result<Option<OperatorKey>> {
+    Ok(table.decode(cmd)?.op.map(|o| OperatorKey {
+        name: o.name.clone(),
+        args: o.args.clone(),
+    }))
 }
 
 /// Says what motion does when it changes: the operator it follows, holding, refusals.
@@ -133,10 +127,7 @@ fn run(cli: &Cli) -> Result<()> {
         &config.arbiter.task,
     )?
     .ground;
-    let operators = Operators {
-        hash: ground.table_hash(),
-        ground,
-    };
+    let operators = OperatorTable::new(&ground);
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
     if let Some(warning) = config.realtime.apply(config.mode) {
@@ -210,7 +201,7 @@ fn run(cli: &Cli) -> Result<()> {
             // table (another domain, an index beyond it, an unknown status) is refused at
             // once, counted, and neither followed nor taken as the arbiter's heartbeat.
             let mut got = false;
-            operator_commands.drain(|o| match operators.key(o) {
+            operator_commands.drain(|o| match operator_key(&operators, o) {
                 Ok(_) => {
                     latest.operator = Some(*o);
                     got = true;
@@ -307,7 +298,7 @@ fn run(cli: &Cli) -> Result<()> {
         let obs = state.observation();
         let input = PolicyInput::with_truth(&obs);
         let (op, trace) = match (&hold_reason, &latest.operator) {
-            (None, Some(cmd)) => match operators.key(cmd) {
+            (None, Some(cmd)) => match operator_key(&operators, cmd) {
                 Ok(op) => (op, cmd.header.trace),
                 Err(e) => {
                     reporter.say(format!("holding: {e:#}"));
