@@ -2,13 +2,42 @@
 //!
 //! - [`OperatorTable`]: the arbiter's [`Choice`] as an [`OperatorCommand`] (operator index,
 //!   arguments as object indices, the table's hash) and a received command back to the
-//!   ground operator it names, refusing another table's.
+//!   ground operator it names, refusing another table's;
+//! - [`predicate_state`]: a perception's probabilities for one camera frame as the
+//!   [`PredicateState`] that answers it (read back with [`PredicateState::checked`]).
 
 use dpdl_symbolic::{Choice, ChoiceKind, GroundOp, GroundTask};
 use shm_types::{
-    Header, MAX_OPERATOR_ARGS, NO_OBJECT, NO_OPERATOR, OperatorCommand, OperatorRefusal,
-    OperatorStatus,
+    Header, ImageHeader, MAX_OPERATOR_ARGS, MAX_PREDICATES, NO_OBJECT, NO_OPERATOR,
+    OperatorCommand, OperatorRefusal, OperatorStatus, PredicateState,
 };
+
+/// The predicates of the camera frame `frame` (one probability per ground fact of the table
+/// `hash`, at most [`MAX_PREDICATES`]; the rest are cut), each bit set where p >= 0.5, with
+/// the frame's sim time and trace, and its sequence number as `trace.frame_seq` (what the
+/// message answers). `compute_us`: the backend's time on it.
+pub fn predicate_state(
+    hash: u64,
+    probs: &[f32],
+    compute_us: u32,
+    frame: &ImageHeader,
+) -> PredicateState {
+    let n = probs.len().min(MAX_PREDICATES);
+    let mut msg = PredicateState {
+        domain_hash: hash,
+        count: n as u32,
+        compute_us,
+        ..Default::default()
+    };
+    for (i, p) in probs[..n].iter().enumerate() {
+        msg.probability[i] = *p;
+        msg.set(i, *p >= 0.5);
+    }
+    msg.header.sim_time_ns = frame.header.sim_time_ns;
+    msg.header.trace = frame.header.trace;
+    msg.header.trace.frame_seq = frame.header.seq;
+    msg
+}
 
 /// A ground task's operators as the wire numbers them.
 #[derive(Debug, Clone)]
@@ -180,6 +209,26 @@ mod tests {
             let d = table.decode(&cmd).unwrap();
             assert_eq!((d.status, d.op, d.index), (status, None, None));
         }
+    }
+
+    #[test]
+    fn a_predicate_frame_round_trips_and_answers_its_frame() {
+        let mut frame = ImageHeader::default();
+        frame.header.seq = 41;
+        frame.header.sim_time_ns = 5_000;
+        frame.header.trace.sim_tick = 12;
+        let probs = [0.0, 0.49, 0.5, 1.0, 0.93];
+        let msg = predicate_state(0xabc, &probs, 250, &frame);
+        assert_eq!(msg.checked(0xabc, probs.len()).unwrap(), &probs);
+        assert_eq!(
+            (0..probs.len()).map(|i| msg.get(i)).collect::<Vec<_>>(),
+            [false, false, true, true, true]
+        );
+        assert_eq!(msg.compute_us, 250);
+        assert_eq!(msg.header.sim_time_ns, 5_000);
+        assert_eq!(msg.header.trace.sim_tick, 12);
+        assert_eq!(msg.header.trace.frame_seq, 41);
+        assert!(msg.checked(0xabd, probs.len()).is_err(), "another table");
     }
 
     #[test]

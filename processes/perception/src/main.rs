@@ -9,19 +9,19 @@
 //! segmentation's service.
 
 mod backend;
+mod pairing;
 
 use anyhow::{Context, Result, bail};
-use backend::{Backend, FrameInput, Oracle, Privileged};
+use backend::{Backend, FrameInput, Oracle};
 use clap::Parser;
+use dpdl_codec::predicate_state;
 use dpdl_kitchen::{KitchenConfig, SegImage, visible_pixels};
 use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, RtError, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
 use dpdl_symbolic::TaskWorld;
-use shm_types::{
-    ImageEncoding, ImageHeader, JointState, MAX_PREDICATES, PredicateState, WorldTruth, topic,
-};
-use std::collections::BTreeMap;
+use pairing::Pairing;
+use shm_types::{ImageEncoding, ImageHeader, MAX_PREDICATES, topic};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -54,8 +54,6 @@ struct Cli {
 
 /// The shipped V-TCN, relative to the configuration file's directory.
 const SHIPPED_MODEL: &str = "../models/vtcn-perception";
-/// How many ticks of joint states and truths to keep while waiting for their frame.
-const KEEP_TICKS: usize = 64;
 /// Longest wait for input before checking for shutdown, ns.
 const WAIT_NS: u64 = 500_000_000;
 /// Frames held while waiting for their state (below the reader's borrow limit).
@@ -161,12 +159,8 @@ fn run(cli: &Cli) -> Result<()> {
         }
     );
 
-    let mut by_tick_joints: BTreeMap<u64, JointState> = BTreeMap::new();
-    let mut by_tick_truth: BTreeMap<u64, WorldTruth> = BTreeMap::new();
-    // Each segmentation frame is reduced to its objects' pixel counts on arrival.
-    let mut by_tick_visible: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
-    // Frames waiting for their tick's state, still in shared memory (no copy).
-    let mut pending: Vec<dpdl_rt::ImageSample> = Vec::new();
+    // Frames wait for their tick's state still in shared memory (no copy).
+    let mut pairing = Pairing::new(backend.needs_truth(), MAX_HELD_FRAMES);
     let mut published = 0u64;
     let mut refused = Refusals::new("dpdl-perception", "a camera image");
     let camera = ExpectedImage {
@@ -181,16 +175,13 @@ fn run(cli: &Cli) -> Result<()> {
             || frames.has_samples(),
         )?;
         predicates.serve_late_joiners()?;
-        joints.drain(|j| {
-            by_tick_joints.insert(j.header.trace.sim_tick, *j);
-        })?;
+        joints.drain(|j| pairing.joints(*j))?;
         if let Some(truths) = &truths {
-            truths.drain(|t| {
-                by_tick_truth.insert(t.header.trace.sim_tick, *t);
-            })?;
+            truths.drain(|t| pairing.truth(*t))?;
         }
         if let Some(segs) = &segs {
             segs.clear_events()?;
+            // Each segmentation frame is reduced to its objects' pixel counts on arrival.
             while let Some(s) = camera.next(segs, ImageEncoding::SegU8, &mut refused)? {
                 let h = *s.header();
                 let seg = SegImage {
@@ -199,7 +190,7 @@ fn run(cli: &Cli) -> Result<()> {
                     height: h.height as usize,
                     stride: h.row_stride_bytes as usize,
                 };
-                by_tick_visible.insert(h.header.trace.sim_tick, visible_pixels(&scene, &seg));
+                pairing.visible_px(h.header.trace.sim_tick, visible_pixels(&scene, &seg));
             }
         }
         frames.clear_events()?;
@@ -207,60 +198,26 @@ fn run(cli: &Cli) -> Result<()> {
             if let Some(a) = anticipate.as_mut() {
                 a.arrived(f.header().header.publish_ns);
             }
-            // A reader may hold only a few samples at once: the oldest waiting one goes.
-            if pending.len() >= MAX_HELD_FRAMES {
-                pending.remove(0);
-            }
-            pending.push(f);
+            pairing.frame(f);
         }
-        // Answer every frame whose tick's state has arrived, oldest first.
-        pending.retain(|f| {
-            let h = *f.header();
-            let tick = h.header.trace.sim_tick;
-            let Some(j) = by_tick_joints.get(&tick) else {
-                return true;
-            };
-            let truth = match (by_tick_truth.get(&tick), by_tick_visible.get(&tick)) {
-                (Some(truth), Some(visible_px)) => Some(Privileged { truth, visible_px }),
-                _ if backend.needs_truth() => return true,
-                _ => None,
-            };
-            let frame = FrameInput {
-                header: &h,
-                rgb: f.pixels(),
-                joints: j,
-            };
-            let started = std::time::Instant::now();
-            let probs = backend.predicates(&frame, truth.as_ref());
-            let mut msg = PredicateState {
-                domain_hash: hash,
-                count: probs.len() as u32,
-                compute_us: started.elapsed().as_micros().min(u32::MAX as u128) as u32,
-                ..Default::default()
-            };
-            for (i, p) in probs.iter().enumerate() {
-                msg.probability[i] = *p;
-                msg.set(i, *p >= 0.5);
-            }
-            msg.header.sim_time_ns = h.header.sim_time_ns;
-            msg.header.trace = h.header.trace;
-            // The frame's own sequence number and capture time identify what this answers.
-            msg.header.trace.frame_seq = h.header.seq;
-            if let Err(e) = predicates.publish(&msg) {
-                eprintln!("dpdl-perception: {e}");
-            }
-            published += 1;
-            false
-        });
-        while by_tick_joints.len() > KEEP_TICKS {
-            by_tick_joints.pop_first();
-        }
-        while by_tick_truth.len() > KEEP_TICKS {
-            by_tick_truth.pop_first();
-        }
-        while by_tick_visible.len() > KEEP_TICKS {
-            by_tick_visible.pop_first();
-        }
+        pairing.answer(
+            |f| f.header().header.trace.sim_tick,
+            |f, joints, truth| {
+                let frame = FrameInput {
+                    header: f.header(),
+                    rgb: f.pixels(),
+                    joints,
+                };
+                let started = std::time::Instant::now();
+                let probs = backend.predicates(&frame, truth.as_ref());
+                let compute_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
+                let msg = predicate_state(hash, &probs, compute_us, f.header());
+                if let Err(e) = predicates.publish(&msg) {
+                    eprintln!("dpdl-perception: {e}");
+                }
+                published += 1;
+            },
+        );
     }
     let polling = anticipate.map_or(String::new(), |a| format!("; frames {}", a.stats()));
     eprintln!(
