@@ -3,13 +3,16 @@
 //! - [`trajectory`]: joint trajectories within position, velocity and acceleration limits;
 //! - [`Executor`]: operator in, joint command out, over a [`Policy`];
 //! - [`policy`]: the policy seam and the [`Expert`];
-//! - [`Watchdog`]: which input stream is too old to act on.
+//! - [`Watchdog`]: which input stream is too old to act on;
+//! - [`Controller`]: the motion process's per-tick step (resets, holds, refusals, what to log).
 
+pub mod controller;
 pub mod executor;
 pub mod policy;
 pub mod trajectory;
 pub mod watchdog;
 
+pub use controller::{Controller, TickInput, TickOutput};
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
 pub use policy::{Expert, Policy, PolicyInput};
 pub use trajectory::{JointLimits, TargetError, Trajectory};

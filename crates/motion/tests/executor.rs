@@ -266,3 +266,68 @@ fn the_expert_refuses_a_tick_without_the_truth() {
         "{err}"
     );
 }
+
+/// The motion process's step: a refused operator and a watchdog hold are said once each,
+/// the arm holds on both, and an episode reset starts again from the current joints.
+#[test]
+fn the_controller_holds_says_why_once_and_starts_over_on_a_reset() {
+    use dpdl_motion::{Controller, TickInput};
+    let (scene, exec) = setup();
+    let objects = scene.sample(0).objects;
+    let home = scene.robot.home;
+    let obs = observe(&scene, &objects, home);
+    let mut c = Controller::new(exec);
+    let tick = |c: &mut Controller, k: u64, operator, hold: Option<&str>| {
+        c.tick(TickInput {
+            time_s: k as f64 / 120.0,
+            sim_time_ns: k * 8_333_333,
+            policy: PolicyInput::with_truth(&obs),
+            operator,
+            hold: hold.map(String::from),
+        })
+        .unwrap()
+    };
+    let first = tick(&mut c, 0, Err("another table".into()), None);
+    assert_eq!(first.said, vec!["holding: another table".to_string()]);
+    assert_eq!(first.command.position, home);
+    assert!(
+        tick(&mut c, 1, Err("another table".into()), None)
+            .said
+            .is_empty()
+    );
+    let bad = tick(&mut c, 2, Ok(Some(op("juggle", &[]))), None);
+    assert_eq!(bad.said.len(), 1);
+    assert!(bad.said[0].starts_with("refused:"), "{:?}", bad.said);
+    assert_eq!(
+        bad.command.position, home,
+        "a refused operator holds the arm"
+    );
+    let run = tick(
+        &mut c,
+        3,
+        Ok(Some(op("approach-obj", &["sugar_box"]))),
+        None,
+    );
+    assert_eq!(
+        run.said,
+        vec!["executing (approach-obj sugar_box)".to_string()]
+    );
+    let held = tick(
+        &mut c,
+        4,
+        Ok(Some(op("approach-obj", &["sugar_box"]))),
+        Some("no predicates yet"),
+    );
+    assert_eq!(
+        held.said,
+        vec!["watchdog: holding the arm: no predicates yet".to_string()]
+    );
+    // Sim time going back: an episode reset, said, and the arm starts from where it is.
+    let reset = tick(&mut c, 1, Ok(None), None);
+    assert!(
+        reset.said[0].starts_with("the sim was reset"),
+        "{:?}",
+        reset.said
+    );
+    assert_eq!(reset.command.position, home);
+}

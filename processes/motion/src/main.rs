@@ -15,13 +15,14 @@
 //!   (`trace.sim_tick == k`); then it answers with the command for k. A decision that does
 //!   not come within `--lockstep-timeout-s` is the lockstep watchdog: the arm holds.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_codec::OperatorTable;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{
-    Command, Executor, Expert, JointLimits, OperatorKey, PolicyInput, Stream, Watchdog,
+    Command, Controller, Executor, Expert, JointLimits, OperatorKey, PolicyInput, Stream,
+    TickInput, Watchdog,
 };
 use dpdl_rt::{
     Mode, Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
@@ -74,21 +75,6 @@ fn operator_key(table: &OperatorTable, cmd: &OperatorCommand) -> Result<Option<O
     }))
 }
 
-/// Says what motion does when it changes: the operator it follows, holding, refusals.
-#[derive(Default)]
-struct Reporter {
-    last: String,
-}
-
-impl Reporter {
-    fn say(&mut self, what: String) {
-        if what != self.last {
-            eprintln!("dpdl-motion: {what}");
-            self.last = what;
-        }
-    }
-}
-
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
     config
@@ -115,10 +101,10 @@ fn run(cli: &Cli) -> Result<()> {
         velocity,
         acceleration,
     };
-    let mut executor = Executor::new(
+    let mut controller = Controller::new(Executor::new(
         Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
         limits,
-    );
+    ));
     // The ground operators do not depend on the task (the kitchen's things are domain
     // constants): the configured task's grounding gives the operator table.
     let ground = TaskWorld::load(
@@ -163,9 +149,7 @@ fn run(cli: &Cli) -> Result<()> {
         .realtime
         .anticipator(mode, config.rates.camera_hz as f64)?;
     let mut latest = Latest::default();
-    let mut reporter = Reporter::default();
     let mut refused = Refusals::new("dpdl-motion", "an operator command");
-    let mut last_sim_ns = 0u64;
     let mut sent = 0u64;
     let start_ns = monotonic_ns();
     // Realtime: control ticks on absolute deadlines (late ones are skipped, not replayed);
@@ -273,7 +257,10 @@ fn run(cli: &Cli) -> Result<()> {
             }
         };
         let (Some(js), Some(wt)) = (latest.joints, latest.truth) else {
-            reporter.say("waiting for the sim's joint state and truth".into());
+            if let Some(line) = controller.say("waiting for the sim's joint state and truth".into())
+            {
+                eprintln!("dpdl-motion: {line}");
+            }
             if mode == Mode::Realtime {
                 next_ns += period_ns;
                 let now = monotonic_ns();
@@ -283,56 +270,25 @@ fn run(cli: &Cli) -> Result<()> {
             }
             continue;
         };
-        // An episode reset (sim time going back) puts the arm back at its start pose:
-        // start again from where it is, not from the old setpoint.
-        if js.header.sim_time_ns < last_sim_ns {
-            executor.reset();
-            reporter.say(format!(
-                "the sim was reset ({:.2} s -> {:.2} s of sim time): starting from the current joints",
-                last_sim_ns as f64 / 1e9,
-                js.header.sim_time_ns as f64 / 1e9
-            ));
-        }
-        last_sim_ns = js.header.sim_time_ns;
         let state = WireState::new(&js, &wt);
         let obs = state.observation();
-        let input = PolicyInput::with_truth(&obs);
-        let (op, trace) = match (&hold_reason, &latest.operator) {
-            (None, Some(cmd)) => match operator_key(&operators, cmd) {
-                Ok(op) => (op, cmd.header.trace),
-                Err(e) => {
-                    reporter.say(format!("holding: {e:#}"));
-                    (None, cmd.header.trace)
-                }
-            },
-            (Some(reason), _) => {
-                reporter.say(format!("watchdog: holding the arm: {reason}"));
-                (
-                    None,
-                    latest.operator.map_or(Trace::default(), |c| c.header.trace),
-                )
-            }
-            (None, None) => (None, Trace::default()),
-        };
-        let command = match executor.step(time_s, op.as_ref(), &input) {
-            Ok(c) => {
-                if hold_reason.is_none() {
-                    match &op {
-                        Some(o) => reporter.say(format!("executing {o}")),
-                        None => reporter.say("holding: no operator to run".into()),
-                    }
-                }
-                c
-            }
-            Err(e) => {
-                // Refused targets are never sent: the executor holds where it was.
-                reporter.say(format!("refused: {e}"));
-                match executor.step(time_s, op.as_ref(), &input) {
-                    Ok(c) => c,
-                    Err(e) => bail!("cannot even hold: {e}"),
-                }
-            }
-        };
+        let trace = latest.operator.map_or(Trace::default(), |c| c.header.trace);
+        let out = controller
+            .tick(TickInput {
+                time_s,
+                sim_time_ns: js.header.sim_time_ns,
+                policy: PolicyInput::with_truth(&obs),
+                operator: latest
+                    .operator
+                    .map_or(Ok(None), |cmd| operator_key(&operators, &cmd))
+                    .map_err(|e| format!("{e:#}")),
+                hold: hold_reason,
+            })
+            .context("cannot even hold the arm")?;
+        for line in out.said {
+            eprintln!("dpdl-motion: {line}");
+        }
+        let command = out.command;
         publish(
             &joint_commands,
             &command,
