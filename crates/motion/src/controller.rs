@@ -3,6 +3,19 @@
 
 use crate::{Command, ExecError, Executor, OperatorKey, PolicyInput};
 
+/// What the arbiter asks motion to do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ask {
+    /// Run this operator.
+    Run(OperatorKey),
+    /// The goal is reached: finish the movement of the operator in progress (the
+    /// expert's push shuts the drawer to its stop), then rest there. Stopping at once
+    /// would leave a drawer a perception read as shut a centimetre open.
+    Finish,
+    /// Hold the arm where it is (no plan, nothing chosen yet).
+    Hold,
+}
+
 /// One control tick's inputs.
 pub struct TickInput<'a> {
     /// The trajectory clock, s (the control tick's time in lockstep, wall time in realtime).
@@ -11,8 +24,8 @@ pub struct TickInput<'a> {
     pub sim_time_ns: u64,
     /// What the policy sees.
     pub policy: PolicyInput<'a>,
-    /// The operator the arbiter asks for (`Ok(None)`: none), or why its command was refused.
-    pub operator: Result<Option<OperatorKey>, String>,
+    /// What the arbiter asks for, or why its command was refused.
+    pub operator: Result<Ask, String>,
     /// Why the arm holds whatever was asked (a stale stream, a missed lockstep decision).
     pub hold: Option<String>,
 }
@@ -68,11 +81,18 @@ impl Controller {
         let (op, why) = match (t.hold, t.operator) {
             (Some(reason), _) => (None, format!("watchdog: holding the arm: {reason}")),
             (None, Err(refused)) => (None, format!("holding: {refused}")),
-            (None, Ok(Some(op))) => {
+            (None, Ok(Ask::Run(op))) => {
                 let what = format!("executing {op}");
                 (Some(op), what)
             }
-            (None, Ok(None)) => (None, "holding: no operator to run".into()),
+            (None, Ok(Ask::Finish)) => match self.executor.active().cloned() {
+                Some(op) => {
+                    let what = format!("goal reached: finishing {op}, then resting");
+                    (Some(op), what)
+                }
+                None => (None, "goal reached: holding".into()),
+            },
+            (None, Ok(Ask::Hold)) => (None, "holding: no operator to run".into()),
         };
         let command = match self.executor.step(t.time_s, op.as_ref(), &t.policy) {
             Ok(c) => {

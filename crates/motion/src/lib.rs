@@ -12,7 +12,7 @@ pub mod policy;
 pub mod trajectory;
 pub mod watchdog;
 
-pub use controller::{Controller, TickInput, TickOutput};
+pub use controller::{Ask, Controller, TickInput, TickOutput};
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
 pub use policy::{Expert, Policy, PolicyInput};
 pub use trajectory::{JointLimits, TargetError, Trajectory};

@@ -271,7 +271,7 @@ fn the_expert_refuses_a_tick_without_the_truth() {
 /// the arm holds on both, and an episode reset starts again from the current joints.
 #[test]
 fn the_controller_holds_says_why_once_and_starts_over_on_a_reset() {
-    use dpdl_motion::{Controller, TickInput};
+    use dpdl_motion::{Ask, Controller, TickInput};
     let (scene, exec) = setup();
     let objects = scene.sample(0).objects;
     let home = scene.robot.home;
@@ -295,7 +295,7 @@ fn the_controller_holds_says_why_once_and_starts_over_on_a_reset() {
             .said
             .is_empty()
     );
-    let bad = tick(&mut c, 2, Ok(Some(op("juggle", &[]))), None);
+    let bad = tick(&mut c, 2, Ok(Ask::Run(op("juggle", &[]))), None);
     assert_eq!(bad.said.len(), 1);
     assert!(bad.said[0].starts_with("refused:"), "{:?}", bad.said);
     assert_eq!(
@@ -305,17 +305,42 @@ fn the_controller_holds_says_why_once_and_starts_over_on_a_reset() {
     let run = tick(
         &mut c,
         3,
-        Ok(Some(op("approach-obj", &["sugar_box"]))),
+        Ok(Ask::Run(op("approach-obj", &["sugar_box"]))),
         None,
     );
     assert_eq!(
         run.said,
         vec!["executing (approach-obj sugar_box)".to_string()]
     );
+    // The goal reached mid-operator: the movement goes on to its end.
+    let finishing = tick(&mut c, 4, Ok(Ask::Finish), None);
+    assert_eq!(
+        finishing.said,
+        vec!["goal reached: finishing (approach-obj sugar_box), then resting".to_string()]
+    );
+    let moving =
+        |out: &dpdl_motion::TickOutput| out.command.velocity.iter().any(|v| v.abs() > 1e-9);
+    assert!(
+        moving(&finishing),
+        "the arm keeps moving to the operator's end"
+    );
+    let mut k = 5;
+    let rest = loop {
+        let out = tick(&mut c, k, Ok(Ask::Finish), None);
+        if !moving(&out) {
+            break out;
+        }
+        k += 1;
+        assert!(k < 120 * 30, "the movement ends");
+    };
+    assert_ne!(
+        rest.command.position, home,
+        "it rests at the operator's end, not where it was"
+    );
     let held = tick(
         &mut c,
-        4,
-        Ok(Some(op("approach-obj", &["sugar_box"]))),
+        k + 1,
+        Ok(Ask::Run(op("approach-obj", &["sugar_box"]))),
         Some("no predicates yet"),
     );
     assert_eq!(
@@ -323,7 +348,7 @@ fn the_controller_holds_says_why_once_and_starts_over_on_a_reset() {
         vec!["watchdog: holding the arm: no predicates yet".to_string()]
     );
     // Sim time going back: an episode reset, said, and the arm starts from where it is.
-    let reset = tick(&mut c, 1, Ok(None), None);
+    let reset = tick(&mut c, 1, Ok(Ask::Hold), None);
     assert!(
         reset.said[0].starts_with("the sim was reset"),
         "{:?}",

@@ -2,7 +2,9 @@
 //!
 //! Follows the arbiter's `OperatorCommand`: the policy turns the operator into target
 //! joints, the executor drives there within the joint limits, and a `JointCommand` goes out
-//! every control tick carrying the trace of the decision it follows.
+//! every control tick carrying the trace of the decision it follows. When the arbiter
+//! reports the goal reached, the movement in progress is finished and the arm rests at
+//! its end; with no plan (or nothing chosen) it holds where it is.
 //!
 //! Modes:
 //! - realtime: one tick per control period against CLOCK_MONOTONIC, and one more at once
@@ -21,7 +23,7 @@ use dpdl_codec::OperatorTable;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{
-    Command, Controller, Executor, Expert, JointLimits, OperatorKey, PolicyInput, Stream,
+    Ask, Command, Controller, Executor, Expert, JointLimits, OperatorKey, PolicyInput, Stream,
     TickInput, Watchdog,
 };
 use dpdl_rt::{
@@ -29,7 +31,9 @@ use dpdl_rt::{
 };
 use dpdl_symbolic::TaskWorld;
 use iceoryx2::prelude::*;
-use shm_types::{JointCommand, JointState, OperatorCommand, Trace, WorldTruth, topic};
+use shm_types::{
+    JointCommand, JointState, OperatorCommand, OperatorStatus, Trace, WorldTruth, topic,
+};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -66,13 +70,17 @@ struct Latest {
     operator: Option<OperatorCommand>,
 }
 
-/// The operator a command names (none when it is not `Running`), refusing another
-/// table's command.
-fn operator_key(table: &OperatorTable, cmd: &OperatorCommand) -> Result<Option<OperatorKey>> {
-    Ok(table.decode(cmd)?.op.map(|o| OperatorKey {
-        name: o.name.clone(),
-        args: o.args.clone(),
-    }))
+/// What a command asks motion to do, refusing another table's command.
+fn ask(table: &OperatorTable, cmd: &OperatorCommand) -> Result<Ask> {
+    let d = table.decode(cmd)?;
+    Ok(match (d.status, d.op) {
+        (OperatorStatus::Running, Some(o)) => Ask::Run(OperatorKey {
+            name: o.name.clone(),
+            args: o.args.clone(),
+        }),
+        (OperatorStatus::GoalReached, _) => Ask::Finish,
+        _ => Ask::Hold,
+    })
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -185,7 +193,7 @@ fn run(cli: &Cli) -> Result<()> {
             // table (another domain, an index beyond it, an unknown status) is refused at
             // once, counted, and neither followed nor taken as the arbiter's heartbeat.
             let mut got = false;
-            operator_commands.drain(|o| match operator_key(&operators, o) {
+            operator_commands.drain(|o| match ask(&operators, o) {
                 Ok(_) => {
                     latest.operator = Some(*o);
                     got = true;
@@ -280,7 +288,7 @@ fn run(cli: &Cli) -> Result<()> {
                 policy: PolicyInput::with_truth(&obs),
                 operator: latest
                     .operator
-                    .map_or(Ok(None), |cmd| operator_key(&operators, &cmd))
+                    .map_or(Ok(Ask::Hold), |cmd| ask(&operators, &cmd))
                     .map_err(|e| format!("{e:#}")),
                 hold: hold_reason,
             })
