@@ -74,7 +74,8 @@ pub struct Outcome {
     pub reason: String,
     /// Sim time at the end, s: for a success, that of the arbiter's decision reporting the
     /// goal (in lockstep a function of the seed; the supervisor reads the truth a few ticks
-    /// later, however busy the machine is).
+    /// later, however busy the machine is), or, where the truth disagreed with that report
+    /// at first (motion finishing a push), that of the first truth seen to agree.
     pub sim_time_s: f64,
     /// Wall time from the first process start to the end, s.
     pub wall_time_s: f64,
@@ -740,7 +741,11 @@ fn follow(
             let unmet = goal.unmet(t, j);
             if unmet.is_empty() {
                 outcome.success = true;
-                outcome.sim_time_s = claimed_at_s;
+                outcome.sim_time_s = if said_disagree {
+                    t.header.sim_time_ns as f64 / 1e9
+                } else {
+                    claimed_at_s
+                };
                 break "goal reached".into();
             }
             if !said_disagree {
