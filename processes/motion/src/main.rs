@@ -193,12 +193,13 @@ fn run(cli: &Cli) -> Result<()> {
             // table (another domain, an index beyond it, an unknown status) is refused at
             // once, counted, and neither followed nor taken as the arbiter's heartbeat.
             let mut got = false;
-            operator_commands.drain(|o| match ask(&operators, o) {
+            // Checked only here (no names copied); the tick decodes the newest.
+            operator_commands.drain(|o| match operators.decode(o) {
                 Ok(_) => {
                     latest.operator = Some(*o);
                     got = true;
                 }
-                Err(e) => refused.log(format_args!("{e:#}")),
+                Err(e) => refused.log(format_args!("{e}")),
             })?;
             if got {
                 watchdog.fed(Stream::Operator, monotonic_ns());
