@@ -4,6 +4,7 @@
 
 pub mod expert;
 pub mod panda;
+pub mod permanence;
 pub mod predicates;
 pub mod scene;
 pub mod sightings;
@@ -11,6 +12,7 @@ pub mod wire;
 
 pub use expert::{ExpertPolicy, PolicyError, Waypoint};
 pub use panda::{IkOptions, JointKind, LinkShape, Panda};
+pub use permanence::ObjectPermanence;
 pub use predicates::{
     Fact, FactTable, GoalLiterals, Observation, PredicateThresholds, Thing, UnknownFact,
 };

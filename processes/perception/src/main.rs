@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use backend::{Backend, FrameInput, Oracle};
 use clap::Parser;
 use dpdl_codec::predicate_state;
-use dpdl_kitchen::{KitchenConfig, SegImage, visible_pixels};
+use dpdl_kitchen::{KitchenConfig, ObjectPermanence, SegImage, visible_pixels};
 use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, RtError, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
@@ -50,6 +50,11 @@ struct Cli {
     /// CPU threads of a learned backend (on 2 cores the sim and its renderer need the other).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// A learned backend publishes the network's beliefs as they are: an object it does
+    /// not see is not kept where it was last seen (`dpdl_kitchen::permanence`; for A/B
+    /// runs). The oracle never needs it.
+    #[arg(long)]
+    no_permanence: bool,
 }
 
 /// The shipped V-TCN, relative to the configuration file's directory.
@@ -106,6 +111,8 @@ fn run(cli: &Cli) -> Result<()> {
         other => bail!("unknown --backend {other:?} (available: oracle, vtcn)"),
     };
     let hash = ground.table_hash();
+    let mut permanence =
+        (!backend.needs_truth() && !cli.no_permanence).then(|| ObjectPermanence::new(&facts));
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest; not
     // for a learned backend, whose milliseconds of compute on FIFO would starve the sim and
@@ -148,8 +155,12 @@ fn run(cli: &Cli) -> Result<()> {
         .realtime
         .anticipator(config.mode, config.rates.camera_hz as f64)?;
     eprintln!(
-        "dpdl-perception: backend {}, {} ground facts, table hash {hash:#018x}, prefix {}, {} waits",
+        "dpdl-perception: backend {}{}, {} ground facts, table hash {hash:#018x}, prefix {}, {} waits",
         backend.name(),
+        permanence.as_ref().map_or(String::new(), |k| format!(
+            " (object permanence for {} objects)",
+            k.objects()
+        )),
         facts.len(),
         pipeline.prefix(),
         if anticipate.is_some() {
@@ -209,7 +220,10 @@ fn run(cli: &Cli) -> Result<()> {
                     joints,
                 };
                 let started = std::time::Instant::now();
-                let probs = backend.predicates(&frame, truth.as_ref());
+                let mut probs = backend.predicates(&frame, truth.as_ref());
+                if let Some(k) = permanence.as_mut() {
+                    k.apply(frame.header.header.sim_time_ns, &mut probs);
+                }
                 let compute_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
                 let msg = predicate_state(hash, &probs, compute_us, f.header());
                 if let Err(e) = predicates.publish(&msg) {
