@@ -243,7 +243,7 @@ fn measure(
     gap_min: f64,
     gap_max: f64,
 ) -> Result<Measured> {
-    let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let prefix = format!("dpdl-bench-reaction-{}", std::process::id());
     let bin = |name: &str| std::env::current_exe().map(|p| p.with_file_name(name));
     let pipeline = Pipeline::new(&prefix, "bench")?;

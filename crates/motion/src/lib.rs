@@ -4,16 +4,19 @@
 //! - [`Executor`]: operator in, joint command out, over a [`Policy`];
 //! - [`policy`]: the policy seam and the [`Expert`];
 //! - [`Watchdog`]: which input stream is too old to act on;
+//! - [`MotionSettings`]: the `[motion]` table of the pipeline configuration;
 //! - [`Controller`]: the motion process's per-tick step (resets, holds, refusals, what to log).
 
 pub mod controller;
 pub mod executor;
 pub mod policy;
+pub mod settings;
 pub mod trajectory;
 pub mod watchdog;
 
 pub use controller::{Ask, Controller, TickInput, TickOutput};
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
 pub use policy::{Expert, Policy, PolicyInput};
+pub use settings::MotionSettings;
 pub use trajectory::{JointLimits, TargetError, Trajectory};
 pub use watchdog::{Stream, Watchdog};

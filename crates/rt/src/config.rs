@@ -94,56 +94,6 @@ pub struct ImageSize {
     pub height: u32,
 }
 
-/// The symbolic arbiter's settings.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ArbiterConfig {
-    /// Planning domain, relative to the configuration file's directory.
-    pub domain: PathBuf,
-    /// Directory of task files (`<task>.toml`), relative to the configuration file's directory.
-    pub tasks_dir: PathBuf,
-    /// Task run when none is named on the command line.
-    pub task: String,
-    /// `astar` (optimal plans) or `gbfs` (fast plans).
-    pub search: String,
-    /// A predicate holds for entering an operator at probability >= this.
-    pub enter_threshold: f32,
-    /// A predicate holds for staying in the running operator at probability >= this.
-    pub stay_threshold: f32,
-    /// The operator is republished at this rate when it does not change, Hz.
-    pub heartbeat_hz: f64,
-    /// Decision debounce: a change of operator is published once the same new choice has
-    /// been made for this long, s of sim time (0: at once).
-    #[serde(default)]
-    pub confirm_s: f64,
-    /// The debounce when the perception is a learned one (the supervisor passes it as
-    /// `--confirm-s`), s of sim time: its predicates flicker, the oracle's do not.
-    #[serde(default)]
-    pub learned_confirm_s: f64,
-}
-
-/// Motion execution's settings (processes/motion).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MotionConfig {
-    /// Kitchen scene (robot, furniture), relative to the configuration file's directory.
-    pub scene: PathBuf,
-    /// Policy run when none is named on the command line (`expert`).
-    pub policy: String,
-    /// Fraction of the URDF's arm joint velocity limits the trajectories use, (0, 1].
-    pub speed_scale: f64,
-    /// Arm joint acceleration limits, rad/s².
-    pub arm_acceleration_rad_s2: [f64; 7],
-    /// Finger acceleration limit, m/s².
-    pub finger_acceleration_m_s2: f64,
-    /// Hold the arm when the last operator command is older than this, s.
-    pub watchdog_operator_s: f64,
-    /// ... or the last predicate state, s ...
-    pub watchdog_predicates_s: f64,
-    /// ... or the last joint state, s.
-    pub watchdog_joint_state_s: f64,
-}
-
 /// The command that plays each role (`scripts/run-pipeline`). Placeholders in braces are
 /// filled in per run: `{config}`, `{prefix}`, `{mode}`, `{seed}`, `{task}`,
 /// `{perception}`, `{motion}`, and for `disturb` `{scenario}`. Words are split like a
@@ -205,10 +155,14 @@ pub struct PipelineConfig {
     pub rates: Rates,
     /// Camera image size.
     pub camera: ImageSize,
-    /// The arbiter's settings.
-    pub arbiter: ArbiterConfig,
-    /// Motion's settings.
-    pub motion: MotionConfig,
+    /// The kitchen scene every role shares (robot, furniture, objects, camera), relative
+    /// to the configuration file's directory.
+    pub scene: PathBuf,
+    /// `[arbiter]`, carried as it is: `dpdl_symbolic::ArbiterSettings` owns its schema
+    /// (read it with [`PipelineConfig::section`]).
+    pub arbiter: toml::Table,
+    /// `[motion]`, carried as it is: `dpdl_motion::MotionSettings` owns its schema.
+    pub motion: toml::Table,
     /// Scheduling and waiting of the reaction path in realtime mode.
     pub realtime: RealtimeConfig,
     /// The command of each role.
@@ -216,6 +170,9 @@ pub struct PipelineConfig {
     /// Directory of the file this was loaded from (relative paths are resolved against it).
     #[serde(skip)]
     pub dir: PathBuf,
+    /// The file's name and text, for the sections' errors.
+    #[serde(skip)]
+    source: (PathBuf, String),
 }
 
 /// A configuration file that could not be used.
@@ -255,14 +212,23 @@ impl PipelineConfig {
         }
     }
 
-    /// The planning domain's file (`[arbiter] domain`, resolved).
-    pub fn domain_file(&self) -> PathBuf {
-        self.resolve(&self.arbiter.domain)
+    /// The kitchen scene's file (`scene`, resolved).
+    pub fn scene_file(&self) -> PathBuf {
+        self.resolve(&self.scene)
     }
 
-    /// The task files' directory (`[arbiter] tasks_dir`, resolved).
-    pub fn tasks_dir(&self) -> PathBuf {
-        self.resolve(&self.arbiter.tasks_dir)
+    /// A table that a library owns (`[arbiter]`: `dpdl_symbolic::ArbiterSettings`,
+    /// `[motion]`: `dpdl_motion::MotionSettings`), read and checked with errors that name
+    /// this file, the line, the column and the key.
+    pub fn section<T: dpdl_toml::Section>(&self) -> Result<T, ConfigError> {
+        let (file, text) = &self.source;
+        dpdl_toml::section(text, &file.display().to_string()).map_err(|e| ConfigError::Invalid {
+            file: file.clone(),
+            line: e.line,
+            column: e.column,
+            key: e.key,
+            message: e.message,
+        })
     }
 
     /// Reads and checks a configuration file.
@@ -284,6 +250,7 @@ impl PipelineConfig {
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_default();
+        config.source = (file.as_ref().to_path_buf(), text.to_string());
         Ok(config)
     }
 
@@ -339,42 +306,6 @@ impl PipelineConfig {
                 return fail(key, format!("expected 8..=4096 pixels, got {px}"));
             }
         }
-        let a = &self.arbiter;
-        if !(0.5..=1.0).contains(&a.enter_threshold) {
-            return fail(
-                "arbiter.enter_threshold",
-                format!("expected 0.5..=1.0, got {}", a.enter_threshold),
-            );
-        }
-        if !(0.5..=a.enter_threshold).contains(&a.stay_threshold) {
-            return fail(
-                "arbiter.stay_threshold",
-                format!(
-                    "expected 0.5..=enter_threshold ({}), got {}",
-                    a.enter_threshold, a.stay_threshold
-                ),
-            );
-        }
-        if !(a.heartbeat_hz.is_finite() && a.heartbeat_hz > 0.0) {
-            return fail(
-                "arbiter.heartbeat_hz",
-                format!("expected a rate above 0 Hz, got {}", a.heartbeat_hz),
-            );
-        }
-        for (key, v) in [
-            ("arbiter.confirm_s", a.confirm_s),
-            ("arbiter.learned_confirm_s", a.learned_confirm_s),
-        ] {
-            if !(v.is_finite() && (0.0..=60.0).contains(&v)) {
-                return fail(key, format!("expected 0..=60 s, got {v}"));
-            }
-        }
-        if !["astar", "gbfs"].contains(&a.search.as_str()) {
-            return fail(
-                "arbiter.search",
-                format!("expected \"astar\" or \"gbfs\", got {:?}", a.search),
-            );
-        }
         let rt = &self.realtime;
         if rt.fifo_priority > 99 {
             return fail(
@@ -400,33 +331,6 @@ impl PipelineConfig {
                 "realtime.lead_us",
                 format!("expected at most 2000 us, got {}", rt.lead_us),
             );
-        }
-        let m = &self.motion;
-        if !(m.speed_scale > 0.0 && m.speed_scale <= 1.0) {
-            return fail(
-                "motion.speed_scale",
-                format!("expected a fraction in (0, 1], got {}", m.speed_scale),
-            );
-        }
-        if !m
-            .arm_acceleration_rad_s2
-            .iter()
-            .chain([&m.finger_acceleration_m_s2])
-            .all(|a| a.is_finite() && *a > 0.0)
-        {
-            return fail(
-                "motion.arm_acceleration_rad_s2",
-                "expected accelerations above 0 (and finger_acceleration_m_s2 too)".into(),
-            );
-        }
-        for (key, s) in [
-            ("motion.watchdog_operator_s", m.watchdog_operator_s),
-            ("motion.watchdog_predicates_s", m.watchdog_predicates_s),
-            ("motion.watchdog_joint_state_s", m.watchdog_joint_state_s),
-        ] {
-            if !(s.is_finite() && s > 0.0) {
-                return fail(key, format!("expected a limit above 0 s, got {s}"));
-            }
         }
         if let Some(r) =
             self.roles.restart.iter().find(|r| {
@@ -506,6 +410,7 @@ mod tests {
     const GOOD: &str = r#"
 prefix = "dpdl"
 mode = "realtime"
+scene = "kitchen.toml"
 
 [rates]
 physics_hz = 240
@@ -527,7 +432,6 @@ stay_threshold = 0.5
 heartbeat_hz = 10.0
 
 [motion]
-scene = "kitchen.toml"
 policy = "expert"
 speed_scale = 0.5
 arm_acceleration_rad_s2 = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
@@ -563,21 +467,37 @@ restart = ["perception", "arbiter", "motion"]
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/pipeline.toml");
         let c = PipelineConfig::load(path).unwrap();
         assert_eq!(c.rates.physics_hz % c.rates.control_hz, 0);
-        assert!(
-            c.resolve(&c.arbiter.domain).exists(),
-            "{:?}",
-            c.resolve(&c.arbiter.domain)
-        );
+        assert!(c.scene_file().exists(), "{:?}", c.scene_file());
         assert_eq!(PipelineConfig::parse(GOOD, "x").unwrap().camera.width, 256);
     }
 
+    #[derive(Debug, serde::Deserialize)]
+    #[allow(dead_code)]
+    struct Heartbeat {
+        heartbeat_hz: f64,
+    }
+
+    impl dpdl_toml::Section for Heartbeat {
+        const NAME: &'static str = "arbiter";
+    }
+
     #[test]
-    fn a_negative_decision_debounce_is_named() {
-        let e = err(&GOOD.replace(
-            "heartbeat_hz = 10.0",
-            "heartbeat_hz = 10.0\nconfirm_s = -0.2",
-        ));
-        assert!(e.contains("key `arbiter.confirm_s`"), "{e}");
+    fn a_section_is_read_by_its_owner_with_this_files_positions() {
+        // rt does not know `[arbiter]`'s schema: a wrong type there loads, and the owner's
+        // reading names the place.
+        let c = PipelineConfig::parse(
+            &GOOD.replace("heartbeat_hz = 10.0", "heartbeat_hz = \"x\""),
+            "cfg/p.toml",
+        )
+        .unwrap();
+        let e = c.section::<Heartbeat>().unwrap_err().to_string();
+        assert!(
+            e.starts_with("cfg/p.toml:23:") && e.contains("key `arbiter.heartbeat_hz`"),
+            "{e}"
+        );
+        let c = PipelineConfig::parse(GOOD, "cfg/p.toml").unwrap();
+        assert_eq!(c.section::<Heartbeat>().unwrap().heartbeat_hz, 10.0);
+        assert_eq!(c.scene_file(), Path::new("cfg/kitchen.toml"));
     }
 
     #[test]
@@ -613,7 +533,7 @@ restart = ["perception", "arbiter", "motion"]
     #[test]
     fn an_unknown_key_is_named_with_file_and_position() {
         let e = err(&GOOD.replace("camera_hz = 30", "camera_hz = 30\ncamera_fps = 30"));
-        assert!(e.starts_with("cfg/p.toml:10:"), "{e}");
+        assert!(e.starts_with("cfg/p.toml:11:"), "{e}");
         assert!(e.contains("key `rates.camera_fps`"), "{e}");
         assert!(e.contains("unknown field"), "{e}");
     }
@@ -621,7 +541,7 @@ restart = ["perception", "arbiter", "motion"]
     #[test]
     fn a_wrong_type_names_the_key_and_what_was_expected() {
         let e = err(&GOOD.replace("camera_hz = 30", "camera_hz = \"fast\""));
-        assert!(e.starts_with("cfg/p.toml:9:"), "{e}");
+        assert!(e.starts_with("cfg/p.toml:10:"), "{e}");
         assert!(e.contains("key `rates.camera_hz`"), "{e}");
         assert!(e.contains("u32") || e.contains("integer"), "{e}");
     }
@@ -638,7 +558,7 @@ restart = ["perception", "arbiter", "motion"]
     #[test]
     fn rates_must_be_integer_multiples() {
         let e = err(&GOOD.replace("camera_hz = 30", "camera_hz = 50"));
-        assert!(e.starts_with("cfg/p.toml:9:"), "{e}");
+        assert!(e.starts_with("cfg/p.toml:10:"), "{e}");
         assert!(
             e.contains("key `rates.camera_hz`") && e.contains("divisor"),
             "{e}"
@@ -647,13 +567,6 @@ restart = ["perception", "arbiter", "motion"]
         assert!(e.contains("key `camera.width`"), "{e}");
         let e = err(&GOOD.replace("\"dpdl\"", "\"a b\""));
         assert!(e.contains("key `prefix`"), "{e}");
-        let e = err(&GOOD.replace("stay_threshold = 0.5", "stay_threshold = 0.9"));
-        assert!(
-            e.starts_with("cfg/p.toml:21:") && e.contains("arbiter.stay_threshold"),
-            "{e}"
-        );
-        let e = err(&GOOD.replace("\"astar\"", "\"dijkstra\""));
-        assert!(e.contains("key `arbiter.search`"), "{e}");
     }
 
     #[test]

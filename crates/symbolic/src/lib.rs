@@ -10,6 +10,7 @@
 //! - [`task`]: task files, and [`TaskWorld`] (domain + task + grounding, loaded at once);
 //! - [`dwell`]: demonstration pacing (a change of decision held back a random time), and
 //!   the run-time debounce of decisions ([`Confirm`]);
+//! - [`settings`]: the `[arbiter]` table of the pipeline configuration;
 //! - [`step`]: the arbiter process's step (decide, pace, whether to publish), transport-free.
 
 pub mod bitset;
@@ -20,6 +21,7 @@ pub mod ground;
 pub mod pddl;
 pub mod rlds;
 pub mod search;
+pub mod settings;
 mod sexpr;
 pub mod step;
 pub mod task;
@@ -32,5 +34,6 @@ pub use ground::{Cond, GroundOp, GroundTask};
 pub use pddl::{Domain, Problem};
 pub use rlds::{ChainStep, RldsChain};
 pub use search::{Limits, Plan, SearchKind, plan};
+pub use settings::ArbiterSettings;
 pub use step::{ArbiterStep, Choice, ChoiceKind, Frame, Step};
 pub use task::{Task, TaskWorld};

@@ -30,7 +30,7 @@ pub fn printed(out: &std::process::Output) -> String {
 
 /// The keys of `config/pipeline.toml` that hold paths relative to its directory: made
 /// absolute, so that a copy written elsewhere still finds the domain, tasks and scene.
-const PATH_KEYS: [&str; 3] = ["arbiter.domain", "arbiter.tasks_dir", "motion.scene"];
+const PATH_KEYS: [&str; 3] = ["arbiter.domain", "arbiter.tasks_dir", "scene"];
 
 /// A pipeline configuration: the shipped one with some values changed.
 #[derive(Debug, Clone)]

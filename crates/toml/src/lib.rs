@@ -1,6 +1,8 @@
 //! TOML into typed values, with errors that say where: the file, the 1-based line and
 //! column, and the dotted key (`rates.camera_hz`). The pipeline configuration, the
-//! kitchen scene, task files and disturbance scenarios all parse through [`from_str`].
+//! kitchen scene, task files and disturbance scenarios all parse through [`from_str`]; a
+//! library that owns one table of a shared file (the arbiter's `[arbiter]`, motion's
+//! `[motion]`) declares it as a [`Section`] and reads it with [`section`].
 
 use serde::de::DeserializeOwned;
 
@@ -62,6 +64,101 @@ pub fn from_str<T: DeserializeOwned>(text: &str, file: &str) -> Result<T, TomlEr
         }
         invalid(inner.span(), key, message)
     })
+}
+
+/// One table of a shared configuration file, owned by the library that reads it: its name,
+/// its schema (the type) and the checks beyond types.
+pub trait Section: DeserializeOwned {
+    /// The table's name in the file (`arbiter` for `[arbiter]`).
+    const NAME: &'static str;
+    /// Checks beyond the types: the key within the table and what was expected.
+    fn check(&self) -> Result<(), (&'static str, String)> {
+        Ok(())
+    }
+}
+
+/// Reads the table [`Section::NAME`] of `text` (the contents of `file`) into `T` and checks
+/// it; the other tables are not looked at. Errors name the file, line, column and the
+/// dotted key (`arbiter.search`), as [`from_str`]'s do.
+pub fn section<T: Section>(text: &str, file: &str) -> Result<T, TomlError> {
+    let mut track = serde_path_to_error::Track::new();
+    let de = toml::de::Deserializer::parse(text).map_err(|e| TomlError {
+        file: file.to_string(),
+        line: e.span().map_or(0, |s| line_column(text, s.start).0),
+        column: e.span().map_or(0, |s| line_column(text, s.start).1),
+        key: ".".into(),
+        message: e.message().to_string(),
+    })?;
+    let found = serde::de::DeserializeSeed::deserialize(
+        OneTable::<T>(std::marker::PhantomData),
+        serde_path_to_error::Deserializer::new(de, &mut track),
+    );
+    let fail = |key: String, message: String, span: Option<std::ops::Range<usize>>| {
+        let (line, column) = match span {
+            Some(s) => line_column(text, s.start),
+            None => find_key(text, &key),
+        };
+        TomlError {
+            file: file.to_string(),
+            line,
+            column,
+            key,
+            message,
+        }
+    };
+    let value = match found {
+        Ok(Some(v)) => v,
+        Ok(None) => {
+            return Err(fail(
+                T::NAME.into(),
+                format!("missing table `[{}]`", T::NAME),
+                None,
+            ));
+        }
+        Err(e) => {
+            let mut key = track.path().to_string();
+            let message = e.message().to_string();
+            if let Some(name) = quoted_name(&message)
+                && message.starts_with("missing field")
+                && !key.ends_with(&name)
+            {
+                key = format!("{key}.{name}");
+            }
+            return Err(fail(key, message, e.span()));
+        }
+    };
+    value
+        .check()
+        .map_err(|(key, message)| fail(format!("{}.{key}", T::NAME), message, None))?;
+    Ok(value)
+}
+
+/// Deserializes the one top-level table named `T::NAME`, skipping the others.
+struct OneTable<T>(std::marker::PhantomData<T>);
+
+impl<'de, T: Section> serde::de::DeserializeSeed<'de> for OneTable<T> {
+    type Value = Option<T>;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Option<T>, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de, T: Section> serde::de::Visitor<'de> for OneTable<T> {
+    type Value = Option<T>;
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "a file with a table `[{}]`", T::NAME)
+    }
+    fn visit_map<M: serde::de::MapAccess<'de>>(self, mut map: M) -> Result<Option<T>, M::Error> {
+        let mut found = None;
+        while let Some(key) = map.next_key::<String>()? {
+            if key == T::NAME {
+                found = Some(map.next_value::<T>()?);
+            } else {
+                map.next_value::<serde::de::IgnoredAny>()?;
+            }
+        }
+        Ok(found)
+    }
 }
 
 fn quoted_name(message: &str) -> Option<String> {
@@ -146,6 +243,43 @@ mod tests {
         let e = from_str::<File>("[rates\n", "p.toml").unwrap_err();
         assert_eq!((e.line, e.key.as_str()), (1, "."), "{e}");
         assert!(!e.to_string().contains("key `.`"), "{e}");
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Gains {
+        kp: f64,
+    }
+
+    impl Section for Gains {
+        const NAME: &'static str = "gains";
+        fn check(&self) -> Result<(), (&'static str, String)> {
+            if self.kp > 0.0 {
+                Ok(())
+            } else {
+                Err(("kp", format!("expected a gain above 0, got {}", self.kp)))
+            }
+        }
+    }
+
+    #[test]
+    fn a_section_is_read_alone_and_named_in_its_errors() {
+        let text = "[rates]\nanything = \"else\"\n\n[gains]\nkp = 2.5\n";
+        assert_eq!(section::<Gains>(text, "p.toml").unwrap().kp, 2.5);
+        let e = section::<Gains>("[gains]\nkp = \"big\"\n", "p.toml").unwrap_err();
+        assert_eq!((e.line, e.key.as_str()), (2, "gains.kp"), "{e}");
+        let e = section::<Gains>("[gains]\nkp = 1.0\nki = 1.0\n", "p.toml").unwrap_err();
+        assert_eq!(e.line, 3, "an unknown key: {e}");
+        assert!(e.message.contains("unknown field"), "{e}");
+        let e = section::<Gains>("[gains]\n", "p.toml").unwrap_err();
+        assert_eq!(e.key, "gains.kp", "{e}");
+        let e = section::<Gains>("[gains]\nkp = -1.0\n", "p.toml").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "p.toml:2:1: key `gains.kp`: expected a gain above 0, got -1"
+        );
+        let e = section::<Gains>("[rates]\n", "p.toml").unwrap_err();
+        assert!(e.message.contains("missing table `[gains]`"), "{e}");
     }
 
     #[test]

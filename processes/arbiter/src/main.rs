@@ -16,8 +16,8 @@ use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, Refused, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
 use dpdl_symbolic::{
-    Arbiter, ArbiterStep, Decision, Domain, Frame, GroundTask, Limits, Problem, RldsChain,
-    SearchKind, Task, TaskWorld, Thresholds, plan,
+    Arbiter, ArbiterSettings, ArbiterStep, Decision, Domain, Frame, GroundTask, Limits, Problem,
+    RldsChain, SearchKind, Task, TaskWorld, plan,
 };
 use shm_types::{Header, OperatorCommand, PredicateState, topic};
 use std::io::Write;
@@ -129,24 +129,40 @@ fn plan_pddl(domain: &Path, problem: &Path, search: SearchKind) -> Result<()> {
 }
 
 /// Loads the configuration and the task named on the command line (or configured).
-fn load(cli: &Cli) -> Result<(PipelineConfig, Task, GroundTask, SearchKind)> {
+fn load(cli: &Cli) -> Result<Loaded> {
     let mut config = PipelineConfig::load(&cli.config)?;
     config
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
-    let a = &config.arbiter;
-    let name = cli.task.clone().unwrap_or_else(|| a.task.clone());
-    let TaskWorld { task, ground, .. } =
-        TaskWorld::load(&config.domain_file(), &config.tasks_dir(), &name)?;
-    let search = match cli.search {
-        Some(s) => s,
-        None => a.search.parse().map_err(anyhow::Error::msg)?,
-    };
-    Ok((config, task, ground, search))
+    let settings: ArbiterSettings = config.section()?;
+    let name = cli.task.clone().unwrap_or_else(|| settings.task.clone());
+    let TaskWorld { task, ground, .. } = settings.task_world(&config.dir, &name)?;
+    let search = cli.search.unwrap_or(settings.search);
+    Ok(Loaded {
+        config,
+        settings,
+        task,
+        ground,
+        search,
+    })
+}
+
+/// The configuration, the arbiter's settings and the task to run.
+struct Loaded {
+    config: PipelineConfig,
+    settings: ArbiterSettings,
+    task: Task,
+    ground: GroundTask,
+    search: SearchKind,
 }
 
 fn plan_task(cli: &Cli, facts: bool) -> Result<()> {
-    let (_, task, t, search) = load(cli)?;
+    let Loaded {
+        task,
+        ground: t,
+        search,
+        ..
+    } = load(cli)?;
     let pl = plan_or_unsolvable(&t, search)?;
     let chain = RldsChain::regress(&t, &pl.ops, &t.goal)?;
     println!("task {}: {}", task.name, task.description);
@@ -175,7 +191,9 @@ fn plan_task(cli: &Cli, facts: bool) -> Result<()> {
 }
 
 fn print_facts(cli: &Cli) -> Result<()> {
-    let (_, task, t, _) = load(cli)?;
+    let Loaded {
+        task, ground: t, ..
+    } = load(cli)?;
     let facts: Vec<_> = t
         .facts
         .iter()
@@ -191,9 +209,13 @@ fn print_facts(cli: &Cli) -> Result<()> {
 }
 
 fn export(cli: &Cli, out: &Path) -> Result<()> {
-    let config = PipelineConfig::load(&cli.config)?;
-    let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
-    let (_, task, _, _) = load(cli)?;
+    let Loaded {
+        config,
+        settings,
+        task,
+        ..
+    } = load(cli)?;
+    let domain = Domain::load(settings.domain_file(&config.dir))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let write = |name: &str, text: String| {
         let path = out.join(name);
@@ -206,13 +228,15 @@ fn export(cli: &Cli, out: &Path) -> Result<()> {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let (config, task, ground, search) = load(cli)?;
+    let Loaded {
+        config,
+        settings: a,
+        task,
+        ground,
+        search,
+    } = load(cli)?;
     let lockstep = config.mode == dpdl_rt::Mode::Lockstep;
-    let a = &config.arbiter;
-    let thresholds = Thresholds {
-        enter: a.enter_threshold,
-        stay: a.stay_threshold,
-    };
+    let thresholds = a.thresholds();
     let hash = ground.table_hash();
     let facts = ground.num_facts();
     anyhow::ensure!(

@@ -15,7 +15,7 @@ use dpdl_disturb::{
 };
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, Refused, StreamKind, monotonic_ns, shutdown};
-use dpdl_symbolic::TaskWorld;
+use dpdl_symbolic::ArbiterSettings;
 use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
@@ -169,7 +169,7 @@ fn run(cli: &Cli) -> Result<()> {
     config
         .apply_flags(cli.prefix.as_deref(), None)
         .map_err(anyhow::Error::msg)?;
-    let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let wait = Duration::from_secs_f64(cli.wait_s);
     // Everything is checked before a port is opened.
     let one_shot = match &cli.command {
@@ -249,7 +249,9 @@ fn run_scenario(
     wait: Duration,
 ) -> Result<()> {
     // Operator indices to names: the domain's ground operators (task-independent).
-    let ground = TaskWorld::load(&config.domain_file(), &config.tasks_dir(), &scenario.task)
+    let ground = config
+        .section::<ArbiterSettings>()?
+        .task_world(&config.dir, &scenario.task)
         .context("the scenario's task")?
         .ground;
     let table = OperatorTable::new(&ground);

@@ -23,13 +23,13 @@ use dpdl_codec::OperatorTable;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
 use dpdl_motion::{
-    Ask, Command, Controller, Executor, Expert, JointLimits, OperatorKey, PolicyInput, Stream,
+    Ask, Command, Controller, Executor, Expert, MotionSettings, OperatorKey, PolicyInput, Stream,
     TickInput, Watchdog,
 };
 use dpdl_rt::{
     Mode, Pipeline, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
-use dpdl_symbolic::TaskWorld;
+use dpdl_symbolic::ArbiterSettings;
 use iceoryx2::prelude::*;
 use shm_types::{
     JointCommand, JointState, OperatorCommand, OperatorStatus, Trace, WorldTruth, topic,
@@ -89,38 +89,22 @@ fn run(cli: &Cli) -> Result<()> {
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
     let mode = config.mode;
-    let m = config.motion.clone();
+    let m: MotionSettings = config.section()?;
     let policy = cli.policy.clone().unwrap_or(m.policy.clone());
     if policy != "expert" {
         bail!("unknown --policy {policy:?} (available: expert)");
     }
-    let scene = KitchenConfig::load(config.resolve(&m.scene))?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let panda = Panda::load(scene.urdf_path())?;
-    let (lower, upper) = panda.position_limits();
-    let mut velocity = panda.velocity_limits();
-    for v in &mut velocity[..7] {
-        *v *= m.speed_scale;
-    }
-    let mut acceleration = [m.finger_acceleration_m_s2; 9];
-    acceleration[..7].copy_from_slice(&m.arm_acceleration_rad_s2);
-    let limits = JointLimits {
-        lower,
-        upper,
-        velocity,
-        acceleration,
-    };
+    let limits = m.limits(&panda);
     let mut controller = Controller::new(Executor::new(
         Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
         limits,
     ));
     // The ground operators do not depend on the task (the kitchen's things are domain
     // constants): the configured task's grounding gives the operator table.
-    let ground = TaskWorld::load(
-        &config.domain_file(),
-        &config.tasks_dir(),
-        &config.arbiter.task,
-    )?
-    .ground;
+    let arbiter: ArbiterSettings = config.section()?;
+    let ground = arbiter.task_world(&config.dir, &arbiter.task)?.ground;
     let operators = OperatorTable::new(&ground);
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
@@ -146,11 +130,7 @@ fn run(cli: &Cli) -> Result<()> {
 
     let control_hz = config.rates.control_hz as f64;
     let frame_every = (config.rates.control_hz / config.rates.camera_hz) as u64;
-    let mut watchdog = Watchdog::new(
-        m.watchdog_operator_s,
-        m.watchdog_predicates_s,
-        m.watchdog_joint_state_s,
-    );
+    let mut watchdog = m.watchdog();
     // Decisions come at the camera's rate (the arbiter publishes every one when waits are
     // rate-aware): between control ticks, sleep until one is due, then poll.
     let mut anticipate = config

@@ -19,7 +19,7 @@ use dpdl_kitchen::{KitchenConfig, ObjectPermanence, SegImage, visible_pixels};
 use dpdl_rt::{
     Pipeline, PipelineConfig, Refusals, RtError, StreamKind, monotonic_ns, shutdown, wait_for_input,
 };
-use dpdl_symbolic::TaskWorld;
+use dpdl_symbolic::ArbiterSettings;
 use pairing::Pairing;
 use shm_types::{ImageEncoding, ImageHeader, MAX_PREDICATES, topic};
 use std::path::{Path, PathBuf};
@@ -76,12 +76,8 @@ fn run(cli: &Cli) -> Result<()> {
     let scene = KitchenConfig::load(&cli.scene)?;
     // The ground facts do not depend on the task (the kitchen's things are domain
     // constants), so the configured task's grounding gives the wire order.
-    let ground = TaskWorld::load(
-        &config.domain_file(),
-        &config.tasks_dir(),
-        &config.arbiter.task,
-    )?
-    .ground;
+    let arbiter: ArbiterSettings = config.section()?;
+    let ground = arbiter.task_world(&config.dir, &arbiter.task)?.ground;
     let facts: Vec<(String, Vec<String>)> = ground
         .facts
         .iter()

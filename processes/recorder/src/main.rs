@@ -16,7 +16,7 @@ use clap::Parser;
 use dpdl_dataset::{Camera, EpisodeInfo, EpisodeWriter, ImageKind, topics};
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
-use dpdl_symbolic::TaskWorld;
+use dpdl_symbolic::{ArbiterSettings, TaskWorld};
 use iceoryx2::prelude::*;
 use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth, topic};
 use std::collections::BTreeMap;
@@ -104,13 +104,13 @@ fn main() -> std::process::ExitCode {
 
 /// What the file says about the run: tables, names, camera, static frames, attachments.
 fn episode_info(cli: &Cli, config: &PipelineConfig, scene: &KitchenConfig) -> Result<EpisodeInfo> {
-    let domain_path = config.domain_file();
-    let task_name = cli
-        .task
-        .clone()
-        .unwrap_or_else(|| config.arbiter.task.clone());
-    let TaskWorld { ground, .. } = TaskWorld::load(&domain_path, &config.tasks_dir(), &task_name)?;
-    let task_path = config.tasks_dir().join(format!("{task_name}.toml"));
+    let arbiter: ArbiterSettings = config.section()?;
+    let domain_path = arbiter.domain_file(&config.dir);
+    let task_name = cli.task.clone().unwrap_or_else(|| arbiter.task.clone());
+    let TaskWorld { ground, .. } = arbiter.task_world(&config.dir, &task_name)?;
+    let task_path = arbiter
+        .tasks_dir(&config.dir)
+        .join(format!("{task_name}.toml"));
     let base = scene.sample(cli.seed).base;
     let (_, q, p) = base.to_scale_rotation_translation();
     let c = &scene.camera;

@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{GoalLiterals, KitchenConfig, Observation};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
-use dpdl_symbolic::TaskWorld;
+use dpdl_symbolic::ArbiterSettings;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shm_types::{JointState, OperatorStatus, PredicateState, WorldTruth, service, topic};
@@ -129,8 +129,11 @@ pub struct GoalCheck {
 impl GoalCheck {
     /// Loads the domain, the task and the scene named by `config`.
     pub fn load(config: &PipelineConfig, task: &str) -> Result<Self> {
-        let g = TaskWorld::load(&config.domain_file(), &config.tasks_dir(), task)?.ground;
-        let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+        let g = config
+            .section::<ArbiterSettings>()?
+            .task_world(&config.dir, task)?
+            .ground;
+        let scene = KitchenConfig::load(config.scene_file())?;
         let literals: Vec<_> = g
             .goal
             .literals()
@@ -261,11 +264,11 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
         bail!("roles.{role} in {} is empty", spec.config_path.display());
     }
     // A learned perception's predicates flicker: its arbiter debounces its decisions.
-    if role == "arbiter" && spec.perception != "oracle" && config.arbiter.learned_confirm_s > 0.0 {
-        out.extend([
-            "--confirm-s".into(),
-            config.arbiter.learned_confirm_s.to_string(),
-        ]);
+    if role == "arbiter" && spec.perception != "oracle" {
+        let confirm_s = config.section::<ArbiterSettings>()?.learned_confirm_s;
+        if confirm_s > 0.0 {
+            out.extend(["--confirm-s".into(), confirm_s.to_string()]);
+        }
     }
     if role == "arbiter"
         && let Some(max_s) = spec.dwell_max_s

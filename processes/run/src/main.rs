@@ -16,7 +16,9 @@ mod stall;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use dpdl_motion::MotionSettings;
 use dpdl_rt::{PipelineConfig, Refused};
+use dpdl_symbolic::ArbiterSettings;
 use episode::{Outcome, Progress, Quiet, Spec};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -323,6 +325,13 @@ fn toml_task<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
 fn load_config(common: &Common) -> Result<PipelineConfig> {
     let mut config =
         PipelineConfig::load(&common.config).map_err(|e| Refused::new(e.to_string()))?;
+    // The libraries' own tables, checked before any role starts (each role reads its own).
+    config
+        .section::<ArbiterSettings>()
+        .map_err(|e| Refused::new(e.to_string()))?;
+    config
+        .section::<MotionSettings>()
+        .map_err(|e| Refused::new(e.to_string()))?;
     for r in &common.roles {
         let (role, command) = r
             .split_once('=')
@@ -338,7 +347,7 @@ fn load_config(common: &Common) -> Result<PipelineConfig> {
 /// Loads the configuration and checks the names a run needs, as usage errors.
 fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
     let config = load_config(common)?;
-    let dir = config.resolve(&config.arbiter.tasks_dir);
+    let dir = config.section::<ArbiterSettings>()?.tasks_dir(&config.dir);
     for t in tasks {
         if !dir.join(format!("{t}.toml")).exists() {
             return Err(Refused::new(format!(

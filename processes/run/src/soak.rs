@@ -213,7 +213,7 @@ fn run(
     goal: &GoalCheck,
     seeds: &[u64],
 ) -> Result<Ran> {
-    let scene = KitchenConfig::load(config.resolve(&config.motion.scene))?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let pipeline = Pipeline::new(&spec.prefix, "run")?;
     let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?;
     let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?;

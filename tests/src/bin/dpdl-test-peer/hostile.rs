@@ -33,10 +33,11 @@ struct Table {
 impl Table {
     fn load(config_path: &Path) -> Result<Table> {
         let config = PipelineConfig::load(config_path)?;
-        let domain = Domain::load(config.resolve(&config.arbiter.domain))?;
-        let task_file = config
-            .resolve(&config.arbiter.tasks_dir)
-            .join(format!("{}.toml", config.arbiter.task));
+        let arbiter: dpdl_symbolic::ArbiterSettings = config.section()?;
+        let domain = Domain::load(arbiter.domain_file(&config.dir))?;
+        let task_file = arbiter
+            .tasks_dir(&config.dir)
+            .join(format!("{}.toml", arbiter.task));
         let ground = GroundTask::new(&domain, &Task::load(&task_file, &domain)?.problem)?;
         Ok(Table {
             hash: ground.table_hash(),
