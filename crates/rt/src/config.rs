@@ -7,13 +7,40 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// How time advances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Every loop keeps its rate against CLOCK_MONOTONIC (latency benchmarks run here).
     Realtime,
     /// The sim owns time and advances when the pipeline has answered (deterministic).
     Lockstep,
+}
+
+impl Mode {
+    /// The name in the file and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Realtime => "realtime",
+            Mode::Lockstep => "lockstep",
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "realtime" => Ok(Mode::Realtime),
+            "lockstep" => Ok(Mode::Lockstep),
+            other => Err(format!("expected realtime or lockstep, got {other:?}")),
+        }
+    }
 }
 
 /// How perception, the arbiter and motion wait for their input in realtime mode.
@@ -362,16 +389,9 @@ impl PipelineConfig {
         if let Some(p) = prefix {
             self.set_prefix(p)?;
         }
-        self.mode = match mode {
-            None => self.mode,
-            Some("realtime") => Mode::Realtime,
-            Some("lockstep") => Mode::Lockstep,
-            Some(other) => {
-                return Err(format!(
-                    "--mode: expected realtime or lockstep, got {other:?}"
-                ));
-            }
-        };
+        if let Some(m) = mode {
+            self.mode = m.parse().map_err(|e| format!("--mode: {e}"))?;
+        }
         Ok(())
     }
 }

@@ -34,6 +34,10 @@ pub struct ArbiterSettings {
     /// `--confirm-s`), s of sim time: its predicates flicker, the oracle's do not.
     #[serde(default)]
     pub learned_confirm_s: f64,
+    /// The entry threshold when the perception is a learned one (the supervisor passes it
+    /// as `--enter-threshold`); absent: `enter_threshold`.
+    #[serde(default)]
+    pub learned_enter_threshold: Option<f32>,
 }
 
 impl dpdl_toml::Section for ArbiterSettings {
@@ -44,6 +48,17 @@ impl dpdl_toml::Section for ArbiterSettings {
             return Err((
                 "enter_threshold",
                 format!("expected 0.5..=1.0, got {}", self.enter_threshold),
+            ));
+        }
+        if let Some(p) = self.learned_enter_threshold
+            && !(self.stay_threshold..=1.0).contains(&p)
+        {
+            return Err((
+                "learned_enter_threshold",
+                format!(
+                    "expected stay_threshold ({})..=1.0, got {p}",
+                    self.stay_threshold
+                ),
             ));
         }
         if !(0.5..=self.enter_threshold).contains(&self.stay_threshold) {
@@ -74,6 +89,11 @@ impl dpdl_toml::Section for ArbiterSettings {
 }
 
 impl ArbiterSettings {
+    /// The entry threshold for a learned perception.
+    pub fn learned_enter(&self) -> f32 {
+        self.learned_enter_threshold.unwrap_or(self.enter_threshold)
+    }
+
     /// The hysteresis thresholds.
     pub fn thresholds(&self) -> Thresholds {
         Thresholds {
@@ -151,6 +171,11 @@ heartbeat_hz = 10.0
             "heartbeat_hz = 10.0\nconfirm_s = -0.2",
         ));
         assert!(e.contains("key `arbiter.confirm_s`"), "{e}");
+        let e = err(&ARBITER.replace(
+            "heartbeat_hz = 10.0",
+            "heartbeat_hz = 10.0\nlearned_enter_threshold = 0.4",
+        ));
+        assert!(e.contains("key `arbiter.learned_enter_threshold`"), "{e}");
         let e = err(&ARBITER.replace("heartbeat_hz = 10.0", "heartbeat_hz = 10.0\nconfirm = 1"));
         assert!(
             e.contains("key `arbiter.confirm`") && e.contains("unknown field"),

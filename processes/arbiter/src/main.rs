@@ -59,6 +59,10 @@ struct Cli {
     /// configured `[arbiter] confirm_s`.
     #[arg(long, value_name = "S")]
     confirm_s: Option<f64>,
+    /// Entering an operator needs p >= P for each needed predicate. Default: the
+    /// configured `[arbiter] enter_threshold`.
+    #[arg(long, value_name = "P")]
+    enter_threshold: Option<f32>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -236,7 +240,16 @@ fn run(cli: &Cli) -> Result<()> {
         search,
     } = load(cli)?;
     let lockstep = config.mode == dpdl_rt::Mode::Lockstep;
-    let thresholds = a.thresholds();
+    let mut thresholds = a.thresholds();
+    if let Some(enter) = cli.enter_threshold {
+        if !(thresholds.stay..=1.0).contains(&enter) {
+            bail!(
+                "--enter-threshold must be within stay_threshold ({})..=1, not {enter}",
+                thresholds.stay
+            );
+        }
+        thresholds.enter = enter;
+    }
     let hash = ground.table_hash();
     let facts = ground.num_facts();
     anyhow::ensure!(

@@ -1,9 +1,10 @@
 //! One episode: start the four roles, follow the episode over the wire, stop them all.
 
+use crate::names::{MotionPolicy, Perception};
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{GoalLiterals, KitchenConfig, Observation};
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::ArbiterSettings;
 use iceoryx2::prelude::*;
 use serde::Serialize;
@@ -31,12 +32,12 @@ pub struct Spec {
     pub task: String,
     /// Scene seed.
     pub seed: u64,
-    /// `realtime` or `lockstep`.
-    pub mode: String,
-    /// Perception backend name.
-    pub perception: String,
-    /// Motion policy name.
-    pub motion: String,
+    /// Realtime or lockstep.
+    pub mode: Mode,
+    /// Perception backend.
+    pub perception: Perception,
+    /// Motion policy.
+    pub motion: MotionPolicy,
     /// Service prefix of this run.
     pub prefix: String,
     /// Give up after this much wall time, s.
@@ -62,12 +63,12 @@ pub struct Outcome {
     pub task: String,
     /// Scene seed.
     pub seed: u64,
-    /// realtime or lockstep.
-    pub mode: String,
+    /// Realtime or lockstep.
+    pub mode: Mode,
     /// Perception backend.
-    pub perception: String,
+    pub perception: Perception,
     /// Motion policy.
-    pub motion: String,
+    pub motion: MotionPolicy,
     /// The arbiter reported the goal and the world's ground truth agrees.
     pub success: bool,
     /// Why it ended.
@@ -216,11 +217,11 @@ pub fn fill(w: &str, spec: &Spec) -> String {
         .unwrap_or_default();
     w.replace("{config}", &spec.config_path.display().to_string())
         .replace("{prefix}", &spec.prefix)
-        .replace("{mode}", &spec.mode)
+        .replace("{mode}", spec.mode.name())
         .replace("{seed}", &spec.seed.to_string())
         .replace("{task}", &spec.task)
-        .replace("{perception}", &spec.perception)
-        .replace("{motion}", &spec.motion)
+        .replace("{perception}", spec.perception.name())
+        .replace("{motion}", spec.motion.name())
         .replace("{scenario}", &scenario)
         .replace(
             "{record}",
@@ -264,10 +265,13 @@ pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<
         bail!("roles.{role} in {} is empty", spec.config_path.display());
     }
     // A learned perception's predicates flicker: its arbiter debounces its decisions.
-    if role == "arbiter" && spec.perception != "oracle" {
-        let confirm_s = config.section::<ArbiterSettings>()?.learned_confirm_s;
-        if confirm_s > 0.0 {
-            out.extend(["--confirm-s".into(), confirm_s.to_string()]);
+    if role == "arbiter" && spec.perception.is_learned() {
+        let a = config.section::<ArbiterSettings>()?;
+        if a.learned_confirm_s > 0.0 {
+            out.extend(["--confirm-s".into(), a.learned_confirm_s.to_string()]);
+        }
+        if a.learned_enter() != a.enter_threshold {
+            out.extend(["--enter-threshold".into(), a.learned_enter().to_string()]);
         }
     }
     if role == "arbiter"
@@ -549,9 +553,9 @@ fn follow(
     let mut outcome = Outcome {
         task: spec.task.clone(),
         seed: spec.seed,
-        mode: spec.mode.clone(),
-        perception: spec.perception.clone(),
-        motion: spec.motion.clone(),
+        mode: spec.mode,
+        perception: spec.perception,
+        motion: spec.motion,
         success: false,
         reason: String::new(),
         sim_time_s: 0.0,

@@ -11,24 +11,23 @@
 //! time with distinct prefixes, and prints the success table.
 
 mod episode;
+mod names;
 mod soak;
 mod stall;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use dpdl_motion::MotionSettings;
-use dpdl_rt::{PipelineConfig, Refused};
+use dpdl_rt::{Mode, PipelineConfig, Refused};
 use dpdl_symbolic::ArbiterSettings;
 use episode::{Outcome, Progress, Quiet, Spec};
 use indicatif::{ProgressBar, ProgressStyle};
+use names::{MotionPolicy, Perception};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-/// Perception backends and motion policies the shipped processes offer.
-const PERCEPTION: [&str; 2] = ["oracle", "vtcn"];
-const MOTION: [&str; 1] = ["expert"];
 /// The paper's six tasks, in its table's order.
 const TASKS: [&str; 6] = [
     "open-drawer",
@@ -58,11 +57,11 @@ struct Common {
     #[arg(long, default_value = "config/pipeline.toml")]
     config: PathBuf,
     /// Perception backend.
-    #[arg(long, default_value = "oracle")]
-    perception: String,
+    #[arg(long, value_enum, default_value_t = Perception::Oracle)]
+    perception: Perception,
     /// Motion policy.
-    #[arg(long, default_value = "expert")]
-    motion: String,
+    #[arg(long, value_enum, default_value_t = MotionPolicy::Expert)]
+    motion: MotionPolicy,
     /// A disturbance scenario: a name in config/scenarios or a file. Its task is the
     /// default task.
     #[arg(long)]
@@ -91,8 +90,8 @@ struct RunArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// realtime or lockstep.
-    #[arg(long, default_value = "realtime", value_parser = ["realtime", "lockstep"])]
-    mode: String,
+    #[arg(long, default_value = "realtime")]
+    mode: Mode,
     /// Service prefix (default: `dpdl-run-<pid>`).
     #[arg(long)]
     prefix: Option<String>,
@@ -147,8 +146,8 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         first_seed: u64,
         /// realtime or lockstep.
-        #[arg(long, default_value = "realtime", value_parser = ["realtime", "lockstep"])]
-        mode: String,
+        #[arg(long, default_value = "realtime")]
+        mode: Mode,
         /// Share of episodes with a random teleport of one object at 0.5-1.5 s of sim time.
         #[arg(long, default_value_t = 0.5)]
         disturb_share: f64,
@@ -358,20 +357,6 @@ fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig> {
             .into());
         }
     }
-    if !PERCEPTION.contains(&common.perception.as_str()) {
-        return Err(Refused::new(format!(
-            "--perception: expected one of {PERCEPTION:?}, got {:?}",
-            common.perception
-        ))
-        .into());
-    }
-    if !MOTION.contains(&common.motion.as_str()) {
-        return Err(Refused::new(format!(
-            "--motion: expected one of {MOTION:?}, got {:?}",
-            common.motion
-        ))
-        .into());
-    }
     if !(common.timeout > 0.0 && common.max_sim_s > 0.0) {
         return Err(Refused::new("--timeout and --max-sim-s must be above 0").into());
     }
@@ -414,7 +399,7 @@ impl Progress for Terminal {
 fn soak_command(
     common: &Common,
     (episodes, disturb_share): (usize, f64),
-    (task, first_seed, mode): (String, u64, String),
+    (task, first_seed, mode): (String, u64, Mode),
     prefix: Option<String>,
     json: Option<PathBuf>,
 ) -> Result<bool> {
@@ -434,8 +419,8 @@ fn soak_command(
         record: None,
         seed: first_seed,
         mode,
-        perception: common.perception.clone(),
-        motion: common.motion.clone(),
+        perception: common.perception,
+        motion: common.motion,
         log_dir: PathBuf::from("target/runs").join(&prefix),
         prefix,
         timeout_s: common.timeout,
@@ -513,9 +498,9 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         scenario: scenario.map(|s| s.0),
         record: a.record.clone().map(|p| (p, a.record_rate)),
         seed: a.seed,
-        mode: a.mode.clone(),
-        perception: a.common.perception.clone(),
-        motion: a.common.motion.clone(),
+        mode: a.mode,
+        perception: a.common.perception,
+        motion: a.common.motion,
         log_dir: a
             .logs
             .clone()
@@ -681,9 +666,9 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         config_path: a.common.config.clone(),
         task: "put-away-sugar".into(),
         seed: 0,
-        mode: "realtime".into(),
-        perception: a.common.perception.clone(),
-        motion: a.common.motion.clone(),
+        mode: Mode::Realtime,
+        perception: a.common.perception,
+        motion: a.common.motion,
         prefix: prefix.clone(),
         timeout_s: 1.0,
         max_sim_s: 1.0,
@@ -808,9 +793,9 @@ fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> 
         scenario: None,
         record: None,
         seed,
-        mode: "lockstep".into(),
-        perception: common.perception.clone(),
-        motion: common.motion.clone(),
+        mode: Mode::Lockstep,
+        perception: common.perception,
+        motion: common.motion,
         log_dir: PathBuf::from("target/runs")
             .join(format!("{kind}-{pid}"))
             .join(format!("{task}-{seed}")),

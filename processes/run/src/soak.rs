@@ -51,7 +51,7 @@ pub struct SoakEpisode {
 #[derive(Debug, Clone, Serialize)]
 pub struct SoakReport {
     pub task: String,
-    pub mode: String,
+    pub mode: dpdl_rt::Mode,
     pub episodes: usize,
     pub successes: usize,
     pub wall_time_s: f64,
@@ -188,7 +188,7 @@ pub fn soak(
     let counts = sim_counts(&sim_log);
     Ok(SoakReport {
         task: spec.task.clone(),
-        mode: spec.mode.clone(),
+        mode: spec.mode,
         episodes: runs.len(),
         successes: runs.iter().filter(|r| r.success).count(),
         wall_time_s: t0.elapsed().as_secs_f64(),

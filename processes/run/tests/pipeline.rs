@@ -3,7 +3,7 @@
 //! in real time when the arbiter goes away and comes back.
 
 use dpdl_rt::{Pipeline, StreamKind};
-use dpdl_test_support::{printed, root};
+use dpdl_test_support::{TestConfig, printed, root};
 use shm_types::{OperatorStatus, topic};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -174,6 +174,40 @@ fn bad_arguments_exit_2_and_start_nothing() {
             .unwrap();
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         assert!(!String::from_utf8_lossy(&out.stderr).is_empty());
+        let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
+        assert!(alive.is_empty() && dead.is_empty());
+    }
+}
+
+#[test]
+fn a_bad_value_in_a_librarys_table_is_refused_before_any_role_starts() {
+    // rt carries `[arbiter]` and `[motion]` unread; the supervisor reads both with their
+    // owners' types before it starts anything.
+    for (key, value, named) in [
+        (
+            "arbiter.search",
+            toml::Value::from("dijkstra"),
+            "arbiter.search",
+        ),
+        (
+            "motion.speed_scale",
+            toml::Value::from(2.0),
+            "motion.speed_scale",
+        ),
+    ] {
+        let prefix = format!("dpdl-test-{}-table", std::process::id());
+        let config = TestConfig::shipped().set(key, value).write(&prefix);
+        let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+            .current_dir(root())
+            .arg("--config")
+            .arg(&config)
+            .args(["--prefix", &prefix])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(&format!("key `{named}`")), "{err}");
+        assert!(err.contains(&config.display().to_string()), "{err}");
         let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
         assert!(alive.is_empty() && dead.is_empty());
     }
