@@ -442,23 +442,11 @@ camera_hz = 30
 width = 256
 height = 256
 
+# Carried, not read here (crates/symbolic and crates/motion own them).
 [arbiter]
-domain = "domain/kitchen.pddl"
-tasks_dir = "tasks"
-task = "put-away-sugar"
-search = "astar"
-enter_threshold = 0.7
-stay_threshold = 0.5
 heartbeat_hz = 10.0
 
 [motion]
-policy = "expert"
-speed_scale = 0.5
-arm_acceleration_rad_s2 = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
-finger_acceleration_m_s2 = 1.0
-watchdog_operator_s = 0.5
-watchdog_predicates_s = 0.5
-watchdog_joint_state_s = 0.1
 
 [realtime]
 fifo_priority = 10
@@ -512,7 +500,7 @@ restart = ["perception", "arbiter", "motion"]
         .unwrap();
         let e = c.section::<Heartbeat>().unwrap_err().to_string();
         assert!(
-            e.starts_with("cfg/p.toml:23:") && e.contains("key `arbiter.heartbeat_hz`"),
+            e.starts_with("cfg/p.toml:18:") && e.contains("key `arbiter.heartbeat_hz`"),
             "{e}"
         );
         let c = PipelineConfig::parse(GOOD, "cfg/p.toml").unwrap();

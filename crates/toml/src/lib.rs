@@ -35,34 +35,13 @@ impl TomlError {
 
 /// Deserializes `text` (the contents of `file`) into `T`.
 pub fn from_str<T: DeserializeOwned>(text: &str, file: &str) -> Result<T, TomlError> {
-    let invalid = |span: Option<std::ops::Range<usize>>, key: String, message: String| {
-        let (line, column) = span.map_or((0, 0), |s| line_column(text, s.start));
-        TomlError {
-            file: file.to_string(),
-            line,
-            column,
-            key,
-            message,
-        }
-    };
     let de = toml::de::Deserializer::parse(text)
-        .map_err(|e| invalid(e.span(), ".".into(), e.message().to_string()))?;
+        .map_err(|e| error_at(text, file, ".".into(), e.message().into(), e.span()))?;
     serde_path_to_error::deserialize(de).map_err(|e| {
-        let mut key = e.path().to_string();
+        let path = e.path().to_string();
         let inner = e.into_inner();
         let message = inner.message().to_string();
-        // For a missing key serde reports the enclosing table; name the key itself.
-        if let Some(name) = quoted_name(&message)
-            && message.starts_with("missing field")
-            && !key.ends_with(&name)
-        {
-            key = if key == "." {
-                name
-            } else {
-                format!("{key}.{name}")
-            };
-        }
-        invalid(inner.span(), key, message)
+        error_at(text, file, key_of(path, &message), message, inner.span())
     })
 }
 
@@ -82,55 +61,65 @@ pub trait Section: DeserializeOwned {
 /// dotted key (`arbiter.search`), as [`from_str`]'s do.
 pub fn section<T: Section>(text: &str, file: &str) -> Result<T, TomlError> {
     let mut track = serde_path_to_error::Track::new();
-    let de = toml::de::Deserializer::parse(text).map_err(|e| TomlError {
-        file: file.to_string(),
-        line: e.span().map_or(0, |s| line_column(text, s.start).0),
-        column: e.span().map_or(0, |s| line_column(text, s.start).1),
-        key: ".".into(),
-        message: e.message().to_string(),
-    })?;
+    let de = toml::de::Deserializer::parse(text)
+        .map_err(|e| error_at(text, file, ".".into(), e.message().into(), e.span()))?;
     let found = serde::de::DeserializeSeed::deserialize(
         OneTable::<T>(std::marker::PhantomData),
         serde_path_to_error::Deserializer::new(de, &mut track),
     );
-    let fail = |key: String, message: String, span: Option<std::ops::Range<usize>>| {
-        let (line, column) = match span {
-            Some(s) => line_column(text, s.start),
-            None => find_key(text, &key),
-        };
-        TomlError {
-            file: file.to_string(),
-            line,
-            column,
-            key,
-            message,
-        }
-    };
     let value = match found {
         Ok(Some(v)) => v,
         Ok(None) => {
-            return Err(fail(
-                T::NAME.into(),
-                format!("missing table `[{}]`", T::NAME),
-                None,
-            ));
+            let message = format!("missing table `[{}]`", T::NAME);
+            return Err(error_at(text, file, T::NAME.into(), message, None));
         }
         Err(e) => {
-            let mut key = track.path().to_string();
             let message = e.message().to_string();
-            if let Some(name) = quoted_name(&message)
-                && message.starts_with("missing field")
-                && !key.ends_with(&name)
-            {
-                key = format!("{key}.{name}");
-            }
-            return Err(fail(key, message, e.span()));
+            let key = key_of(track.path().to_string(), &message);
+            return Err(error_at(text, file, key, message, e.span()));
         }
     };
-    value
-        .check()
-        .map_err(|(key, message)| fail(format!("{}.{key}", T::NAME), message, None))?;
+    value.check().map_err(|(key, message)| {
+        error_at(text, file, format!("{}.{key}", T::NAME), message, None)
+    })?;
     Ok(value)
+}
+
+/// An error at `span` of `text`, or where `key` is written when there is no span.
+fn error_at(
+    text: &str,
+    file: &str,
+    key: String,
+    message: String,
+    span: Option<std::ops::Range<usize>>,
+) -> TomlError {
+    let (line, column) = match span {
+        Some(s) => line_column(text, s.start),
+        None if key == "." => (0, 0),
+        None => find_key(text, &key),
+    };
+    TomlError {
+        file: file.to_string(),
+        line,
+        column,
+        key,
+        message,
+    }
+}
+
+/// The dotted key an error is about: for a missing key serde reports the enclosing table,
+/// so the key itself is added.
+fn key_of(path: String, message: &str) -> String {
+    match quoted_name(message) {
+        Some(name) if message.starts_with("missing field") && !path.ends_with(&name) => {
+            if path == "." {
+                name
+            } else {
+                format!("{path}.{name}")
+            }
+        }
+        _ => path,
+    }
 }
 
 /// Deserializes the one top-level table named `T::NAME`, skipping the others.
