@@ -2,6 +2,7 @@
 
 use crate::names::{MotionPolicy, Perception};
 use anyhow::{Context, Result, bail};
+use dpdl_codec::OperatorTable;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{GoalLiterals, KitchenConfig, Observation};
 use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, shutdown};
@@ -122,7 +123,8 @@ pub struct GoalCheck {
     panda: dpdl_kitchen::Panda,
     goal: GoalLiterals,
     facts: Vec<String>,
-    operators: Vec<String>,
+    /// The ground operators as the wire numbers them (the arbiter's commands decode here).
+    operators: OperatorTable,
     /// The ground table's hash: what the arbiter's and perception's messages must carry.
     hash: u64,
 }
@@ -153,18 +155,13 @@ impl GoalCheck {
             scene,
             goal,
             facts: g.facts.iter().map(|f| f.to_string()).collect(),
-            operators: g.ops.iter().map(|o| o.to_string()).collect(),
+            operators: OperatorTable::new(&g),
             hash: g.table_hash(),
         })
     }
 
-    /// The ground table's hash.
-    pub fn hash(&self) -> u64 {
-        self.hash
-    }
-
-    /// The ground operators' names, in table order.
-    pub fn operators(&self) -> &[String] {
+    /// The ground operators as the wire numbers them.
+    pub fn operators(&self) -> &OperatorTable {
         &self.operators
     }
 
@@ -702,8 +699,8 @@ fn follow(
         let mut cmds = Vec::new();
         operators.drain(|c| cmds.push(*c))?;
         for c in cmds {
-            let (status, index) = match c.checked(goal.hash, goal.operators.len()) {
-                Ok(checked) => checked,
+            let decoded = match goal.operators.decode(&c) {
+                Ok(d) => d,
                 Err(why) => {
                     if let Some(line) = operators_refused.refuse(why) {
                         progress.note(line);
@@ -722,8 +719,9 @@ fn follow(
                 continue;
             }
             last = Some(key);
-            let what = match (status, index) {
-                (OperatorStatus::Running, Some(i)) => goal.operators[i].clone(),
+            let status = decoded.status;
+            let what = match (status, decoded.op) {
+                (OperatorStatus::Running, Some(op)) => op.to_string(),
                 (OperatorStatus::Running, None) => "running nothing".into(),
                 (OperatorStatus::GoalReached, _) => "goal reached".into(),
                 (OperatorStatus::NoPlan, _) => "no plan".into(),

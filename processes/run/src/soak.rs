@@ -371,8 +371,8 @@ fn follow_one(
         };
         sim_s = truth.header.sim_time_ns as f64 / 1e9;
         operators.drain(|c| {
-            if let Ok((status, _)) = c.checked(goal.hash(), goal.operators().len()) {
-                claimed = status == OperatorStatus::GoalReached;
+            if let Ok(d) = goal.operators().decode(c) {
+                claimed = d.status == OperatorStatus::GoalReached;
             }
         })?;
         if claimed && goal.unmet(&truth, &joint).is_empty() {
