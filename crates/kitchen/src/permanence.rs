@@ -31,8 +31,10 @@ struct Remembered {
     detected: usize,
     attached: Option<usize>,
     state: Vec<usize>,
-    /// The state facts' probabilities when the object was last seen or held.
-    memory: Option<Vec<f32>>,
+    /// The state facts' probabilities when the object was last seen or held ...
+    memory: Vec<f32>,
+    /// ... once there is such a frame in this episode.
+    remembered: bool,
 }
 
 /// Keeps each unseen object where it was last seen (module docs).
@@ -55,14 +57,18 @@ impl ObjectPermanence {
             .iter()
             .enumerate()
             .filter(|(_, (p, a))| p == "obj-detected" && a.len() == 1)
-            .map(|(detected, (_, a))| Remembered {
-                detected,
-                attached: find("attached", &a[0]),
-                state: OBJECT_STATE_PREDICATES
+            .map(|(detected, (_, a))| {
+                let state: Vec<usize> = OBJECT_STATE_PREDICATES
                     .iter()
                     .filter_map(|p| find(p, &a[0]))
-                    .collect(),
-                memory: None,
+                    .collect();
+                Remembered {
+                    detected,
+                    attached: find("attached", &a[0]),
+                    memory: vec![0.0; state.len()],
+                    state,
+                    remembered: false,
+                }
             })
             .collect();
         Self {
@@ -82,7 +88,7 @@ impl ObjectPermanence {
     pub fn apply(&mut self, sim_time_ns: u64, p: &mut [f32]) {
         if self.last_sim_time_ns.is_some_and(|t| sim_time_ns < t) {
             for o in &mut self.objects {
-                o.memory = None;
+                o.remembered = false;
             }
         }
         self.last_sim_time_ns = Some(sim_time_ns);
@@ -90,15 +96,17 @@ impl ObjectPermanence {
         for o in &mut self.objects {
             let seen = at(p, o.detected) >= HOLDS;
             let held = o.attached.is_some_and(|a| at(p, a) >= HOLDS);
-            match &o.memory {
-                Some(memory) if !seen && !held => {
-                    for (&i, &v) in o.state.iter().zip(memory) {
-                        if let Some(slot) = p.get_mut(i) {
-                            *slot = v;
-                        }
+            if seen || held || !o.remembered {
+                for (m, &i) in o.memory.iter_mut().zip(&o.state) {
+                    *m = at(p, i);
+                }
+                o.remembered = true;
+            } else {
+                for (&i, &v) in o.state.iter().zip(&o.memory) {
+                    if let Some(slot) = p.get_mut(i) {
+                        *slot = v;
                     }
                 }
-                _ => o.memory = Some(o.state.iter().map(|&i| at(p, i)).collect()),
             }
         }
     }

@@ -140,11 +140,16 @@ fn load(cli: &Cli) -> Result<Loaded> {
         .map_err(anyhow::Error::msg)?;
     let settings: ArbiterSettings = config.section()?;
     let name = cli.task.clone().unwrap_or_else(|| settings.task.clone());
-    let TaskWorld { task, ground, .. } = settings.task_world(&config.dir, &name)?;
+    let TaskWorld {
+        domain,
+        task,
+        ground,
+    } = settings.task_world(&config.dir, &name)?;
     let search = cli.search.unwrap_or(settings.search);
     Ok(Loaded {
         config,
         settings,
+        domain,
         task,
         ground,
         search,
@@ -155,6 +160,7 @@ fn load(cli: &Cli) -> Result<Loaded> {
 struct Loaded {
     config: PipelineConfig,
     settings: ArbiterSettings,
+    domain: Domain,
     task: Task,
     ground: GroundTask,
     search: SearchKind,
@@ -213,13 +219,7 @@ fn print_facts(cli: &Cli) -> Result<()> {
 }
 
 fn export(cli: &Cli, out: &Path) -> Result<()> {
-    let Loaded {
-        config,
-        settings,
-        task,
-        ..
-    } = load(cli)?;
-    let domain = Domain::load(settings.domain_file(&config.dir))?;
+    let Loaded { domain, task, .. } = load(cli)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let write = |name: &str, text: String| {
         let path = out.join(name);
@@ -238,6 +238,7 @@ fn run(cli: &Cli) -> Result<()> {
         task,
         ground,
         search,
+        ..
     } = load(cli)?;
     let lockstep = config.mode == dpdl_rt::Mode::Lockstep;
     let mut thresholds = a.thresholds();
