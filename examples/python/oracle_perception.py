@@ -300,14 +300,16 @@ def image_view(sample):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="config/pipeline.toml", help="pipeline configuration")
-    ap.add_argument("--scene", default="config/kitchen.toml", help="kitchen scene")
+    ap.add_argument("--scene", help="kitchen scene (default: the configuration's `scene`)")
     ap.add_argument("--prefix", help="service prefix (default: the configuration's)")
     ap.add_argument("--arbiter", default="target/release/dpdl-arbiter",
                     help="dpdl-arbiter, asked for the ground fact table")
     args = ap.parse_args()
 
-    config = tomllib.loads(pathlib.Path(args.config).read_text())
-    scene = tomllib.loads(pathlib.Path(args.scene).read_text())
+    config_path = pathlib.Path(args.config)
+    config = tomllib.loads(config_path.read_text())
+    scene_path = pathlib.Path(args.scene) if args.scene else config_path.parent / config["scene"]
+    scene = tomllib.loads(scene_path.read_text())
     prefix = args.prefix or config["prefix"]
     table = json.loads(subprocess.run(
         [args.arbiter, "--config", args.config, "facts"],

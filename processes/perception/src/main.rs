@@ -30,9 +30,10 @@ struct Cli {
     /// Pipeline configuration.
     #[arg(long, default_value = "config/pipeline.toml")]
     config: PathBuf,
-    /// Kitchen scene (object names and sizes, predicate thresholds).
-    #[arg(long, default_value = "config/kitchen.toml")]
-    scene: PathBuf,
+    /// Kitchen scene (object names and sizes, predicate thresholds); default: the
+    /// configuration's `scene`.
+    #[arg(long)]
+    scene: Option<PathBuf>,
     /// Override the configured service prefix.
     #[arg(long)]
     prefix: Option<String>,
@@ -73,7 +74,7 @@ fn run(cli: &Cli) -> Result<()> {
     config
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
-    let scene = KitchenConfig::load(&cli.scene)?;
+    let scene = KitchenConfig::load(cli.scene.clone().unwrap_or_else(|| config.scene_file()))?;
     // The ground facts do not depend on the task (the kitchen's things are domain
     // constants), so the configured task's grounding gives the wire order.
     let arbiter: ArbiterSettings = config.section()?;

@@ -42,9 +42,9 @@ struct Cli {
     /// Pipeline configuration.
     #[arg(long, default_value = "config/pipeline.toml")]
     config: PathBuf,
-    /// Kitchen scene.
-    #[arg(long, default_value = "config/kitchen.toml")]
-    scene: PathBuf,
+    /// Kitchen scene; default: the configuration's `scene`.
+    #[arg(long)]
+    scene: Option<PathBuf>,
     /// Override the configured service prefix.
     #[arg(long)]
     prefix: Option<String>,
@@ -124,7 +124,7 @@ fn episode_info(cli: &Cli, config: &PipelineConfig, scene: &KitchenConfig) -> Re
         (
             "kitchen.toml".to_string(),
             "application/toml".to_string(),
-            read(&cli.scene)?,
+            read(&cli.scene.clone().unwrap_or_else(|| config.scene_file()))?,
         ),
         (
             "task.toml".to_string(),
@@ -250,7 +250,7 @@ fn run(cli: &Cli) -> Result<()> {
     config
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
-    let scene = KitchenConfig::load(&cli.scene)?;
+    let scene = KitchenConfig::load(cli.scene.clone().unwrap_or_else(|| config.scene_file()))?;
     let info = episode_info(cli, &config, &scene)?;
     let file = std::fs::File::create(&out_path)
         .with_context(|| format!("creating {}", out_path.display()))?;

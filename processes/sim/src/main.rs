@@ -40,9 +40,9 @@ struct Cli {
     /// Pipeline configuration (prefix, mode, rates, camera size).
     #[arg(long, default_value = "config/pipeline.toml", global = true)]
     config: PathBuf,
-    /// Kitchen scene.
-    #[arg(long, default_value = "config/kitchen.toml", global = true)]
-    scene: PathBuf,
+    /// Kitchen scene; default: the configuration's `scene`.
+    #[arg(long, global = true)]
+    scene: Option<PathBuf>,
     /// Scene seed of the first episode.
     #[arg(long, default_value_t = 0, global = true)]
     seed: u64,
@@ -80,12 +80,20 @@ enum Command {
     },
 }
 
+impl Cli {
+    /// `--scene`, else the configuration's `scene`.
+    fn scene_file(&self, config: &PipelineConfig) -> PathBuf {
+        self.scene.clone().unwrap_or_else(|| config.scene_file())
+    }
+}
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Some(Command::Snapshot { out, width, height }) => snapshot(&cli, out, *width, *height),
-        Some(Command::Adapter) => KitchenConfig::load(&cli.scene)
+        Some(Command::Adapter) => PipelineConfig::load(&cli.config)
             .map_err(anyhow::Error::from)
+            .and_then(|config| Ok(KitchenConfig::load(cli.scene_file(&config))?))
             .and_then(|scene| Ok(Renderer::new(&scene, 64, 64)?))
             .map(|r| println!("{}", r.adapter())),
         None => run(&cli),
@@ -100,7 +108,7 @@ fn snapshot(
     height: Option<u32>,
 ) -> Result<()> {
     let config = PipelineConfig::load(&cli.config)?;
-    let scene = KitchenConfig::load(&cli.scene)?;
+    let scene = KitchenConfig::load(cli.scene_file(&config))?;
     let world = World::new(
         &scene,
         &scene.sample(cli.seed),
@@ -348,7 +356,7 @@ fn run(cli: &Cli) -> Result<()> {
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
     let mode = config.mode;
-    let scene = KitchenConfig::load(&cli.scene)?;
+    let scene = KitchenConfig::load(cli.scene_file(&config))?;
     let r = config.rates;
     let world = World::new(&scene, &scene.sample(cli.seed), r.physics_hz as f64)?;
     let renderer = Renderer::new(&scene, config.camera.width, config.camera.height)?;
