@@ -51,9 +51,9 @@ struct Cli {
     /// CPU threads of a learned backend (on 2 cores the sim and its renderer need the other).
     #[arg(long, default_value_t = 1)]
     threads: usize,
-    /// A learned backend publishes the network's beliefs as they are: an object it does
-    /// not see is not kept where it was last seen (`dpdl_kitchen::permanence`; for A/B
-    /// runs). The oracle never needs it.
+    /// Publish a learned backend's beliefs as they are, without keeping an object it does
+    /// not see where it was last seen (`dpdl_kitchen::permanence`): for A/B runs. The
+    /// oracle's predicates are never filtered.
     #[arg(long)]
     no_permanence: bool,
 }
