@@ -244,6 +244,16 @@ impl PipelineConfig {
         self.resolve(&self.scene)
     }
 
+    /// Applies a process's `--scene` flag, where given (a path relative to the working
+    /// directory, not to the file), so that [`Self::scene_file`] names it from then on.
+    pub fn apply_scene_flag(&mut self, scene: Option<&Path>) -> Result<(), String> {
+        if let Some(p) = scene {
+            self.scene =
+                std::path::absolute(p).map_err(|e| format!("--scene {}: {e}", p.display()))?;
+        }
+        Ok(())
+    }
+
     /// A table that a library owns (`[arbiter]`: `dpdl_symbolic::ArbiterSettings`,
     /// `[motion]`: `dpdl_motion::MotionSettings`), read and checked with errors that name
     /// this file, the line, the column and the key.
@@ -506,6 +516,14 @@ restart = ["perception", "arbiter", "motion"]
         let c = PipelineConfig::parse(GOOD, "cfg/p.toml").unwrap();
         assert_eq!(c.section::<Heartbeat>().unwrap().heartbeat_hz, 10.0);
         assert_eq!(c.scene_file(), Path::new("cfg/kitchen.toml"));
+        let mut c = c;
+        c.apply_scene_flag(Some(Path::new("other/scene.toml")))
+            .unwrap();
+        assert_eq!(
+            c.scene_file(),
+            std::env::current_dir().unwrap().join("other/scene.toml"),
+            "a flag is relative to the working directory"
+        );
     }
 
     #[test]

@@ -74,7 +74,10 @@ fn run(cli: &Cli) -> Result<()> {
     config
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
-    let scene = KitchenConfig::load(cli.scene.clone().unwrap_or_else(|| config.scene_file()))?;
+    config
+        .apply_scene_flag(cli.scene.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     // The ground facts do not depend on the task (the kitchen's things are domain
     // constants), so the configured task's grounding gives the wire order.
     let arbiter: ArbiterSettings = config.section()?;

@@ -124,7 +124,7 @@ fn episode_info(cli: &Cli, config: &PipelineConfig, scene: &KitchenConfig) -> Re
         (
             "kitchen.toml".to_string(),
             "application/toml".to_string(),
-            read(&cli.scene.clone().unwrap_or_else(|| config.scene_file()))?,
+            read(&config.scene_file())?,
         ),
         (
             "task.toml".to_string(),
@@ -250,7 +250,10 @@ fn run(cli: &Cli) -> Result<()> {
     config
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
-    let scene = KitchenConfig::load(cli.scene.clone().unwrap_or_else(|| config.scene_file()))?;
+    config
+        .apply_scene_flag(cli.scene.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let info = episode_info(cli, &config, &scene)?;
     let file = std::fs::File::create(&out_path)
         .with_context(|| format!("creating {}", out_path.display()))?;

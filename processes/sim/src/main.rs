@@ -81,9 +81,13 @@ enum Command {
 }
 
 impl Cli {
-    /// `--scene`, else the configuration's `scene`.
-    fn scene_file(&self, config: &PipelineConfig) -> PathBuf {
-        self.scene.clone().unwrap_or_else(|| config.scene_file())
+    /// The configuration with `--scene` applied.
+    fn config(&self) -> Result<PipelineConfig> {
+        let mut config = PipelineConfig::load(&self.config)?;
+        config
+            .apply_scene_flag(self.scene.as_deref())
+            .map_err(anyhow::Error::msg)?;
+        Ok(config)
     }
 }
 
@@ -91,9 +95,9 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Some(Command::Snapshot { out, width, height }) => snapshot(&cli, out, *width, *height),
-        Some(Command::Adapter) => PipelineConfig::load(&cli.config)
-            .map_err(anyhow::Error::from)
-            .and_then(|config| Ok(KitchenConfig::load(cli.scene_file(&config))?))
+        Some(Command::Adapter) => cli
+            .config()
+            .and_then(|config| Ok(KitchenConfig::load(config.scene_file())?))
             .and_then(|scene| Ok(Renderer::new(&scene, 64, 64)?))
             .map(|r| println!("{}", r.adapter())),
         None => run(&cli),
@@ -107,8 +111,8 @@ fn snapshot(
     width: Option<u32>,
     height: Option<u32>,
 ) -> Result<()> {
-    let config = PipelineConfig::load(&cli.config)?;
-    let scene = KitchenConfig::load(cli.scene_file(&config))?;
+    let config = cli.config()?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let world = World::new(
         &scene,
         &scene.sample(cli.seed),
@@ -351,12 +355,12 @@ impl Sim {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let mut config = PipelineConfig::load(&cli.config)?;
+    let mut config = cli.config()?;
     config
         .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
         .map_err(anyhow::Error::msg)?;
     let mode = config.mode;
-    let scene = KitchenConfig::load(cli.scene_file(&config))?;
+    let scene = KitchenConfig::load(config.scene_file())?;
     let r = config.rates;
     let world = World::new(&scene, &scene.sample(cli.seed), r.physics_hz as f64)?;
     let renderer = Renderer::new(&scene, config.camera.width, config.camera.height)?;
