@@ -811,6 +811,26 @@ pub mod topic {
     pub const DISTURBANCE: Topic<Disturbance> = Topic::stream(service::DISTURBANCE);
     /// Episode controls for the sim (from any tool).
     pub const EPISODE: Topic<EpisodeControl> = Topic::stream(service::EPISODE);
+
+    /// The delivery of every service of [`service::ALL`], for code that knows a service by
+    /// its name only (a supervisor ordering the roles of a declared graph).
+    pub const DELIVERIES: [(&str, super::Delivery); 10] = [
+        (CAMERA_RGB.name(), CAMERA_RGB.delivery()),
+        (CAMERA_DEPTH.name(), CAMERA_DEPTH.delivery()),
+        (CAMERA_SEG.name(), CAMERA_SEG.delivery()),
+        (JOINT_STATE.name(), JOINT_STATE.delivery()),
+        (JOINT_COMMAND.name(), JOINT_COMMAND.delivery()),
+        (WORLD_TRUTH.name(), WORLD_TRUTH.delivery()),
+        (PREDICATES.name(), PREDICATES.delivery()),
+        (OPERATOR.name(), OPERATOR.delivery()),
+        (DISTURBANCE.name(), DISTURBANCE.delivery()),
+        (EPISODE.name(), EPISODE.delivery()),
+    ];
+
+    /// The delivery of the service named `name`; `None` for a name not in the contract.
+    pub fn delivery_of(name: &str) -> Option<super::Delivery> {
+        DELIVERIES.iter().find(|(n, _)| *n == name).map(|(_, d)| *d)
+    }
 }
 
 #[cfg(test)]

@@ -314,6 +314,14 @@ fn every_service_has_one_topic_with_its_delivery() {
         topic::EPISODE.name(),
     ];
     assert_eq!(names, service::ALL);
+    let listed: Vec<&str> = topic::DELIVERIES.iter().map(|(n, _)| *n).collect();
+    assert_eq!(listed, service::ALL);
+    assert_eq!(
+        topic::delivery_of(service::CAMERA_RGB),
+        Some(Delivery::Stream)
+    );
+    assert_eq!(topic::delivery_of(service::OPERATOR), Some(Delivery::State));
+    assert_eq!(topic::delivery_of("camera/rgbx"), None);
     // State topics serve late joiners: what a reader needs at once to act on.
     for (state, name) in [
         (topic::JOINT_STATE.delivery(), "joint state"),

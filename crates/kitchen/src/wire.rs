@@ -6,7 +6,16 @@ use crate::pose_from_parts;
 use crate::predicates::Observation;
 use crate::sightings::Sightings;
 use glam::DAffine3;
-use shm_types::{JointState, NO_OBJECT, WorldTruth};
+use shm_types::{JointState, NO_OBJECT, Pose, WorldTruth};
+
+/// A pose as the wire carries it (the inverse of [`crate::pose_from_parts`]).
+pub fn pose(a: &DAffine3) -> Pose {
+    let (_, r, t) = a.to_scale_rotation_translation();
+    Pose {
+        position_m: t.to_array(),
+        orientation_xyzw: r.to_array(),
+    }
+}
 
 /// The object poses of a world truth, scene order (as many as it carries).
 pub fn objects(wt: &WorldTruth) -> Vec<DAffine3> {

@@ -20,6 +20,7 @@ pub mod clock;
 pub mod config;
 mod error;
 pub mod exit;
+pub mod graph;
 pub mod ports;
 pub mod rate;
 pub mod refusals;
@@ -34,7 +35,10 @@ pub use clock::{Clock, MonotonicClock, SimClock, Wake, monotonic_ns};
 pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy};
 pub use error::RtError;
 pub use exit::Refused;
-pub use ports::{ImageReader, ImageSample, ImageWriter, Pipeline, Reader, StreamKind, Writer};
+pub use graph::{RoleSpec, RolesConfig};
+pub use ports::{
+    ImageReader, ImageSample, ImageWriter, Pipeline, PortPids, Reader, StreamKind, Writer,
+};
 pub use rate::{RateLoop, RateStats, Tick};
 pub use refusals::Refusals;
 pub use stats::{LatencyHistogram, LatencySummary};

@@ -107,6 +107,37 @@ impl StreamKind {
     }
 }
 
+type PubSubConfig = iceoryx2::service::dynamic_config::publish_subscribe::DynamicConfig<
+    <Ipc as iceoryx2::service::Service>::Bag,
+>;
+
+/// The process ids behind the ports of one service ([`Pipeline::port_pids`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PortPids {
+    /// One entry per publisher.
+    pub publishers: Vec<i32>,
+    /// One entry per subscriber.
+    pub subscribers: Vec<i32>,
+}
+
+impl PortPids {
+    fn of(cfg: &PubSubConfig) -> Self {
+        let mut out = Self::default();
+        // A node id whose process cannot be told (it went away meanwhile) counts as none.
+        cfg.list_publishers(|d| {
+            out.publishers
+                .extend(d.node_id.pid::<Ipc>().ok().map(|p| p.value()));
+            CallbackProgression::Continue
+        });
+        cfg.list_subscribers(|d| {
+            out.subscribers
+                .extend(d.node_id.pid::<Ipc>().ok().map(|p| p.value()));
+            CallbackProgression::Continue
+        });
+        out
+    }
+}
+
 /// One process's membership in a pipeline: an iceoryx2 node plus the service prefix.
 pub struct Pipeline {
     node: Node<Ipc>,
@@ -330,6 +361,55 @@ impl Pipeline {
             .image_service(topic.name())?
             .dynamic_config()
             .number_of_subscribers())
+    }
+
+    /// The processes that have publishers and subscribers on `service` now (a name of
+    /// [`shm_types::service`]): a supervisor's check that a role it started opened the
+    /// ports the pipeline's graph declares for it.
+    pub fn port_pids(&self, service: &str) -> Result<PortPids, RtError> {
+        use shm_types::topic as t;
+        let fixed = |cfg: &PubSubConfig| Ok(PortPids::of(cfg));
+        match service {
+            s if [t::CAMERA_RGB, t::CAMERA_DEPTH, t::CAMERA_SEG]
+                .iter()
+                .any(|i| i.name() == s) =>
+            {
+                fixed(self.image_service(s)?.dynamic_config())
+            }
+            s if s == t::JOINT_STATE.name() => fixed(
+                self.fixed_service::<shm_types::JointState>(s)?
+                    .dynamic_config(),
+            ),
+            s if s == t::JOINT_COMMAND.name() => fixed(
+                self.fixed_service::<shm_types::JointCommand>(s)?
+                    .dynamic_config(),
+            ),
+            s if s == t::WORLD_TRUTH.name() => fixed(
+                self.fixed_service::<shm_types::WorldTruth>(s)?
+                    .dynamic_config(),
+            ),
+            s if s == t::PREDICATES.name() => fixed(
+                self.fixed_service::<shm_types::PredicateState>(s)?
+                    .dynamic_config(),
+            ),
+            s if s == t::OPERATOR.name() => fixed(
+                self.fixed_service::<shm_types::OperatorCommand>(s)?
+                    .dynamic_config(),
+            ),
+            s if s == t::DISTURBANCE.name() => fixed(
+                self.fixed_service::<shm_types::Disturbance>(s)?
+                    .dynamic_config(),
+            ),
+            s if s == t::EPISODE.name() => fixed(
+                self.fixed_service::<shm_types::EpisodeControl>(s)?
+                    .dynamic_config(),
+            ),
+            other => Err(RtError::port(
+                other,
+                "look up its ports",
+                "not a service of the wire contract",
+            )),
+        }
     }
 
     /// A reader of `topic`'s messages, keeping the latest (`State`) or a queue of them.
@@ -861,5 +941,28 @@ mod tests {
         g.note(2);
         g.note(u64::MAX);
         assert_eq!(g.count(), u64::MAX);
+    }
+
+    #[test]
+    fn port_pids_name_the_process_behind_each_port() {
+        use shm_types::topic;
+        let prefix = format!("dpdl-test-pids-{}", std::process::id());
+        let p = super::Pipeline::new(&prefix, "t").unwrap();
+        let me = std::process::id() as i32;
+        assert_eq!(
+            p.port_pids(topic::OPERATOR.name()).unwrap(),
+            super::PortPids::default()
+        );
+        let _w = p.writer(topic::OPERATOR).unwrap();
+        let _r = p.image_reader(topic::CAMERA_RGB, 2).unwrap();
+        assert_eq!(
+            p.port_pids(topic::OPERATOR.name()).unwrap().publishers,
+            vec![me]
+        );
+        assert_eq!(
+            p.port_pids(topic::CAMERA_RGB.name()).unwrap().subscribers,
+            vec![me]
+        );
+        assert!(p.port_pids("camera/rgbx").is_err());
     }
 }

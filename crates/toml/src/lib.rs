@@ -169,21 +169,42 @@ pub fn line_column(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-/// Line and column of a dotted key's last segment, for errors found after parsing
+/// Line and column of a dotted key (`rates.camera_hz`, `roles.arbiter.writes`, or a table
+/// such as `roles.record`), for errors found after parsing: the key under its own `[table]`
+/// header where the file has one, else the first line that sets its last segment
 /// (`(0, 0)` when it is not written in the file).
 pub fn find_key(text: &str, dotted: &str) -> (usize, usize) {
-    let name = dotted.rsplit('.').next().unwrap_or(dotted);
+    let (table, name) = dotted.rsplit_once('.').unwrap_or(("", dotted));
+    let mut current = String::new();
     let mut offset = 0;
+    let mut loose = None;
     for line in text.split_inclusive('\n') {
         let trimmed = line.trim_start();
+        let at = offset + (line.len() - trimmed.len());
+        offset += line.len();
+        if let Some(header) = trimmed.strip_prefix('[') {
+            current = header
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim_matches('[')
+                .trim()
+                .to_string();
+            if current == dotted {
+                return line_column(text, at);
+            }
+            continue;
+        }
         if let Some(rest) = trimmed.strip_prefix(name)
             && rest.trim_start().starts_with('=')
         {
-            return line_column(text, offset + (line.len() - trimmed.len()));
+            if current == table {
+                return line_column(text, at);
+            }
+            loose.get_or_insert(at);
         }
-        offset += line.len();
     }
-    (0, 0)
+    loose.map_or((0, 0), |at| line_column(text, at))
 }
 
 #[cfg(test)]
@@ -278,5 +299,17 @@ mod tests {
         assert_eq!(find_key(text, "t.camera_hz"), (3, 3));
         assert_eq!(find_key(text, "t.nothing"), (0, 0));
         assert_eq!(line_column("é", 1), (1, 1), "inside a character: its start");
+    }
+
+    #[test]
+    fn a_key_is_found_under_its_own_table() {
+        let text = "a = 1\n[x]\nw = 2\n[y.z]\nw = 3\n";
+        assert_eq!(find_key(text, "y.z.w"), (5, 1));
+        assert_eq!(find_key(text, "x.w"), (3, 1));
+        assert_eq!(find_key(text, "y.z"), (4, 1));
+        assert_eq!(find_key(text, "a"), (1, 1));
+        // Not under its table (a dotted key, an inline table): the first line setting it.
+        assert_eq!(find_key(text, "q.w"), (3, 1));
+        assert_eq!(find_key(text, "nothing"), (0, 0));
     }
 }

@@ -7,19 +7,13 @@ use dpdl_symbolic::{Domain, GroundTask, Task};
 use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
-    ImageEncoding, ImageHeader, JointState, NO_OBJECT, Pose, PredicateState, WorldTruth, topic,
+    ImageEncoding, ImageHeader, JointState, NO_OBJECT, PredicateState, WorldTruth, topic,
 };
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn pose(a: &glam::DAffine3) -> Pose {
-    let (_, r, t) = a.to_scale_rotation_translation();
-    Pose {
-        position_m: t.to_array(),
-        orientation_xyzw: r.to_array(),
-    }
-}
+use dpdl_kitchen::wire::pose;
 
 /// A pipeline configuration for `prefix` with a 64x64 camera (the frames these tests
 /// publish).

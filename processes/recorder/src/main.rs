@@ -253,6 +253,29 @@ fn run(cli: &Cli) -> Result<()> {
     config
         .apply_scene_flag(cli.scene.as_deref())
         .map_err(anyhow::Error::msg)?;
+    // Every service but the commands and controls sent to the sim has a channel.
+    let unrecordable = [
+        topic::JOINT_COMMAND.name(),
+        topic::DISTURBANCE.name(),
+        topic::EPISODE.name(),
+    ];
+    let recordable: Vec<&str> = shm_types::service::ALL
+        .into_iter()
+        .filter(|s| !unrecordable.contains(s))
+        .collect();
+    if let Some(s) = config
+        .roles
+        .record
+        .reads
+        .iter()
+        .find(|s| !recordable.contains(&s.as_str()))
+    {
+        bail!(
+            "{}: roles.record.reads lists {s:?}, which dpdl-record cannot record (it records {})",
+            cli.config.display(),
+            recordable.join(", ")
+        );
+    }
     let scene = KitchenConfig::load(config.scene_file())?;
     let info = episode_info(cli, &config, &scene)?;
     let file = std::fs::File::create(&out_path)
@@ -298,31 +321,57 @@ fn run(cli: &Cli) -> Result<()> {
         })
         .context("starting the writer thread")?;
 
+    // What it records is what the graph says it reads (`[roles.record] reads`).
+    let records = |t: &str| config.roles.record.reads.iter().any(|s| s == t);
     let pipeline = Pipeline::from_config(&config, "record")?;
-    let joints = pipeline.reader(topic::JOINT_STATE, StreamKind::Queue(16))?;
-    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::Queue(16))?;
-    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::Queue(16))?;
-    let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(16))?;
-    // RGB last: a supervisor takes its subscriber as "the recorder is listening".
+    fn queue<T: shm_types::Message>(
+        pipeline: &Pipeline,
+        records: bool,
+        t: shm_types::Topic<T>,
+    ) -> Result<Option<dpdl_rt::Reader<T>>> {
+        Ok(records
+            .then(|| pipeline.reader(t, StreamKind::Queue(16)))
+            .transpose()?)
+    }
+    let joints = queue(
+        &pipeline,
+        records(topic::JOINT_STATE.name()),
+        topic::JOINT_STATE,
+    )?;
+    let truths = queue(
+        &pipeline,
+        records(topic::WORLD_TRUTH.name()),
+        topic::WORLD_TRUTH,
+    )?;
+    let predicates = queue(
+        &pipeline,
+        records(topic::PREDICATES.name()),
+        topic::PREDICATES,
+    )?;
+    let operators = queue(&pipeline, records(topic::OPERATOR.name()), topic::OPERATOR)?;
     let images = [
-        (ImageKind::Seg, pipeline.image_reader(topic::CAMERA_SEG, 8)?),
-        (
-            ImageKind::Depth,
-            pipeline.image_reader(topic::CAMERA_DEPTH, 8)?,
-        ),
-        (ImageKind::Rgb, pipeline.image_reader(topic::CAMERA_RGB, 8)?),
-    ];
+        (ImageKind::Seg, topic::CAMERA_SEG),
+        (ImageKind::Depth, topic::CAMERA_DEPTH),
+        (ImageKind::Rgb, topic::CAMERA_RGB),
+    ]
+    .into_iter()
+    .filter(|(_, t)| records(t.name()))
+    .map(|(kind, t)| Ok((kind, pipeline.image_reader(t, 8)?)))
+    .collect::<Result<Vec<_>>>()?;
     let waitset = pipeline.waitset()?;
-    let _guards = (
-        waitset.attach_notification(&joints)?,
-        waitset.attach_notification(&truths)?,
-        waitset.attach_notification(&predicates)?,
-        waitset.attach_notification(&operators)?,
-        images
-            .iter()
-            .map(|(_, r)| waitset.attach_notification(r))
-            .collect::<Result<Vec<_>, _>>()?,
-    );
+    let mut guards = Vec::new();
+    for listener in [
+        joints.as_ref().map(|r| r.listener()),
+        truths.as_ref().map(|r| r.listener()),
+        predicates.as_ref().map(|r| r.listener()),
+        operators.as_ref().map(|r| r.listener()),
+    ]
+    .into_iter()
+    .flatten()
+    .chain(images.iter().map(|(_, r)| r.listener()))
+    {
+        guards.push(waitset.attach_notification(listener)?);
+    }
     eprintln!(
         "dpdl-record: recording prefix {} into {} (images {})",
         pipeline.prefix(),
@@ -358,10 +407,18 @@ fn run(cli: &Cli) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         }
         let mut batch = Vec::new();
-        joints.drain(|m| batch.push(Record::Joint(*m)))?;
-        truths.drain(|m| batch.push(Record::Truth(*m)))?;
-        predicates.drain(|m| batch.push(Record::Predicates(*m)))?;
-        operators.drain(|m| batch.push(Record::Operator(*m)))?;
+        if let Some(r) = &joints {
+            r.drain(|m| batch.push(Record::Joint(*m)))?;
+        }
+        if let Some(r) = &truths {
+            r.drain(|m| batch.push(Record::Truth(*m)))?;
+        }
+        if let Some(r) = &predicates {
+            r.drain(|m| batch.push(Record::Predicates(*m)))?;
+        }
+        if let Some(r) = &operators {
+            r.drain(|m| batch.push(Record::Operator(*m)))?;
+        }
         for r in batch {
             offer(&tx, &mut drops, r)?;
         }
@@ -415,10 +472,19 @@ fn run(cli: &Cli) -> Result<()> {
         .map_err(|_| anyhow::anyhow!("the writer thread panicked"))?;
     // Lost before they were read: the state streams' sequence gaps, the images' own.
     for (topic, gaps) in [
-        (topics::JOINT_STATES, joints.seq_gaps()),
-        (topics::TF, truths.seq_gaps()),
-        (topics::PREDICATES, predicates.seq_gaps()),
-        (topics::OPERATOR, operators.seq_gaps()),
+        (
+            topics::JOINT_STATES,
+            joints.as_ref().map_or(0, |r| r.seq_gaps()),
+        ),
+        (topics::TF, truths.as_ref().map_or(0, |r| r.seq_gaps())),
+        (
+            topics::PREDICATES,
+            predicates.as_ref().map_or(0, |r| r.seq_gaps()),
+        ),
+        (
+            topics::OPERATOR,
+            operators.as_ref().map_or(0, |r| r.seq_gaps()),
+        ),
     ] {
         *drops.entry(topic.to_string()).or_default() += gaps;
     }

@@ -1,5 +1,7 @@
 //! One episode: start the four roles, follow the episode over the wire, stop them all.
 
+use crate::launcher;
+use crate::monitor::{Event, Monitor};
 use crate::names::{MotionPolicy, Perception};
 use anyhow::{Context, Result, bail};
 use dpdl_codec::OperatorTable;
@@ -9,17 +11,9 @@ use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::ArbiterSettings;
 use iceoryx2::prelude::*;
 use serde::Serialize;
-use shm_types::{JointState, OperatorStatus, PredicateState, WorldTruth, service, topic};
+use shm_types::{JointState, WorldTruth, topic};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
-
-/// The roles, in the order they are started (the sim last, so that nothing it publishes
-/// in lockstep is missed) and stopped (the sim first).
-pub const ROLES: [&str; 4] = ["perception", "arbiter", "motion", "sim"];
-
-/// How long the roles before the sim may take to open their output ports, s.
-pub const STARTUP_TIMEOUT_S: f64 = 30.0;
 
 /// A crashed role is restarted at most this many times in one episode.
 pub const MAX_RESTARTS: usize = 3;
@@ -122,11 +116,11 @@ pub struct GoalCheck {
     /// For the TCP of a sampled scene (`holds_at_start`).
     panda: dpdl_kitchen::Panda,
     goal: GoalLiterals,
-    facts: Vec<String>,
+    pub(crate) facts: Vec<String>,
     /// The ground operators as the wire numbers them (the arbiter's commands decode here).
     operators: OperatorTable,
     /// The ground table's hash: what the arbiter's and perception's messages must carry.
-    hash: u64,
+    pub(crate) hash: u64,
 }
 
 impl GoalCheck {
@@ -182,6 +176,32 @@ impl GoalCheck {
         self.unmet_in(&obs).is_empty()
     }
 
+    /// The world truth and joint state of the scene of `seed` as sampled, at `sim_s`
+    /// (what the sim's first tick would publish, before any physics): the monitor's tests.
+    #[cfg(test)]
+    pub(crate) fn start_state(&self, seed: u64, sim_s: f64) -> (WorldTruth, JointState) {
+        use dpdl_kitchen::wire::pose;
+        let s = self.scene.sample(seed);
+        let mut js = JointState {
+            position: s.joints,
+            ..Default::default()
+        };
+        js.header.sim_time_ns = (sim_s * 1e9) as u64;
+        let mut wt = WorldTruth {
+            header: js.header,
+            tcp_pose: pose(&self.panda.tcp_pose(s.base, &s.joints)),
+            drawer_opening_m: s.drawer_opening_m,
+            gripper_opening_m: s.joints[7] + s.joints[8],
+            object_count: s.objects.len() as u32,
+            attached_object: shm_types::NO_OBJECT,
+            ..Default::default()
+        };
+        for (slot, o) in wt.object_pose.iter_mut().zip(&s.objects) {
+            *slot = pose(o);
+        }
+        (wt, js)
+    }
+
     fn unmet_in(&self, obs: &Observation) -> Vec<String> {
         self.goal.unmet(obs)
     }
@@ -192,161 +212,31 @@ impl GoalCheck {
     }
 }
 
-/// A started role.
-pub(crate) struct Running {
-    pub(crate) role: &'static str,
-    pub(crate) child: Child,
-    log: PathBuf,
-}
-
-impl Running {
-    pub(crate) fn pid(&self) -> u32 {
-        self.child.id()
-    }
-}
-
-/// One word of a role's command with the run's placeholders filled in.
-pub fn fill(w: &str, spec: &Spec) -> String {
-    let scenario = spec
-        .scenario
-        .as_ref()
-        .map(|p| p.display().to_string())
-        .unwrap_or_default();
-    w.replace("{config}", &spec.config_path.display().to_string())
-        .replace("{prefix}", &spec.prefix)
-        .replace("{mode}", spec.mode.name())
-        .replace("{seed}", &spec.seed.to_string())
-        .replace("{task}", &spec.task)
-        .replace("{perception}", spec.perception.name())
-        .replace("{motion}", spec.motion.name())
-        .replace("{scenario}", &scenario)
-        .replace(
-            "{record}",
-            &spec
-                .record
-                .as_ref()
-                .map(|r| r.0.display().to_string())
-                .unwrap_or_default(),
-        )
-        .replace(
-            "{record_rate}",
-            &spec.record.as_ref().map(|r| r.1).unwrap_or(0.0).to_string(),
-        )
-}
-
 /// Where `scripts/swap` leaves a request to swap `role` of the run logging into `log_dir`.
 pub fn swap_request_path(log_dir: &Path, role: &str) -> PathBuf {
     log_dir.join(format!("swap-{role}.json"))
 }
 
-/// The command line of `role`, placeholders filled in.
-pub fn command_line(config: &PipelineConfig, role: &str, spec: &Spec) -> Result<Vec<String>> {
-    let r = &config.roles;
-    let template = match role {
-        "sim" => &r.sim,
-        "perception" => &r.perception,
-        "arbiter" => &r.arbiter,
-        "motion" => &r.motion,
-        "disturb" => &r.disturb,
-        "record" => &r.record,
-        other => bail!("no role {other}"),
-    };
-    let words = shell_words::split(template).with_context(|| {
-        format!(
-            "roles.{role} in {}: {template:?}",
-            spec.config_path.display()
-        )
-    })?;
-    let mut out: Vec<String> = words.iter().map(|w| fill(w, spec)).collect();
-    if out.is_empty() {
-        bail!("roles.{role} in {} is empty", spec.config_path.display());
-    }
-    // A learned perception's predicates flicker: its arbiter debounces its decisions.
-    if role == "arbiter" && spec.perception.is_learned() {
-        let a = config.section::<ArbiterSettings>()?;
-        if a.learned_confirm_s > 0.0 {
-            out.extend(["--confirm-s".into(), a.learned_confirm_s.to_string()]);
-        }
-        if a.learned_enter() != a.enter_threshold {
-            out.extend(["--enter-threshold".into(), a.learned_enter().to_string()]);
+/// The command of a swap request left for `role`, placeholders filled in, if there is one
+/// (taken: the file is removed); a malformed request is ignored with a note.
+fn take_swap_request(
+    log_dir: &Path,
+    role: &str,
+    spec: &Spec,
+    progress: &dyn Progress,
+) -> Option<Vec<String>> {
+    let request = swap_request_path(log_dir, role);
+    let text = std::fs::read_to_string(&request).ok()?;
+    let _ = std::fs::remove_file(&request);
+    match serde_json::from_str::<Vec<String>>(&text) {
+        Ok(w) if !w.is_empty() => Some(w.iter().map(|w| launcher::fill(w, spec)).collect()),
+        _ => {
+            progress.note(format!(
+                "ignoring a malformed swap request for {role}: {text:?}"
+            ));
+            None
         }
     }
-    if role == "arbiter"
-        && let Some(max_s) = spec.dwell_max_s
-    {
-        out.extend([
-            "--dwell-max-s".into(),
-            max_s.to_string(),
-            "--dwell-seed".into(),
-            spec.seed.to_string(),
-        ]);
-    }
-    Ok(out)
-}
-
-/// Starts `role` with its output in `log`: a fresh log for a first start, appended to for
-/// a restart or a swap.
-fn start(role: &'static str, argv: &[String], log: &Path, append: bool) -> Result<Running> {
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .write(true)
-        .append(append)
-        .truncate(!append)
-        .open(log)
-        .with_context(|| format!("opening {}", log.display()))?;
-    let child = std::process::Command::new(&argv[0])
-        .args(&argv[1..])
-        .stdin(Stdio::null())
-        .stdout(file.try_clone()?)
-        .stderr(file)
-        .spawn()
-        .with_context(|| format!("starting the {role} role: {}", argv.join(" ")))?;
-    Ok(Running {
-        role,
-        child,
-        log: log.to_path_buf(),
-    })
-}
-
-fn tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
-}
-
-/// Stops every role: SIGTERM (the sim first), then SIGKILL for any still running after
-/// `grace`, then removes what killed ones left in shared memory.
-pub(crate) fn stop_all(running: &mut [Running], prefix: &str, grace: Duration) -> Vec<String> {
-    let mut notes = Vec::new();
-    for r in running.iter_mut().rev() {
-        if r.child.try_wait().ok().flatten().is_none() {
-            // SAFETY: kill(2) on our own child's pid; no memory is involved.
-            unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
-        }
-    }
-    let deadline = Instant::now() + grace;
-    for r in running.iter_mut().rev() {
-        loop {
-            match r.child.try_wait() {
-                Ok(Some(_)) => break,
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(10))
-                }
-                _ => {
-                    notes.push(format!("{} did not stop within {grace:?}: killed", r.role));
-                    let _ = r.child.kill();
-                    let _ = r.child.wait();
-                    break;
-                }
-            }
-        }
-    }
-    match Pipeline::remove_dead_nodes(prefix) {
-        Ok(0) => {}
-        Ok(n) => notes.push(format!("removed the shared memory of {n} dead node(s)")),
-        Err(e) => notes.push(format!("cleaning up dead nodes: {e}")),
-    }
-    notes
 }
 
 /// Runs one episode. An `Err` is a setup problem (nothing could be started); a task that
@@ -383,152 +273,6 @@ pub fn run(config: &PipelineConfig, spec: &Spec, progress: &dyn Progress) -> Res
     Ok(outcome)
 }
 
-/// Waits until the recorder subscribed to the camera (the last port it opens).
-fn wait_for_recorder(pipeline: &Pipeline, running: &mut [Running]) -> Result<()> {
-    let t0 = Instant::now();
-    while pipeline.image_subscribers(topic::CAMERA_RGB)? == 0 {
-        for r in running.iter_mut() {
-            if let Ok(Some(status)) = r.child.try_wait() {
-                bail!(
-                    "the {} role exited ({status}) before it was ready; the end of {}:\n{}",
-                    r.role,
-                    r.log.display(),
-                    tail(&r.log, 8)
-                );
-            }
-        }
-        if t0.elapsed().as_secs_f64() > STARTUP_TIMEOUT_S {
-            bail!(
-                "not ready after {STARTUP_TIMEOUT_S} s: record (no subscriber on {})",
-                service::CAMERA_RGB
-            );
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    Ok(())
-}
-
-/// Waits until perception, the arbiter and motion each have a publisher on their output
-/// service (they open it after their inputs), or fails naming the role that exited or is
-/// still missing.
-fn wait_for_outputs(
-    pipeline: &Pipeline,
-    running: &mut [Running],
-    progress: &dyn Progress,
-) -> Result<()> {
-    let t0 = Instant::now();
-    let mut said = false;
-    loop {
-        let missing: Vec<(&str, &str)> = [
-            (
-                "perception",
-                service::PREDICATES,
-                pipeline.publishers(topic::PREDICATES)?,
-            ),
-            (
-                "arbiter",
-                service::OPERATOR,
-                pipeline.publishers(topic::OPERATOR)?,
-            ),
-            (
-                "motion",
-                service::JOINT_COMMAND,
-                pipeline.publishers(topic::JOINT_COMMAND)?,
-            ),
-        ]
-        .into_iter()
-        .filter(|(_, _, n)| *n == 0)
-        .map(|(role, service, _)| (role, service))
-        .collect();
-        if missing.is_empty() {
-            return Ok(());
-        }
-        for r in running.iter_mut() {
-            if let Ok(Some(status)) = r.child.try_wait() {
-                bail!(
-                    "the {} role exited ({status}) before it was ready; the end of {}:\n{}",
-                    r.role,
-                    r.log.display(),
-                    tail(&r.log, 8)
-                );
-            }
-        }
-        let waited = t0.elapsed().as_secs_f64();
-        if waited > STARTUP_TIMEOUT_S {
-            let what: Vec<String> = missing
-                .iter()
-                .map(|(role, service)| format!("{role} (no publisher on {service})"))
-                .collect();
-            bail!("not ready after {STARTUP_TIMEOUT_S} s: {}", what.join(", "));
-        }
-        if waited > 2.0 && !said {
-            said = true;
-            let roles: Vec<&str> = missing.iter().map(|m| m.0).collect();
-            progress.note(format!("waiting for {} to start", roles.join(", ")));
-        }
-        if shutdown::requested() {
-            bail!("interrupted while the roles started");
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-/// Starts the roles of `spec` in their order (the recorder first and listening, the sim
-/// last once every other role has its output port); on an error stops what started.
-pub(crate) fn start_roles(
-    config: &PipelineConfig,
-    spec: &Spec,
-    pipeline: &Pipeline,
-    progress: &dyn Progress,
-) -> Result<Vec<Running>> {
-    let mut running = Vec::new();
-    // The disturbance tool, when there is a scenario, starts before the sim (it waits for
-    // the sim's first world truth) and may end before the episode does.
-    // The recorder, when there is one, starts first and must be listening before the rest
-    // (in lockstep nothing is published twice).
-    let roles: Vec<&'static str> = spec
-        .record
-        .iter()
-        .map(|_| "record")
-        .chain(ROLES.iter().flat_map(|r| match (*r, &spec.scenario) {
-            ("sim", Some(_)) => vec!["disturb", "sim"],
-            (r, _) => vec![r],
-        }))
-        .collect();
-    for role in roles {
-        if role == "sim" {
-            // Everything the sim's first tick feeds must be listening and answering by
-            // then: in lockstep a frame nobody has subscribed to yet is lost for good, and
-            // a role written in a slower-starting language needs longer than ours.
-            if let Err(e) = wait_for_outputs(pipeline, &mut running, progress) {
-                stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
-                return Err(e);
-            }
-        }
-        let argv = command_line(config, role, spec)?;
-        match start(
-            role,
-            &argv,
-            &spec.log_dir.join(format!("{role}.log")),
-            false,
-        ) {
-            Ok(r) => running.push(r),
-            Err(e) => {
-                stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
-                return Err(e);
-            }
-        }
-        if role == "record"
-            && let Err(e) = wait_for_recorder(pipeline, &mut running)
-        {
-            stop_all(&mut running, &spec.prefix, Duration::from_secs(3));
-            return Err(e);
-        }
-    }
-
-    Ok(running)
-}
-
 /// Starts the roles, follows the episode to its end and stops them.
 fn follow(
     config: &PipelineConfig,
@@ -545,7 +289,7 @@ fn follow(
     let _on_operator = waitset.attach_notification(&operators)?;
 
     let t0 = Instant::now();
-    let mut running = start_roles(config, spec, &pipeline, progress)?;
+    let mut running = launcher::start_roles(config, spec, &pipeline, progress)?;
 
     let mut outcome = Outcome {
         task: spec.task.clone(),
@@ -564,18 +308,7 @@ fn follow(
         swaps: Vec::new(),
         prefix: spec.prefix.clone(),
     };
-    let mut last: Option<(u32, u32)> = None;
-    let mut epoch: Option<u64> = None;
-    let mut operators_refused = dpdl_rt::Refusals::new("dpdl-run", "an operator command");
-    let mut predicates_refused = dpdl_rt::Refusals::new("dpdl-run", "a predicate state");
-    let mut truth: Option<WorldTruth> = None;
-    let mut joint: Option<JointState> = None;
-    let mut bits: Option<PredicateState> = None;
-    let mut bits_at_decision: Option<PredicateState> = None;
-    let mut said_disagree = false;
-    let mut goal_claimed = false;
-    let mut claimed_at_s = 0.0;
-    let mut stall = crate::stall::Stall::default();
+    let mut monitor = Monitor::new(goal, spec.max_sim_s);
     let reason = loop {
         if shutdown::requested() {
             break "interrupted".to_string();
@@ -583,77 +316,45 @@ fn follow(
         // A live swap (`scripts/swap ROLE -- COMMAND...`): stop the role, start the new
         // command in its place; everything else keeps running.
         for r in running.iter_mut() {
-            let request = swap_request_path(&spec.log_dir, r.role);
-            let Ok(text) = std::fs::read_to_string(&request) else {
+            let Some(argv) = take_swap_request(&spec.log_dir, r.role, spec, progress) else {
                 continue;
             };
-            let _ = std::fs::remove_file(&request);
-            let words: Vec<String> = match serde_json::from_str::<Vec<String>>(&text) {
-                Ok(w) if !w.is_empty() => w,
-                _ => {
-                    progress.note(format!(
-                        "ignoring a malformed swap request for {}: {text:?}",
-                        r.role
-                    ));
-                    continue;
-                }
-            };
-            let argv: Vec<String> = words.iter().map(|w| fill(w, spec)).collect();
-            // SAFETY: kill(2) on our own child.
-            unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
-            let end = Instant::now() + Duration::from_secs(3);
-            while r.child.try_wait().ok().flatten().is_none() && Instant::now() < end {
-                std::thread::sleep(Duration::from_millis(10));
+            match launcher::swap(config, spec, &pipeline, r, &argv, progress)? {
+                Ok(()) => outcome
+                    .swaps
+                    .push(format!("{}: {}", r.role, argv.join(" "))),
+                Err(why) => progress.note(format!(
+                    "refusing to swap the {} role for {}: {why}; the running one goes on",
+                    r.role,
+                    argv.join(" ")
+                )),
             }
-            if r.child.try_wait().ok().flatten().is_none() {
-                let _ = r.child.kill();
-                let _ = r.child.wait();
-            }
-            let cleaned = Pipeline::remove_dead_nodes(&spec.prefix).unwrap_or(0);
-            let log = r.log.clone();
-            *r = start(r.role, &argv, &log, true)?;
-            outcome
-                .swaps
-                .push(format!("{}: {}", r.role, argv.join(" ")));
-            progress.note(format!(
-                "swapped the {} role for: {} (removed {cleaned} dead node(s))",
-                r.role,
-                argv.join(" ")
-            ));
         }
-        // A role that exited: the finished scenario is fine, a crashed role named in
-        // `roles.restart` is started again (after its dead node's shared memory is
-        // removed), anything else ends the episode.
+        // A role that exited: the finished scenario is fine, a crashed role the graph
+        // marks `restart` is started again, anything else ends the episode.
         let mut ended = None;
         for r in running.iter_mut() {
-            let Ok(Some(status)) = r.child.try_wait() else {
+            let Some(status) = r.exited() else {
                 continue;
             };
             let role = r.role;
             if role == "disturb" && status.success() {
                 continue;
             }
-            let restarts = outcome
-                .restarts
-                .iter()
-                .filter(|r| r.as_str() == role)
-                .count();
-            if config.roles.restart.iter().any(|r| r == role) && restarts < MAX_RESTARTS {
-                let cleaned = Pipeline::remove_dead_nodes(&spec.prefix).unwrap_or(0);
+            let restarts = outcome.restarts.iter().filter(|r| *r == role).count();
+            if config.roles.get(role).is_some_and(|s| s.restart) && restarts < MAX_RESTARTS {
+                let cleaned = launcher::restart(config, spec, r)?;
                 progress.note(format!(
-                    "the {role} role exited ({status}); restarting it ({} of {MAX_RESTARTS}; removed {cleaned} dead node(s))",
+                    "the {role} role exited ({status}); restarted it ({} of {MAX_RESTARTS}; removed {cleaned} dead node(s))",
                     restarts + 1
                 ));
-                let log = r.log.clone();
-                let argv = command_line(config, role, spec)?;
-                *r = start(role, &argv, &log, true)?;
                 outcome.restarts.push(role.to_string());
                 continue;
             }
             ended = Some(format!(
                 "the {role} role exited ({status}); the end of {}:\n{}",
                 r.log.display(),
-                tail(&r.log, 8)
+                launcher::tail(&r.log, 8)
             ));
             break;
         }
@@ -671,121 +372,60 @@ fn follow(
             )
             .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         if let Some(t) = truths.latest()? {
-            if truth.is_none() {
+            if !monitor.has_truth() {
                 outcome.startup_s = t0.elapsed().as_secs_f64();
             }
-            truth = Some(t);
+            monitor.truth(t);
         }
         if let Some(j) = joints.latest()? {
-            joint = Some(j);
+            monitor.joints(j);
         }
         // What the supervisor reports comes from the wire too: it takes only messages of
         // the task's own table (a stray writer's garbage is refused and counted).
         if let Some(p) = predicates.latest()? {
-            match p.checked(goal.hash, goal.facts.len()) {
-                Ok(_) => bits = Some(p),
-                Err(why) => {
-                    if let Some(line) = predicates_refused.refuse(why) {
-                        progress.note(line);
-                    }
-                }
-            }
+            report(progress, monitor.predicates(p));
         }
-        let sim_s = truth.map_or(0.0, |t| t.header.sim_time_ns as f64 / 1e9);
-        outcome.sim_time_s = sim_s;
-        if sim_s > spec.max_sim_s {
-            break format!("no success within {:.0} s of sim time", spec.max_sim_s);
+        outcome.sim_time_s = monitor.sim_s();
+        if let Some(end) = monitor.out_of_time() {
+            break end.reason;
         }
         let mut cmds = Vec::new();
         operators.drain(|c| cmds.push(*c))?;
         for c in cmds {
-            let decoded = match goal.operators.decode(&c) {
-                Ok(d) => d,
-                Err(why) => {
-                    if let Some(line) = operators_refused.refuse(why) {
-                        progress.note(line);
-                    }
-                    continue;
-                }
-            };
-            if let Some(e) = epoch
-                && c.plan_epoch > e
-            {
-                outcome.replans += c.plan_epoch - e;
-            }
-            epoch = Some(c.plan_epoch.max(epoch.unwrap_or(0)));
-            let key = (c.status, c.operator_index);
-            if last == Some(key) {
-                continue;
-            }
-            last = Some(key);
-            let status = decoded.status;
-            let what = match (status, decoded.op) {
-                (OperatorStatus::Running, Some(op)) => op.to_string(),
-                (OperatorStatus::Running, None) => "running nothing".into(),
-                (OperatorStatus::GoalReached, _) => "goal reached".into(),
-                (OperatorStatus::NoPlan, _) => "no plan".into(),
-                (OperatorStatus::Idle, _) => "idle".into(),
-            };
-            goal_claimed = status == OperatorStatus::GoalReached;
-            if goal_claimed {
-                claimed_at_s = c.header.sim_time_ns as f64 / 1e9;
-            }
-            if status == OperatorStatus::Running {
-                outcome.operators.push(what.clone());
-                stall.chosen(&what, c.header.sim_time_ns as f64 / 1e9);
-            }
-            let changed = changes(&goal.facts, bits_at_decision.as_ref(), bits.as_ref());
-            bits_at_decision = bits;
-            progress.decision(c.header.sim_time_ns as f64 / 1e9, &what, &changed);
+            report(progress, monitor.operator(&c));
         }
-        if !goal_claimed && let Some(why) = stall.check(sim_s) {
-            break why;
-        }
-        if goal_claimed && let (Some(t), Some(j)) = (&truth, &joint) {
-            let unmet = goal.unmet(t, j);
-            if unmet.is_empty() {
-                outcome.success = true;
-                outcome.sim_time_s = if said_disagree {
-                    t.header.sim_time_ns as f64 / 1e9
-                } else {
-                    claimed_at_s
-                };
-                break "goal reached".into();
-            }
-            if !said_disagree {
-                progress.note(format!(
-                    "the arbiter reports the goal, but the world's truth disagrees: {}",
-                    unmet.join(", ")
-                ));
-                said_disagree = true;
-            }
+        let (end, note) = monitor.end();
+        report(progress, note);
+        if let Some(end) = end {
+            outcome.success = end.success;
+            outcome.sim_time_s = end.sim_time_s;
+            break end.reason;
         }
         progress.status(format!(
-            "sim {sim_s:6.2} s  wall {elapsed:5.1} s  {}",
-            outcome.operators.last().map_or("starting", |s| s.as_str())
+            "sim {:6.2} s  wall {elapsed:5.1} s  {}",
+            monitor.sim_s(),
+            monitor.last_operator().unwrap_or("starting")
         ));
     };
+    outcome.operators = std::mem::take(&mut monitor.operators);
+    outcome.replans = monitor.replans;
     outcome.wall_time_s = t0.elapsed().as_secs_f64();
     outcome.reason = reason;
-    for n in stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
+    for n in launcher::stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
         progress.note(n);
     }
     Ok(outcome)
 }
 
-/// `+fact` / `-fact` for each fact whose truth bit differs between `before` and `now`.
-fn changes(
-    facts: &[String],
-    before: Option<&PredicateState>,
-    now: Option<&PredicateState>,
-) -> Vec<String> {
-    let Some(now) = now else { return Vec::new() };
-    (0..facts.len().min(now.count as usize))
-        .filter_map(|i| {
-            let was = before.is_some_and(|b| b.get(i));
-            let is = now.get(i);
-            (was != is).then(|| format!("{}{}", if is { "+" } else { "-" }, facts[i]))
-        })
-        .collect()
+/// Passes a monitor's event on to the progress report.
+fn report(progress: &dyn Progress, event: Option<Event>) {
+    match event {
+        Some(Event::Decision {
+            sim_s,
+            what,
+            changed,
+        }) => progress.decision(sim_s, &what, &changed),
+        Some(Event::Note(line)) => progress.note(line),
+        None => {}
+    }
 }

@@ -1,7 +1,8 @@
 //! `dpdl-run`: the supervisor behind `scripts/run-pipeline` and `scripts/eval`.
 //!
 //! `dpdl-run [--task T --seed N --mode M ...]` runs one episode: it starts the four roles
-//! from `[roles]` of the pipeline configuration (perception, arbiter, motion, then the sim),
+//! of the graph in the pipeline configuration (`[roles.*]`, in the order it gives: the sim
+//! last),
 //! shows the operators as the arbiter chooses them with the predicates that changed, and
 //! ends on success (the arbiter reports the goal and the world's ground truth agrees), on
 //! a failure (a role exits, a timeout) or on Ctrl-C, stopping every role and leaving no
@@ -11,6 +12,8 @@
 //! time with distinct prefixes, and prints the success table.
 
 mod episode;
+mod launcher;
+mod monitor;
 mod names;
 mod soak;
 mod stall;
@@ -72,7 +75,7 @@ struct Common {
     /// Sim-time limit of one episode, s.
     #[arg(long, default_value_t = 180.0)]
     max_sim_s: f64,
-    /// Play a role with this command instead of `[roles]`'s: `ROLE=COMMAND` (placeholders
+    /// Play a role with this command instead of its `[roles.ROLE] command`: `ROLE=COMMAND` (placeholders
     /// as there), repeatable.
     #[arg(long = "role", value_name = "ROLE=COMMAND")]
     roles: Vec<String>,
@@ -125,7 +128,7 @@ enum Command {
         /// The run's log directory (default: target/runs/<prefix>).
         #[arg(long)]
         logs: Option<PathBuf>,
-        /// The new command; placeholders as in `[roles]` ({config} {prefix} ...).
+        /// The new command; placeholders as in the `[roles.*]` commands ({config} {prefix} ...).
         #[arg(last = true, required = true)]
         command: Vec<String>,
     },
@@ -543,6 +546,9 @@ fn run_one(a: &RunArgs) -> Result<bool> {
     Ok(outcome.success)
 }
 
+/// The roles a live swap may replace: those every run plays.
+const SWAPPABLE: [&str; 4] = ["sim", "perception", "arbiter", "motion"];
+
 /// Leaves a swap request where the run with `prefix` looks for it, and waits until the run
 /// has taken it.
 fn swap(
@@ -551,10 +557,10 @@ fn swap(
     logs: Option<PathBuf>,
     command: Vec<String>,
 ) -> Result<bool> {
-    if !episode::ROLES.contains(&role) {
+    if !SWAPPABLE.contains(&role) {
         return Err(Refused::new(format!(
-            "no role {role:?} (roles: {})",
-            episode::ROLES.join(", ")
+            "no role {role:?} to swap (roles: {})",
+            SWAPPABLE.join(", ")
         ))
         .into());
     }
@@ -677,9 +683,9 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         record: None,
         dwell_max_s: None,
     };
-    for role in episode::ROLES {
-        let argv = episode::command_line(&config, role, &spec)?;
-        let exists = which(&argv[0]);
+    for role in launcher::roles_of(&spec) {
+        let argv = launcher::command_line(&config, role, &spec)?;
+        let exists = launcher::which(&argv[0]);
         report(
             exists,
             format!(
@@ -715,7 +721,7 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         }
     }
     // The camera's adapter, from the sim itself.
-    let sim = episode::command_line(&config, "sim", &spec)?;
+    let sim = launcher::command_line(&config, "sim", &spec)?;
     match std::process::Command::new(&sim[0]).arg("adapter").output() {
         Ok(out) if out.status.success() => {
             let name = String::from_utf8_lossy(&out.stdout).trim().to_string();
@@ -742,6 +748,12 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         ),
         Err(e) => report(false, format!("cannot run {} adapter: {e}", sim[0])),
     }
+    // The graph the supervisor derives start order, readiness and restarts from.
+    println!(
+        "the graph ({}, [roles.*]):\n{}",
+        a.common.config.display(),
+        config.roles.table()
+    );
     println!(
         "{}",
         if ok {
@@ -751,15 +763,6 @@ fn preflight(a: &RunArgs) -> Result<bool> {
         }
     );
     Ok(ok)
-}
-
-fn which(program: &str) -> bool {
-    let p = std::path::Path::new(program);
-    if p.components().count() > 1 {
-        return p.is_file();
-    }
-    std::env::var_os("PATH")
-        .is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(program).is_file()))
 }
 
 fn free_bytes(path: &std::path::Path) -> Option<u64> {

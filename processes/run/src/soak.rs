@@ -4,7 +4,8 @@
 //! what the processes hold at the start and the end: resident memory, open file
 //! descriptors, and the entries of /dev/shm.
 
-use crate::episode::{self, GoalCheck, Progress, Running, Spec};
+use crate::episode::{GoalCheck, Progress, Spec};
+use crate::launcher::{self, Running};
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
@@ -227,7 +228,7 @@ fn run(
         seed: seeds[0],
         ..spec.clone()
     };
-    let mut running = episode::start_roles(config, &first, &pipeline, progress)?;
+    let mut running = launcher::start_roles(config, &first, &pipeline, progress)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed ^ 0x50A4);
     let mut runs = Vec::new();
     let mut starts: Vec<(u64, u64)> = Vec::new();
@@ -304,7 +305,7 @@ fn run(
             fds_end: e.1,
         })
         .collect();
-    for n in episode::stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
+    for n in launcher::stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
         progress.note(n);
     }
     Ok((runs, processes, failure))

@@ -430,7 +430,7 @@ fn motion_killed_mid_episode_is_restarted_and_the_task_completes() {
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let (text, r) = succeeded_cleanly(run, &prefix, &result);
     assert!(
-        text.contains("the motion role exited (signal: 9 (SIGKILL)); restarting it"),
+        text.contains("the motion role exited (signal: 9 (SIGKILL)); restarted it"),
         "{text}"
     );
     assert_eq!(r["restarts"], serde_json::json!(["motion"]));
@@ -441,6 +441,18 @@ fn perception_swapped_live_mid_episode_and_the_task_completes() {
     let prefix = format!("dpdl-test-{}-swap", std::process::id());
     let result = std::env::temp_dir().join(format!("{prefix}.json"));
     let run = realtime_run_once_moving(&prefix, &result);
+    // A command that cannot start is refused before the running perception is stopped.
+    let refused = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args(["swap", "perception", "--prefix", &prefix, "--"])
+        .args(["target/release/no-such-perception", "--prefix", "{prefix}"])
+        .output()
+        .unwrap();
+    assert!(
+        refused.status.success(),
+        "the run takes the request: {}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
     let swap = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
         .current_dir(root())
         .args(["swap", "perception", "--prefix", &prefix, "--"])
@@ -461,6 +473,12 @@ fn perception_swapped_live_mid_episode_and_the_task_completes() {
     let (text, r) = succeeded_cleanly(run, &prefix, &result);
     assert!(
         text.contains("swapped the perception role for: target/release/dpdl-perception"),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            "refusing to swap the perception role for target/release/no-such-perception --prefix"
+        ) && text.contains("not found; the running one goes on"),
         "{text}"
     );
     assert_eq!(r["swaps"].as_array().unwrap().len(), 1);

@@ -20,6 +20,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dpdl_disturb::Resolved;
 use dpdl_kitchen::KitchenConfig;
+use dpdl_kitchen::wire::pose;
 use dpdl_render::{Renderer, SceneView};
 use dpdl_rt::{
     ImageWriter, Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, Refusals, StreamKind,
@@ -29,7 +30,7 @@ use dpdl_world::{Truth, World};
 use glam::{DAffine3, DQuat, DVec3};
 use shm_types::{
     Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, ImageEncoding, ImageHeader,
-    JointState, NO_OBJECT, Pose, Trace, WorldTruth, topic,
+    JointState, NO_OBJECT, Trace, WorldTruth, topic,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -150,14 +151,6 @@ fn snapshot(
         renderer.adapter()
     );
     Ok(())
-}
-
-fn pose(a: &DAffine3) -> Pose {
-    let (_, r, t) = a.to_scale_rotation_translation();
-    Pose {
-        position_m: t.to_array(),
-        orientation_xyzw: r.to_array(),
-    }
 }
 
 /// The sim's outputs, with their own counters.
