@@ -220,13 +220,12 @@ fn attacked(name: &str, task: &str, attack: Attack, attack_s: f64) -> Attacked {
             }
             let peer_output = hostile.output();
             // The other user also asks for a live swap of perception (to a command of
-            // its own): the request goes through the supervisor's log directory.
+            // its own): the request goes through the run's owner-only swap service.
             let swap = matches!(attack, Attack::AsAnotherUser { .. }).then(|| {
                 use std::os::unix::process::CommandExt;
                 Command::new(root().join("target/release/dpdl-run"))
                     .current_dir(root())
-                    .args(["swap", "perception", "--prefix", &prefix, "--logs"])
-                    .arg(&logs)
+                    .args(["swap", "perception", "--prefix", &prefix])
                     .args(["--", "/bin/true"])
                     .uid(NOBODY)
                     .gid(NOBODY)
@@ -435,7 +434,7 @@ fn another_user_cannot_join_the_pipeline_to_send_it_anything() {
         "{}",
         a.log("sim")
     );
-    // Nor could it swap a role: the request cannot be left where the supervisor looks.
+    // Nor could it swap a role: it cannot reach the run's swap service.
     let swap = match a.swap.as_ref().unwrap() {
         Ok(out) => out,
         Err(e) => {
@@ -448,6 +447,6 @@ fn another_user_cannot_join_the_pipeline_to_send_it_anything() {
         !swap.status.success(),
         "the other user's swap was taken: {err}"
     );
-    assert!(err.contains("Permission denied"), "{err}");
+    assert!(err.contains("cannot create node"), "{err}");
     assert_eq!(a.result["swaps"], serde_json::json!([]), "{}", a.text);
 }

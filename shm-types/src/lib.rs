@@ -636,6 +636,107 @@ impl EpisodeControl {
     }
 }
 
+/// Longest role name a [`SwapRequest`] carries, bytes.
+pub const ROLE_NAME_LEN: usize = 16;
+/// Room for a [`SwapRequest`]'s command line (its words, each followed by a NUL), bytes.
+pub const SWAP_COMMAND_LEN: usize = 4096;
+/// Room for a [`SwapAnswer`]'s message, bytes.
+pub const SWAP_MESSAGE_LEN: usize = 512;
+
+/// A live swap asked of a running supervisor (`dpdl-run swap`, request-response service
+/// [`service::SWAP`]): stop `role`'s process and play the role with `command` instead.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("dpdl::v1::SwapRequest")]
+#[repr(C)]
+pub struct SwapRequest {
+    /// Bytes of `role` in use.
+    pub role_len: u32,
+    /// Bytes of `command` in use.
+    pub command_len: u32,
+    /// The role (`perception`), UTF-8, NUL padded.
+    pub role: [u8; ROLE_NAME_LEN],
+    /// The command's words, UTF-8, each followed by one NUL (placeholders such as
+    /// `{prefix}` are filled in by the supervisor).
+    pub command: [u8; SWAP_COMMAND_LEN],
+}
+
+impl SwapRequest {
+    /// A request; `None` when the role or the words do not fit, or a word holds a NUL.
+    pub fn new(role: &str, words: &[String]) -> Option<Self> {
+        let mut out = Self {
+            role_len: 0,
+            command_len: 0,
+            role: [0; ROLE_NAME_LEN],
+            command: [0; SWAP_COMMAND_LEN],
+        };
+        let r = role.as_bytes();
+        out.role.get_mut(..r.len())?.copy_from_slice(r);
+        out.role_len = r.len() as u32;
+        let mut at = 0;
+        for w in words {
+            let b = w.as_bytes();
+            if b.contains(&0) {
+                return None;
+            }
+            out.command.get_mut(at..at + b.len() + 1)?[..b.len()].copy_from_slice(b);
+            at += b.len() + 1;
+        }
+        out.command_len = at as u32;
+        Some(out)
+    }
+
+    /// The role, or `None` if the bytes are not valid UTF-8 or `role_len` is too long.
+    pub fn role(&self) -> Option<&str> {
+        core::str::from_utf8(self.role.get(..self.role_len as usize)?).ok()
+    }
+
+    /// The command's words, or `None` if the bytes are not valid UTF-8, `command_len` is
+    /// too long or the last word has no NUL after it.
+    pub fn words(&self) -> Option<Vec<String>> {
+        let bytes = self.command.get(..self.command_len as usize)?;
+        let body = bytes.strip_suffix(&[0])?;
+        core::str::from_utf8(body)
+            .ok()
+            .map(|s| s.split('\0').map(str::to_string).collect())
+    }
+}
+
+/// The supervisor's answer to a [`SwapRequest`], once the swap is done or refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("dpdl::v1::SwapAnswer")]
+#[repr(C)]
+pub struct SwapAnswer {
+    /// 1: the new command plays the role and is ready; 0: refused, the old one goes on.
+    pub accepted: u32,
+    /// Bytes of `message` in use.
+    pub message_len: u32,
+    /// What was done or why not, UTF-8, NUL padded (cut at a character boundary).
+    pub message: [u8; SWAP_MESSAGE_LEN],
+}
+
+impl SwapAnswer {
+    /// An answer; a longer message is cut to fit.
+    pub fn new(accepted: bool, message: &str) -> Self {
+        let mut n = message.len().min(SWAP_MESSAGE_LEN);
+        while !message.is_char_boundary(n) {
+            n -= 1;
+        }
+        let mut buf = [0u8; SWAP_MESSAGE_LEN];
+        buf[..n].copy_from_slice(&message.as_bytes()[..n]);
+        Self {
+            accepted: accepted as u32,
+            message_len: n as u32,
+            message: buf,
+        }
+    }
+
+    /// The message (invalid bytes replaced).
+    pub fn message(&self) -> String {
+        let n = (self.message_len as usize).min(SWAP_MESSAGE_LEN);
+        String::from_utf8_lossy(&self.message[..n]).into_owned()
+    }
+}
+
 /// A wire message: anything that starts with a [`Header`]. Publishers stamp `seq` and
 /// `publish_ns` through this just before sending.
 pub trait Message: ZeroCopySend + Copy + core::fmt::Debug + 'static {
@@ -708,6 +809,11 @@ pub mod service {
         DISTURBANCE,
         EPISODE,
     ];
+
+    /// The supervisor's live-swap service (request-response: [`crate::SwapRequest`] in,
+    /// [`crate::SwapAnswer`] out). Not part of the role graph ([`ALL`]): only `dpdl-run`
+    /// serves it, and only its own user can reach it (owner-only shared memory).
+    pub const SWAP: &str = "run/swap";
 
     /// Whether one role writes `service` by the contract: such a service admits a single
     /// publisher, so a stray second writer is refused when it opens its port (a restart or

@@ -90,6 +90,12 @@ fn all_layouts() -> Vec<Layout> {
         pinned!(EpisodeControl, size = 152, align = 8, {
             header @ 0, episode @ 64, seed @ 72, command @ 80, task_len @ 84, task @ 88,
         }),
+        pinned!(SwapRequest, size = 4120, align = 4, {
+            role_len @ 0, command_len @ 4, role @ 8, command @ 24,
+        }),
+        pinned!(SwapAnswer, size = 520, align = 4, {
+            accepted @ 0, message_len @ 4, message @ 8,
+        }),
     ]
 }
 
@@ -339,4 +345,29 @@ fn every_service_has_one_topic_with_its_delivery() {
     ] {
         assert_eq!(d, Delivery::Stream);
     }
+}
+
+#[test]
+fn a_swap_request_carries_its_words_and_refuses_what_does_not_fit() {
+    use crate::{SWAP_COMMAND_LEN, SwapAnswer, SwapRequest};
+    let words: Vec<String> = ["my-perception", "--prefix", "{prefix}", ""]
+        .map(String::from)
+        .to_vec();
+    let r = SwapRequest::new("perception", &words).unwrap();
+    assert_eq!(r.role(), Some("perception"));
+    assert_eq!(r.words(), Some(words));
+    assert!(SwapRequest::new("a-role-name-too-long", &[]).is_none());
+    assert!(SwapRequest::new("sim", &["x".repeat(SWAP_COMMAND_LEN)]).is_none());
+    assert!(SwapRequest::new("sim", &["a\0b".into()]).is_none());
+    // A foreign writer's lengths are checked, not trusted.
+    let mut bad = SwapRequest::new("sim", &["x".into()]).unwrap();
+    bad.command_len = u32::MAX;
+    assert_eq!(bad.words(), None);
+    bad.command_len = 1; // "x" without its NUL
+    assert_eq!(bad.words(), None);
+    bad.role_len = 99;
+    assert_eq!(bad.role(), None);
+    let a = SwapAnswer::new(false, &"é".repeat(400));
+    assert_eq!(a.message().chars().count(), 256);
+    assert_eq!(SwapAnswer::new(true, "ok").message(), "ok");
 }

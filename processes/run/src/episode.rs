@@ -1,5 +1,6 @@
 //! One episode: start the four roles, follow the episode over the wire, stop them all.
 
+use crate::control::SwapServer;
 use crate::launcher;
 use crate::monitor::{Event, Monitor};
 use crate::names::{MotionPolicy, Perception};
@@ -12,7 +13,7 @@ use dpdl_symbolic::ArbiterSettings;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shm_types::{JointState, WorldTruth, topic};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// A crashed role is restarted at most this many times in one episode.
@@ -212,31 +213,37 @@ impl GoalCheck {
     }
 }
 
-/// Where `scripts/swap` leaves a request to swap `role` of the run logging into `log_dir`.
-pub fn swap_request_path(log_dir: &Path, role: &str) -> PathBuf {
-    log_dir.join(format!("swap-{role}.json"))
-}
-
-/// The command of a swap request left for `role`, placeholders filled in, if there is one
-/// (taken: the file is removed); a malformed request is ignored with a note.
-fn take_swap_request(
-    log_dir: &Path,
-    role: &str,
+/// One live swap asked over the run's swap service: `Ok(Ok("role: command"))` done,
+/// `Ok(Err(why))` refused (the running process goes on). An `Err` is a swap that stopped
+/// the old process but whose new one did not become ready.
+fn swap_one(
+    config: &PipelineConfig,
     spec: &Spec,
+    pipeline: &Pipeline,
+    running: &mut [launcher::Running],
+    request: &shm_types::SwapRequest,
     progress: &dyn Progress,
-) -> Option<Vec<String>> {
-    let request = swap_request_path(log_dir, role);
-    let text = std::fs::read_to_string(&request).ok()?;
-    let _ = std::fs::remove_file(&request);
-    match serde_json::from_str::<Vec<String>>(&text) {
-        Ok(w) if !w.is_empty() => Some(w.iter().map(|w| launcher::fill(w, spec)).collect()),
-        _ => {
-            progress.note(format!(
-                "ignoring a malformed swap request for {role}: {text:?}"
-            ));
-            None
-        }
-    }
+) -> Result<std::result::Result<String, String>> {
+    let (Some(role), Some(words)) = (request.role(), request.words()) else {
+        return Ok(Err("a malformed swap request".into()));
+    };
+    let Some(r) = running.iter_mut().find(|r| r.role == role) else {
+        let roles: Vec<&str> = running.iter().map(|r| r.role).collect();
+        return Ok(Err(format!(
+            "no role {role:?} runs in this episode (roles: {})",
+            roles.join(", ")
+        )));
+    };
+    let argv: Vec<String> = words.iter().map(|w| launcher::fill(w, spec)).collect();
+    Ok(
+        match launcher::swap(config, spec, pipeline, r, &argv, progress)? {
+            Ok(()) => Ok(format!("{role}: {}", argv.join(" "))),
+            Err(why) => Err(format!(
+                "refusing to swap the {role} role for {}: {why}; the running one goes on",
+                argv.join(" ")
+            )),
+        },
+    )
 }
 
 /// Runs one episode. An `Err` is a setup problem (nothing could be started); a task that
@@ -287,6 +294,7 @@ fn follow(
     let predicates = pipeline.reader(topic::PREDICATES, StreamKind::State)?;
     let waitset = pipeline.waitset()?;
     let _on_operator = waitset.attach_notification(&operators)?;
+    let swaps = SwapServer::open(&pipeline)?;
 
     let t0 = Instant::now();
     let mut running = launcher::start_roles(config, spec, &pipeline, progress)?;
@@ -313,22 +321,38 @@ fn follow(
         if shutdown::requested() {
             break "interrupted".to_string();
         }
-        // A live swap (`scripts/swap ROLE -- COMMAND...`): stop the role, start the new
-        // command in its place; everything else keeps running.
-        for r in running.iter_mut() {
-            let Some(argv) = take_swap_request(&spec.log_dir, r.role, spec, progress) else {
-                continue;
-            };
-            match launcher::swap(config, spec, &pipeline, r, &argv, progress)? {
-                Ok(()) => outcome
-                    .swaps
-                    .push(format!("{}: {}", r.role, argv.join(" "))),
-                Err(why) => progress.note(format!(
-                    "refusing to swap the {} role for {}: {why}; the running one goes on",
-                    r.role,
-                    argv.join(" ")
-                )),
+        // A live swap (`scripts/swap ROLE -- COMMAND...`, over the run's swap service):
+        // stop the role, start the new command in its place; everything else keeps running.
+        let mut swap_failed = None;
+        while let Some(asked) = swaps.next()? {
+            match swap_one(
+                config,
+                spec,
+                &pipeline,
+                &mut running,
+                asked.request(),
+                progress,
+            ) {
+                Ok(Ok(done)) => {
+                    asked.answer(true, &format!("swapped {done}"));
+                    outcome.swaps.push(done);
+                }
+                Ok(Err(why)) => {
+                    progress.note(why.clone());
+                    asked.answer(false, &why);
+                }
+                Err(e) => {
+                    // The old process is gone and the new one is not ready: the episode
+                    // ends (its roles are stopped below).
+                    let why = format!("a live swap failed: {e:#}");
+                    asked.answer(false, &why);
+                    swap_failed = Some(why);
+                    break;
+                }
             }
+        }
+        if let Some(why) = swap_failed {
+            break why;
         }
         // A role that exited: the finished scenario is fine, a crashed role the graph
         // marks `restart` is started again, anything else ends the episode.

@@ -11,6 +11,7 @@
 //! `dpdl-run eval` runs every task over seeded scenes in lockstep, several pipelines at a
 //! time with distinct prefixes, and prints the success table.
 
+mod control;
 mod episode;
 mod launcher;
 mod monitor;
@@ -125,9 +126,6 @@ enum Command {
         /// The run's prefix (default: the one run that is going on).
         #[arg(long)]
         prefix: Option<String>,
-        /// The run's log directory (default: target/runs/<prefix>).
-        #[arg(long)]
-        logs: Option<PathBuf>,
         /// The new command; placeholders as in the `[roles.*]` commands ({config} {prefix} ...).
         #[arg(last = true, required = true)]
         command: Vec<String>,
@@ -236,9 +234,8 @@ fn main() -> std::process::ExitCode {
         Some(Command::Swap {
             role,
             prefix,
-            logs,
             command,
-        }) => swap(&role, prefix, logs, command),
+        }) => swap(&role, prefix, command),
         Some(Command::Soak {
             common,
             episodes,
@@ -549,14 +546,10 @@ fn run_one(a: &RunArgs) -> Result<bool> {
 /// The roles a live swap may replace: those every run plays.
 const SWAPPABLE: [&str; 4] = ["sim", "perception", "arbiter", "motion"];
 
-/// Leaves a swap request where the run with `prefix` looks for it, and waits until the run
-/// has taken it.
-fn swap(
-    role: &str,
-    prefix: Option<String>,
-    logs: Option<PathBuf>,
-    command: Vec<String>,
-) -> Result<bool> {
+/// Asks the run with `prefix` (default: the one going on) to swap `role` for `command`,
+/// over its swap service, and waits for its answer: the new command is ready (exit 0), or
+/// the swap was refused and the old process goes on (exit 2, the reason on stderr).
+fn swap(role: &str, prefix: Option<String>, command: Vec<String>) -> Result<bool> {
     if !SWAPPABLE.contains(&role) {
         return Err(Refused::new(format!(
             "no role {role:?} to swap (roles: {})",
@@ -594,21 +587,13 @@ fn swap(
             }
         }
     };
-    let dir = logs.unwrap_or_else(|| runs.join(&prefix));
-    let request = episode::swap_request_path(&dir, role);
-    std::fs::write(&request, serde_json::to_string(&command)?)
-        .with_context(|| format!("writing {}", request.display()))?;
-    let end = std::time::Instant::now() + Duration::from_secs(10);
-    while request.exists() {
-        if std::time::Instant::now() > end {
-            let _ = std::fs::remove_file(&request);
-            bail!(
-                "the run with prefix {prefix:?} did not take the request within 10 s (is it running?)"
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    // Time for the old process to stop and the new one to become ready by the graph.
+    let wait = Duration::from_secs_f64(launcher::STARTUP_TIMEOUT_S + 15.0);
+    let (accepted, message) = control::ask(&prefix, role, &command, wait)?;
+    if !accepted {
+        return Err(Refused::new(message).into());
     }
-    println!("swapped {role} of {prefix} for: {}", command.join(" "));
+    println!("{message}");
     Ok(true)
 }
 

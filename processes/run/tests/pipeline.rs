@@ -448,11 +448,13 @@ fn perception_swapped_live_mid_episode_and_the_task_completes() {
         .args(["target/release/no-such-perception", "--prefix", "{prefix}"])
         .output()
         .unwrap();
-    assert!(
-        refused.status.success(),
-        "the run takes the request: {}",
-        String::from_utf8_lossy(&refused.stderr)
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(
+        refused.status.code(),
+        Some(2),
+        "a refused swap exits 2: {said}"
     );
+    assert!(said.contains("no-such-perception not found"), "{said}");
     let swap = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
         .current_dir(root())
         .args(["swap", "perception", "--prefix", &prefix, "--"])
