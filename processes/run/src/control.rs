@@ -35,25 +35,44 @@ impl PendingSwap {
     }
 }
 
-fn service_name(pipeline: &Pipeline) -> Result<ServiceName> {
+type SwapService = iceoryx2::service::port_factory::request_response::PortFactory<
+    Ipc,
+    SwapRequest,
+    (),
+    SwapAnswer,
+    (),
+>;
+
+/// The swap service of `pipeline`'s prefix: created by the supervisor (`create`), only
+/// opened by an asker, so that asking a prefix with no run fails instead of waiting.
+fn swap_service(pipeline: &Pipeline, create: bool) -> Result<SwapService> {
     let full = pipeline.service_name(service::SWAP);
-    ServiceName::new(&full).map_err(|e| anyhow!("{full}: not a service name: {e:?}"))
+    let name = ServiceName::new(&full).map_err(|e| anyhow!("{full}: not a service name: {e:?}"))?;
+    let builder = pipeline
+        .node()
+        .service_builder(&name)
+        .request_response::<SwapRequest, SwapAnswer>();
+    if create {
+        builder
+            .open_or_create()
+            .map_err(|e| anyhow!("{full}: cannot open the swap service: {e:?}"))
+    } else {
+        builder.open().map_err(|e| {
+            anyhow!(
+                "no run with prefix {:?} serves swaps ({full}: {e:?})",
+                pipeline.prefix()
+            )
+        })
+    }
 }
 
 impl SwapServer {
     /// Serves the swap service of `pipeline`'s prefix.
     pub fn open(pipeline: &Pipeline) -> Result<Self> {
-        let name = service_name(pipeline)?;
-        let service = pipeline
-            .node()
-            .service_builder(&name)
-            .request_response::<SwapRequest, SwapAnswer>()
-            .open_or_create()
-            .map_err(|e| anyhow!("{name}: cannot open the swap service: {e:?}"))?;
-        let server = service
+        let server = swap_service(pipeline, true)?
             .server_builder()
             .create()
-            .map_err(|e| anyhow!("{name}: cannot serve swaps: {e:?}"))?;
+            .map_err(|e| anyhow!("cannot serve swaps: {e:?}"))?;
         Ok(Self { server })
     }
 
@@ -78,14 +97,8 @@ pub fn ask(prefix: &str, role: &str, words: &[String], wait: Duration) -> Result
         )
     })?;
     let pipeline = Pipeline::new(prefix, &format!("swap-{}", std::process::id()))?;
-    let name = service_name(&pipeline)?;
-    let service = pipeline
-        .node()
-        .service_builder(&name)
-        .request_response::<SwapRequest, SwapAnswer>()
-        .open()
-        .map_err(|e| anyhow!("no run with prefix {prefix:?} serves swaps ({name}: {e:?})"))?;
-    let client = service
+    let name = pipeline.service_name(service::SWAP);
+    let client = swap_service(&pipeline, false)?
         .client_builder()
         .create()
         .map_err(|e| anyhow!("{name}: cannot ask for swaps: {e:?}"))?;

@@ -291,13 +291,16 @@ pub(crate) fn start_roles(
     Ok(running)
 }
 
-/// Stops `r`: SIGTERM, then SIGKILL after `grace`. Whether it had to be killed.
-fn stop(r: &mut Running, grace: Duration) -> bool {
+/// Asks `r` to stop (SIGTERM), unless it has exited already.
+fn terminate(r: &mut Running) {
     if r.exited().is_none() {
         // SAFETY: kill(2) on our own child's pid; no memory is involved.
         unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
     }
-    let deadline = Instant::now() + grace;
+}
+
+/// Waits for `r` to exit until `deadline`, then kills it. Whether it had to be killed.
+fn reap(r: &mut Running, deadline: Instant) -> bool {
     while r.exited().is_none() {
         if Instant::now() >= deadline {
             let _ = r.child.kill();
@@ -309,18 +312,14 @@ fn stop(r: &mut Running, grace: Duration) -> bool {
     false
 }
 
-/// Stops every role (the last started, the clock, first), then removes what killed ones
-/// left in shared memory.
+/// Stops every role (all asked at once, the last started, the clock, first; SIGKILL for
+/// any still running after `grace`), then removes what killed ones left in shared memory.
 pub(crate) fn stop_all(running: &mut [Running], prefix: &str, grace: Duration) -> Vec<String> {
     let mut notes = Vec::new();
+    running.iter_mut().rev().for_each(terminate);
+    let deadline = Instant::now() + grace;
     for r in running.iter_mut().rev() {
-        if r.exited().is_none() {
-            // SAFETY: kill(2) on our own child's pid; all are asked at once, then waited on.
-            unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
-        }
-    }
-    for r in running.iter_mut().rev() {
-        if stop(r, grace) {
+        if reap(r, deadline) {
             notes.push(format!("{} did not stop within {grace:?}: killed", r.role));
         }
     }
@@ -360,7 +359,8 @@ pub(crate) fn swap(
     if !which(program) {
         return Ok(Err(format!("{program} not found")));
     }
-    stop(r, Duration::from_secs(3));
+    terminate(r);
+    reap(r, Instant::now() + Duration::from_secs(3));
     let cleaned = Pipeline::remove_dead_nodes(&spec.prefix).unwrap_or(0);
     let log = r.log.clone();
     *r = start(r.role, argv, &log, true)?;
