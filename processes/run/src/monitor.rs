@@ -257,6 +257,13 @@ mod tests {
         g.operators().encode(Choice { kind, epoch }, header)
     }
 
+    /// The sampled scene of `seed` at `sim_s`, as the sim's truth and joints.
+    fn feed(m: &mut Monitor, g: &GoalCheck, seed: u64, sim_s: f64) {
+        let (wt, js) = g.start_state(seed, sim_s);
+        m.truth(wt);
+        m.joints(js);
+    }
+
     /// A scene of open-drawer whose goal holds as sampled (drawer open, arm away), and
     /// one whose goal does not.
     fn scenes(g: &GoalCheck) -> (u64, u64) {
@@ -322,18 +329,14 @@ mod tests {
         let g = goal("open-drawer");
         let (holds, fails) = scenes(&g);
         let mut m = Monitor::new(&g, 180.0);
-        let (wt, js) = g.start_state(fails, 9.0);
-        m.truth(wt);
-        m.joints(js);
+        feed(&mut m, &g, fails, 9.0);
         m.operator(&cmd(&g, ChoiceKind::GoalReached, 1, 8.5));
         let (end, note) = m.end();
         assert_eq!(end, None, "the truth disagrees");
         assert!(matches!(note, Some(Event::Note(n)) if n.contains("truth disagrees")));
         assert_eq!(m.end(), (None, None), "said once");
         // The world comes round (motion finishing a push): a success, timed by the truth.
-        let (wt, js) = g.start_state(holds, 9.5);
-        m.truth(wt);
-        m.joints(js);
+        feed(&mut m, &g, holds, 9.5);
         let (end, _) = m.end();
         assert_eq!(
             end,
@@ -346,9 +349,7 @@ mod tests {
 
         // Agreeing at once: timed by the arbiter's report.
         let mut m = Monitor::new(&g, 180.0);
-        let (wt, js) = g.start_state(holds, 9.0);
-        m.truth(wt);
-        m.joints(js);
+        feed(&mut m, &g, holds, 9.0);
         m.operator(&cmd(&g, ChoiceKind::GoalReached, 1, 8.5));
         assert_eq!(m.end().0.map(|e| e.sim_time_s), Some(8.5));
     }
@@ -370,9 +371,7 @@ mod tests {
         for k in 0..crate::stall::CYCLE_REPEATS * 2 + 2 {
             let t = k as f64 * 2.0;
             m.operator(&cmd(&g, ChoiceKind::Run(k % 2), 1, t));
-            let (wt, js) = g.start_state(fails, t);
-            m.truth(wt);
-            m.joints(js);
+            feed(&mut m, &g, fails, t);
         }
         let (end, _) = m.end();
         let end = end.expect("a cycle ends the episode");
