@@ -4,7 +4,12 @@
 //!   arguments as object indices, the table's hash) and a received command back to the
 //!   ground operator it names, refusing another table's;
 //! - [`predicate_state`]: a perception's probabilities for one camera frame as the
-//!   [`PredicateState`] that answers it (read back with [`PredicateState::checked`]).
+//!   [`PredicateState`] that answers it (read back with [`PredicateState::checked`]);
+//! - [`WireArbiter`]: the arbiter's step between those two services.
+
+mod arbiter;
+
+pub use arbiter::{Answer, WireArbiter};
 
 use dpdl_symbolic::{Choice, ChoiceKind, GroundOp, GroundTask};
 use shm_types::{
@@ -141,7 +146,7 @@ mod tests {
     use super::*;
     use dpdl_symbolic::{Domain, Problem};
 
-    fn task() -> GroundTask {
+    pub(crate) fn task() -> GroundTask {
         let d = Domain::parse(
             "(define (domain t) (:requirements :strips :typing) (:types thing)
                (:predicates (held ?x - thing) (free))

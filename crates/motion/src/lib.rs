@@ -17,6 +17,6 @@ pub mod watchdog;
 pub use controller::{Ask, Controller, TickInput, TickOutput};
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
 pub use policy::{Expert, Policy, PolicyInput};
-pub use settings::MotionSettings;
+pub use settings::{MotionSettings, PolicyKind};
 pub use trajectory::{JointLimits, TargetError, Trajectory};
 pub use watchdog::{Stream, Watchdog};

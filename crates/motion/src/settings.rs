@@ -5,12 +5,45 @@ use crate::trajectory::JointLimits;
 use crate::watchdog::Watchdog;
 use dpdl_kitchen::Panda;
 
+/// A motion policy, as `[motion] policy` and `dpdl-motion --policy` name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyKind {
+    /// The manually engineered operator policies ([`crate::Expert`]).
+    Expert,
+}
+
+impl PolicyKind {
+    /// The name in the file and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::Expert => "expert",
+        }
+    }
+}
+
+impl std::fmt::Display for PolicyKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for PolicyKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "expert" => Ok(PolicyKind::Expert),
+            other => Err(format!("expected expert, got {other:?}")),
+        }
+    }
+}
+
 /// `[motion]`: the policy run by default, the trajectories' limits, the watchdog.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotionSettings {
-    /// Policy run when none is named on the command line (`expert`).
-    pub policy: String,
+    /// Policy run when none is named on the command line.
+    pub policy: PolicyKind,
     /// Fraction of the URDF's arm joint velocity limits the trajectories use, (0, 1].
     pub speed_scale: f64,
     /// Arm joint acceleration limits, rad/s² (the Panda's datasheet).
@@ -151,6 +184,11 @@ watchdog_joint_state_s = 0.1
         let e = err(&MOTION.replace("policy = \"expert\"\n", ""));
         assert!(
             e.contains("key `motion.policy`") && e.contains("missing"),
+            "{e}"
+        );
+        let e = err(&MOTION.replace("policy = \"expert\"", "policy = \"vtcn\""));
+        assert!(
+            e.starts_with("p.toml:3:") && e.contains("key `motion.policy`") && e.contains("expert"),
             "{e}"
         );
     }

@@ -337,17 +337,6 @@ impl PipelineConfig {
         self.prefix = prefix.to_string();
         Ok(())
     }
-
-    /// Applies a process's `--prefix` and `--mode` flags, where given.
-    pub fn apply_flags(&mut self, prefix: Option<&str>, mode: Option<&str>) -> Result<(), String> {
-        if let Some(p) = prefix {
-            self.set_prefix(p)?;
-        }
-        if let Some(m) = mode {
-            self.mode = m.parse().map_err(|e| format!("--mode: {e}"))?;
-        }
-        Ok(())
-    }
 }
 
 fn check_prefix(prefix: &str) -> Result<(), String> {

@@ -16,6 +16,7 @@
 //!   memory released.
 
 pub mod anticipate;
+pub mod cli;
 pub mod clock;
 pub mod config;
 mod error;
@@ -31,6 +32,7 @@ pub mod stats;
 pub use anticipate::{
     AnticipateStats, Anticipator, Next, WakeLateness, wait_for_input, wait_until,
 };
+pub use cli::PipelineArgs;
 pub use clock::{Clock, MonotonicClock, SimClock, Wake, monotonic_ns};
 pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy};
 pub use error::RtError;

@@ -9,40 +9,40 @@
 //! `plan` mode (no IPC): prints a task's plan and every operator's entry and run
 //! conditions, or plans any PDDL domain/problem of the supported subset.
 
+mod offline;
+mod trace;
+
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
-use dpdl_codec::OperatorTable;
+use clap::Parser;
+use dpdl_codec::WireArbiter;
+use dpdl_rt::ports::Ipc;
+use dpdl_rt::{Anticipator, Reader, Writer};
 use dpdl_rt::{
-    Pipeline, PipelineConfig, Refusals, Refused, StreamKind, monotonic_ns, shutdown, wait_for_input,
+    Mode, Pipeline, PipelineArgs, PipelineConfig, Refusals, StreamKind, monotonic_ns, shutdown,
+    wait_for_input,
 };
 use dpdl_symbolic::{
-    Arbiter, ArbiterSettings, ArbiterStep, Decision, Domain, Frame, GroundTask, Limits, Problem,
-    RldsChain, SearchKind, Task, TaskWorld, plan,
+    Arbiter, ArbiterSettings, ArbiterStep, Domain, GroundTask, Limits, SearchKind, Task, TaskWorld,
 };
-use shm_types::{Header, OperatorCommand, PredicateState, topic};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use iceoryx2::prelude::WaitSet;
+use offline::Command;
+use shm_types::{OperatorCommand, PredicateState, topic};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(about = "DPDL-RT symbolic arbiter", version)]
-struct Cli {
-    /// Pipeline configuration.
-    #[arg(long, default_value = "config/pipeline.toml", global = true)]
-    config: PathBuf,
+pub(crate) struct Cli {
+    #[command(flatten)]
+    pipeline: PipelineArgs,
     /// Task to run (a file in the configured tasks directory, without `.toml`).
     #[arg(long, global = true)]
     task: Option<String>,
     /// Search: astar or gbfs (default: the configuration's).
     #[arg(long, global = true)]
     search: Option<SearchKind>,
-    /// Override the configured service prefix.
-    #[arg(long, global = true)]
-    prefix: Option<String>,
-    /// Override the configured mode. In lockstep every decision is published (the motion
-    /// process answers each frame's tick only after the decision for that frame).
-    #[arg(long)]
-    mode: Option<String>,
     /// Write a decision trace (JSON lines) to this file.
     #[arg(long)]
     trace: Option<PathBuf>,
@@ -67,32 +67,6 @@ struct Cli {
     command: Option<Command>,
 }
 
-#[derive(Subcommand)]
-enum Command {
-    /// Print a plan (no IPC): the task's RLDS chain, or with --domain/--problem any PDDL problem.
-    Plan {
-        /// A PDDL domain (with --problem), instead of a task.
-        #[arg(long, requires = "problem")]
-        domain: Option<PathBuf>,
-        /// A PDDL problem for --domain.
-        #[arg(long, requires = "domain")]
-        problem: Option<PathBuf>,
-        /// Also print the ground fact table (the wire order of predicate bits).
-        #[arg(long)]
-        facts: bool,
-    },
-    /// Print the ground fact table as JSON (no IPC): the wire order of `PredicateState`
-    /// bits and its table hash, for perception processes written outside this workspace.
-    Facts,
-    /// Write the task as standard PDDL (domain.pddl without :run-condition, problem.pddl)
-    /// into a directory, for outside planners such as Fast Downward.
-    Export {
-        /// Directory to write into (created if missing).
-        #[arg(long)]
-        out: PathBuf,
-    },
-}
-
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -100,44 +74,18 @@ fn main() -> std::process::ExitCode {
             domain: Some(d),
             problem: Some(p),
             ..
-        }) => plan_pddl(d, p, cli.search.unwrap_or(SearchKind::Astar)),
-        Some(Command::Plan { facts, .. }) => plan_task(&cli, *facts),
-        Some(Command::Facts) => print_facts(&cli),
-        Some(Command::Export { out }) => export(&cli, out),
+        }) => offline::plan_pddl(d, p, cli.search.unwrap_or(SearchKind::Astar)),
+        Some(Command::Plan { facts, .. }) => offline::plan_task(&cli, *facts),
+        Some(Command::Facts) => offline::print_facts(&cli),
+        Some(Command::Export { out }) => offline::export(&cli, out),
         None => run(&cli),
     };
     dpdl_rt::exit::finish("dpdl-arbiter", result.map(|()| true))
 }
 
-fn plan_or_unsolvable(task: &GroundTask, search: SearchKind) -> Result<dpdl_symbolic::Plan> {
-    match plan(task, &task.init, &task.goal, search, Limits::default()) {
-        Ok(p) => Ok(p),
-        Err(e @ dpdl_symbolic::SymbolicError::NoPlan(_)) => Err(anyhow::Error::new(Refused::new(
-            "the problem is unsolvable",
-        ))
-        .context(e.to_string())),
-        Err(e) => Err(e.into()),
-    }
-}
-
-fn plan_pddl(domain: &Path, problem: &Path, search: SearchKind) -> Result<()> {
-    let d = Domain::load(domain)?;
-    let p = Problem::load(problem, &d)?;
-    let t = GroundTask::new(&d, &p)?;
-    let pl = plan_or_unsolvable(&t, search)?;
-    for &o in &pl.ops {
-        println!("{}", t.ops[o]);
-    }
-    println!("plan length: {}", pl.ops.len());
-    Ok(())
-}
-
 /// Loads the configuration and the task named on the command line (or configured).
-fn load(cli: &Cli) -> Result<Loaded> {
-    let mut config = PipelineConfig::load(&cli.config)?;
-    config
-        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
-        .map_err(anyhow::Error::msg)?;
+pub(crate) fn load(cli: &Cli) -> Result<Loaded> {
+    let config = cli.pipeline.load()?;
     let settings: ArbiterSettings = config.section()?;
     let name = cli.task.clone().unwrap_or_else(|| settings.task.clone());
     let TaskWorld {
@@ -157,78 +105,13 @@ fn load(cli: &Cli) -> Result<Loaded> {
 }
 
 /// The configuration, the arbiter's settings and the task to run.
-struct Loaded {
+pub(crate) struct Loaded {
     config: PipelineConfig,
     settings: ArbiterSettings,
     domain: Domain,
     task: Task,
     ground: GroundTask,
     search: SearchKind,
-}
-
-fn plan_task(cli: &Cli, facts: bool) -> Result<()> {
-    let Loaded {
-        task,
-        ground: t,
-        search,
-        ..
-    } = load(cli)?;
-    let pl = plan_or_unsolvable(&t, search)?;
-    let chain = RldsChain::regress(&t, &pl.ops, &t.goal)?;
-    println!("task {}: {}", task.name, task.description);
-    println!(
-        "start: {}",
-        t.init
-            .iter()
-            .map(|f| t.facts[f].to_string())
-            .collect::<Vec<_>>()
-            .join(" ")
-    );
-    println!(
-        "plan ({} operators, {search:?}, {} states expanded), lowest priority first:",
-        pl.ops.len(),
-        pl.expanded
-    );
-    print!("{}", chain.describe(&t));
-    if facts {
-        println!(
-            "ground facts (wire order of PredicateState bits), table hash {:#018x}:",
-            t.table_hash()
-        );
-        print!("{}", t.fact_table());
-    }
-    Ok(())
-}
-
-fn print_facts(cli: &Cli) -> Result<()> {
-    let Loaded {
-        task, ground: t, ..
-    } = load(cli)?;
-    let facts: Vec<_> = t
-        .facts
-        .iter()
-        .map(|f| serde_json::json!({"predicate": f.predicate, "args": f.args}))
-        .collect();
-    let table = serde_json::json!({
-        "task": task.name,
-        "table_hash": t.table_hash(),
-        "facts": facts,
-    });
-    println!("{table}");
-    Ok(())
-}
-
-fn export(cli: &Cli, out: &Path) -> Result<()> {
-    let Loaded { domain, task, .. } = load(cli)?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let write = |name: &str, text: String| {
-        let path = out.join(name);
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
-    };
-    write("domain.pddl", domain.to_pddl(false))?;
-    write("problem.pddl", task.problem.to_pddl(&domain))?;
-    println!("wrote {0}/domain.pddl and {0}/problem.pddl", out.display());
-    Ok(())
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -240,40 +123,20 @@ fn run(cli: &Cli) -> Result<()> {
         search,
         ..
     } = load(cli)?;
-    let lockstep = config.mode == dpdl_rt::Mode::Lockstep;
-    let mut thresholds = a.thresholds();
-    if let Some(enter) = cli.enter_threshold {
-        if !(thresholds.stay..=1.0).contains(&enter) {
-            bail!(
-                "--enter-threshold must be within stay_threshold ({})..=1, not {enter}",
-                thresholds.stay
-            );
-        }
-        thresholds.enter = enter;
-    }
-    let hash = ground.table_hash();
-    let facts = ground.num_facts();
-    anyhow::ensure!(
-        facts <= shm_types::MAX_PREDICATES,
-        "the domain has {facts} ground facts; the wire carries at most {}",
-        shm_types::MAX_PREDICATES
-    );
-    let initial = plan_or_unsolvable(&ground, search)?;
-    let arbiter = Arbiter::with_plan(ground, &initial.ops, thresholds, search, Limits::default())?;
     let mut trace = match &cli.trace {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
         )),
         None => None,
     };
-
     // Predicates come at the camera's rate: rate-aware, sleep until they are due, then poll.
-    let mut anticipate = config
+    let anticipate = config
         .realtime
         .anticipator(config.mode, config.rates.camera_hz as f64)?;
-    let publish_every = lockstep || anticipate.is_some();
-    let table = OperatorTable::new(arbiter.task());
-    let mut step = paced(cli, a.confirm_s, ArbiterStep::new(arbiter, publish_every))?;
+    // Every decision goes out in lockstep (motion answers a frame's tick only after the
+    // decision on it) and to a rate-aware reader (which must know when to stop polling).
+    let publish_every = config.mode == Mode::Lockstep || anticipate.is_some();
+    let (mut wire, planned) = wire_arbiter(cli, &a, ground, search, publish_every)?;
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
     if let Some(warning) = config.realtime.apply(config.mode) {
@@ -289,80 +152,114 @@ fn run(cli: &Cli) -> Result<()> {
     let heartbeat_period = Duration::from_secs_f64(1.0 / a.heartbeat_hz);
     let _heartbeat = waitset.attach_interval(heartbeat_period)?;
     eprintln!(
-        "dpdl-arbiter: task {} ({} operators planned), prefix {}, table hash {hash:#018x}",
+        "dpdl-arbiter: task {} ({planned} operators planned), prefix {}, table hash {:#018x}",
         task.name,
-        initial.ops.len(),
-        pipeline.prefix()
+        pipeline.prefix(),
+        wire.table().hash()
     );
 
-    let mut last: Option<OperatorCommand> = None;
+    let refused = serve(
+        &waitset,
+        anticipate,
+        (&predicates, &operator),
+        &mut wire,
+        trace.as_mut(),
+        heartbeat_period,
+    )?;
+    if let Some(mut w) = trace {
+        w.flush()?;
+    }
+    eprintln!(
+        "dpdl-arbiter: stopped ({} replans, {} predicate states refused)",
+        wire.arbiter().replans(),
+        refused
+    );
+    Ok(())
+}
+
+/// The loop: every predicate state answered, the last answer repeated at the heartbeat
+/// rate when none comes. Returns how many predicate states were refused.
+fn serve(
+    waitset: &WaitSet<Ipc>,
+    mut anticipate: Option<Anticipator>,
+    (predicates, operator): (&Reader<PredicateState>, &Writer<OperatorCommand>),
+    wire: &mut WireArbiter,
+    mut trace: Option<&mut BufWriter<File>>,
+    heartbeat_period: Duration,
+) -> Result<u64> {
+    let (hash, facts) = (wire.table().hash(), wire.arbiter().task().num_facts());
     let mut last_sent = Instant::now();
     let mut refused = Refusals::new("dpdl-arbiter", "a predicate state");
     while !shutdown::requested() {
         // At most 500 ms, so that shutdown is noticed.
-        wait_for_input(
-            &waitset,
-            anticipate.as_mut(),
-            monotonic_ns() + 500_000_000,
-            || predicates.has_samples(),
-        )?;
+        let deadline_ns = monotonic_ns() + 500_000_000;
+        wait_for_input(waitset, anticipate.as_mut(), deadline_ns, || {
+            predicates.has_samples()
+        })?;
         // Due by the clock, not by the interval's event (a rate-aware wait does not
         // take events while it sleeps).
         let beat = last_sent.elapsed() >= heartbeat_period;
         operator.serve_late_joiners()?;
         let mut newest = None;
         predicates.drain(|p| newest = Some(*p))?;
-        if let (Some(a), Some(p)) = (anticipate.as_mut(), &newest) {
-            a.arrived(p.header.publish_ns);
-        }
-        if let Some(p) = newest {
-            // Any process may publish predicates: a message from another table, or with a
-            // probability that is no probability (a learned backend's NaN), is refused
-            // whole, counted, and logged at a falling rate.
-            let probs = match p.checked(hash, facts) {
-                Ok(probs) => probs,
-                Err(why) => {
-                    refused.log(format_args!(
-                        "{why} (expected table {hash:#018x}, {facts} facts)"
-                    ));
-                    continue;
+        let send = match &newest {
+            Some(p) => {
+                if let Some(a) = anticipate.as_mut() {
+                    a.arrived(p.header.publish_ns);
                 }
-            };
-            let frame = Frame {
-                probs,
-                sim_time_ns: p.header.sim_time_ns,
-                disturbance_id: p.header.trace.disturbance_id,
-            };
-            let out = step.step(frame, beat);
-            // The command answers this frame (lockstep matches ticks), held choice or not.
-            let header = Header {
-                trace: p.header.trace,
-                sim_time_ns: p.header.sim_time_ns,
-                ..Default::default()
-            };
-            let cmd = table.encode(out.choice, header);
-            if out.publish {
-                operator.publish(&cmd)?;
-                last_sent = Instant::now();
+                match wire.answer(p, beat) {
+                    Ok(answer) => {
+                        if let Some(w) = trace.as_mut() {
+                            trace::write(w, wire.arbiter(), p, answer)?;
+                        }
+                        answer.publish.then_some(answer.command)
+                    }
+                    Err(why) => {
+                        let expected = format!("expected table {hash:#018x}, {facts} facts");
+                        refused.log(format_args!("{why} ({expected})"));
+                        None
+                    }
+                }
             }
-            if let Some(w) = trace.as_mut() {
-                write_trace(w, step.arbiter(), &p, probs, out.decision, out.changed)?;
-            }
-            last = Some(cmd);
-        } else if beat && let Some(cmd) = &last {
-            operator.publish(cmd)?;
+            None => wire.last().copied().filter(|_| beat),
+        };
+        if let Some(cmd) = send {
+            operator.publish(&cmd)?;
             last_sent = Instant::now();
         }
     }
-    if let Some(mut w) = trace {
-        w.flush()?;
+    Ok(refused.count())
+}
+
+/// The arbiter of the task's initial plan behind its wire step (and how many operators
+/// that plan has), with the command line's thresholds and pacing.
+fn wire_arbiter(
+    cli: &Cli,
+    a: &ArbiterSettings,
+    ground: GroundTask,
+    search: SearchKind,
+    publish_every: bool,
+) -> Result<(WireArbiter, usize)> {
+    let mut thresholds = a.thresholds();
+    if let Some(enter) = cli.enter_threshold {
+        if !(thresholds.stay..=1.0).contains(&enter) {
+            bail!(
+                "--enter-threshold must be within stay_threshold ({})..=1, not {enter}",
+                thresholds.stay
+            );
+        }
+        thresholds.enter = enter;
     }
-    eprintln!(
-        "dpdl-arbiter: stopped ({} replans, {} predicate states refused)",
-        step.arbiter().replans(),
-        refused.count()
+    let facts = ground.num_facts();
+    anyhow::ensure!(
+        facts <= shm_types::MAX_PREDICATES,
+        "the domain has {facts} ground facts; the wire carries at most {}",
+        shm_types::MAX_PREDICATES
     );
-    Ok(())
+    let initial = offline::plan_or_unsolvable(&ground, search)?;
+    let arbiter = Arbiter::with_plan(ground, &initial.ops, thresholds, search, Limits::default())?;
+    let step = paced(cli, a.confirm_s, ArbiterStep::new(arbiter, publish_every))?;
+    Ok((WireArbiter::new(step), initial.ops.len()))
 }
 
 /// The step with the debounce (`--confirm-s`, else the configured one) and, when
@@ -388,42 +285,4 @@ fn paced(cli: &Cli, configured_confirm_s: f64, step: ArbiterStep) -> Result<Arbi
         );
     }
     Ok(step)
-}
-
-fn write_trace(
-    w: &mut impl Write,
-    arbiter: &Arbiter,
-    p: &PredicateState,
-    probs: &[f32],
-    d: Decision,
-    changed: bool,
-) -> Result<()> {
-    let t = arbiter.task();
-    let (chosen, step) = match d {
-        Decision::Run { op, step } => {
-            (serde_json::Value::String(t.ops[op].to_string()), Some(step))
-        }
-        Decision::GoalReached => (serde_json::Value::String("goal-reached".into()), None),
-        Decision::NoPlan => (serde_json::Value::String("no-plan".into()), None),
-    };
-    let below = match d {
-        Decision::Run { step, .. } => Some(step),
-        _ => None,
-    };
-    let line = serde_json::json!({
-        "t_ns": monotonic_ns(),
-        "frame_seq": p.header.trace.frame_seq,
-        "predicates_seq": p.header.seq,
-        "true": probs.iter().enumerate().filter(|(_, v)| **v >= 0.5).map(|(f, _)| t.facts[f].to_string()).collect::<Vec<_>>(),
-        "uncertain": probs.iter().enumerate().filter(|(_, v)| **v > 0.0 && **v < 1.0).map(|(f, v)| (t.facts[f].to_string(), *v)).collect::<Vec<_>>(),
-        "chosen": chosen,
-        "step": step,
-        "changed": changed,
-        "epoch": arbiter.epoch(),
-        "replans": arbiter.replans(),
-        "unmet_above": arbiter.unmet_above(below, probs),
-        "replan_error": arbiter.last_error(),
-    });
-    writeln!(w, "{line}")?;
-    Ok(())
 }

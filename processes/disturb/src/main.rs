@@ -166,9 +166,9 @@ fn send(p: &Ports, d: &Disturbance, wait: Duration) -> Result<f64> {
 
 fn run(cli: &Cli) -> Result<()> {
     let mut config = PipelineConfig::load(&cli.config)?;
-    config
-        .apply_flags(cli.prefix.as_deref(), None)
-        .map_err(anyhow::Error::msg)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(Refused::new)?;
+    }
     let scene = KitchenConfig::load(config.scene_file())?;
     let wait = Duration::from_secs_f64(cli.wait_s);
     // Everything is checked before a port is opened.

@@ -13,14 +13,14 @@ fn motion() -> Command {
 }
 
 #[test]
-fn unknown_policy_mode_and_prefix_are_refused() {
+fn unknown_policy_mode_and_prefix_are_refused_input() {
     for (args, says) in [
-        (vec!["--policy", "crystal-ball"], "unknown --policy"),
-        (vec!["--mode", "sometimes"], "--mode"),
+        (vec!["--policy", "crystal-ball"], "expected expert"),
+        (vec!["--mode", "sometimes"], "expected realtime or lockstep"),
         (vec!["--prefix", "no spaces"], "--prefix"),
     ] {
         let out = motion().args(&args).output().unwrap();
-        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(says), "{args:?}: {err}");
     }

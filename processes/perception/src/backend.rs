@@ -1,8 +1,22 @@
 //! Perception backends: what turns a camera frame (and, for the oracle alone, privileged
 //! truth) into predicate probabilities.
 
-use dpdl_kitchen::{FactTable, KitchenConfig, Tracker};
-use shm_types::{ImageHeader, JointState, WorldTruth};
+use anyhow::Context;
+use dpdl_kitchen::{FactTable, KitchenConfig, ObjectPermanence, Tracker};
+use shm_types::{ImageHeader, JointState, PredicateState, WorldTruth};
+use std::path::Path;
+
+/// The domain's ground facts in wire order: predicate and arguments of each.
+pub type GroundFacts = Vec<(String, Vec<String>)>;
+
+/// The backends `dpdl-perception --backend` offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackendKind {
+    /// Ground truth from the sim's privileged world state (the paper's Oracle).
+    Oracle,
+    /// The learned high-level V-TCN: pixels and joints only.
+    Vtcn,
+}
 
 /// What every backend sees of one camera frame: its header (sequence number, sim time,
 /// trace), its pixels and the joint state of its tick. There is no world truth in it: a
@@ -35,6 +49,29 @@ pub trait Learned {
 }
 
 impl Backend {
+    /// The backend `kind` for the domain's ground `facts` (wire order); a learned one
+    /// loads its model from `model` and computes on `threads` CPU threads.
+    pub fn open(
+        kind: BackendKind,
+        scene: &KitchenConfig,
+        facts: &[(String, Vec<String>)],
+        model: &Path,
+        threads: usize,
+    ) -> anyhow::Result<Self> {
+        Ok(match kind {
+            BackendKind::Oracle => Backend::Oracle(Box::new(Oracle::new(scene.clone(), facts)?)),
+            BackendKind::Vtcn => {
+                // Before burn's first use: its thread pool reads this once.
+                // SAFETY: no other thread exists yet.
+                unsafe { std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string()) };
+                let names: Vec<String> = facts.iter().map(|(p, a)| fact_name(p, a)).collect();
+                let vtcn = Vtcn::load(model, &names)
+                    .with_context(|| format!("loading the V-TCN from {}", model.display()))?;
+                Backend::Learned(Box::new(vtcn))
+            }
+        })
+    }
+
     /// Short name for logs.
     pub fn name(&self) -> &'static str {
         match self {
@@ -112,10 +149,10 @@ pub struct Oracle {
 impl Oracle {
     /// An oracle for the ground facts `facts` of the kitchen domain. Fails if one of them
     /// is not a predicate the kitchen knows how to compute.
-    pub fn new(scene: KitchenConfig, facts: Vec<(String, Vec<String>)>) -> anyhow::Result<Self> {
+    pub fn new(scene: KitchenConfig, facts: &[(String, Vec<String>)]) -> anyhow::Result<Self> {
         Ok(Self {
             tracker: Tracker::new(&scene),
-            facts: FactTable::new(scene, &facts)?,
+            facts: FactTable::new(scene, facts)?,
         })
     }
 
@@ -135,5 +172,111 @@ impl Oracle {
             Some(v) => v.into_iter().map(|v| if v { 1.0 } else { 0.0 }).collect(),
             None => vec![0.0; self.facts.len()],
         }
+    }
+}
+
+/// A ground fact's name as the grounding prints it (`dpdl_symbolic::Atom`): `(pred a b)`.
+fn fact_name(predicate: &str, args: &[String]) -> String {
+    let mut name = format!("({predicate}");
+    for a in args {
+        name.push(' ');
+        name.push_str(a);
+    }
+    name + ")"
+}
+
+/// Perception's step: a frame in, the `PredicateState` that answers it out (the backend,
+/// then object permanence for a learned one, then the wire encoding).
+pub struct Perceiver {
+    backend: Backend,
+    permanence: Option<ObjectPermanence>,
+    hash: u64,
+}
+
+impl Perceiver {
+    /// Over `backend`, for the ground facts `facts` of the table `hash`; `permanence`
+    /// keeps an object a learned backend stops seeing where it was last seen (never for
+    /// the oracle).
+    pub fn new(
+        backend: Backend,
+        facts: &[(String, Vec<String>)],
+        hash: u64,
+        permanence: bool,
+    ) -> Self {
+        let permanence =
+            (permanence && !backend.needs_truth()).then(|| ObjectPermanence::new(facts));
+        Self {
+            backend,
+            permanence,
+            hash,
+        }
+    }
+
+    pub fn backend(&self) -> &Backend {
+        &self.backend
+    }
+
+    /// Objects kept by object permanence (0 without it).
+    pub fn permanent_objects(&self) -> usize {
+        self.permanence.as_ref().map_or(0, |k| k.objects())
+    }
+
+    /// The answer to `frame` (`truth`: the oracle's privileged input).
+    pub fn answer(&mut self, frame: &FrameInput, truth: Option<&Privileged>) -> PredicateState {
+        let started = std::time::Instant::now();
+        let mut probs = self.backend.predicates(frame, truth);
+        if let Some(k) = self.permanence.as_mut() {
+            k.apply(frame.header.header.sim_time_ns, &mut probs);
+        }
+        let compute_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
+        dpdl_codec::predicate_state(self.hash, &probs, compute_us, frame.header)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A learned backend that sees every fact with the same probability.
+    struct Constant(f32, usize);
+
+    impl Learned for Constant {
+        fn name(&self) -> &'static str {
+            "constant"
+        }
+        fn predicates(&mut self, _: &FrameInput) -> Vec<f32> {
+            vec![self.0; self.1]
+        }
+    }
+
+    #[test]
+    fn a_frame_is_answered_in_the_tables_order_with_its_trace() {
+        let facts = vec![
+            ("arm-is-free".to_string(), vec![]),
+            ("cage-obj".to_string(), vec!["sugar_box".to_string()]),
+        ];
+        let backend = Backend::Learned(Box::new(Constant(0.8, facts.len())));
+        let mut perceiver = Perceiver::new(backend, &facts, 0xfeed, false);
+        assert_eq!(perceiver.permanent_objects(), 0);
+        let mut header = ImageHeader::default();
+        header.header.seq = 5;
+        header.header.trace.sim_tick = 150;
+        let joints = JointState::default();
+        let frame = FrameInput {
+            header: &header,
+            rgb: &[],
+            joints: &joints,
+        };
+        let msg = perceiver.answer(&frame, None);
+        assert_eq!(msg.checked(0xfeed, 2).unwrap(), &[0.8, 0.8]);
+        assert_eq!(msg.header.trace.sim_tick, 150);
+        assert_eq!(msg.header.trace.frame_seq, 5, "it answers frame 5");
+    }
+
+    #[test]
+    fn fact_names_are_the_groundings() {
+        assert_eq!(fact_name("arm-is-free", &[]), "(arm-is-free)");
+        let args = ["sugar_box".to_string(), "drawer".to_string()];
+        assert_eq!(fact_name("in", &args), "(in sugar_box drawer)");
     }
 }

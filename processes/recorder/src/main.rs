@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_dataset::{Camera, EpisodeInfo, EpisodeWriter, ImageKind, topics};
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
+use dpdl_rt::{Pipeline, PipelineArgs, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::{ArbiterSettings, TaskWorld};
 use iceoryx2::prelude::*;
 use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth, topic};
@@ -39,18 +39,11 @@ struct Cli {
     /// Camera frames recorded per second of sim time (0: every frame).
     #[arg(long, default_value_t = 0.0)]
     rate: f64,
-    /// Pipeline configuration.
-    #[arg(long, default_value = "config/pipeline.toml")]
-    config: PathBuf,
+    #[command(flatten)]
+    pipeline: PipelineArgs,
     /// Kitchen scene; default: the configuration's `scene`.
     #[arg(long)]
     scene: Option<PathBuf>,
-    /// Override the configured service prefix.
-    #[arg(long)]
-    prefix: Option<String>,
-    /// The run's mode (written into the file; the recorder works the same in both).
-    #[arg(long)]
-    mode: Option<String>,
     /// The run's task (names the ground operators; default: the configuration's).
     #[arg(long)]
     task: Option<String>,
@@ -119,7 +112,7 @@ fn episode_info(cli: &Cli, config: &PipelineConfig, scene: &KitchenConfig) -> Re
         (
             "pipeline.toml".to_string(),
             "application/toml".to_string(),
-            read(&cli.config)?,
+            read(&cli.pipeline.config)?,
         ),
         (
             "kitchen.toml".to_string(),
@@ -246,13 +239,8 @@ fn run(cli: &Cli) -> Result<()> {
     if !(cli.rate >= 0.0 && cli.rate.is_finite()) {
         bail!("--rate must be 0 (every frame) or a positive number of frames per second");
     }
-    let mut config = PipelineConfig::load(&cli.config)?;
-    config
-        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
-        .map_err(anyhow::Error::msg)?;
-    config
-        .apply_scene_flag(cli.scene.as_deref())
-        .map_err(anyhow::Error::msg)?;
+    // The mode is written into the file; the recorder works the same in both.
+    let config = cli.pipeline.load_with_scene(cli.scene.as_deref())?;
     // Every service but the commands and controls sent to the sim has a channel.
     let unrecordable = [
         topic::JOINT_COMMAND.name(),
@@ -272,7 +260,7 @@ fn run(cli: &Cli) -> Result<()> {
     {
         bail!(
             "{}: roles.record.reads lists {s:?}, which dpdl-record cannot record (it records {})",
-            cli.config.display(),
+            cli.pipeline.config.display(),
             recordable.join(", ")
         );
     }

@@ -59,9 +59,9 @@ fn run(cli: &Cli) -> Result<()> {
         bail!("--rate must be a positive factor (1.0: the recorded pace)");
     }
     let mut config = PipelineConfig::load(&cli.config)?;
-    config
-        .apply_flags(cli.prefix.as_deref(), None)
-        .map_err(anyhow::Error::msg)?;
+    if let Some(p) = &cli.prefix {
+        config.set_prefix(p).map_err(dpdl_rt::Refused::new)?;
+    }
     let ep = Episode::open(&cli.file)?;
 
     // (sim time, order within a tick, event): state first, then the frame's images.

@@ -23,8 +23,8 @@ use dpdl_kitchen::KitchenConfig;
 use dpdl_kitchen::wire::pose;
 use dpdl_render::{Renderer, SceneView};
 use dpdl_rt::{
-    ImageWriter, Mode, MonotonicClock, Pipeline, PipelineConfig, RateLoop, Refusals, StreamKind,
-    monotonic_ns, shutdown,
+    ImageWriter, Mode, MonotonicClock, Pipeline, PipelineArgs, PipelineConfig, RateLoop, Refusals,
+    StreamKind, monotonic_ns, shutdown,
 };
 use dpdl_world::{Truth, World};
 use glam::{DAffine3, DQuat, DVec3};
@@ -38,21 +38,14 @@ use std::time::{Duration, Instant};
 #[derive(Parser)]
 #[command(about = "DPDL-RT kitchen simulator", version)]
 struct Cli {
-    /// Pipeline configuration (prefix, mode, rates, camera size).
-    #[arg(long, default_value = "config/pipeline.toml", global = true)]
-    config: PathBuf,
+    #[command(flatten)]
+    pipeline: PipelineArgs,
     /// Kitchen scene; default: the configuration's `scene`.
     #[arg(long, global = true)]
     scene: Option<PathBuf>,
     /// Scene seed of the first episode.
     #[arg(long, default_value_t = 0, global = true)]
     seed: u64,
-    /// Override the configured mode.
-    #[arg(long)]
-    mode: Option<String>,
-    /// Override the configured service prefix.
-    #[arg(long)]
-    prefix: Option<String>,
     /// Lockstep: longest wait for the joint command answering a tick, s.
     #[arg(long, default_value_t = 5.0)]
     lockstep_timeout_s: f64,
@@ -82,13 +75,9 @@ enum Command {
 }
 
 impl Cli {
-    /// The configuration with `--scene` applied.
+    /// The configuration with the flags applied.
     fn config(&self) -> Result<PipelineConfig> {
-        let mut config = PipelineConfig::load(&self.config)?;
-        config
-            .apply_scene_flag(self.scene.as_deref())
-            .map_err(anyhow::Error::msg)?;
-        Ok(config)
+        self.pipeline.load_with_scene(self.scene.as_deref())
     }
 }
 
@@ -348,10 +337,7 @@ impl Sim {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let mut config = cli.config()?;
-    config
-        .apply_flags(cli.prefix.as_deref(), cli.mode.as_deref())
-        .map_err(anyhow::Error::msg)?;
+    let config = cli.config()?;
     let mode = config.mode;
     let scene = KitchenConfig::load(config.scene_file())?;
     let r = config.rates;

@@ -1,0 +1,140 @@
+//! Motion's input ports and what they last said: the newest joint state, truth and
+//! operator command (each command checked against the operator table on arrival), and the
+//! watchdog fed by their arrivals.
+
+use anyhow::Result;
+use dpdl_codec::OperatorTable;
+use dpdl_motion::{Ask, OperatorKey, Stream, Watchdog};
+use dpdl_rt::{Anticipator, Pipeline, Reader, Refusals, StreamKind, monotonic_ns};
+use shm_types::{JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, topic};
+
+/// The services motion reads, opened where the graph says (`[roles.motion] reads`).
+pub struct Ports {
+    pub joint_states: Reader<JointState>,
+    pub truths: Reader<WorldTruth>,
+    pub operator_commands: Reader<OperatorCommand>,
+    pub predicates: Reader<PredicateState>,
+}
+
+impl Ports {
+    pub fn open(pipeline: &Pipeline) -> Result<Self> {
+        Ok(Self {
+            joint_states: pipeline.reader(topic::JOINT_STATE, StreamKind::Queue(16))?,
+            truths: pipeline.reader(topic::WORLD_TRUTH, StreamKind::Queue(16))?,
+            operator_commands: pipeline.reader(topic::OPERATOR, StreamKind::Queue(16))?,
+            predicates: pipeline.reader(topic::PREDICATES, StreamKind::State)?,
+        })
+    }
+}
+
+/// A decision as motion tells one from the next (status, operator, plan epoch,
+/// disturbance): a new one is acted on between ticks.
+pub type DecisionKey = (u32, u32, u64, u64);
+
+/// The newest input of each stream.
+pub struct Inputs<'a> {
+    pub ports: &'a Ports,
+    operators: &'a OperatorTable,
+    pub joints: Option<JointState>,
+    pub truth: Option<WorldTruth>,
+    pub operator: Option<OperatorCommand>,
+    pub watchdog: Watchdog,
+    /// Realtime with rate-aware waits: told when each decision was published.
+    pub anticipate: Option<Anticipator>,
+    pub refused: Refusals,
+}
+
+impl<'a> Inputs<'a> {
+    pub fn new(
+        ports: &'a Ports,
+        operators: &'a OperatorTable,
+        watchdog: Watchdog,
+        anticipate: Option<Anticipator>,
+    ) -> Self {
+        Self {
+            ports,
+            operators,
+            joints: None,
+            truth: None,
+            operator: None,
+            watchdog,
+            anticipate,
+            refused: Refusals::new("dpdl-motion", "an operator command"),
+        }
+    }
+
+    /// Takes everything that arrived.
+    pub fn drain(&mut self) -> Result<()> {
+        let p = self.ports;
+        let mut joints = None;
+        if p.joint_states.drain(|j| joints = Some(*j))? > 0 {
+            self.joints = joints;
+            self.watchdog.fed(Stream::JointState, monotonic_ns());
+        }
+        p.truths.drain(|t| self.truth = Some(*t))?;
+        // Any process may write operator commands: one that names no operator of the
+        // table (another domain, an index beyond it, an unknown status) is refused at
+        // once, counted, and neither followed nor taken as the arbiter's heartbeat.
+        let mut got = None;
+        p.operator_commands
+            .drain(|o| match self.operators.decode(o) {
+                Ok(_) => got = Some(*o),
+                Err(e) => self.refused.log(format_args!("{e}")),
+            })?;
+        if let Some(o) = got {
+            self.operator = Some(o);
+            self.watchdog.fed(Stream::Operator, monotonic_ns());
+            if let Some(a) = self.anticipate.as_mut() {
+                a.arrived(o.header.publish_ns);
+            }
+        }
+        if p.predicates.latest()?.is_some() {
+            self.watchdog.fed(Stream::Predicates, monotonic_ns());
+        }
+        Ok(())
+    }
+
+    /// Realtime: why the arm must hold now (a stream too old, or not there yet).
+    pub fn stale(&self, now_ns: u64) -> Option<String> {
+        self.watchdog.stale(now_ns).map(|(s, age)| match age {
+            Some(a) => format!("{s} stream is {:.0} ms old", a as f64 / 1e6),
+            None => format!("no {s} yet"),
+        })
+    }
+
+    /// Lockstep: the tick whose joint state and truth are both in and that `answered`
+    /// is not (any other tick is new, so a restarted sim that counts from 0 is answered).
+    pub fn unanswered_tick(&self, answered: Option<u64>) -> Option<u64> {
+        let (j, t) = (self.joints?, self.truth?);
+        let k = j.header.trace.sim_tick;
+        (k == t.header.trace.sim_tick && answered != Some(k)).then_some(k)
+    }
+
+    /// The decision now in hand, as told from the next.
+    pub fn decision(&self) -> Option<DecisionKey> {
+        self.operator.map(|c| {
+            (
+                c.status,
+                c.operator_index,
+                c.plan_epoch,
+                c.header.trace.disturbance_id,
+            )
+        })
+    }
+
+    /// What the newest command asks (hold without one).
+    pub fn ask(&self) -> Result<Ask, String> {
+        let Some(cmd) = &self.operator else {
+            return Ok(Ask::Hold);
+        };
+        let d = self.operators.decode(cmd).map_err(|e| e.to_string())?;
+        Ok(match (d.status, d.op) {
+            (OperatorStatus::Running, Some(o)) => Ask::Run(OperatorKey {
+                name: o.name.clone(),
+                args: o.args.clone(),
+            }),
+            (OperatorStatus::GoalReached, _) => Ask::Finish,
+            _ => Ask::Hold,
+        })
+    }
+}
