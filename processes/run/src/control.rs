@@ -3,12 +3,14 @@
 //! running supervisor serves it between its wake-ups. The service lives in the run's
 //! owner-only shared memory, so only its own user can ask (docs/security.md).
 
+use crate::launcher;
 use anyhow::{Context, Result, anyhow, bail};
-use dpdl_rt::Pipeline;
+use dpdl_rt::{Pipeline, Refused};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 use shm_types::{SwapAnswer, SwapRequest, service};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 type Ipc = ipc::Service;
@@ -128,4 +130,58 @@ pub fn ask(prefix: &str, role: &str, words: &[String], wait: Duration) -> Result
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// The roles a live swap may replace: those every run plays.
+const SWAPPABLE: [&str; 4] = ["sim", "perception", "arbiter", "motion"];
+
+/// Asks the run with `prefix` (default: the one going on) to swap `role` for `command`,
+/// over its swap service, and waits for its answer: the new command is ready (exit 0), or
+/// the swap was refused and the old process goes on (exit 2, the reason on stderr).
+pub fn swap(role: &str, prefix: Option<String>, command: Vec<String>) -> Result<bool> {
+    if !SWAPPABLE.contains(&role) {
+        return Err(Refused::new(format!(
+            "no role {role:?} to swap (roles: {})",
+            SWAPPABLE.join(", ")
+        ))
+        .into());
+    }
+    let runs = PathBuf::from("target/runs");
+    let prefix = match prefix {
+        Some(p) => p,
+        None => {
+            // The runs going on: a log directory whose prefix has a live `run` node.
+            let mut live = Vec::new();
+            for e in std::fs::read_dir(&runs).into_iter().flatten().flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if dpdl_rt::Pipeline::nodes_of(&name)
+                    .is_ok_and(|(alive, _)| alive.contains(&format!("{name}/run")))
+                {
+                    live.push(name);
+                }
+            }
+            match live.as_slice() {
+                [one] => one.clone(),
+                [] => bail!(
+                    "no pipeline run is going on (none under {})",
+                    runs.display()
+                ),
+                many => {
+                    return Err(Refused::new(format!(
+                        "several runs are going on ({}): pass --prefix",
+                        many.join(", ")
+                    ))
+                    .into());
+                }
+            }
+        }
+    };
+    // Time for the old process to stop and the new one to become ready by the graph.
+    let wait = Duration::from_secs_f64(launcher::STARTUP_TIMEOUT_S + 15.0);
+    let (accepted, message) = ask(&prefix, role, &command, wait)?;
+    if !accepted {
+        return Err(Refused::new(message).into());
+    }
+    println!("{message}");
+    Ok(true)
 }

@@ -288,102 +288,31 @@ fn follow(
     goal: &GoalCheck,
 ) -> Result<Outcome> {
     let pipeline = Pipeline::new(&spec.prefix, "run")?;
-    let operators = pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?;
-    let truths = pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?;
-    let joints = pipeline.reader(topic::JOINT_STATE, StreamKind::State)?;
-    let predicates = pipeline.reader(topic::PREDICATES, StreamKind::State)?;
+    let watched = Watched::open(&pipeline)?;
     let waitset = pipeline.waitset()?;
-    let _on_operator = waitset.attach_notification(&operators)?;
+    let _on_operator = waitset.attach_notification(&watched.operators)?;
     let swaps = SwapServer::open(&pipeline)?;
 
     let t0 = Instant::now();
     let mut running = launcher::start_roles(config, spec, &pipeline, progress)?;
 
-    let mut outcome = Outcome {
-        task: spec.task.clone(),
-        seed: spec.seed,
-        mode: spec.mode,
-        perception: spec.perception,
-        motion: spec.motion,
-        success: false,
-        reason: String::new(),
-        sim_time_s: 0.0,
-        wall_time_s: 0.0,
-        startup_s: 0.0,
-        operators: Vec::new(),
-        replans: 0,
-        restarts: Vec::new(),
-        swaps: Vec::new(),
-        prefix: spec.prefix.clone(),
-    };
+    let mut outcome = Outcome::of(spec);
     let mut monitor = Monitor::new(goal, spec.max_sim_s);
+    let run = Run {
+        config,
+        spec,
+        pipeline: &pipeline,
+        progress,
+    };
     let reason = loop {
         if shutdown::requested() {
             break "interrupted".to_string();
         }
-        // A live swap (`scripts/swap ROLE -- COMMAND...`, over the run's swap service):
-        // stop the role, start the new command in its place; everything else keeps running.
-        let mut swap_failed = None;
-        while let Some(asked) = swaps.next()? {
-            match swap_one(
-                config,
-                spec,
-                &pipeline,
-                &mut running,
-                asked.request(),
-                progress,
-            ) {
-                Ok(Ok(done)) => {
-                    asked.answer(true, &format!("swapped {done}"));
-                    outcome.swaps.push(done);
-                }
-                Ok(Err(why)) => {
-                    progress.note(why.clone());
-                    asked.answer(false, &why);
-                }
-                Err(e) => {
-                    // The old process is gone and the new one is not ready: the episode
-                    // ends (its roles are stopped below).
-                    let why = format!("a live swap failed: {e:#}");
-                    asked.answer(false, &why);
-                    swap_failed = Some(why);
-                    break;
-                }
-            }
-        }
-        if let Some(why) = swap_failed {
+        if let Some(why) = run.serve_swaps(&swaps, &mut running, &mut outcome)? {
             break why;
         }
-        // A role that exited: the finished scenario is fine, a crashed role the graph
-        // marks `restart` is started again, anything else ends the episode.
-        let mut ended = None;
-        for r in running.iter_mut() {
-            let Some(status) = r.exited() else {
-                continue;
-            };
-            let role = r.role;
-            if role == "disturb" && status.success() {
-                continue;
-            }
-            let restarts = outcome.restarts.iter().filter(|r| *r == role).count();
-            if config.roles.get(role).is_some_and(|s| s.restart) && restarts < MAX_RESTARTS {
-                let cleaned = launcher::restart(config, spec, r)?;
-                progress.note(format!(
-                    "the {role} role exited ({status}); restarted it ({} of {MAX_RESTARTS}; removed {cleaned} dead node(s))",
-                    restarts + 1
-                ));
-                outcome.restarts.push(role.to_string());
-                continue;
-            }
-            ended = Some(format!(
-                "the {role} role exited ({status}); the end of {}:\n{}",
-                r.log.display(),
-                launcher::tail(&r.log, 8)
-            ));
-            break;
-        }
-        if let Some(r) = ended {
-            break r;
+        if let Some(why) = run.check_exits(&mut running, &mut outcome)? {
+            break why;
         }
         let elapsed = t0.elapsed().as_secs_f64();
         if elapsed > spec.timeout_s {
@@ -395,29 +324,16 @@ fn follow(
                 Duration::from_millis(20),
             )
             .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
-        if let Some(t) = truths.latest()? {
-            if !monitor.has_truth() {
-                outcome.startup_s = t0.elapsed().as_secs_f64();
-            }
-            monitor.truth(t);
-        }
-        if let Some(j) = joints.latest()? {
-            monitor.joints(j);
-        }
-        // What the supervisor reports comes from the wire too: it takes only messages of
-        // the task's own table (a stray writer's garbage is refused and counted).
-        if let Some(p) = predicates.latest()? {
-            report(progress, monitor.predicates(p));
+        let started = monitor.has_truth();
+        watched.feed_state(&mut monitor, progress)?;
+        if !started && monitor.has_truth() {
+            outcome.startup_s = t0.elapsed().as_secs_f64();
         }
         outcome.sim_time_s = monitor.sim_s();
         if let Some(end) = monitor.out_of_time() {
             break end.reason;
         }
-        let mut cmds = Vec::new();
-        operators.drain(|c| cmds.push(*c))?;
-        for c in cmds {
-            report(progress, monitor.operator(&c));
-        }
+        watched.feed_operators(&mut monitor, progress)?;
         let (end, note) = monitor.end();
         report(progress, note);
         if let Some(end) = end {
@@ -441,6 +357,158 @@ fn follow(
     Ok(outcome)
 }
 
+impl Outcome {
+    /// An episode of `spec` that has not started yet.
+    fn of(spec: &Spec) -> Self {
+        Outcome {
+            task: spec.task.clone(),
+            seed: spec.seed,
+            mode: spec.mode,
+            perception: spec.perception,
+            motion: spec.motion,
+            success: false,
+            reason: String::new(),
+            sim_time_s: 0.0,
+            wall_time_s: 0.0,
+            startup_s: 0.0,
+            operators: Vec::new(),
+            replans: 0,
+            restarts: Vec::new(),
+            swaps: Vec::new(),
+            prefix: spec.prefix.clone(),
+        }
+    }
+}
+
+/// The services the supervisor watches an episode on.
+struct Watched {
+    operators: dpdl_rt::Reader<shm_types::OperatorCommand>,
+    truths: dpdl_rt::Reader<WorldTruth>,
+    joints: dpdl_rt::Reader<JointState>,
+    predicates: dpdl_rt::Reader<shm_types::PredicateState>,
+}
+
+impl Watched {
+    fn open(pipeline: &Pipeline) -> Result<Self> {
+        Ok(Self {
+            operators: pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?,
+            truths: pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?,
+            joints: pipeline.reader(topic::JOINT_STATE, StreamKind::State)?,
+            predicates: pipeline.reader(topic::PREDICATES, StreamKind::State)?,
+        })
+    }
+
+    /// The newest truth, joints and predicates into the monitor.
+    fn feed_state(&self, monitor: &mut Monitor, progress: &dyn Progress) -> Result<()> {
+        if let Some(t) = self.truths.latest()? {
+            monitor.truth(t);
+        }
+        if let Some(j) = self.joints.latest()? {
+            monitor.joints(j);
+        }
+        // What the supervisor reports comes from the wire too: it takes only messages of
+        // the task's own table (a stray writer's garbage is refused and counted).
+        if let Some(p) = self.predicates.latest()? {
+            report(progress, monitor.predicates(p));
+        }
+        Ok(())
+    }
+
+    /// Every operator command since the last call into the monitor, in order.
+    fn feed_operators(&self, monitor: &mut Monitor, progress: &dyn Progress) -> Result<()> {
+        let mut cmds = Vec::new();
+        self.operators.drain(|c| cmds.push(*c))?;
+        for c in cmds {
+            report(progress, monitor.operator(&c));
+        }
+        Ok(())
+    }
+}
+
+/// What an episode's supervision needs at hand.
+struct Run<'a> {
+    config: &'a PipelineConfig,
+    spec: &'a Spec,
+    pipeline: &'a Pipeline,
+    progress: &'a dyn Progress,
+}
+
+impl Run<'_> {
+    /// Live swaps (`scripts/swap ROLE -- COMMAND...`, over the run's swap service): stop
+    /// the role, start the new command in its place; everything else keeps running. Why
+    /// the episode ends, when a swap failed half-way.
+    fn serve_swaps(
+        &self,
+        swaps: &SwapServer,
+        running: &mut [launcher::Running],
+        outcome: &mut Outcome,
+    ) -> Result<Option<String>> {
+        while let Some(asked) = swaps.next()? {
+            let (config, spec, progress) = (self.config, self.spec, self.progress);
+            match swap_one(
+                config,
+                spec,
+                self.pipeline,
+                running,
+                asked.request(),
+                progress,
+            ) {
+                Ok(Ok(done)) => {
+                    asked.answer(true, &format!("swapped {done}"));
+                    outcome.swaps.push(done);
+                }
+                Ok(Err(why)) => {
+                    progress.note(why.clone());
+                    asked.answer(false, &why);
+                }
+                Err(e) => {
+                    // The old process is gone and the new one is not ready: the episode
+                    // ends (its roles are stopped by the caller).
+                    let why = format!("a live swap failed: {e:#}");
+                    asked.answer(false, &why);
+                    return Ok(Some(why));
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// Roles that exited: the finished scenario is fine, a crashed role the graph marks
+    /// `restart` is started again, anything else ends the episode (why, then).
+    fn check_exits(
+        &self,
+        running: &mut [launcher::Running],
+        outcome: &mut Outcome,
+    ) -> Result<Option<String>> {
+        for r in running.iter_mut() {
+            let Some(status) = r.exited() else {
+                continue;
+            };
+            let role = r.role;
+            if role == "disturb" && status.success() {
+                continue;
+            }
+            let restarts = outcome.restarts.iter().filter(|r| *r == role).count();
+            let restartable = self.config.roles.get(role).is_some_and(|s| s.restart);
+            if restartable && restarts < MAX_RESTARTS {
+                let cleaned = launcher::restart(self.config, self.spec, r)?;
+                self.progress.note(format!(
+                    "the {role} role exited ({status}); restarted it ({} of {MAX_RESTARTS}; removed {cleaned} dead node(s))",
+                    restarts + 1
+                ));
+                outcome.restarts.push(role.to_string());
+                continue;
+            }
+            return Ok(Some(format!(
+                "the {role} role exited ({status}); the end of {}:\n{}",
+                r.log.display(),
+                launcher::tail(&r.log, 8)
+            )));
+        }
+        Ok(None)
+    }
+}
+
 /// Passes a monitor's event on to the progress report.
 fn report(progress: &dyn Progress, event: Option<Event>) {
     match event {
@@ -451,5 +519,38 @@ fn report(progress: &dyn Progress, event: Option<Event>) {
         }) => progress.decision(sim_s, &what, &changed),
         Some(Event::Note(line)) => progress.note(line),
         None => {}
+    }
+}
+
+/// Live progress of one episode on the terminal (plain lines when it is not one).
+pub struct Terminal {
+    pub bar: indicatif::ProgressBar,
+}
+
+impl Terminal {
+    pub fn line(&self, line: String) {
+        if self.bar.is_hidden() {
+            println!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+}
+
+impl Progress for Terminal {
+    fn decision(&self, sim_s: f64, what: &str, changed: &[String]) {
+        let mut line = format!("[{sim_s:7.2} s] {what}");
+        if !changed.is_empty() {
+            line.push_str(&format!("   {}", changed.join(" ")));
+        }
+        self.line(line);
+    }
+
+    fn status(&self, line: String) {
+        self.bar.set_message(line);
+    }
+
+    fn note(&self, line: String) {
+        self.line(format!("note: {line}"));
     }
 }

@@ -4,19 +4,23 @@
 //! what the processes hold at the start and the end: resident memory, open file
 //! descriptors, and the entries of /dev/shm.
 
-use crate::episode::{GoalCheck, Progress, Spec};
+use crate::cli::Common;
+use crate::episode::{GoalCheck, Progress, Spec, Terminal};
 use crate::launcher::{self, Running};
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::KitchenConfig;
+use dpdl_rt::{Mode, Refused};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
 use glam::{DAffine3, DQuat, DVec3};
 use iceoryx2::prelude::*;
+use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shm_types::{
     Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, JointState, OperatorCommand,
     OperatorStatus, Pose, WorldTruth, topic,
 };
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// What a soak runs.
@@ -238,24 +242,7 @@ fn run(
             break;
         }
         if k > 0 {
-            let reset = EpisodeControl::new(EpisodeCommand::Reset, k as u64, seed, &spec.task)
-                .context("task name too long for EpisodeControl")?;
-            episodes.publish(&reset)?;
-            // Started once the world of the new scene is out (its sim time back at 0).
-            let deadline = Instant::now() + Duration::from_secs(10);
-            loop {
-                if truths.latest()?.is_some_and(|t| t.header.sim_time_ns == 0) {
-                    break;
-                }
-                if Instant::now() > deadline {
-                    bail!("the sim did not reset to episode {k} (seed {seed}) within 10 s");
-                }
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            operators.drain(|_| {})?;
-            let start = EpisodeControl::new(EpisodeCommand::Start, k as u64, seed, &spec.task)
-                .context("task name too long for EpisodeControl")?;
-            episodes.publish(&start)?;
+            next_episode(&episodes, (&truths, &operators), k as u64, seed, &spec.task)?;
         }
         if k == 1 || (k == 0 && options.episodes == 1) {
             // The processes as they are once the pipeline is up and has run an episode.
@@ -291,8 +278,45 @@ fn run(
             break;
         }
     }
+    let processes = process_use(&running, &starts);
+    for n in launcher::stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
+        progress.note(n);
+    }
+    Ok((runs, processes, failure))
+}
+
+/// Resets the sim to episode `k` on scene `seed` and starts it, once the new scene's world
+/// is out (its sim time back at 0); operator commands of the last episode are dropped.
+fn next_episode(
+    episodes: &dpdl_rt::Writer<EpisodeControl>,
+    (truths, operators): (
+        &dpdl_rt::Reader<WorldTruth>,
+        &dpdl_rt::Reader<OperatorCommand>,
+    ),
+    k: u64,
+    seed: u64,
+    task: &str,
+) -> Result<()> {
+    let control = |command| {
+        EpisodeControl::new(command, k, seed, task).context("task name too long for EpisodeControl")
+    };
+    episodes.publish(&control(EpisodeCommand::Reset)?)?;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while truths.latest()?.is_none_or(|t| t.header.sim_time_ns != 0) {
+        if Instant::now() > deadline {
+            bail!("the sim did not reset to episode {k} (seed {seed}) within 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    operators.drain(|_| {})?;
+    episodes.publish(&control(EpisodeCommand::Start)?)?;
+    Ok(())
+}
+
+/// Each role's resident memory and open descriptors, at `starts` and now.
+fn process_use(running: &[Running], starts: &[(u64, u64)]) -> Vec<ProcessUse> {
     let ends: Vec<(u64, u64)> = running.iter().map(|r| usage(r.pid())).collect();
-    let processes = running
+    running
         .iter()
         .zip(starts.iter().chain(std::iter::repeat(&(0, 0))))
         .zip(&ends)
@@ -304,11 +328,7 @@ fn run(
             fds_start: s.1,
             fds_end: e.1,
         })
-        .collect();
-    for n in launcher::stop_all(&mut running, &spec.prefix, Duration::from_secs(3)) {
-        progress.note(n);
-    }
-    Ok((runs, processes, failure))
+        .collect()
 }
 
 type Ports<'a> = (
@@ -396,6 +416,87 @@ fn follow_one(
             return Ok((outcome(false, why, sim_s, disturbed), None));
         }
     }
+}
+
+/// `dpdl-run soak`: checks the request, runs the soak, prints its report.
+pub fn command(
+    common: &Common,
+    (episodes, disturb_share): (usize, f64),
+    (task, first_seed, mode): (String, u64, Mode),
+    prefix: Option<String>,
+    json: Option<PathBuf>,
+) -> Result<bool> {
+    if episodes == 0 {
+        return Err(Refused::new("--episodes must be at least 1").into());
+    }
+    if !(0.0..=1.0).contains(&disturb_share) {
+        return Err(Refused::new("--disturb-share must be within 0..=1").into());
+    }
+    let config = crate::check(common, std::slice::from_ref(&task))?;
+    let prefix = prefix.unwrap_or_else(|| format!("dpdl-soak-{}", std::process::id()));
+    config.clone().set_prefix(&prefix).map_err(Refused)?;
+    let spec = Spec {
+        config_path: common.config.clone(),
+        task,
+        scenario: None,
+        record: None,
+        seed: first_seed,
+        mode,
+        perception: common.perception,
+        motion: common.motion,
+        log_dir: PathBuf::from("target/runs").join(&prefix),
+        prefix,
+        timeout_s: common.timeout,
+        max_sim_s: common.max_sim_s,
+        dwell_max_s: None,
+    };
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(ProgressStyle::with_template("{spinner} {msg}").context("progress style")?);
+    let progress = Terminal { bar };
+    progress.line(format!(
+        "DPDL-RT soak: {episodes} episodes of {} in {} mode, perception {}, motion {}, prefix {} (logs in {})",
+        spec.task,
+        spec.mode,
+        spec.perception,
+        spec.motion,
+        spec.prefix,
+        spec.log_dir.display()
+    ));
+    let options = SoakOptions {
+        episodes,
+        disturb_share,
+    };
+    let report = soak(&config, &spec, &options, &progress)?;
+    progress.bar.finish_and_clear();
+    println!(
+        "{} of {} episodes succeeded in {:.1} s of wall time",
+        report.successes, report.episodes, report.wall_time_s
+    );
+    println!("  role        pid  RSS KiB start -> end   fds start -> end");
+    for p in &report.processes {
+        println!(
+            "  {:<10} {:>6}  {:>9} -> {:<9}  {:>4} -> {}",
+            p.role, p.pid, p.rss_kib_start, p.rss_kib_end, p.fds_start, p.fds_end
+        );
+    }
+    println!(
+        "  /dev/shm entries: {} before, {} after",
+        report.shm_entries_start, report.shm_entries_end
+    );
+    if let (Some(ticks), Some(overruns), Some(refused)) = (
+        report.sim_ticks,
+        report.sim_overruns,
+        report.sim_commands_refused,
+    ) {
+        println!(
+            "  sim: {ticks} control ticks, {overruns} overran their period, {refused} joint commands refused"
+        );
+    }
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(report.successes == report.episodes)
 }
 
 #[cfg(test)]
