@@ -18,8 +18,11 @@
 //! messages written and dropped per topic; the configuration files and the robot URDF are
 //! attachments.
 
+mod decimate;
 mod reader;
 mod writer;
+
+pub use decimate::FrameDecimator;
 
 pub use reader::{Episode, Frame, Sample, split_by_episode, split_by_scene};
 pub use writer::{Camera, EpisodeInfo, EpisodeWriter, ImageKind};

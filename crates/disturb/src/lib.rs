@@ -17,6 +17,8 @@
 //! to = "random"                           # or [x, y, z] / [x, y, z, yaw]
 //! ```
 
+pub mod wire;
+
 use dpdl_kitchen::KitchenConfig;
 use dpdl_kitchen::predicates::half_extent_along;
 use glam::{DAffine3, DQuat, DVec3};

@@ -108,6 +108,37 @@ pub struct Truth {
     pub joint_velocities: [f64; 9],
 }
 
+impl Truth {
+    /// The state as the sim publishes it: the joint state and the world truth of one
+    /// tick, both with `header` (read back with `dpdl_kitchen::wire::WireState`).
+    pub fn to_wire(
+        &self,
+        header: shm_types::Header,
+    ) -> (shm_types::JointState, shm_types::WorldTruth) {
+        use dpdl_kitchen::wire::pose;
+        let js = shm_types::JointState {
+            header,
+            position: self.joints,
+            velocity: self.joint_velocities,
+            ..Default::default()
+        };
+        let mut wt = shm_types::WorldTruth {
+            header,
+            handle_pose: pose(&self.handle),
+            tcp_pose: pose(&self.tcp),
+            drawer_opening_m: self.drawer_opening_m,
+            gripper_opening_m: self.gripper_opening_m,
+            object_count: self.objects.len() as u32,
+            attached_object: self.attached.map_or(shm_types::NO_OBJECT, |a| a as u32),
+            ..Default::default()
+        };
+        for (slot, o) in wt.object_pose.iter_mut().zip(&self.objects) {
+            *slot = pose(o);
+        }
+        (js, wt)
+    }
+}
+
 fn to_pose(a: &DAffine3) -> Pose {
     let (_, r, t) = a.to_scale_rotation_translation();
     Pose::from_parts(t.as_vec3(), r.as_quat().normalize())

@@ -386,3 +386,33 @@ fn a_wire_command_the_arm_cannot_follow_is_refused_whole() {
         }
     }
 }
+
+#[test]
+fn the_truth_on_the_wire_reads_back_as_it_was() {
+    let c = config();
+    let mut w = World::new(&c, &c.sample(3), RATE_HZ).unwrap();
+    run(&mut w, 10);
+    let t = w.truth();
+    let header = shm_types::Header {
+        sim_time_ns: 41_666_666,
+        ..Default::default()
+    };
+    let (js, wt) = t.to_wire(header);
+    assert_eq!(
+        (js.header.sim_time_ns, wt.header.sim_time_ns),
+        (41_666_666, 41_666_666)
+    );
+    let state = dpdl_kitchen::wire::WireState::new(&js, &wt);
+    let obs = state.observation();
+    assert_eq!(obs.objects.len(), t.objects.len());
+    for (a, b) in obs.objects.iter().zip(&t.objects) {
+        // The physics is f32: a pose's rotation is orthonormal to about 1e-7.
+        assert!(a.abs_diff_eq(*b, 1e-6), "{a:?} vs {b:?}");
+    }
+    assert!(obs.tcp.abs_diff_eq(t.tcp, 1e-6));
+    assert_eq!(obs.drawer_opening_m, t.drawer_opening_m);
+    assert_eq!(obs.gripper_opening_m, t.gripper_opening_m);
+    assert_eq!(obs.attached, t.attached);
+    assert_eq!(obs.joints, t.joints);
+    assert_eq!(obs.joint_velocities, t.joint_velocities);
+}

@@ -19,9 +19,7 @@ use dpdl_symbolic::ArbiterSettings;
 use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
-use shm_types::{
-    Disturbance, DisturbanceKind, NO_OBJECT, OperatorCommand, Pose, WorldTruth, topic,
-};
+use shm_types::{Disturbance, OperatorCommand, WorldTruth, topic};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -91,34 +89,6 @@ struct Ports {
     operators: dpdl_rt::Reader<OperatorCommand>,
     out: dpdl_rt::Writer<Disturbance>,
     waitset: WaitSet<ipc::Service>,
-}
-
-fn message(id: u64, r: &Resolved) -> Disturbance {
-    let mut d = Disturbance {
-        header: Default::default(),
-        id,
-        kind: 0,
-        object: NO_OBJECT,
-        pose: Pose::default(),
-        drawer_opening_m: 0.0,
-    };
-    match r {
-        Resolved::Teleport(i, pose) => {
-            let (_, q, t) = pose.to_scale_rotation_translation();
-            d.kind = DisturbanceKind::Teleport as u32;
-            d.object = *i as u32;
-            d.pose = Pose {
-                position_m: t.to_array(),
-                orientation_xyzw: q.to_array(),
-            };
-        }
-        Resolved::SetDrawer(o) => {
-            d.kind = DisturbanceKind::SetDrawer as u32;
-            d.drawer_opening_m = *o;
-        }
-        Resolved::Drop => d.kind = DisturbanceKind::DropHeld as u32,
-    }
-    d
 }
 
 fn describe(scene: &KitchenConfig, r: &Resolved) -> String {
@@ -230,7 +200,11 @@ fn run(cli: &Cli) -> Result<()> {
     let t = truth(&ports, wait, pipeline.prefix())?;
     if let Some(action) = one_shot {
         let r = resolve(&scene, &action, &dpdl_kitchen::wire::objects(&t), &mut rng);
-        let at = send(&ports, &message(monotonic_ns(), &r), wait)?;
+        let at = send(
+            &ports,
+            &dpdl_disturb::wire::encode(monotonic_ns(), &r),
+            wait,
+        )?;
         println!("{} (applied at sim time {at:.3} s)", describe(&scene, &r));
         return Ok(());
     }
@@ -290,7 +264,7 @@ fn run_scenario(
             &dpdl_kitchen::wire::objects(&t),
         );
         for (k, r) in due {
-            let at = send(p, &message(monotonic_ns(), &r), wait)?;
+            let at = send(p, &dpdl_disturb::wire::encode(monotonic_ns(), &r), wait)?;
             eprintln!(
                 "dpdl-disturb: event {}: {} (applied at sim time {at:.3} s)",
                 k + 1,

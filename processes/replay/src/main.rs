@@ -64,6 +64,66 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let ep = Episode::open(&cli.file)?;
 
+    let events = schedule(&ep);
+    let Some(t0) = events.first().map(|e| e.0) else {
+        bail!(
+            "{}: nothing to replay (no joint states, truths or frames)",
+            cli.file.display()
+        );
+    };
+
+    let pipeline = Pipeline::from_config(&config, "replay")?;
+    let frame_bytes = ep.frames.first().map_or(1, |f| f.rgb.len() * 2);
+    let mut out = Writers::open(&pipeline, frame_bytes)?;
+    if !wait_for_readers(&pipeline, cli.wait_subscribers)? {
+        return Ok(());
+    }
+    eprintln!(
+        "dpdl-replay: {} ({} frames, {} joint states, {:.2} s of sim time) at {}x into prefix {}{}",
+        cli.file.display(),
+        ep.frames.len(),
+        ep.joint_states.len(),
+        events.last().map_or(0, |e| e.0 - t0) as f64 * 1e-9,
+        cli.rate,
+        pipeline.prefix(),
+        if cli.zero_truth {
+            ", world truth zeroed"
+        } else {
+            ""
+        }
+    );
+
+    let start = Instant::now();
+    let mut published = 0u64;
+    for (t, _, event) in &events {
+        let due = Duration::from_secs_f64((t - t0) as f64 * 1e-9 / cli.rate);
+        loop {
+            if shutdown::requested() {
+                eprintln!("dpdl-replay: interrupted after {published} messages");
+                return Ok(());
+            }
+            let left = due.saturating_sub(start.elapsed());
+            if left.is_zero() {
+                break;
+            }
+            out.joints.serve_late_joiners()?;
+            out.truths.serve_late_joiners()?;
+            std::thread::sleep(left.min(Duration::from_millis(20)));
+        }
+        out.publish(event, cli.zero_truth)?;
+        published += 1;
+    }
+    eprintln!(
+        "dpdl-replay: done, {published} messages in {:.2} s",
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Everything to publish as (sim time, order within a tick, event), in the order the sim
+/// published it: a tick's joint state and truth first, then its frame's RGB, depth and
+/// segmentation.
+fn schedule(ep: &Episode) -> Vec<(u64, u8, Event<'_>)> {
     // (sim time, order within a tick, event): state first, then the frame's images.
     let mut events: Vec<(u64, u8, Event)> = Vec::new();
     for j in &ep.joint_states {
@@ -96,31 +156,12 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     events.sort_by_key(|(t, order, _)| (*t, *order));
-    let Some(t0) = events.first().map(|e| e.0) else {
-        bail!(
-            "{}: nothing to replay (no joint states, truths or frames)",
-            cli.file.display()
-        );
-    };
+    events
+}
 
-    let pipeline = Pipeline::from_config(&config, "replay")?;
-    let joints = pipeline.writer(topic::JOINT_STATE)?;
-    let truths = pipeline.writer(topic::WORLD_TRUTH)?;
-    let frame_bytes = ep.frames.first().map_or(1, |f| f.rgb.len() * 2);
-    let mut images = [
-        (
-            ImageKind::Rgb,
-            pipeline.image_writer(topic::CAMERA_RGB, frame_bytes)?,
-        ),
-        (
-            ImageKind::Depth,
-            pipeline.image_writer(topic::CAMERA_DEPTH, frame_bytes * 2)?,
-        ),
-        (
-            ImageKind::Seg,
-            pipeline.image_writer(topic::CAMERA_SEG, frame_bytes)?,
-        ),
-    ];
+/// Waits (at most 30 s) until `n` readers subscribed to the RGB camera, the joint states
+/// and the world truth each; `false` when a shutdown was asked for meanwhile.
+fn wait_for_readers(pipeline: &Pipeline, n: usize) -> Result<bool> {
     let waited = Instant::now();
     let fewest = || -> Result<usize> {
         Ok(pipeline
@@ -128,14 +169,14 @@ fn run(cli: &Cli) -> Result<()> {
             .min(pipeline.subscribers(topic::JOINT_STATE)?)
             .min(pipeline.subscribers(topic::WORLD_TRUTH)?))
     };
-    while fewest()? < cli.wait_subscribers {
+    while fewest()? < n {
         if shutdown::requested() {
-            return Ok(());
+            return Ok(false);
         }
         if waited.elapsed() > Duration::from_secs(30) {
             bail!(
                 "fewer than {} readers on {}, {} and {} after 30 s",
-                cli.wait_subscribers,
+                n,
                 service::CAMERA_RGB,
                 service::JOINT_STATE,
                 service::WORLD_TRUTH
@@ -143,44 +184,48 @@ fn run(cli: &Cli) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    eprintln!(
-        "dpdl-replay: {} ({} frames, {} joint states, {:.2} s of sim time) at {}x into prefix {}{}",
-        cli.file.display(),
-        ep.frames.len(),
-        ep.joint_states.len(),
-        events.last().map_or(0, |e| e.0 - t0) as f64 * 1e-9,
-        cli.rate,
-        pipeline.prefix(),
-        if cli.zero_truth {
-            ", world truth zeroed"
-        } else {
-            ""
-        }
-    );
+    Ok(true)
+}
 
-    let start = Instant::now();
-    let mut published = 0u64;
-    for (t, _, event) in &events {
-        let due = Duration::from_secs_f64((t - t0) as f64 * 1e-9 / cli.rate);
-        loop {
-            if shutdown::requested() {
-                eprintln!("dpdl-replay: interrupted after {published} messages");
-                return Ok(());
-            }
-            let left = due.saturating_sub(start.elapsed());
-            if left.is_zero() {
-                break;
-            }
-            joints.serve_late_joiners()?;
-            truths.serve_late_joiners()?;
-            std::thread::sleep(left.min(Duration::from_millis(20)));
-        }
+/// What the replay publishes on: the sim's services.
+struct Writers {
+    joints: dpdl_rt::Writer<JointState>,
+    truths: dpdl_rt::Writer<WorldTruth>,
+    images: [(ImageKind, dpdl_rt::ImageWriter); 3],
+}
+
+impl Writers {
+    /// The writers, images of `frame_bytes` at most (depth twice that).
+    fn open(pipeline: &Pipeline, frame_bytes: usize) -> Result<Self> {
+        Ok(Self {
+            joints: pipeline.writer(topic::JOINT_STATE)?,
+            truths: pipeline.writer(topic::WORLD_TRUTH)?,
+            images: [
+                (
+                    ImageKind::Rgb,
+                    pipeline.image_writer(topic::CAMERA_RGB, frame_bytes)?,
+                ),
+                (
+                    ImageKind::Depth,
+                    pipeline.image_writer(topic::CAMERA_DEPTH, frame_bytes * 2)?,
+                ),
+                (
+                    ImageKind::Seg,
+                    pipeline.image_writer(topic::CAMERA_SEG, frame_bytes)?,
+                ),
+            ],
+        })
+    }
+
+    /// Publishes one recorded message (`zero_truth`: a truth's header alone); a frame's
+    /// capture time is now.
+    fn publish(&mut self, event: &Event, zero_truth: bool) -> Result<()> {
         match event {
             Event::Joint(j) => {
-                joints.publish(j)?;
+                self.joints.publish(j)?;
             }
-            Event::Truth(w) if cli.zero_truth => {
-                truths.publish(&WorldTruth {
+            Event::Truth(w) if zero_truth => {
+                self.truths.publish(&WorldTruth {
                     header: w.header,
                     object_count: w.object_count,
                     attached_object: shm_types::NO_OBJECT,
@@ -188,23 +233,19 @@ fn run(cli: &Cli) -> Result<()> {
                 })?;
             }
             Event::Truth(w) => {
-                truths.publish(w)?;
+                self.truths.publish(w)?;
             }
             Event::Image(kind, header, pixels) => {
                 let mut h = *header;
                 h.header.trace.frame_capture_ns = monotonic_ns();
-                let (_, writer) = images
+                let (_, writer) = self
+                    .images
                     .iter_mut()
                     .find(|(k, _)| k == kind)
                     .context("every image kind has a writer")?;
                 writer.publish_from_slice(&h, pixels)?;
             }
         }
-        published += 1;
+        Ok(())
     }
-    eprintln!(
-        "dpdl-replay: done, {published} messages in {:.2} s",
-        start.elapsed().as_secs_f64()
-    );
-    Ok(())
 }

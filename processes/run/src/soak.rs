@@ -11,14 +11,14 @@ use anyhow::{Context, Result, bail};
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Mode, Refused};
 use dpdl_rt::{Pipeline, PipelineConfig, StreamKind, shutdown};
-use glam::{DAffine3, DQuat, DVec3};
+use glam::{DAffine3, DVec3};
 use iceoryx2::prelude::*;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shm_types::{
-    Disturbance, DisturbanceKind, EpisodeCommand, EpisodeControl, JointState, OperatorCommand,
-    OperatorStatus, Pose, WorldTruth, topic,
+    Disturbance, EpisodeCommand, EpisodeControl, JointState, OperatorCommand, OperatorStatus,
+    WorldTruth, topic,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -138,19 +138,7 @@ fn random_teleport(
         .map(|k| DVec3::from_array(truth.object_pose[k].position_m))
         .collect();
     let pose: DAffine3 = dpdl_disturb::random_counter_pose(scene, i, &others, rng);
-    let (_, rotation, translation) = pose.to_scale_rotation_translation();
-    let q: DQuat = rotation;
-    Disturbance {
-        header: Default::default(),
-        id,
-        kind: DisturbanceKind::Teleport as u32,
-        object: i as u32,
-        pose: Pose {
-            position_m: translation.to_array(),
-            orientation_xyzw: q.to_array(),
-        },
-        drawer_opening_m: 0.0,
-    }
+    dpdl_disturb::wire::encode(id, &dpdl_disturb::Resolved::Teleport(i, pose))
 }
 
 /// Runs the soak: `spec` is episode 0's (its seed the first scene's).
