@@ -313,20 +313,7 @@ fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cach
     {
         return Ok(c);
     }
-    let truth = match data.labels {
-        Labels::Truth => {
-            let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
-                .with_context(|| format!("--scene {}", data.scene.display()))?;
-            let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
-            Some(FactTable::from_names(scene, &facts).with_context(|| {
-                format!(
-                    "labelling the facts of {} from the truth",
-                    files[0].0.display()
-                )
-            })?)
-        }
-        Labels::Recorded => None,
-    };
+    let truth = truth_table(data, &files)?;
     // Episodes are read in order, frame after frame: the tracker's window (`obj-tracked`)
     // spans an episode's recorded frames, and each episode's sim time starting again at 0
     // resets it.
@@ -386,32 +373,31 @@ fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cach
     Ok(Cache::open(&dir)?)
 }
 
+/// `--labels truth`: the fact table that labels each frame from its recorded truth
+/// (`None`: the recorded labels are used).
+fn truth_table(data: &DataArgs, files: &[(PathBuf, usize)]) -> Result<Option<FactTable>> {
+    Ok(match data.labels {
+        Labels::Truth => {
+            let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
+                .with_context(|| format!("--scene {}", data.scene.display()))?;
+            let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
+            Some(FactTable::from_names(scene, &facts).with_context(|| {
+                format!(
+                    "labelling the facts of {} from the truth",
+                    files[0].0.display()
+                )
+            })?)
+        }
+        Labels::Recorded => None,
+    })
+}
+
 fn perception(a: &PerceptionArgs) -> Result<()> {
     if let Some(t) = a.threads {
         // Before burn's first use: its thread pool reads this once.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
     }
-    if a.epochs == 0
-        || a.batch == 0
-        || a.lr.is_nan()
-        || a.lr <= 0.0
-        || !(0.0..1.0).contains(&a.validation)
-        || !(0.0..=1.0).contains(&a.joint_dropout)
-        || !(0.0..=1.0).contains(&a.joint_noise_rad)
-    {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]")
-        .into());
-    }
-    let probe = VtcnConfig::shipped(1);
-    let tiny = VtcnConfig::tiny(1);
-    let input_px = a.input_px.unwrap_or(if a.quick {
-        tiny.input_px
-    } else {
-        probe.input_px
-    });
-    if input_px < 32 || !input_px.is_multiple_of(32) {
-        return Err(Refused::new(format!("--input-px {input_px} must be a multiple of 32")).into());
-    }
+    let input_px = checked_input_px(a)?;
     let cache = open_cache(&a.data, input_px, input_px / 2)?;
     let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     if let Some(e) = cache
@@ -433,14 +419,68 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
         VtcnConfig::shipped(facts)
     };
     architecture.input_px = input_px;
-    // Fine-tuning: the starting model must be this very network, for these facts. Its
-    // weights are copied first, since --out may be the same directory.
-    let init = match &a.init {
+    let init = fine_tune_from(a, &cache, &architecture)?;
+    let options = TrainOptions {
+        architecture,
+        epochs: a.epochs,
+        batch: a.batch,
+        lr: a.lr,
+        seed: a.seed,
+        validation_fraction: a.validation,
+        pos_weight_max: a.pos_weight_max,
+        init: init.as_ref().map(|(copy, _)| copy.clone()),
+        joint_dropout: a.joint_dropout,
+        joint_noise_rad: a.joint_noise_rad,
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let t0 = std::time::Instant::now();
+    let mut progress = TrainProgress::new(a.epochs)?;
+    let state = train::train(&cache, &a.out, &options, a.resume, &mut |e| progress.on(e))?;
+    progress.bar.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+    ship(a, &cache, &state, &seeds, wall_s, init.map(|(_, p)| p))
+}
+
+/// The input size, once the numeric flags are checked.
+fn checked_input_px(a: &PerceptionArgs) -> Result<usize> {
+    if a.epochs == 0
+        || a.batch == 0
+        || a.lr.is_nan()
+        || a.lr <= 0.0
+        || !(0.0..1.0).contains(&a.validation)
+        || !(0.0..=1.0).contains(&a.joint_dropout)
+        || !(0.0..=1.0).contains(&a.joint_noise_rad)
+    {
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]")
+        .into());
+    }
+    let probe = VtcnConfig::shipped(1);
+    let tiny = VtcnConfig::tiny(1);
+    let input_px = a.input_px.unwrap_or(if a.quick {
+        tiny.input_px
+    } else {
+        probe.input_px
+    });
+    if input_px < 32 || !input_px.is_multiple_of(32) {
+        return Err(Refused::new(format!("--input-px {input_px} must be a multiple of 32")).into());
+    }
+    Ok(input_px)
+}
+
+/// Fine-tuning (`--init DIR`): the starting model must be this very network, for these
+/// facts. Its weights are copied first, since `--out` may be the same directory; returns
+/// the copy and where it came from, for the manifest.
+fn fine_tune_from(
+    a: &PerceptionArgs,
+    cache: &Cache,
+    architecture: &VtcnConfig,
+) -> Result<Option<(PathBuf, serde_json::Value)>> {
+    Ok(match &a.init {
         Some(dir) => {
             let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
             m.check_facts(&cache.header.facts, dir)
                 .map_err(|e| Refused::new(e.to_string()))?;
-            if m.architecture != architecture {
+            if m.architecture != *architecture {
                 return Err(Refused::new(format!(
                     "--init {}: its architecture {:?} is not the one trained here {:?}",
                     dir.display(),
@@ -468,93 +508,139 @@ fn perception(a: &PerceptionArgs) -> Result<()> {
             Some((copy, provenance))
         }
         None => None,
-    };
-    let options = TrainOptions {
-        architecture,
-        epochs: a.epochs,
-        batch: a.batch,
-        lr: a.lr,
-        seed: a.seed,
-        validation_fraction: a.validation,
-        pos_weight_max: a.pos_weight_max,
-        init: init.as_ref().map(|(copy, _)| copy.clone()),
-        joint_dropout: a.joint_dropout,
-        joint_noise_rad: a.joint_noise_rad,
-    };
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "epoch {prefix} {bar:25} {pos}/{len} [{elapsed} < {eta}] {per_sec} {msg}",
-        )
-        .context("progress style")?,
-    );
-    let t0 = std::time::Instant::now();
-    let mut steps = 0;
-    let epochs = a.epochs;
-    let state = train::train(&cache, &a.out, &options, a.resume, &mut |e| match e {
-        Event::Start {
-            epoch,
-            steps: s,
-            train_samples,
-            validation_samples,
-        } => {
-            steps = s;
-            eprintln!(
-                "dpdl-train: {train_samples} training and {validation_samples} validation samples, {s} batches an epoch, from epoch {epoch}"
-            );
-            bar.set_length(s as u64);
-        }
-        Event::Step {
-            epoch, step, loss, ..
-        } => {
-            bar.set_prefix(format!("{epoch}/{epochs}"));
-            bar.set_position(step as u64);
-            let msg = format!(
-                "loss {:.3} (depth {:.4} seg {:.3} pred {:.4} kl {:.1})",
-                loss.total, loss.depth, loss.seg, loss.pred, loss.kl
-            );
-            // Not a terminal (a log file): a line every tenth of an epoch instead of a bar.
-            if bar.is_hidden() && step % (steps / 10).max(1) == 0 {
-                let s = t0.elapsed().as_secs_f64();
-                eprintln!("epoch {epoch}/{epochs} batch {step}/{steps}, {s:.0} s in: {msg}");
+    })
+}
+
+/// Training's progress on the terminal: a bar over each epoch's batches (a line every
+/// tenth of an epoch when stderr is a log file), and each epoch's validation.
+struct TrainProgress {
+    bar: ProgressBar,
+    t0: std::time::Instant,
+    steps: usize,
+    epochs: usize,
+}
+
+impl TrainProgress {
+    fn new(epochs: usize) -> Result<Self> {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "epoch {prefix} {bar:25} {pos}/{len} [{elapsed} < {eta}] {per_sec} {msg}",
+            )
+            .context("progress style")?,
+        );
+        Ok(Self {
+            bar,
+            t0: std::time::Instant::now(),
+            steps: 0,
+            epochs,
+        })
+    }
+
+    fn on(&mut self, e: Event) {
+        let (bar, epochs) = (&self.bar, self.epochs);
+        match e {
+            Event::Start {
+                epoch,
+                steps: s,
+                train_samples,
+                validation_samples,
+            } => {
+                self.steps = s;
+                eprintln!(
+                    "dpdl-train: {train_samples} training and {validation_samples} validation samples, {s} batches an epoch, from epoch {epoch}"
+                );
+                bar.set_length(s as u64);
             }
-            bar.set_message(msg);
-        }
-        Event::Validating { epoch } => bar.set_message(format!("validating epoch {epoch}")),
-        Event::Epoch(r) => {
-            let worst: Vec<String> = r
-                .validation
-                .worst(3)
-                .iter()
-                .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
-                .collect();
-            // println draws above the bar, and not at all when the bar is hidden (a log).
-            let say = |line: String| {
+            Event::Step {
+                epoch, step, loss, ..
+            } => {
+                bar.set_prefix(format!("{epoch}/{epochs}"));
+                bar.set_position(step as u64);
+                let msg = format!(
+                    "loss {:.3} (depth {:.4} seg {:.3} pred {:.4} kl {:.1})",
+                    loss.total, loss.depth, loss.seg, loss.pred, loss.kl
+                );
+                // Not a terminal (a log file): a line every tenth of an epoch instead of a bar.
+                let steps = self.steps;
+                if bar.is_hidden() && step % (steps / 10).max(1) == 0 {
+                    let s = self.t0.elapsed().as_secs_f64();
+                    eprintln!("epoch {epoch}/{epochs} batch {step}/{steps}, {s:.0} s in: {msg}");
+                }
+                bar.set_message(msg);
+            }
+            Event::Validating { epoch } => bar.set_message(format!("validating epoch {epoch}")),
+            Event::Epoch(r) => {
+                let worst: Vec<String> = (r.validation.worst(3).iter())
+                    .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
+                    .collect();
+                let line = format!(
+                    "epoch {}: train loss {:.4}, validation loss {:.4}, accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}, {:.1} samples/s; worst: {}",
+                    r.epoch,
+                    r.train.total,
+                    r.validation.loss.total,
+                    r.validation.accuracy,
+                    r.validation.mean_f1,
+                    r.validation.frame_accuracy,
+                    r.samples_per_s,
+                    worst.join(", ")
+                );
+                // println draws above the bar, and not at all when the bar is hidden (a log).
                 if bar.is_hidden() {
                     eprintln!("{line}")
                 } else {
                     bar.println(line)
                 }
-            };
-            say(format!(
-                "epoch {}: train loss {:.4}, validation loss {:.4}, accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}, {:.1} samples/s; worst: {}",
-                r.epoch,
-                r.train.total,
-                r.validation.loss.total,
-                r.validation.accuracy,
-                r.validation.mean_f1,
-                r.validation.frame_accuracy,
-                r.samples_per_s,
-                worst.join(", ")
-            ));
-            bar.reset();
-            bar.set_length(steps as u64);
+                bar.reset();
+                bar.set_length(self.steps as u64);
+            }
         }
-    })?;
-    bar.finish_and_clear();
-    let wall_s = t0.elapsed().as_secs_f64();
-    ship(a, &cache, &state, &seeds, wall_s, init.map(|(_, p)| p))
+    }
+}
+
+/// What the model was trained on, for its manifest.
+fn data_summary(
+    a: &PerceptionArgs,
+    cache: &Cache,
+    state: &train::TrainState,
+    seeds: &[u64],
+) -> serde_json::Value {
+    let mut tasks: Vec<&str> = cache
+        .header
+        .episodes
+        .iter()
+        .map(|e| e.task.as_str())
+        .collect();
+    tasks.sort();
+    tasks.dedup();
+    let val_frames: usize = state
+        .validation_episodes
+        .iter()
+        .map(|&e| cache.header.episodes[e].len)
+        .sum();
+    serde_json::json!({
+        "seed_range": [seeds.iter().min(), seeds.iter().max()],
+        "episodes": cache.header.episodes.len(),
+        "validation_episodes": state.validation_episodes.len(),
+        "frames": cache.header.frames(),
+        "validation_frames": val_frames,
+        "tasks": tasks,
+        "cache_input_px": cache.header.input_px,
+        "dirs": a.data.data,
+        "labels": cache.header.labels,
+    })
+}
+
+/// The checked-out commit (`unknown` outside a git checkout).
+fn git_commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".to_string(), |o| {
+            String::from_utf8_lossy(&o.stdout).trim().to_string()
+        })
 }
 
 /// The best epoch's weights as the model, with its manifest, metrics and curves.
@@ -572,27 +658,7 @@ fn ship(
         .find(|r| r.epoch == state.best_epoch)
         .context("no epoch was trained")?;
     std::fs::copy(a.out.join("best.bpk"), a.out.join("model.bpk")).context("copying best.bpk")?;
-    let mut tasks: Vec<&str> = cache
-        .header
-        .episodes
-        .iter()
-        .map(|e| e.task.as_str())
-        .collect();
-    tasks.sort();
-    tasks.dedup();
-    let val_frames: usize = state
-        .validation_episodes
-        .iter()
-        .map(|&e| cache.header.episodes[e].len)
-        .sum();
-    let commit = std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map_or("unknown".to_string(), |o| {
-            String::from_utf8_lossy(&o.stdout).trim().to_string()
-        });
+    let commit = git_commit();
     let per_s: Vec<f64> = state.history.iter().map(|r| r.samples_per_s).collect();
     let manifest = Manifest {
         kind: "perception".into(),
@@ -600,17 +666,7 @@ fn ship(
         frame_spacing_s: FRAME_SPACING_S,
         facts: cache.header.facts.clone(),
         facts_hash: facts_hash(&cache.header.facts),
-        data: serde_json::json!({
-            "seed_range": [seeds.iter().min(), seeds.iter().max()],
-            "episodes": cache.header.episodes.len(),
-            "validation_episodes": state.validation_episodes.len(),
-            "frames": cache.header.frames(),
-            "validation_frames": val_frames,
-            "tasks": tasks,
-            "cache_input_px": cache.header.input_px,
-            "dirs": a.data.data,
-            "labels": cache.header.labels,
-        }),
+        data: data_summary(a, cache, state, seeds),
         command: std::env::args().collect::<Vec<_>>().join(" "),
         commit,
         training: serde_json::json!({
