@@ -5,8 +5,9 @@ use crate::trajectory::JointLimits;
 use crate::watchdog::Watchdog;
 use dpdl_kitchen::Panda;
 
-/// A motion policy, as `[motion] policy` and `dpdl-motion --policy` name it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+/// A motion policy, as `[motion] policy`, `dpdl-motion --policy` and `dpdl-run --motion`
+/// name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PolicyKind {
     /// The manually engineered operator policies ([`crate::Expert`]).

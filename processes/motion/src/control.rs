@@ -76,7 +76,8 @@ impl Motion<'_> {
                     anyhow::Ok(inputs.operator.filter(answers_k))
                 })?;
                 if decided.is_none() && !shutdown::requested() {
-                    hold = Some(format!("no decision for tick {k} within {timeout:?}"));
+                    let s = timeout.as_secs_f64();
+                    hold = Some(format!("no decision for tick {k} within {s} s"));
                     inputs.operator = None;
                 }
             }

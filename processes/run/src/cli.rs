@@ -1,7 +1,8 @@
 //! `dpdl-run`'s command line: one episode (the default), or a subcommand.
 
-use crate::names::{MotionPolicy, Perception};
+use crate::names::Perception;
 use clap::{Args, Parser, Subcommand};
+use dpdl_motion::PolicyKind;
 use dpdl_rt::Mode;
 use std::path::PathBuf;
 
@@ -37,8 +38,8 @@ pub struct Common {
     #[arg(long, value_enum, default_value_t = Perception::Oracle)]
     pub perception: Perception,
     /// Motion policy.
-    #[arg(long, value_enum, default_value_t = MotionPolicy::Expert)]
-    pub motion: MotionPolicy,
+    #[arg(long, default_value_t = PolicyKind::Expert)]
+    pub motion: PolicyKind,
     /// A disturbance scenario: a name in config/scenarios or a file. Its task is the
     /// default task.
     #[arg(long)]

@@ -3,11 +3,12 @@
 use crate::control::SwapServer;
 use crate::launcher;
 use crate::monitor::{Event, Monitor};
-use crate::names::{MotionPolicy, Perception};
+use crate::names::Perception;
 use anyhow::{Context, Result, bail};
 use dpdl_codec::OperatorTable;
 use dpdl_kitchen::wire::WireState;
 use dpdl_kitchen::{GoalLiterals, KitchenConfig, Observation};
+use dpdl_motion::PolicyKind;
 use dpdl_rt::{Mode, Pipeline, PipelineConfig, StreamKind, shutdown};
 use dpdl_symbolic::ArbiterSettings;
 use iceoryx2::prelude::*;
@@ -33,7 +34,7 @@ pub struct Spec {
     /// Perception backend.
     pub perception: Perception,
     /// Motion policy.
-    pub motion: MotionPolicy,
+    pub motion: PolicyKind,
     /// Service prefix of this run.
     pub prefix: String,
     /// Give up after this much wall time, s.
@@ -64,7 +65,7 @@ pub struct Outcome {
     /// Perception backend.
     pub perception: Perception,
     /// Motion policy.
-    pub motion: MotionPolicy,
+    pub motion: PolicyKind,
     /// The arbiter reported the goal and the world's ground truth agrees.
     pub success: bool,
     /// Why it ended.

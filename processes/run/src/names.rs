@@ -1,6 +1,6 @@
-//! The perception backends and motion policies the shipped processes offer, as the
-//! supervisor's flags, the roles' `{perception}` / `{motion}` placeholders and the JSON
-//! outcomes name them.
+//! The perception backends the shipped processes offer, as the supervisor's flags, the
+//! roles' `{perception}` placeholder and the JSON outcomes name them (motion policies are
+//! `dpdl_motion::PolicyKind`).
 
 use serde::Serialize;
 
@@ -29,30 +29,7 @@ impl Perception {
     }
 }
 
-/// A motion policy (`dpdl-motion --policy`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum MotionPolicy {
-    /// The manually engineered operator policies (`crates/kitchen/src/expert.rs`).
-    Expert,
-}
-
-impl MotionPolicy {
-    /// The name on the command line and in the roles' commands.
-    pub fn name(self) -> &'static str {
-        match self {
-            MotionPolicy::Expert => "expert",
-        }
-    }
-}
-
 impl std::fmt::Display for Perception {
-    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::fmt::Display for MotionPolicy {
     fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
         f.write_str(self.name())
     }

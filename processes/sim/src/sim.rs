@@ -296,7 +296,10 @@ impl Inputs {
             anyhow::Ok(answer)
         })?;
         if answer.is_none() && !shutdown::requested() {
-            bail!("lockstep: no joint command answered tick {tick} within {timeout:?}");
+            bail!(
+                "lockstep: no joint command answered tick {tick} within {} s",
+                timeout.as_secs_f64()
+            );
         }
         Ok(answer)
     }
