@@ -8,7 +8,8 @@
 //! agree on anything but the domain's vocabulary. Per-frame users resolve the names once
 //! into a [`FactTable`].
 
-use crate::scene::KitchenConfig;
+use crate::panda::Panda;
+use crate::scene::{KitchenConfig, SceneState};
 use crate::sightings::Sightings;
 use glam::{DAffine3, DQuat, DVec3};
 use serde::Deserialize;
@@ -81,6 +82,24 @@ pub struct Observation<'a> {
     /// What the camera saw of each object at this frame (`obj-detected`, `obj-tracked`);
     /// `None` without a camera frame, where neither holds.
     pub sightings: Option<&'a Sightings>,
+}
+
+impl<'a> Observation<'a> {
+    /// A sampled scene as it starts, before any physics: the arm at its sampled joints and
+    /// at rest, nothing held, no camera frame. (Whether a task's goal already holds there:
+    /// such a scene tests nothing, and evaluations skip it.)
+    pub fn at_start(s: &'a SceneState, panda: &Panda) -> Self {
+        Observation {
+            objects: &s.objects,
+            tcp: panda.tcp_pose(s.base, &s.joints),
+            drawer_opening_m: s.drawer_opening_m,
+            gripper_opening_m: s.joints[7] + s.joints[8],
+            attached: None,
+            joints: s.joints,
+            joint_velocities: [0.0; 9],
+            sightings: None,
+        }
+    }
 }
 
 /// A thing a predicate can be about.

@@ -165,16 +165,7 @@ impl GoalCheck {
     /// such a scene tests nothing, so evaluations skip it.
     pub fn holds_at_start(&self, seed: u64) -> bool {
         let s = self.scene.sample(seed);
-        let obs = Observation {
-            objects: &s.objects,
-            tcp: self.panda.tcp_pose(s.base, &s.joints),
-            drawer_opening_m: s.drawer_opening_m,
-            gripper_opening_m: s.joints[7] + s.joints[8],
-            attached: None,
-            joints: s.joints,
-            joint_velocities: [0.0; 9],
-            sightings: None,
-        };
+        let obs = Observation::at_start(&s, &self.panda);
         self.unmet_in(&obs).is_empty()
     }
 
