@@ -151,6 +151,12 @@ impl ExpertPolicy {
     /// The grasp orientation for object `i`: closing across its narrowest level side,
     /// turned the way that needs the least wrist rotation from the current hand.
     fn grasp_rotation(&self, i: usize, obs: &Observation) -> DMat3 {
+        self.grasp_rotations(i, obs)[0]
+    }
+
+    /// The two grasps across object `i`'s narrowest level side, the one nearer the current
+    /// hand's orientation first (the other is it turned half a turn about the vertical).
+    fn grasp_rotations(&self, i: usize, obs: &Observation) -> [DMat3; 2] {
         // Close across the narrowest of the object's sides that lie level: it may rest on
         // any face (the sugar box lies on its side in the drawer, where its x axis, the
         // narrowest, points up and its level projection is noise in a random direction).
@@ -166,7 +172,7 @@ impl ExpertPolicy {
         if close.dot(obs.tcp.matrix3 * DVec3::Y) < 0.0 {
             close = -close;
         }
-        top_down(close)
+        [top_down(close), top_down(-close)]
     }
 
     /// Where object `i` goes in the drawer, x-y, m: its slot along the drawer's width, as
@@ -327,15 +333,15 @@ impl ExpertPolicy {
                 let i = self.object(op, args.first())?;
                 let top = self.scene.top_m(i, obs);
                 let o = obs.objects[i].translation;
-                self.transit(
-                    obs,
-                    at(
-                        self.grasp_rotation(i, obs),
-                        DVec3::new(o.x, o.y, top + APPROACH_ABOVE_TOP_M),
-                    ),
-                    FINGERS_OPEN_M,
-                    "above the object",
-                )
+                let above = DVec3::new(o.x, o.y, top + APPROACH_ABOVE_TOP_M);
+                // The fingers are symmetric: when the wrist cannot turn to the nearer of the
+                // two grasps (its last joint's range), the other one holds the object as well.
+                let [near, far] = self.grasp_rotations(i, obs);
+                let transit_to =
+                    |r| self.transit(obs, at(r, above), FINGERS_OPEN_M, "above the object");
+                return self
+                    .solve(op, obs, transit_to(near))
+                    .or_else(|e| self.solve(op, obs, transit_to(far)).map_err(|_| e));
             }
             "cage-obj" => {
                 let i = self.object(op, args.first())?;

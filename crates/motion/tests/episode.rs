@@ -233,3 +233,16 @@ fn every_task_over_many_seeds() {
     }
     assert!(failed.is_empty(), "{failed:?}");
 }
+
+/// One episode, to look into a failure without processes: `DPDL_EPISODE=put-away-both:510022
+/// DPDL_DEBUG=1 cargo test --release -p dpdl-motion --test episode one_episode -- --ignored
+/// --nocapture` (`DPDL_DEBUG` prints the arm, the drawer and the first object twice a
+/// second of sim time... every 15 control ticks).
+#[test]
+#[ignore]
+fn one_episode() {
+    let spec = std::env::var("DPDL_EPISODE").unwrap_or_else(|_| "put-away-sugar:0".into());
+    let (task, seed) = spec.split_once(':').expect("DPDL_EPISODE is TASK:SEED");
+    let seed: u64 = seed.parse().expect("a seed is a number");
+    assert_eq!(report(task, seed..seed + 1), 1);
+}

@@ -189,6 +189,8 @@ const FINGER_REACH_M: f64 = 0.01;
 const PUSH_MAX_GAP_M: f64 = 0.01;
 /// Gap between the shut drawer and the counter's cavity, m.
 const DRAWER_CLEARANCE_M: f64 = 0.004;
+/// How far past a held thing the fingers must be asked to open to let go of it, m.
+const RELEASE_MARGIN_M: f64 = 0.003;
 
 impl World {
     /// Builds the world for `state` (from [`KitchenConfig::sample`]), stepped at `rate_hz`.
@@ -295,7 +297,8 @@ impl World {
         let cabinet = pw.insert_body(RigidBodyBuilder::fixed().translation(closed.as_vec3()));
         let rail = PrismaticJointBuilder::new(Vector::NEG_X)
             .limits([0.0, d.travel_m as f32])
-            .motor_velocity(0.0, 5.0)
+            // Rail friction: let go of, or knocked by an object, it stays where it is.
+            .motor_velocity(0.0, 100.0)
             .contacts_enabled(false);
         pw.insert_impulse_joint(cabinet, drawer, rail);
 
@@ -548,7 +551,10 @@ impl World {
                 }
             }
             Some(_) => {
-                if self.q_target[7] > finger_min + 0.003 {
+                // Asked to open past what they hold, or as wide as they go: an object nearly
+                // as wide as the open fingers (a can lying across them) must come free too.
+                let finger_max = self.panda.position_limits().1[7];
+                if self.q_target[7] > (finger_min + RELEASE_MARGIN_M).min(finger_max - 1e-6) {
                     self.release();
                 }
             }

@@ -109,6 +109,13 @@ fn the_drawer_stops_at_its_limits() {
     w.set_drawer(0.1);
     run(&mut w, 240);
     assert!((w.truth().drawer_opening_m - 0.1).abs() < 2e-3);
+    // A nudge (an object knocking it, the hand letting go of it while it moves) barely
+    // moves it: its rails hold it. Sliding back 2 cm after a pull once left it neither
+    // open nor shut, and no operator applies to that (put-away-both seed 510022).
+    w.kick_drawer(-0.1);
+    run(&mut w, 240);
+    let nudged = w.truth().drawer_opening_m;
+    assert!((nudged - 0.1).abs() < 3e-3, "nudged to {nudged}");
 }
 
 #[test]
@@ -161,6 +168,46 @@ fn grasp_attaches_carries_and_releases_and_the_object_falls_onto_the_counter() {
         "onto the counter, not through it ({z})"
     );
     assert!(w.object_speed(0).0 < 0.01, "and settled");
+}
+
+/// A can lying across the fingers (its 7.75 cm height along the closing axis) is held with
+/// the fingers 1.25 mm short of fully open: asking them to open fully lets go of it. (They
+/// cannot open the 3 mm past it that a narrower thing needs; put-away-both seed 500031
+/// held the can that way until the episode's end.)
+#[test]
+fn a_thing_nearly_as_wide_as_the_open_fingers_is_let_go_when_they_open_fully() {
+    let (c, mut w) = near_counter(3);
+    w.set_gravity(false);
+    let can = c
+        .objects
+        .iter()
+        .position(|o| o.name == "potted_meat_can")
+        .unwrap();
+    let tcp = w.truth().tcp;
+    let closing_axis = tcp.matrix3 * DVec3::Y;
+    let pose = DAffine3::from_rotation_translation(
+        DQuat::from_rotation_arc(DVec3::Z, closing_axis),
+        tcp.translation,
+    );
+    w.teleport(can, &pose).unwrap();
+    let mut target = c.robot.home;
+    target[7] = 0.0;
+    target[8] = 0.0;
+    w.command(&target);
+    run(&mut w, 120);
+    let t = w.truth();
+    assert_eq!(t.attached, Some(can));
+    let height = c.objects[can].size_m[2];
+    assert!(
+        (t.gripper_opening_m - height).abs() < 1e-3 && height > 0.08 - 0.006,
+        "held across its height, nearly fully open: {}",
+        t.gripper_opening_m
+    );
+    target[7] = 0.04;
+    target[8] = 0.04;
+    w.command(&target);
+    run(&mut w, 5);
+    assert_eq!(w.truth().attached, None, "fully open fingers hold nothing");
 }
 
 #[test]

@@ -29,19 +29,26 @@ impl Stall {
     pub fn check(&self, sim_s: f64) -> Option<String> {
         let n = self.chosen.len();
         for period in 2..=MAX_PERIOD {
-            let span = period * CYCLE_REPEATS;
-            if n < span {
+            // How far back the choices repeat with this period: the whole stretch counts,
+            // not just its last few turns (a fast cycle repeats 5 times well within 15 s).
+            let mut start = n;
+            while start > period && self.chosen[start - 1 - period].0 == self.chosen[start - 1].0 {
+                start -= 1;
+            }
+            let start = start.saturating_sub(period);
+            if n - start < period * CYCLE_REPEATS {
                 continue;
             }
-            let tail = &self.chosen[n - span..];
-            if (period..span).all(|i| tail[i].0 == tail[i - period].0)
-                && sim_s - tail[0].1 >= CYCLE_MIN_S
-            {
-                let cycle: Vec<&str> = tail[..period].iter().map(|(s, _)| s.as_str()).collect();
+            let since = self.chosen[start].1;
+            if sim_s - since >= CYCLE_MIN_S {
+                let cycle: Vec<&str> = self.chosen[n - period..]
+                    .iter()
+                    .map(|(s, _)| s.as_str())
+                    .collect();
                 return Some(format!(
-                    "no progress: {} chosen in turn {CYCLE_REPEATS} times since {:.2} s",
+                    "no progress: {} chosen in turn {} times since {since:.2} s",
                     cycle.join(" -> "),
-                    tail[0].1
+                    (n - start) / period,
                 ));
             }
         }
@@ -79,6 +86,29 @@ mod tests {
             "{why}"
         );
         assert!(why.contains("since 3.00 s"), "{why}");
+    }
+
+    #[test]
+    fn a_fast_cycle_is_caught_once_it_has_lasted_long_enough() {
+        // Approach, cage, grasp every 2.2 s (pick-sugar seed 300001, a box the fingers could
+        // not hold): the last 15 choices span only 11 s, the stretch of them much longer.
+        let mut s = Stall::default();
+        s.chosen("(approach-drawer)", 0.0);
+        let mut t = 4.0;
+        let mut why = None;
+        while t < 60.0 && why.is_none() {
+            for name in ["(approach-obj a)", "(cage-obj a)", "(grasp-obj a)"] {
+                s.chosen(name, t);
+                t += 2.2 / 3.0;
+                why = why.or(s.check(t));
+            }
+        }
+        let why = why.expect("a cycle");
+        assert!(t < 4.0 + CYCLE_MIN_S + 2.5, "caught at {t:.1} s");
+        assert!(why.contains("since 4.00 s"), "{why}");
+        for name in ["(approach-obj a)", "(cage-obj a)", "(grasp-obj a)"] {
+            assert!(why.contains(name), "{why}");
+        }
     }
 
     #[test]
