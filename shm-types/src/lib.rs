@@ -18,7 +18,7 @@
 //!
 //! This crate depends on iceoryx2 alone.
 
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::prelude::{IceoryxSend, ZeroCopySend};
 
 /// Version of this contract. Bumped on any layout change; part of every type name.
 pub const CONTRACT_VERSION: u32 = 1;
@@ -211,6 +211,26 @@ impl ImageHeader {
     /// The encoding, or `None` if the writer put an unknown value there.
     pub fn encoding(&self) -> Option<ImageEncoding> {
         ImageEncoding::from_wire(self.encoding)
+    }
+
+    /// Why `len` payload bytes under this header are not an image, if they are not: an
+    /// unknown encoding, a row stride that does not hold a row, or another length than the
+    /// header describes. Writers refuse such an image and readers drop it.
+    pub fn mismatch(&self, len: usize) -> Option<String> {
+        let Some(encoding) = self.encoding() else {
+            return Some(format!("unknown encoding {}", self.encoding));
+        };
+        let row = self.width as usize * encoding.bytes_per_pixel();
+        if (self.row_stride_bytes as usize) < row {
+            return Some(format!(
+                "row stride {} bytes is less than {} px x {} bytes",
+                self.row_stride_bytes,
+                self.width,
+                encoding.bytes_per_pixel()
+            ));
+        }
+        (len != self.payload_len())
+            .then(|| format!("{len} bytes, header says {}", self.payload_len()))
     }
 }
 
@@ -841,6 +861,45 @@ pub enum Delivery {
 /// The payload of an image topic: `[u8]` pixels with an [`ImageHeader`] user header.
 #[derive(Debug, Clone, Copy)]
 pub enum Image {}
+
+/// How one topic's samples lie in shared memory: the payload and user header of its
+/// iceoryx2 service, where the writer's [`Header`] is, and what a received sample must
+/// satisfy. A [`Message`] is its own payload (no user header); an [`Image`] is `[u8]`
+/// pixels behind an [`ImageHeader`]. One port family serves both (as iceoryx2's own ports
+/// are generic over payload and user header).
+pub trait Carried: 'static {
+    /// The service's payload type.
+    type Payload: ?Sized + IceoryxSend + core::fmt::Debug + 'static;
+    /// The service's user header type.
+    type UserHeader: ZeroCopySend + core::fmt::Debug + Copy + 'static;
+    /// The writer's header of a sample.
+    fn header<'a>(payload: &'a Self::Payload, user: &'a Self::UserHeader) -> &'a Header;
+    /// Why a received sample does not match its own description, if it does not.
+    fn mismatch(payload: &Self::Payload, user: &Self::UserHeader) -> Option<String>;
+}
+
+impl<T: Message> Carried for T {
+    type Payload = T;
+    type UserHeader = ();
+    fn header<'a>(payload: &'a T, _: &'a ()) -> &'a Header {
+        payload.header()
+    }
+    fn mismatch(_: &T, _: &()) -> Option<String> {
+        // A fixed-size message is whole by construction; its values are the reader's to judge.
+        None
+    }
+}
+
+impl Carried for Image {
+    type Payload = [u8];
+    type UserHeader = ImageHeader;
+    fn header<'a>(_: &'a [u8], user: &'a ImageHeader) -> &'a Header {
+        &user.header
+    }
+    fn mismatch(pixels: &[u8], user: &ImageHeader) -> Option<String> {
+        user.mismatch(pixels.len())
+    }
+}
 
 /// A publish-subscribe service declared once: its name (under a pipeline prefix), the
 /// payload it carries (`P`: a message type, or [`Image`]) and its [`Delivery`]. Ports are

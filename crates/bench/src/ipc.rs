@@ -590,7 +590,7 @@ pub fn publish(args: &PublisherArgs) -> Result<()> {
         }
         _ => {
             let pipeline = Pipeline::new(&args.endpoint, "bench-publisher")?;
-            let mut writer = pipeline.image_writer(FRAMES, len)?;
+            let writer = pipeline.image_writer(FRAMES, len)?;
             while writer.next_seq() < args.frames && !shutdown::requested() {
                 if rate.wait().is_none() {
                     continue;

@@ -127,9 +127,9 @@ fn publish(frame: &dpdl_render::Frame) -> Result<f64> {
         "bench-sim",
     )?;
     let bytes = (frame.width * frame.height * 4) as usize;
-    let mut rgb = pipeline.image_writer(topic::CAMERA_RGB, bytes)?;
-    let mut depth = pipeline.image_writer(topic::CAMERA_DEPTH, bytes)?;
-    let mut seg = pipeline.image_writer(topic::CAMERA_SEG, bytes)?;
+    let rgb = pipeline.image_writer(topic::CAMERA_RGB, bytes)?;
+    let depth = pipeline.image_writer(topic::CAMERA_DEPTH, bytes)?;
+    let seg = pipeline.image_writer(topic::CAMERA_SEG, bytes)?;
     let readers = [topic::CAMERA_RGB, topic::CAMERA_DEPTH, topic::CAMERA_SEG]
         .map(|t| pipeline.image_reader(t, 2));
     let mut hist = LatencyHistogram::new();

@@ -1,9 +1,12 @@
 //! DPDL-RT runtime kit: what every process of the pipeline uses.
 //!
 //! - [`Pipeline`]: an iceoryx2 node whose services are all named under one prefix, with
-//!   typed [`Writer`]/[`Reader`] ports (and [`ImageWriter`]/[`ImageReader`] for camera
-//!   slices) that pair each publish-subscribe service with an event service of the same
-//!   name, so readers block on a WaitSet instead of polling;
+//!   one family of typed ports, [`Writer`]/[`Reader`] generic over what a topic carries
+//!   (`shm_types::Carried`: a fixed-size message, or a camera image as `[u8]` pixels with
+//!   an `ImageHeader`; [`ImageWriter`]/[`ImageReader`] name the image ones), with one
+//!   checked `receive` and sequence-gap counting for both; each publish-subscribe service
+//!   is paired with an event service of the same name, so readers block on a WaitSet
+//!   instead of polling;
 //! - [`RateLoop`] on a [`Clock`] ([`MonotonicClock`] for realtime, [`SimClock`] for
 //!   lockstep): absolute deadlines, overruns counted, late ticks skipped;
 //! - [`Anticipator`]: rate-aware waiting (sleep until an input is due, then poll);
@@ -39,7 +42,8 @@ pub use error::RtError;
 pub use exit::Refused;
 pub use graph::{RoleSpec, RolesConfig};
 pub use ports::{
-    ImageReader, ImageSample, ImageWriter, Pipeline, PortPids, Reader, StreamKind, Writer,
+    ImageReader, ImageSample, ImageWriter, Pipeline, PortPids, Reader, Received, Slot, StreamKind,
+    Writer,
 };
 pub use rate::{RateLoop, RateStats, Tick};
 pub use refusals::Refusals;

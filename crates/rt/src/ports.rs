@@ -14,6 +14,7 @@ use crate::error::RtError;
 use crate::shutdown;
 use core::cell::Cell;
 use iceoryx2::node::NodeView;
+use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -21,7 +22,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use shm_types::{Delivery, Image, ImageEncoding, ImageHeader, Message, Topic, event, service};
+use iceoryx2::sample_mut::SampleMut;
+use shm_types::{
+    Carried, Delivery, Header, Image, ImageEncoding, ImageHeader, Message, Topic, event, service,
+};
 
 /// The iceoryx2 service variant of the pipeline: inter-process.
 pub type Ipc = ipc::Service;
@@ -328,13 +332,7 @@ impl Pipeline {
             Delivery::State => Some(listener(&events, &full)?),
             Delivery::Stream => None,
         };
-        Ok(Writer {
-            name: full,
-            publisher,
-            notifier,
-            connect_listener,
-            seq: Cell::new(0),
-        })
+        Ok(Writer::new(full, publisher, notifier, connect_listener))
     }
 
     /// How many publishers `topic` has now: whether the process that writes it has its
@@ -432,12 +430,7 @@ impl Pipeline {
         if kind == StreamKind::State {
             announce_connection(&events, &full)?;
         }
-        Ok(Reader {
-            name: full,
-            subscriber,
-            listener,
-            gaps: SeqGaps::default(),
-        })
+        Ok(Reader::new(full, subscriber, listener))
     }
 
     /// A writer of an image topic, sized for `max_bytes` a frame (larger frames are still
@@ -465,12 +458,7 @@ impl Pipeline {
                 )
             })?;
         let notifier = notifier(&self.events(&full)?, &full)?;
-        Ok(ImageWriter {
-            name: full,
-            publisher,
-            notifier,
-            seq: 0,
-        })
+        Ok(Writer::new(full, publisher, notifier, None))
     }
 
     /// A reader of an image topic that queues up to `depth` frames.
@@ -484,12 +472,7 @@ impl Pipeline {
             .create()
             .map_err(|e| RtError::port(&full, "create an image subscriber", e))?;
         let listener = listener(&self.events(&full)?, &full)?;
-        Ok(ImageReader {
-            name: full,
-            subscriber,
-            listener,
-            gaps: SeqGaps::default(),
-        })
+        Ok(Reader::new(full, subscriber, listener))
     }
 }
 
@@ -532,10 +515,47 @@ fn drain_events(listener: &Listener<Ipc>, name: &str, wanted: usize) -> Result<b
     Ok(seen)
 }
 
-/// Publishes fixed-size messages and wakes their readers.
-pub struct Writer<T: Message> {
+/// A payload as iceoryx2 receives it: its ports and samples have one set of methods for
+/// fixed-size payloads and another for slices, so the one [`Reader`] reaches them through
+/// this (implemented for every fixed-size payload and for `[u8]`, the images' pixels).
+pub trait Slot: IceoryxSend + core::fmt::Debug + 'static {
+    /// The next sample of `subscriber`, if any.
+    fn receive<H: core::fmt::Debug + ZeroCopySend>(
+        subscriber: &Subscriber<Ipc, Self, H>,
+    ) -> Result<Option<Sample<Ipc, Self, H>>, ReceiveError>;
+    /// The payload of `sample`.
+    fn of<H: ZeroCopySend>(sample: &Sample<Ipc, Self, H>) -> &Self;
+}
+
+impl<T: ZeroCopySend + core::fmt::Debug + 'static> Slot for T {
+    fn receive<H: core::fmt::Debug + ZeroCopySend>(
+        subscriber: &Subscriber<Ipc, T, H>,
+    ) -> Result<Option<Sample<Ipc, T, H>>, ReceiveError> {
+        subscriber.receive()
+    }
+    fn of<H: ZeroCopySend>(sample: &Sample<Ipc, T, H>) -> &T {
+        sample.payload()
+    }
+}
+
+impl Slot for [u8] {
+    fn receive<H: core::fmt::Debug + ZeroCopySend>(
+        subscriber: &Subscriber<Ipc, [u8], H>,
+    ) -> Result<Option<Sample<Ipc, [u8], H>>, ReceiveError> {
+        subscriber.receive()
+    }
+    fn of<H: ZeroCopySend>(sample: &Sample<Ipc, [u8], H>) -> &[u8] {
+        sample.payload()
+    }
+}
+
+/// Publishes one topic's samples and wakes their readers: fixed-size messages
+/// ([`Writer::publish`]) or camera images ([`ImageWriter`], written straight into the loaned
+/// shared-memory sample). The writer stamps `seq` and `publish_ns` in the sample's header
+/// just before the send.
+pub struct Writer<C: Carried> {
     name: String,
-    publisher: Publisher<Ipc, T, ()>,
+    publisher: Publisher<Ipc, C::Payload, C::UserHeader>,
     notifier: Notifier<Ipc>,
     connect_listener: Option<Listener<Ipc>>,
     // A Cell so that publishing needs only `&self` while the writer's listener is attached
@@ -543,19 +563,34 @@ pub struct Writer<T: Message> {
     seq: Cell<u64>,
 }
 
-impl<T: Message> Writer<T> {
-    /// Sends `msg`, stamping `header.seq` and `header.publish_ns` in the loaned sample just
-    /// before the send; returns the sequence number used.
-    pub fn publish(&self, msg: &T) -> Result<u64, RtError> {
-        let mut sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| RtError::io(&self.name, "loan", e))?;
-        sample.payload_mut().write(*msg);
-        // SAFETY: the payload was fully written on the line above.
-        let mut sample = unsafe { sample.assume_init() };
+/// The writer of an image topic.
+pub type ImageWriter = Writer<Image>;
+
+impl<C: Carried> Writer<C> {
+    fn new(
+        name: String,
+        publisher: Publisher<Ipc, C::Payload, C::UserHeader>,
+        notifier: Notifier<Ipc>,
+        connect_listener: Option<Listener<Ipc>>,
+    ) -> Self {
+        Self {
+            name,
+            publisher,
+            notifier,
+            connect_listener,
+            seq: Cell::new(0),
+        }
+    }
+
+    /// Sends a sample whose payload is written, stamping its header with `stamp` (which
+    /// finds the header in the payload or the user header); returns the sequence number.
+    fn send(
+        &self,
+        mut sample: SampleMut<Ipc, C::Payload, C::UserHeader>,
+        stamp: impl FnOnce(&mut SampleMut<Ipc, C::Payload, C::UserHeader>) -> &mut Header,
+    ) -> Result<u64, RtError> {
         let seq = self.seq.get();
-        let header = sample.payload_mut().header_mut();
+        let header = stamp(&mut sample);
         header.seq = seq;
         header.publish_ns = monotonic_ns();
         sample
@@ -596,23 +631,124 @@ impl<T: Message> Writer<T> {
         &self.name
     }
 
-    /// Sequence number the next message will carry.
+    /// Sequence number the next sample will carry.
     pub fn next_seq(&self) -> u64 {
         self.seq.get()
     }
 }
 
-/// Receives fixed-size messages; attach it to a WaitSet to block until one arrives.
-pub struct Reader<T: Message> {
+impl<T: Message> Writer<T> {
+    /// Sends `msg`; returns the sequence number used.
+    pub fn publish(&self, msg: &T) -> Result<u64, RtError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        sample.payload_mut().write(*msg);
+        // SAFETY: the payload was fully written on the line above.
+        let sample = unsafe { sample.assume_init() };
+        self.send(sample, |s| s.payload_mut().header_mut())
+    }
+}
+
+impl Writer<Image> {
+    /// Sends an image whose pixels are copied once, from `pixels` into shared memory (e.g.
+    /// from a mapped GPU read-back buffer). `meta` gives size, encoding, stride and trace.
+    /// Returns the sequence number used.
+    pub fn publish_from_slice(&self, meta: &ImageHeader, pixels: &[u8]) -> Result<u64, RtError> {
+        self.check(meta, pixels.len())?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(pixels.len())
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        *sample.user_header_mut() = *meta;
+        let sample = sample.write_from_slice(pixels);
+        self.send(sample, |s| &mut s.user_header_mut().header)
+    }
+
+    /// Sends an image whose byte `i` is `pixel(i)`, generated in place in shared memory.
+    pub fn publish_from_fn(
+        &self,
+        meta: &ImageHeader,
+        pixel: impl FnMut(usize) -> u8,
+    ) -> Result<u64, RtError> {
+        let len = meta.payload_len();
+        self.check(meta, len)?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        *sample.user_header_mut() = *meta;
+        let sample = sample.write_from_fn(pixel);
+        self.send(sample, |s| &mut s.user_header_mut().header)
+    }
+
+    fn check(&self, meta: &ImageHeader, len: usize) -> Result<(), RtError> {
+        match meta.mismatch(len) {
+            Some(reason) => Err(RtError::BadImage {
+                service: self.name.clone(),
+                reason,
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A received sample, still in shared memory (no copy was made), checked against its own
+/// description ([`Carried::mismatch`]).
+pub struct Received<C: Carried> {
+    sample: Sample<Ipc, C::Payload, C::UserHeader>,
+}
+
+/// A received camera image.
+pub type ImageSample = Received<Image>;
+
+impl<C: Carried> Received<C>
+where
+    C::Payload: Slot,
+{
+    /// The payload: a message, or an image's pixel bytes.
+    pub fn payload(&self) -> &C::Payload {
+        Slot::of(&self.sample)
+    }
+
+    /// The writer's header (sequence number, publish time, trace).
+    pub fn wire_header(&self) -> &Header {
+        C::header(self.payload(), self.sample.user_header())
+    }
+}
+
+impl Received<Image> {
+    /// Size, encoding, stride and trace.
+    pub fn header(&self) -> &ImageHeader {
+        self.sample.user_header()
+    }
+
+    /// The encoding (checked when the sample was received).
+    pub fn encoding(&self) -> ImageEncoding {
+        self.header().encoding().unwrap_or(ImageEncoding::Rgb8)
+    }
+
+    /// The pixel bytes, `height * row_stride_bytes` of them.
+    pub fn pixels(&self) -> &[u8] {
+        self.sample.payload()
+    }
+}
+
+/// Receives one topic's samples (messages or images) and counts the ones it never saw;
+/// attach it to a WaitSet to block until one arrives.
+pub struct Reader<C: Carried> {
     name: String,
-    subscriber: Subscriber<Ipc, T, ()>,
+    subscriber: Subscriber<Ipc, C::Payload, C::UserHeader>,
     listener: Listener<Ipc>,
     gaps: SeqGaps,
 }
 
-/// Messages a reader never saw, counted from the writer's `Header::seq`: one family of
-/// counting for [`Reader`] and [`ImageReader`]. Cells, so that receiving needs only `&self`
-/// while the reader is attached to a WaitSet.
+/// The reader of an image topic.
+pub type ImageReader = Reader<Image>;
+
+/// Messages a reader never saw, counted from the writer's `Header::seq`. Cells, so that
+/// receiving needs only `&self` while the reader is attached to a WaitSet.
 #[derive(Debug, Default)]
 struct SeqGaps {
     last: Cell<Option<u64>>,
@@ -638,30 +774,87 @@ impl SeqGaps {
     }
 }
 
-impl<T: Message> Reader<T> {
-    /// Calls `f` with every message received since the last call, oldest first; returns how
-    /// many there were. Never blocks.
-    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, RtError> {
-        drain_events(&self.listener, &self.name, event::SAMPLE_SENT)?;
-        let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| RtError::io(&self.name, "receive", e))?
-        {
-            let msg = sample.payload();
-            self.gaps.note(msg.header().seq);
-            f(msg);
-            n += 1;
+impl<C: Carried> Reader<C>
+where
+    C::Payload: Slot,
+{
+    fn new(
+        name: String,
+        subscriber: Subscriber<Ipc, C::Payload, C::UserHeader>,
+        listener: Listener<Ipc>,
+    ) -> Self {
+        Self {
+            name,
+            subscriber,
+            listener,
+            gaps: SeqGaps::default(),
         }
-        Ok(n)
     }
 
-    /// Whether a message is waiting (for polling; does not consume it or its event).
+    /// The next queued sample, if any, after checking that it matches its own description
+    /// (an image: a known encoding, a row stride that holds a row, the payload as long as
+    /// its header says). A mismatch is an [`RtError::BadImage`] and the sample is dropped:
+    /// the caller may count it and go on receiving. Never blocks; leaves the wake-ups to
+    /// [`Reader::clear_events`].
+    pub fn receive(&self) -> Result<Option<Received<C>>, RtError> {
+        let Some(sample) =
+            Slot::receive(&self.subscriber).map_err(|e| RtError::io(&self.name, "receive", e))?
+        else {
+            return Ok(None);
+        };
+        let payload = Slot::of(&sample);
+        // Counted before the checks: a refused sample was not lost.
+        self.gaps.note(C::header(payload, sample.user_header()).seq);
+        match C::mismatch(payload, sample.user_header()) {
+            Some(reason) => Err(RtError::BadImage {
+                service: self.name.clone(),
+                reason,
+            }),
+            None => Ok(Some(Received { sample })),
+        }
+    }
+
+    /// Clears pending wake-ups; call before draining with [`Reader::receive`].
+    pub fn clear_events(&self) -> Result<(), RtError> {
+        drain_events(&self.listener, &self.name, event::SAMPLE_SENT).map(|_| ())
+    }
+
+    /// Whether a sample is waiting (for polling; does not consume it or its event).
     pub fn has_samples(&self) -> Result<bool, RtError> {
         self.subscriber
             .has_samples()
             .map_err(|e| RtError::io(&self.name, "check for samples", e))
+    }
+
+    /// Samples never received according to the writer's `Header::seq`: sent while the
+    /// reader's queue was full, or before it connected mid-stream (expected for state
+    /// services, where a newer value replaces an unread one).
+    pub fn seq_gaps(&self) -> u64 {
+        self.gaps.count()
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// Full service name.
+    pub fn service_name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl<T: Message> Reader<T> {
+    /// Clears the wake-ups and calls `f` with every message received since the last call,
+    /// oldest first; returns how many there were. Never blocks.
+    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, RtError> {
+        self.clear_events()?;
+        let mut n = 0;
+        while let Some(sample) = self.receive()? {
+            f(sample.payload());
+            n += 1;
+        }
+        Ok(n)
     }
 
     /// The newest message received since the last call, if any. Never blocks.
@@ -670,255 +863,19 @@ impl<T: Message> Reader<T> {
         self.drain(|m| last = Some(*m))?;
         Ok(last)
     }
-
-    /// Messages skipped according to `Header::seq` (expected for state services, where a
-    /// newer value replaces an unread one).
-    pub fn seq_gaps(&self) -> u64 {
-        self.gaps.count()
-    }
-
-    /// The listener to attach to a WaitSet.
-    pub fn listener(&self) -> &Listener<Ipc> {
-        &self.listener
-    }
-
-    /// Full service name.
-    pub fn service_name(&self) -> &str {
-        &self.name
-    }
 }
 
-impl<T: Message> FileDescriptorBased for Reader<T> {
+impl<C: Carried> FileDescriptorBased for Reader<C> {
     fn file_descriptor(&self) -> &FileDescriptor {
         self.listener.file_descriptor()
     }
 }
 
-impl<T: Message> SynchronousMultiplexing for Reader<T> {}
+impl<C: Carried> SynchronousMultiplexing for Reader<C> {}
 
-impl<T: Message> core::fmt::Debug for Reader<T> {
+impl<C: Carried> core::fmt::Debug for Reader<C> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "Reader({})", self.name)
-    }
-}
-
-/// Publishes camera images, written straight into the loaned shared-memory sample.
-pub struct ImageWriter {
-    name: String,
-    publisher: Publisher<Ipc, [u8], ImageHeader>,
-    notifier: Notifier<Ipc>,
-    seq: u64,
-}
-
-impl ImageWriter {
-    /// Sends an image whose pixels are copied once, from `pixels` into shared memory (e.g.
-    /// from a mapped GPU read-back buffer). `meta` gives size, encoding, stride and trace;
-    /// `seq` and `publish_ns` are stamped here. Returns the sequence number used.
-    pub fn publish_from_slice(
-        &mut self,
-        meta: &ImageHeader,
-        pixels: &[u8],
-    ) -> Result<u64, RtError> {
-        self.check(meta, pixels.len())?;
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(pixels.len())
-            .map_err(|e| RtError::io(&self.name, "loan", e))?;
-        *sample.user_header_mut() = *meta;
-        let sample = sample.write_from_slice(pixels);
-        self.send(sample)
-    }
-
-    /// Sends an image whose byte `i` is `pixel(i)`, generated in place in shared memory.
-    pub fn publish_from_fn(
-        &mut self,
-        meta: &ImageHeader,
-        pixel: impl FnMut(usize) -> u8,
-    ) -> Result<u64, RtError> {
-        let len = meta.payload_len();
-        self.check(meta, len)?;
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(len)
-            .map_err(|e| RtError::io(&self.name, "loan", e))?;
-        *sample.user_header_mut() = *meta;
-        let sample = sample.write_from_fn(pixel);
-        self.send(sample)
-    }
-
-    fn check(&self, meta: &ImageHeader, len: usize) -> Result<(), RtError> {
-        let bad = |reason: String| {
-            Err(RtError::BadImage {
-                service: self.name.clone(),
-                reason,
-            })
-        };
-        let Some(encoding) = meta.encoding() else {
-            return bad(format!("unknown encoding {}", meta.encoding));
-        };
-        if (meta.row_stride_bytes as usize) < meta.width as usize * encoding.bytes_per_pixel() {
-            return bad(format!(
-                "row stride {} is below width {} x {} bytes",
-                meta.row_stride_bytes,
-                meta.width,
-                encoding.bytes_per_pixel()
-            ));
-        }
-        if len != meta.payload_len() {
-            return bad(format!(
-                "{} bytes given, header says {}",
-                len,
-                meta.payload_len()
-            ));
-        }
-        Ok(())
-    }
-
-    fn send(
-        &mut self,
-        mut sample: iceoryx2::sample_mut::SampleMut<Ipc, [u8], ImageHeader>,
-    ) -> Result<u64, RtError> {
-        let seq = self.seq;
-        let header = &mut sample.user_header_mut().header;
-        header.seq = seq;
-        header.publish_ns = monotonic_ns();
-        sample
-            .send()
-            .map_err(|e| RtError::io(&self.name, "send", e))?;
-        self.notifier
-            .notify_with_custom_event_id(EventId::new(event::SAMPLE_SENT))
-            .map_err(|e| RtError::io(&self.name, "notify", e))?;
-        self.seq += 1;
-        Ok(seq)
-    }
-
-    /// Full service name.
-    pub fn service_name(&self) -> &str {
-        &self.name
-    }
-
-    /// Sequence number the next image will carry.
-    pub fn next_seq(&self) -> u64 {
-        self.seq
-    }
-}
-
-/// A received image, still in shared memory (no copy was made).
-pub struct ImageSample {
-    sample: Sample<Ipc, [u8], ImageHeader>,
-}
-
-impl ImageSample {
-    /// Size, encoding, stride and trace.
-    pub fn header(&self) -> &ImageHeader {
-        self.sample.user_header()
-    }
-
-    /// The encoding (checked when the sample was received).
-    pub fn encoding(&self) -> ImageEncoding {
-        self.header().encoding().unwrap_or(ImageEncoding::Rgb8)
-    }
-
-    /// The pixel bytes, `height * row_stride_bytes` of them.
-    pub fn pixels(&self) -> &[u8] {
-        self.sample.payload()
-    }
-}
-
-/// Receives camera images; attach it to a WaitSet to block until one arrives.
-pub struct ImageReader {
-    name: String,
-    subscriber: Subscriber<Ipc, [u8], ImageHeader>,
-    listener: Listener<Ipc>,
-    gaps: SeqGaps,
-}
-
-impl ImageReader {
-    /// The next queued image, if any, after checking that it matches its header (known
-    /// encoding, a row stride that holds a row, the payload as long as the header says).
-    /// A mismatch is an [`RtError::BadImage`] and the sample is dropped: the caller may
-    /// count it and go on receiving. Never blocks.
-    pub fn receive(&self) -> Result<Option<ImageSample>, RtError> {
-        let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| RtError::io(&self.name, "receive", e))?
-        else {
-            return Ok(None);
-        };
-        let h = *sample.user_header();
-        // Counted before the checks: a refused image was not lost.
-        self.gaps.note(h.header.seq);
-        let Some(encoding) = h.encoding() else {
-            return Err(RtError::BadImage {
-                service: self.name.clone(),
-                reason: format!("unknown encoding {}", h.encoding),
-            });
-        };
-        if (h.row_stride_bytes as usize) < h.width as usize * encoding.bytes_per_pixel() {
-            return Err(RtError::BadImage {
-                service: self.name.clone(),
-                reason: format!(
-                    "row stride {} bytes is less than {} px x {} bytes",
-                    h.row_stride_bytes,
-                    h.width,
-                    encoding.bytes_per_pixel()
-                ),
-            });
-        }
-        if sample.payload().len() != h.payload_len() {
-            return Err(RtError::BadImage {
-                service: self.name.clone(),
-                reason: format!(
-                    "{} bytes received, header says {}",
-                    sample.payload().len(),
-                    h.payload_len()
-                ),
-            });
-        }
-        Ok(Some(ImageSample { sample }))
-    }
-
-    /// Whether an image is waiting (for polling; does not consume it or its event).
-    pub fn has_samples(&self) -> Result<bool, RtError> {
-        self.subscriber
-            .has_samples()
-            .map_err(|e| RtError::io(&self.name, "check for samples", e))
-    }
-
-    /// Images never received according to `ImageHeader::header.seq` (the writer sent
-    /// them while the reader's queue was full, or before it connected mid-stream).
-    pub fn seq_gaps(&self) -> u64 {
-        self.gaps.count()
-    }
-
-    /// Clears pending wake-ups; call before draining with [`ImageReader::receive`].
-    pub fn clear_events(&self) -> Result<(), RtError> {
-        drain_events(&self.listener, &self.name, event::SAMPLE_SENT).map(|_| ())
-    }
-
-    /// The listener to attach to a WaitSet.
-    pub fn listener(&self) -> &Listener<Ipc> {
-        &self.listener
-    }
-
-    /// Full service name.
-    pub fn service_name(&self) -> &str {
-        &self.name
-    }
-}
-
-impl FileDescriptorBased for ImageReader {
-    fn file_descriptor(&self) -> &FileDescriptor {
-        self.listener.file_descriptor()
-    }
-}
-
-impl SynchronousMultiplexing for ImageReader {}
-
-impl core::fmt::Debug for ImageReader {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "ImageReader({})", self.name)
     }
 }
 
@@ -964,5 +921,52 @@ mod tests {
             vec![me]
         );
         assert!(p.port_pids("camera/rgbx").is_err());
+    }
+
+    #[test]
+    fn messages_and_images_are_received_the_same_way_gaps_counted_bad_images_refused() {
+        use shm_types::{ImageEncoding, ImageHeader, JointState, topic};
+        let prefix = format!("dpdl-test-family-{}", std::process::id());
+        let p = super::Pipeline::new(&prefix, "t").unwrap();
+        let joints = p.writer(topic::JOINT_STATE).unwrap();
+        let joint_reader = p
+            .reader(topic::JOINT_STATE, super::StreamKind::Queue(8))
+            .unwrap();
+        let images = p.image_writer(topic::CAMERA_RGB, 12).unwrap();
+        let image_reader = p.image_reader(topic::CAMERA_RGB, 8).unwrap();
+        let meta = ImageHeader::packed(2, 2, ImageEncoding::Rgb8);
+        for k in 0..4u8 {
+            joints.publish(&JointState::default()).unwrap();
+            images.publish_from_slice(&meta, &[k; 12]).unwrap();
+        }
+        // The one receive: a checked sample with the writer's header, for both kinds.
+        let first = joint_reader.receive().unwrap().expect("a joint state");
+        assert_eq!(first.wire_header().seq, 0);
+        let image = image_reader.receive().unwrap().expect("an image");
+        assert_eq!(
+            (image.wire_header().seq, image.pixels()),
+            (0, &[0u8; 12][..])
+        );
+        // Skipping two of each counts two gaps for both.
+        for _ in 0..2 {
+            let _ = joint_reader.subscriber.receive().unwrap();
+            let _ = image_reader.subscriber.receive().unwrap();
+        }
+        assert_eq!(
+            joint_reader.receive().unwrap().unwrap().wire_header().seq,
+            3
+        );
+        assert_eq!(
+            image_reader.receive().unwrap().unwrap().wire_header().seq,
+            3
+        );
+        assert_eq!((joint_reader.seq_gaps(), image_reader.seq_gaps()), (2, 2));
+        // An image unlike its header is refused by the writer, nothing sent.
+        let refused = images.publish_from_slice(&meta, &[0; 11]).unwrap_err();
+        assert!(
+            refused.to_string().contains("11 bytes, header says 12"),
+            "{refused}"
+        );
+        assert!(image_reader.receive().unwrap().is_none());
     }
 }

@@ -116,8 +116,8 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         pipeline,
         joints,
         truths,
-        mut rgb,
-        mut seg,
+        rgb,
+        seg,
         predicates,
     } = TestSim::new(&prefix);
 
@@ -274,7 +274,7 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
             pipeline,
             joints,
             truths,
-            mut rgb,
+            rgb,
             seg: _,
             predicates,
         } = TestSim::new(&prefix);

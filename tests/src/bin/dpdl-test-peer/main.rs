@@ -111,7 +111,7 @@ fn mirror(pipeline: &Pipeline, width: u32, height: u32, count: u64) -> Result<()
     let commands = pipeline.reader(topic::JOINT_COMMAND, StreamKind::Queue(8))?;
     let states = pipeline.writer(topic::JOINT_STATE)?;
     let meta = ImageHeader::packed(width, height, ImageEncoding::Rgb8);
-    let mut images = pipeline.image_writer(topic::CAMERA_RGB, meta.payload_len())?;
+    let images = pipeline.image_writer(topic::CAMERA_RGB, meta.payload_len())?;
     let waitset = pipeline.waitset()?;
     let _guard = waitset.attach_notification(&commands)?;
     ready();
