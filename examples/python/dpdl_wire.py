@@ -20,7 +20,15 @@ import iceoryx2 as iox2
 JOINTS = 9
 MAX_OBJECTS = 4
 MAX_PREDICATES = 128
+MAX_OPERATOR_ARGS = 4
 NO_OBJECT = 0xFFFFFFFF
+NO_OPERATOR = 0xFFFFFFFF
+NO_FRAME = 0xFFFFFFFFFFFFFFFF
+
+# OperatorStatus (shm_types).
+IDLE, RUNNING, GOAL_REACHED, NO_PLAN = 0, 1, 2, 3
+# DisturbanceKind (shm_types).
+TELEPORT, SET_DRAWER, DROP_HELD = 1, 2, 3
 
 # Services (shm_types::service).
 CAMERA_RGB = "camera/rgb"
@@ -72,6 +80,12 @@ class Trace(ctypes.Structure):
         ("sim_tick", ctypes.c_uint64),
     ]
 
+    def __init__(self, *args, **kwargs):
+        # Trace::EMPTY, as Rust's Default: derived from no frame yet.
+        super().__init__(*args, **kwargs)
+        if not args and "frame_seq" not in kwargs:
+            self.frame_seq = NO_FRAME
+
     @staticmethod
     def type_name():
         return "dpdl::v1::Trace"
@@ -85,9 +99,25 @@ class Header(ctypes.Structure):
         ("trace", Trace),
     ]
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if not args and "trace" not in kwargs:
+            self.trace.frame_seq = NO_FRAME
+
     @staticmethod
     def type_name():
         return "dpdl::v1::Header"
+
+
+class Message(ctypes.Structure):
+    """A wire message: starts with a `Header`. Built empty, its trace derives from no frame
+    (`Trace::EMPTY`, as Rust's `Default`): ctypes zeroes nested structures without calling
+    their `__init__`, so the message sets it."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if not args and "header" not in kwargs:
+            self.header.trace.frame_seq = NO_FRAME
 
 
 class Pose(ctypes.Structure):
@@ -96,12 +126,18 @@ class Pose(ctypes.Structure):
         ("orientation_xyzw", ctypes.c_double * 4),
     ]
 
+    def __init__(self, *args, **kwargs):
+        # Rust's Default: the identity orientation.
+        super().__init__(*args, **kwargs)
+        if not args and "orientation_xyzw" not in kwargs:
+            self.orientation_xyzw[3] = 1.0
+
     @staticmethod
     def type_name():
         return "dpdl::v1::Pose"
 
 
-class ImageHeader(ctypes.Structure):
+class ImageHeader(Message):
     _fields_ = [
         ("header", Header),
         ("width", ctypes.c_uint32),
@@ -115,7 +151,7 @@ class ImageHeader(ctypes.Structure):
         return "dpdl::v1::ImageHeader"
 
 
-class JointState(ctypes.Structure):
+class JointState(Message):
     _fields_ = [
         ("header", Header),
         ("position", ctypes.c_double * JOINTS),
@@ -128,7 +164,7 @@ class JointState(ctypes.Structure):
         return "dpdl::v1::JointState"
 
 
-class WorldTruth(ctypes.Structure):
+class WorldTruth(Message):
     _fields_ = [
         ("header", Header),
         ("object_pose", Pose * MAX_OBJECTS),
@@ -145,7 +181,7 @@ class WorldTruth(ctypes.Structure):
         return "dpdl::v1::WorldTruth"
 
 
-class PredicateState(ctypes.Structure):
+class PredicateState(Message):
     _fields_ = [
         ("header", Header),
         ("domain_hash", ctypes.c_uint64),
@@ -160,6 +196,43 @@ class PredicateState(ctypes.Structure):
         return "dpdl::v1::PredicateState"
 
 
+class OperatorCommand(Message):
+    _fields_ = [
+        ("header", Header),
+        ("domain_hash", ctypes.c_uint64),
+        ("plan_epoch", ctypes.c_uint64),
+        ("operator_index", ctypes.c_uint32),
+        ("status", ctypes.c_uint32),
+        ("args", ctypes.c_uint32 * MAX_OPERATOR_ARGS),
+        ("arg_count", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name():
+        return "dpdl::v1::OperatorCommand"
+
+
+class Disturbance(Message):
+    _fields_ = [
+        ("header", Header),
+        ("id", ctypes.c_uint64),
+        ("kind", ctypes.c_uint32),
+        ("object", ctypes.c_uint32),
+        ("pose", Pose),
+        ("drawer_opening_m", ctypes.c_double),
+    ]
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if not args and "pose" not in kwargs:
+            self.pose.orientation_xyzw[3] = 1.0  # nested: ctypes skips Pose.__init__
+
+    @staticmethod
+    def type_name():
+        return "dpdl::v1::Disturbance"
+
+
 # The Rust sizes (shm-types/README.md); a mismatch here would be refused by iceoryx2 anyway,
 # this says which type is wrong.
 for _t, _size in [
@@ -170,6 +243,8 @@ for _t, _size in [
     (JointState, 280),
     (WorldTruth, 424),
     (PredicateState, 608),
+    (OperatorCommand, 112),
+    (Disturbance, 144),
 ]:
     assert ctypes.sizeof(_t) == _size, f"{_t.type_name()}: {ctypes.sizeof(_t)} bytes, Rust has {_size}"
 
@@ -295,3 +370,113 @@ class StateWriter:
         ids = [e.id.as_value for e in self.connect_listener.try_wait()]
         if SUBSCRIBER_CONNECTED in ids:
             self.publisher.update_connections()
+
+
+# --- Codecs: the same layer as crates/codec and dpdl_disturb::wire ------------------------
+
+
+def predicate_state(table_hash, probs, compute_us, frame):
+    """The `PredicateState` answering the camera frame `frame` (an `ImageHeader`): one
+    probability per ground fact of the table `table_hash` (at most MAX_PREDICATES, the rest
+    cut), each bit set where p >= 0.5, the frame's sim time and trace, and its sequence
+    number as `trace.frame_seq` (dpdl_codec::predicate_state)."""
+    msg = PredicateState()
+    probs = list(probs)[:MAX_PREDICATES]
+    msg.domain_hash = table_hash
+    msg.count = len(probs)
+    msg.compute_us = min(int(compute_us), 0xFFFFFFFF)
+    for i, p in enumerate(probs):
+        msg.probability[i] = p
+        if p >= 0.5:
+            msg.truth[i // 64] |= 1 << (i % 64)
+    msg.header.sim_time_ns = frame.header.sim_time_ns
+    msg.header.trace = frame.header.trace  # ctypes copies the structure
+    msg.header.trace.frame_seq = frame.header.seq
+    return msg
+
+
+class Refused(ValueError):
+    """A received message that must be refused, and why (any process may write one)."""
+
+
+class OperatorTable:
+    """A ground task's operators as `OperatorCommand`s number them (dpdl_codec::OperatorTable),
+    from the JSON of `dpdl-arbiter facts --task TASK`."""
+
+    def __init__(self, table):
+        self.hash = table["table_hash"]
+        self.ops = table["operators"]
+
+    def encode(self, status, index=None, epoch=0, header=None):
+        """The command for `status` (RUNNING with the operator `index`) decided at plan
+        `epoch` on the predicates whose header is `header`."""
+        cmd = OperatorCommand()
+        if header is not None:
+            cmd.header = header
+        cmd.domain_hash = self.hash
+        cmd.plan_epoch = epoch
+        cmd.status = status
+        cmd.operator_index = NO_OPERATOR if index is None else index
+        for i in range(MAX_OPERATOR_ARGS):
+            cmd.args[i] = NO_OBJECT
+        if index is not None:
+            args = self.ops[index]["arg_objects"][:MAX_OPERATOR_ARGS]
+            for i, a in enumerate(args):
+                cmd.args[i] = a
+            cmd.arg_count = len(args)
+        return cmd
+
+    def decode(self, cmd):
+        """`(status, operator or None, index or None)` of a received command, where an
+        operator is the JSON's `{"name", "args", "arg_objects"}`; raises `Refused` as
+        `OperatorCommand::checked` refuses (another table, an unknown status, too many
+        arguments, an index outside the table)."""
+        if cmd.domain_hash != self.hash:
+            raise Refused(f"decided on another operator table (hash {cmd.domain_hash:#018x})")
+        if cmd.status not in (IDLE, RUNNING, GOAL_REACHED, NO_PLAN):
+            raise Refused(f"unknown status {cmd.status}")
+        if cmd.arg_count > MAX_OPERATOR_ARGS:
+            raise Refused(f"{cmd.arg_count} arguments, at most {MAX_OPERATOR_ARGS}")
+        if cmd.status != RUNNING:
+            return cmd.status, None, None
+        if cmd.operator_index >= len(self.ops):
+            raise Refused(f"operator {cmd.operator_index} of a table of {len(self.ops)}")
+        return cmd.status, self.ops[cmd.operator_index], cmd.operator_index
+
+
+def encode_disturbance(id, teleport=None, set_drawer_m=None, drop=False):
+    """The `Disturbance` numbered `id` that asks for one of: `teleport=(object index,
+    (x, y, z) m, (x, y, z, w) quaternion)`, `set_drawer_m=opening`, `drop=True`
+    (dpdl_disturb::wire::encode)."""
+    d = Disturbance()
+    d.id = id
+    d.object = NO_OBJECT
+    if teleport is not None:
+        obj, position, orientation = teleport
+        d.kind, d.object = TELEPORT, obj
+        d.pose.position_m[:] = list(position)
+        d.pose.orientation_xyzw[:] = list(orientation)
+    elif set_drawer_m is not None:
+        d.kind, d.drawer_opening_m = SET_DRAWER, set_drawer_m
+    elif drop:
+        d.kind = DROP_HELD
+    else:
+        raise ValueError("a disturbance is a teleport, a drawer opening or a drop")
+    return d
+
+
+def decode_disturbance(d):
+    """What a received `Disturbance` asks for: `("teleport", object, position, orientation)`,
+    `("set-drawer", opening_m)` or `("drop",)`; raises `Refused` for an unknown kind or a
+    teleport whose orientation is no unit quaternion (dpdl_disturb::wire::decode)."""
+    if d.kind == TELEPORT:
+        q = list(d.pose.orientation_xyzw)
+        norm = sum(c * c for c in q) ** 0.5
+        if not all(c == c and abs(c) != float("inf") for c in q) or abs(norm - 1.0) >= 0.1:
+            raise Refused(f"disturbance {d.id}: orientation {q} is not a unit quaternion")
+        return ("teleport", d.object, tuple(d.pose.position_m), tuple(c / norm for c in q))
+    if d.kind == SET_DRAWER:
+        return ("set-drawer", d.drawer_opening_m)
+    if d.kind == DROP_HELD:
+        return ("drop",)
+    raise Refused(f"disturbance {d.id}: unknown kind {d.kind}")

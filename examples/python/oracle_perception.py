@@ -379,18 +379,9 @@ def main():
             started = time.perf_counter_ns()
             seen = oracle.see(h.header.sim_time_ns, visible, h.width * h.height)
             probs = oracle.evaluate(j, t, seen)
-            msg = wire.PredicateState()
-            msg.domain_hash = table["table_hash"]
-            msg.count = len(probs)
-            msg.compute_us = min((time.perf_counter_ns() - started) // 1000, 0xFFFFFFFF)
+            spent_us = (time.perf_counter_ns() - started) // 1000
+            msg = wire.predicate_state(table["table_hash"], probs, spent_us, h)
             compute_us.append(msg.compute_us)
-            for i, prob in enumerate(probs):
-                msg.probability[i] = prob
-                if prob >= 0.5:
-                    msg.truth[i // 64] |= 1 << (i % 64)
-            msg.header.sim_time_ns = h.header.sim_time_ns
-            msg.header.trace = h.header.trace  # ctypes copies the structure
-            msg.header.trace.frame_seq = h.header.seq
             del rgb
             predicates.publish(msg)
             published += 1

@@ -105,6 +105,12 @@ impl OperatorTable {
         self.ops.is_empty()
     }
 
+    /// Operator `i`'s arguments as a command carries them: object indices (the domain's
+    /// object table), [`NO_OBJECT`] for a name that is no object.
+    pub fn wire_args(&self, i: usize) -> Option<&[u32]> {
+        self.args.get(i).map(Vec::as_slice)
+    }
+
     /// `choice` as a command with `header` (the header of the predicates decided on).
     pub fn encode(&self, choice: Choice, header: Header) -> OperatorCommand {
         let (status, index) = match choice.kind {

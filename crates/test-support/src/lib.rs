@@ -16,6 +16,26 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// The interpreter for the Python example nodes: `DPDL_PYTHON` if set (then it must have
+/// the `iceoryx2` and `numpy` packages: CI sets it, and a test that needs it must run),
+/// else `python3` when it has them; `None` means the caller skips, saying so.
+pub fn python() -> Option<String> {
+    let (python, required) = match std::env::var("DPDL_PYTHON") {
+        Ok(p) => (p, true),
+        Err(_) => ("python3".to_string(), false),
+    };
+    let usable = std::process::Command::new(&python)
+        .args(["-c", "import iceoryx2, numpy"])
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        usable || !required,
+        "DPDL_PYTHON={python} cannot import iceoryx2 and numpy"
+    );
+    usable.then_some(python)
+}
+
 /// A finished process's stdout followed by its stderr, printed (the test harness shows it
 /// when the test fails) and returned for the assertions' messages.
 pub fn printed(out: &std::process::Output) -> String {

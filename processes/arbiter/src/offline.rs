@@ -21,8 +21,9 @@ pub enum Command {
         #[arg(long)]
         facts: bool,
     },
-    /// Print the ground fact table as JSON (no IPC): the wire order of `PredicateState`
-    /// bits and its table hash, for perception processes written outside this workspace.
+    /// Print the ground fact and operator table as JSON (no IPC): the wire order of
+    /// `PredicateState` bits, the operators and their arguments as `OperatorCommand`s
+    /// number them, and the table hash, for processes written outside this workspace.
     Facts,
     /// Write the task as standard PDDL (domain.pddl without :run-condition, problem.pddl)
     /// into a directory, for outside planners such as Fast Downward.
@@ -99,10 +100,28 @@ pub fn print_facts(cli: &Cli) -> Result<()> {
         .iter()
         .map(|f| serde_json::json!({"predicate": f.predicate, "args": f.args}))
         .collect();
+    // The operator table too, as commands number it: a process outside this workspace
+    // decodes `OperatorCommand`s with it (examples/python/dpdl_wire.py `OperatorTable`).
+    let wire = dpdl_codec::OperatorTable::new(&t);
+    let operators: Vec<_> = t
+        .ops
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            serde_json::json!({
+                "name": o.name,
+                "args": o.args,
+                "arg_objects": wire.wire_args(i).unwrap_or_default(),
+            })
+        })
+        .collect();
+    let objects: Vec<_> = t.objects.iter().map(|o| &o.name).collect();
     let table = serde_json::json!({
         "task": task.name,
         "table_hash": t.table_hash(),
         "facts": facts,
+        "objects": objects,
+        "operators": operators,
     });
     println!("{table}");
     Ok(())

@@ -3,7 +3,7 @@
 //! in real time when the arbiter goes away and comes back.
 
 use dpdl_rt::{Pipeline, StreamKind};
-use dpdl_test_support::{TestConfig, printed, root};
+use dpdl_test_support::{TestConfig, printed, python, root};
 use shm_types::{OperatorStatus, topic};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -117,25 +117,6 @@ fn a_can_teleported_while_caged_makes_the_arbiter_fall_back_and_the_pick_succeed
             "(lift-obj potted_meat_can)"
         ]
     );
-}
-
-/// The interpreter for the Python example node: `DPDL_PYTHON` if set (then the node must
-/// run: CI sets it), else `python3` when it has the `iceoryx2` and `numpy` packages.
-fn python() -> Option<String> {
-    let (python, required) = match std::env::var("DPDL_PYTHON") {
-        Ok(p) => (p, true),
-        Err(_) => ("python3".to_string(), false),
-    };
-    let usable = Command::new(&python)
-        .args(["-c", "import iceoryx2, numpy"])
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        usable || !required,
-        "DPDL_PYTHON={python} cannot import iceoryx2 and numpy"
-    );
-    usable.then_some(python)
 }
 
 #[test]
