@@ -8,130 +8,28 @@
 //! disturbance id in the trace of its world truth).
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::Parser;
 use dpdl_codec::OperatorTable;
-use dpdl_disturb::{
-    Action, Resolved, Runner, Scenario, Target, check_teleport, object_index, resolve,
-};
+use dpdl_disturb::{Action, Runner, Scenario, Target, check_teleport, object_index, resolve};
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{Pipeline, PipelineConfig, Refused, StreamKind, monotonic_ns, shutdown};
 use dpdl_symbolic::ArbiterSettings;
 use glam::DVec3;
 use iceoryx2::prelude::*;
 use rand::SeedableRng;
-use shm_types::{Disturbance, OperatorCommand, WorldTruth, topic};
-use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use shm_types::topic;
+use std::time::Duration;
 
-#[derive(Parser)]
-#[command(about = "DPDL-RT disturbance injection", version)]
-struct Cli {
-    /// Pipeline configuration.
-    #[arg(long, default_value = "config/pipeline.toml", global = true)]
-    config: PathBuf,
-    /// Override the configured service prefix.
-    #[arg(long, global = true)]
-    prefix: Option<String>,
-    /// Seed for random places.
-    #[arg(long, default_value_t = 0, global = true)]
-    seed: u64,
-    /// How long to wait for the sim (its first world truth, then the confirmation), s.
-    #[arg(long, default_value_t = 5.0, global = true)]
-    wait_s: f64,
-    #[command(subcommand)]
-    command: Command,
-}
+mod cli;
+mod ports;
 
-#[derive(Subcommand)]
-enum Command {
-    /// Move an object at once (released if held).
-    Teleport {
-        /// Object name, as in the scene (`sugar_box`).
-        #[arg(long)]
-        object: String,
-        /// Centre and optional yaw: X,Y,Z[,YAW] (m, rad).
-        #[arg(
-            long,
-            conflicts_with = "random",
-            value_delimiter = ',',
-            allow_negative_numbers = true
-        )]
-        to: Option<Vec<f64>>,
-        /// A random free place on the counter.
-        #[arg(long)]
-        random: bool,
-    },
-    /// Shut the drawer at once.
-    CloseDrawer,
-    /// Open the drawer at once.
-    OpenDrawer {
-        /// Opening, m (default: its full travel).
-        #[arg(long)]
-        opening: Option<f64>,
-    },
-    /// Release whatever the gripper holds.
-    Drop,
-    /// Run a scripted scenario (config/scenarios/*.toml) until every event has fired.
-    Scenario {
-        /// The scenario file.
-        file: PathBuf,
-    },
-}
+use cli::{Cli, Command};
+use ports::{Ports, describe, send, truth};
 
 fn main() -> std::process::ExitCode {
     // A request the checks refuse (dpdl_disturb's errors) is refused input: nothing was sent.
     let result = run(&Cli::parse()).map(|()| true);
     dpdl_rt::exit::finish_refusing::<dpdl_disturb::DisturbError>("dpdl-disturb", result)
-}
-
-struct Ports {
-    truths: dpdl_rt::Reader<WorldTruth>,
-    operators: dpdl_rt::Reader<OperatorCommand>,
-    out: dpdl_rt::Writer<Disturbance>,
-    waitset: WaitSet<ipc::Service>,
-}
-
-fn describe(scene: &KitchenConfig, r: &Resolved) -> String {
-    match r {
-        Resolved::Teleport(i, p) => format!(
-            "teleport {} to ({:.3}, {:.3}, {:.3})",
-            scene.objects[*i].name, p.translation.x, p.translation.y, p.translation.z
-        ),
-        Resolved::SetDrawer(o) if *o <= 0.0 => "close the drawer".into(),
-        Resolved::SetDrawer(o) => format!("open the drawer to {o:.3} m"),
-        Resolved::Drop => "drop what the gripper holds".into(),
-    }
-}
-
-/// The newest world truth, waiting up to `wait` for one (a sim must be running).
-fn truth(p: &Ports, wait: Duration, prefix: &str) -> Result<WorldTruth> {
-    let deadline = Instant::now() + wait;
-    dpdl_rt::wait_until(&p.waitset, deadline, || p.truths.latest())?.with_context(|| {
-        format!(
-            "no sim is running with prefix {prefix:?} (no world truth within {wait:?}); nothing was sent"
-        )
-    })
-}
-
-/// Sends one disturbance and waits until the sim has applied it; returns the sim time.
-fn send(p: &Ports, d: &Disturbance, wait: Duration) -> Result<f64> {
-    p.out.publish(d)?;
-    let deadline = Instant::now() + wait;
-    let applied = dpdl_rt::wait_until(&p.waitset, deadline, || {
-        let mut applied = None;
-        p.truths.drain(|t| {
-            if t.header.trace.disturbance_id >= d.id {
-                applied = Some(t.header.sim_time_ns as f64 / 1e9);
-            }
-        })?;
-        anyhow::Ok(applied)
-    })?;
-    applied.with_context(|| {
-        format!(
-            "the sim did not apply disturbance {} within {wait:?} (its log says why: it refuses what it cannot apply)",
-            d.id
-        )
-    })
 }
 
 fn run(cli: &Cli) -> Result<()> {

@@ -1,0 +1,59 @@
+//! `dpdl-disturb`'s command line: one-shot disturbances and scenarios.
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(about = "DPDL-RT disturbance injection", version)]
+pub struct Cli {
+    /// Pipeline configuration.
+    #[arg(long, default_value = "config/pipeline.toml", global = true)]
+    pub config: PathBuf,
+    /// Override the configured service prefix.
+    #[arg(long, global = true)]
+    pub prefix: Option<String>,
+    /// Seed for random places.
+    #[arg(long, default_value_t = 0, global = true)]
+    pub seed: u64,
+    /// How long to wait for the sim (its first world truth, then the confirmation), s.
+    #[arg(long, default_value_t = 5.0, global = true)]
+    pub wait_s: f64,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Move an object at once (released if held).
+    Teleport {
+        /// Object name, as in the scene (`sugar_box`).
+        #[arg(long)]
+        object: String,
+        /// Centre and optional yaw: X,Y,Z[,YAW] (m, rad).
+        #[arg(
+            long,
+            conflicts_with = "random",
+            value_delimiter = ',',
+            allow_negative_numbers = true
+        )]
+        to: Option<Vec<f64>>,
+        /// A random free place on the counter.
+        #[arg(long)]
+        random: bool,
+    },
+    /// Shut the drawer at once.
+    CloseDrawer,
+    /// Open the drawer at once.
+    OpenDrawer {
+        /// Opening, m (default: its full travel).
+        #[arg(long)]
+        opening: Option<f64>,
+    },
+    /// Release whatever the gripper holds.
+    Drop,
+    /// Run a scripted scenario (config/scenarios/*.toml) until every event has fired.
+    Scenario {
+        /// The scenario file.
+        file: PathBuf,
+    },
+}

@@ -1,0 +1,127 @@
+//! `dpdl-train`'s command line.
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    about = "DPDL-RT training: the V-TCN from recorded demonstrations",
+    version
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// The high-level V-TCN: frames + joints -> the domain's predicates.
+    Perception(PerceptionArgs),
+    /// A trained model's per-fact accuracy, precision, recall and F1 on the episodes of
+    /// a data directory (e.g. scenes of evaluation seeds, labelled by the oracle).
+    Evaluate {
+        /// The model directory.
+        #[arg(long, default_value = "models/vtcn-perception")]
+        model: PathBuf,
+        #[command(flatten)]
+        data: DataArgs,
+        /// Write the metrics as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Only build the training cache of a data directory.
+    Cache {
+        #[command(flatten)]
+        data: DataArgs,
+        /// Input size, px.
+        #[arg(long, default_value_t = 96)]
+        input_px: usize,
+    },
+}
+
+/// Where a frame's labels come from.
+#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Labels {
+    /// The ground-truth predicates of the frame's tick, computed from the recorded world
+    /// truth and joint state (the paper's Oracle, with today's `[predicates]`): right
+    /// whichever perception ran while recording (DAgger-style data from closed-loop runs
+    /// of a learned perception).
+    Truth,
+    /// The predicates published while recording.
+    Recorded,
+}
+
+impl Labels {
+    pub fn word(self) -> &'static str {
+        match self {
+            Labels::Truth => "truth",
+            Labels::Recorded => "recorded",
+        }
+    }
+}
+
+/// The episodes a command reads.
+#[derive(clap::Args)]
+pub struct DataArgs {
+    /// Directory of MCAP episodes (scripts/collect's output); repeat to train on several.
+    /// The episodes index.json flags as failed are left out of a directory recorded with
+    /// the oracle perception (the expert stuck in one situation), and kept from one
+    /// recorded with a learned perception (its failures are what it must learn).
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
+    /// Where the labels come from.
+    #[arg(long, value_enum, default_value = "truth")]
+    pub labels: Labels,
+    /// The kitchen scene whose predicate definitions make the truth labels.
+    #[arg(long, default_value = "config/kitchen.toml")]
+    pub scene: PathBuf,
+}
+
+#[derive(clap::Args)]
+pub struct PerceptionArgs {
+    #[command(flatten)]
+    pub data: DataArgs,
+    /// Where the model, its manifest, metrics, curves and checkpoints go.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 12)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// CPU threads (RAYON_NUM_THREADS; default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Continue the run checkpointed in --out.
+    #[arg(long)]
+    pub resume: bool,
+    /// A tiny network (32 px) for tests: seconds on a few episodes.
+    #[arg(long)]
+    pub quick: bool,
+    /// Share of episodes held out for validation.
+    #[arg(long, default_value_t = 0.15)]
+    pub validation: f64,
+    /// Input size, px (a multiple of 32).
+    #[arg(long)]
+    pub input_px: Option<usize>,
+    /// Cap of the weight on a fact's positive frames (1: unweighted).
+    #[arg(long, default_value_t = 8.0)]
+    pub pos_weight_max: f64,
+    /// Share of training samples whose joint input is zeroed (modality dropout), so the
+    /// network learns from the image what the image shows.
+    #[arg(long, default_value_t = 0.0)]
+    pub joint_dropout: f64,
+    /// Standard deviation of a Gaussian offset on each training sample's arm joints, rad
+    /// (the start pose must not identify the scene).
+    #[arg(long, default_value_t = 0.0)]
+    pub joint_noise_rad: f64,
+    /// Fine-tune: start from this model directory's weights (same architecture and fact
+    /// table) instead of random ones. Its provenance goes into the new manifest.
+    #[arg(long, value_name = "MODEL_DIR")]
+    pub init: Option<PathBuf>,
+}

@@ -1,0 +1,213 @@
+//! The data sets a training reads: the episodes of the data directories and their
+//! training cache, the truth table of recorded labels, and what the manifest says of them.
+
+use anyhow::{Context, Result};
+use dpdl_kitchen::FactTable;
+use dpdl_rt::Refused;
+use dpdl_vtcn::cache::{self, Cache};
+use dpdl_vtcn::train::{self};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+use crate::cli::*;
+
+/// The cache of one data directory is in it; the cache of several is in the first, named
+/// after the others; recorded labels are a cache of their own.
+pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
+    let others: String = data
+        .data
+        .iter()
+        .skip(1)
+        .map(|d| {
+            format!(
+                "+{}",
+                d.file_name().map_or("".into(), |n| n.to_string_lossy())
+            )
+        })
+        .collect();
+    let labels = match data.labels {
+        Labels::Truth => "",
+        Labels::Recorded => "-recorded",
+    };
+    data.data[0].join(format!("cache-{input_px}px{others}{labels}"))
+}
+
+/// The episode files of a data directory, sorted, less the failed episodes of an oracle
+/// recording (see [`DataArgs::data`]).
+pub fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(data)
+        .with_context(|| format!("reading {}", data.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    let index = data.join("index.json");
+    if let Ok(text) = std::fs::read_to_string(&index) {
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("reading {}", index.display()))?;
+        // Collections older than the `perception` key were all made with the oracle.
+        let perception = v["perception"].as_str().unwrap_or("oracle");
+        let failed: Vec<String> = v["episodes"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter(|e| e["success"] == serde_json::Value::Bool(false))
+                    .filter_map(|e| e["file"].as_str().map(str::to_string))
+                    .collect()
+            })
+            .unwrap_or_default();
+        if perception != "oracle" {
+            eprintln!(
+                "dpdl-train: keeping the {} failed episode(s) of {} (recorded with the {perception} perception)",
+                failed.len(),
+                data.display()
+            );
+        } else if !failed.is_empty() {
+            eprintln!(
+                "dpdl-train: leaving out {} failed episode(s) flagged in {}: {}",
+                failed.len(),
+                index.display(),
+                failed.join(", ")
+            );
+            files.retain(|f| {
+                let name = f.file_name().map(|n| n.to_string_lossy().into_owned());
+                !name.is_some_and(|n| failed.contains(&n))
+            });
+        }
+    }
+    if files.is_empty() {
+        return Err(Refused::new(format!(
+            "{} has no .mcap episodes (scripts/collect makes them)",
+            data.display()
+        ))
+        .into());
+    }
+    Ok(files)
+}
+
+/// The cache of `data`, built first when it is missing or stale (other episodes, labels or
+/// sizes).
+pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cache> {
+    let mut files: Vec<(PathBuf, usize)> = Vec::new();
+    for (group, dir) in data.data.iter().enumerate() {
+        files.extend(episodes(dir)?.into_iter().map(|f| (f, group)));
+    }
+    let dir = cache_dir(data, input_px);
+    if let Ok(c) = Cache::open(&dir)
+        && c.header.episodes.len() == files.len()
+        && c.header.target_px == target_px
+        && c.header.labels == data.labels.word()
+    {
+        return Ok(c);
+    }
+    let truth = truth_table(data, &files)?;
+    // Episodes are read in order, frame after frame: the tracker's window (`obj-tracked`)
+    // spans an episode's recorded frames, and each episode's sim time starting again at 0
+    // resets it.
+    let tracker = truth
+        .as_ref()
+        .map(|t| std::cell::RefCell::new(dpdl_kitchen::Tracker::new(t.scene())));
+    let labeler = |s: &dpdl_dataset::Sample<'_>| match (&truth, &tracker) {
+        (Some(t), Some(tracker)) => {
+            let (js, wt) = s.truth?;
+            let f = s.frames.last()?;
+            let h = &f.header;
+            let ids = f.seg.as_deref()?;
+            let seg = dpdl_kitchen::SegImage {
+                ids,
+                width: h.width as usize,
+                height: h.height as usize,
+                stride: ids.len() / (h.height as usize).max(1),
+            };
+            let seen = tracker.borrow_mut().see_image(h.header.sim_time_ns, &seg);
+            t.eval_wire(js, wt, Some(&seen))
+        }
+        _ => Some(s.labels.clone()),
+    };
+    let bar = ProgressBar::new(files.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "cache {bar:30} {pos}/{len} episodes, {elapsed} ({eta} left) {msg}",
+        )
+        .context("progress style")?,
+    );
+    let t0 = std::time::Instant::now();
+    let header = cache::build(
+        &files,
+        &dir,
+        input_px,
+        target_px,
+        (data.labels.word(), &labeler),
+        |n, p| {
+            bar.set_position(n as u64);
+            bar.set_message(
+                p.file_name()
+                    .map_or(String::new(), |f| f.to_string_lossy().into_owned()),
+            );
+        },
+    )?;
+    bar.finish_and_clear();
+    eprintln!(
+        "dpdl-train: cache {} built: {} episodes, {} frames ({} labels, {} frames without them left out), {:.0} MB, {:.1} s",
+        dir.display(),
+        header.episodes.len(),
+        header.frames(),
+        header.labels,
+        header.unlabelled,
+        (header.frames() * header.record_len()) as f64 / 1e6,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(Cache::open(&dir)?)
+}
+
+/// `--labels truth`: the fact table that labels each frame from its recorded truth
+/// (`None`: the recorded labels are used).
+pub fn truth_table(data: &DataArgs, files: &[(PathBuf, usize)]) -> Result<Option<FactTable>> {
+    Ok(match data.labels {
+        Labels::Truth => {
+            let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
+                .with_context(|| format!("--scene {}", data.scene.display()))?;
+            let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
+            Some(FactTable::from_names(scene, &facts).with_context(|| {
+                format!(
+                    "labelling the facts of {} from the truth",
+                    files[0].0.display()
+                )
+            })?)
+        }
+        Labels::Recorded => None,
+    })
+}
+
+/// What the model was trained on, for its manifest.
+pub fn data_summary(
+    a: &PerceptionArgs,
+    cache: &Cache,
+    state: &train::TrainState,
+    seeds: &[u64],
+) -> serde_json::Value {
+    let mut tasks: Vec<&str> = cache
+        .header
+        .episodes
+        .iter()
+        .map(|e| e.task.as_str())
+        .collect();
+    tasks.sort();
+    tasks.dedup();
+    let val_frames: usize = state
+        .validation_episodes
+        .iter()
+        .map(|&e| cache.header.episodes[e].len)
+        .sum();
+    serde_json::json!({
+        "seed_range": [seeds.iter().min(), seeds.iter().max()],
+        "episodes": cache.header.episodes.len(),
+        "validation_episodes": state.validation_episodes.len(),
+        "frames": cache.header.frames(),
+        "validation_frames": val_frames,
+        "tasks": tasks,
+        "cache_input_px": cache.header.input_px,
+        "dirs": a.data.data,
+        "labels": cache.header.labels,
+    })
+}

@@ -1,0 +1,221 @@
+//! `dpdl-train perception`: the training run, its fine-tuning start and its progress bar.
+
+use anyhow::{Context, Result};
+use dpdl_rt::Refused;
+use dpdl_vtcn::cache::Cache;
+use dpdl_vtcn::train::{self, Event, TrainOptions};
+use dpdl_vtcn::{Manifest, VtcnConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
+use crate::FIRST_TRAINING_SEED;
+use crate::cli::*;
+use crate::data::*;
+use crate::ship::*;
+
+/// Trains the high-level V-TCN on the episodes of `a.data` and ships it to `a.out`.
+pub fn perception(a: &PerceptionArgs) -> Result<()> {
+    if let Some(t) = a.threads {
+        // Before burn's first use: its thread pool reads this once.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
+    }
+    let input_px = checked_input_px(a)?;
+    let cache = open_cache(&a.data, input_px, input_px / 2)?;
+    let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
+    if let Some(e) = cache
+        .header
+        .episodes
+        .iter()
+        .find(|e| e.seed < FIRST_TRAINING_SEED)
+    {
+        return Err(Refused::new(format!(
+            "{} is from scene seed {}: seeds below {FIRST_TRAINING_SEED} are evaluation scenes and are never trained on",
+            e.file, e.seed
+        ))
+        .into());
+    }
+    let facts = cache.header.facts.len();
+    let mut architecture = if a.quick {
+        VtcnConfig::tiny(facts)
+    } else {
+        VtcnConfig::shipped(facts)
+    };
+    architecture.input_px = input_px;
+    let init = fine_tune_from(a, &cache, &architecture)?;
+    let options = TrainOptions {
+        architecture,
+        epochs: a.epochs,
+        batch: a.batch,
+        lr: a.lr,
+        seed: a.seed,
+        validation_fraction: a.validation,
+        pos_weight_max: a.pos_weight_max,
+        init: init.as_ref().map(|(copy, _)| copy.clone()),
+        joint_dropout: a.joint_dropout,
+        joint_noise_rad: a.joint_noise_rad,
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let t0 = std::time::Instant::now();
+    let mut progress = TrainProgress::new(a.epochs)?;
+    let state = train::train(&cache, &a.out, &options, a.resume, &mut |e| progress.on(e))?;
+    progress.bar.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+    ship(a, &cache, &state, &seeds, wall_s, init.map(|(_, p)| p))
+}
+
+/// The input size, once the numeric flags are checked.
+pub fn checked_input_px(a: &PerceptionArgs) -> Result<usize> {
+    if a.epochs == 0
+        || a.batch == 0
+        || a.lr.is_nan()
+        || a.lr <= 0.0
+        || !(0.0..1.0).contains(&a.validation)
+        || !(0.0..=1.0).contains(&a.joint_dropout)
+        || !(0.0..=1.0).contains(&a.joint_noise_rad)
+    {
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]")
+        .into());
+    }
+    let probe = VtcnConfig::shipped(1);
+    let tiny = VtcnConfig::tiny(1);
+    let input_px = a.input_px.unwrap_or(if a.quick {
+        tiny.input_px
+    } else {
+        probe.input_px
+    });
+    if input_px < 32 || !input_px.is_multiple_of(32) {
+        return Err(Refused::new(format!("--input-px {input_px} must be a multiple of 32")).into());
+    }
+    Ok(input_px)
+}
+
+/// Fine-tuning (`--init DIR`): the starting model must be this very network, for these
+/// facts. Its weights are copied first, since `--out` may be the same directory; returns
+/// the copy and where it came from, for the manifest.
+pub fn fine_tune_from(
+    a: &PerceptionArgs,
+    cache: &Cache,
+    architecture: &VtcnConfig,
+) -> Result<Option<(PathBuf, serde_json::Value)>> {
+    Ok(match &a.init {
+        Some(dir) => {
+            let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
+            m.check_facts(&cache.header.facts, dir)
+                .map_err(|e| Refused::new(e.to_string()))?;
+            if m.architecture != *architecture {
+                return Err(Refused::new(format!(
+                    "--init {}: its architecture {:?} is not the one trained here {:?}",
+                    dir.display(),
+                    m.architecture,
+                    architecture
+                ))
+                .into());
+            }
+            std::fs::create_dir_all(&a.out)
+                .with_context(|| format!("creating {}", a.out.display()))?;
+            let copy = a.out.join("init.bpk");
+            if !(a.resume && copy.exists()) {
+                std::fs::copy(dir.join("model.bpk"), &copy).with_context(|| {
+                    format!(
+                        "copying {} to {}",
+                        dir.join("model.bpk").display(),
+                        copy.display()
+                    )
+                })?;
+            }
+            let provenance = serde_json::json!({
+                "from": dir, "command": m.command, "commit": m.commit, "data": m.data,
+                "metrics": m.metrics, "init": m.init,
+            });
+            Some((copy, provenance))
+        }
+        None => None,
+    })
+}
+
+/// Training's progress on the terminal: a bar over each epoch's batches (a line every
+/// tenth of an epoch when stderr is a log file), and each epoch's validation.
+pub struct TrainProgress {
+    pub bar: ProgressBar,
+    pub t0: std::time::Instant,
+    pub steps: usize,
+    pub epochs: usize,
+}
+
+impl TrainProgress {
+    pub fn new(epochs: usize) -> Result<Self> {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "epoch {prefix} {bar:25} {pos}/{len} [{elapsed} < {eta}] {per_sec} {msg}",
+            )
+            .context("progress style")?,
+        );
+        Ok(Self {
+            bar,
+            t0: std::time::Instant::now(),
+            steps: 0,
+            epochs,
+        })
+    }
+
+    pub fn on(&mut self, e: Event) {
+        let (bar, epochs) = (&self.bar, self.epochs);
+        match e {
+            Event::Start {
+                epoch,
+                steps: s,
+                train_samples,
+                validation_samples,
+            } => {
+                self.steps = s;
+                eprintln!(
+                    "dpdl-train: {train_samples} training and {validation_samples} validation samples, {s} batches an epoch, from epoch {epoch}"
+                );
+                bar.set_length(s as u64);
+            }
+            Event::Step {
+                epoch, step, loss, ..
+            } => {
+                bar.set_prefix(format!("{epoch}/{epochs}"));
+                bar.set_position(step as u64);
+                let msg = format!(
+                    "loss {:.3} (depth {:.4} seg {:.3} pred {:.4} kl {:.1})",
+                    loss.total, loss.depth, loss.seg, loss.pred, loss.kl
+                );
+                // Not a terminal (a log file): a line every tenth of an epoch instead of a bar.
+                let steps = self.steps;
+                if bar.is_hidden() && step % (steps / 10).max(1) == 0 {
+                    let s = self.t0.elapsed().as_secs_f64();
+                    eprintln!("epoch {epoch}/{epochs} batch {step}/{steps}, {s:.0} s in: {msg}");
+                }
+                bar.set_message(msg);
+            }
+            Event::Validating { epoch } => bar.set_message(format!("validating epoch {epoch}")),
+            Event::Epoch(r) => {
+                let worst: Vec<String> = (r.validation.worst(3).iter())
+                    .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
+                    .collect();
+                let line = format!(
+                    "epoch {}: train loss {:.4}, validation loss {:.4}, accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}, {:.1} samples/s; worst: {}",
+                    r.epoch,
+                    r.train.total,
+                    r.validation.loss.total,
+                    r.validation.accuracy,
+                    r.validation.mean_f1,
+                    r.validation.frame_accuracy,
+                    r.samples_per_s,
+                    worst.join(", ")
+                );
+                // println draws above the bar, and not at all when the bar is hidden (a log).
+                if bar.is_hidden() {
+                    eprintln!("{line}")
+                } else {
+                    bar.println(line)
+                }
+                bar.reset();
+                bar.set_length(self.steps as u64);
+            }
+        }
+    }
+}
