@@ -9,14 +9,17 @@
 //! `plan` mode (no IPC): prints a task's plan and every operator's entry and run
 //! conditions, or plans any PDDL domain/problem of the supported subset.
 
+mod loaded;
 mod offline;
 mod serve;
 mod trace;
 
+pub(crate) use loaded::{Loaded, load};
+
 use anyhow::{Context, Result};
 use clap::Parser;
-use dpdl_rt::{Mode, Pipeline, PipelineArgs, PipelineConfig, StreamKind};
-use dpdl_symbolic::{ArbiterSettings, Domain, GroundTask, SearchKind, Task, TaskWorld};
+use dpdl_rt::{Mode, Pipeline, PipelineArgs, StreamKind};
+use dpdl_symbolic::SearchKind;
 use offline::Command;
 use shm_types::topic;
 use std::io::Write;
@@ -72,37 +75,6 @@ fn main() -> std::process::ExitCode {
         None => run(&cli),
     };
     dpdl_rt::exit::finish("dpdl-arbiter", result.map(|()| true))
-}
-
-/// Loads the configuration and the task named on the command line (or configured).
-pub(crate) fn load(cli: &Cli) -> Result<Loaded> {
-    let config = cli.pipeline.load()?;
-    let settings: ArbiterSettings = config.section()?;
-    let name = cli.task.clone().unwrap_or_else(|| settings.task.clone());
-    let TaskWorld {
-        domain,
-        task,
-        ground,
-    } = settings.task_world(&config.dir, &name)?;
-    let search = cli.search.unwrap_or(settings.search);
-    Ok(Loaded {
-        config,
-        settings,
-        domain,
-        task,
-        ground,
-        search,
-    })
-}
-
-/// The configuration, the arbiter's settings and the task to run.
-pub(crate) struct Loaded {
-    config: PipelineConfig,
-    settings: ArbiterSettings,
-    domain: Domain,
-    task: Task,
-    ground: GroundTask,
-    search: SearchKind,
 }
 
 fn run(cli: &Cli) -> Result<()> {

@@ -28,20 +28,17 @@ fn unhex<T: shm_types::Message>(text: &Value) -> T {
     from_wire_bytes(&bytes).expect("the type's size")
 }
 
-#[test]
-fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
-    let Some(python) = python() else {
-        eprintln!("skipped: no Python with the iceoryx2 and numpy packages (set DPDL_PYTHON)");
-        return;
-    };
-    let task = "put-away-both";
-    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-arbiter"))
-        .current_dir(root())
-        .args(["facts", "--task", task])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", printed(&out));
-    let table_json: Value = serde_json::from_slice(&out.stdout).unwrap();
+/// What the Rust codecs encoded, and what they were given (the cases for Python).
+struct Rust {
+    table: OperatorTable,
+    predicates: PredicateState,
+    commands: Vec<OperatorCommand>,
+    received: Vec<OperatorCommand>,
+    disturbances: Vec<Disturbance>,
+    refused_disturbances: [Disturbance; 2],
+}
+
+fn in_rust(task: &str, table_json: Value) -> (Rust, Value) {
     let domain = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
     let problem = Task::load(root().join(format!("config/tasks/{task}.toml")), &domain).unwrap();
     let ground = GroundTask::new(&domain, &problem.problem).unwrap();
@@ -120,9 +117,22 @@ fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
         ],
         "disturbance_bytes": sent_disturbances,
     });
+    let rust = Rust {
+        table,
+        predicates,
+        commands,
+        received,
+        disturbances,
+        refused_disturbances: [not_unit, unknown],
+    };
+    (rust, cases)
+}
+
+/// Python's encodings of the cases and its decodings of Rust's messages.
+fn in_python(python: &str, cases: &Value) -> Value {
     let file = std::env::temp_dir().join(format!("dpdl-codecs-{}.json", std::process::id()));
     std::fs::write(&file, cases.to_string()).unwrap();
-    let out = Command::new(&python)
+    let out = Command::new(python)
         .arg(root().join("tests/python/codec_check.py"))
         .arg(&file)
         .output()
@@ -130,6 +140,32 @@ fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
     let _ = std::fs::remove_file(&file);
     assert!(out.status.success(), "{}", printed(&out));
     let py: Value = serde_json::from_slice(&out.stdout).unwrap();
+    py
+}
+
+#[test]
+fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
+    let Some(python) = python() else {
+        eprintln!("skipped: no Python with the iceoryx2 and numpy packages (set DPDL_PYTHON)");
+        return;
+    };
+    let task = "put-away-both";
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-arbiter"))
+        .current_dir(root())
+        .args(["facts", "--task", task])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", printed(&out));
+    let (rust, cases) = in_rust(task, serde_json::from_slice(&out.stdout).unwrap());
+    let py = in_python(&python, &cases);
+    let Rust {
+        table,
+        predicates,
+        commands,
+        received,
+        disturbances,
+        refused_disturbances: [not_unit, unknown],
+    } = rust;
 
     // Python encodes what Rust encodes, byte for byte.
     let py_predicates: PredicateState = unhex(&py["predicates"]);

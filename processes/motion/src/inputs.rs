@@ -38,6 +38,9 @@ pub struct Inputs<'a> {
     pub joints: Option<JointState>,
     pub truth: Option<WorldTruth>,
     pub operator: Option<OperatorCommand>,
+    /// What `operator` asks, decoded once when it arrived (control ticks run far more
+    /// often than decisions change).
+    asked: Ask,
     pub watchdog: Watchdog,
     /// Realtime with rate-aware waits: told when each decision was published.
     pub anticipate: Option<Anticipator>,
@@ -57,6 +60,7 @@ impl<'a> Inputs<'a> {
             joints: None,
             truth: None,
             operator: None,
+            asked: Ask::Hold,
             watchdog,
             anticipate,
             refused: Refusals::new("dpdl-motion", "an operator command"),
@@ -78,11 +82,12 @@ impl<'a> Inputs<'a> {
         let mut got = None;
         p.operator_commands
             .drain(|o| match self.operators.decode(o) {
-                Ok(_) => got = Some(*o),
+                Ok(d) => got = Some((*o, asks(d))),
                 Err(e) => self.refused.log(format_args!("{e}")),
             })?;
-        if let Some(o) = got {
+        if let Some((o, asked)) = got {
             self.operator = Some(o);
+            self.asked = asked;
             self.watchdog.fed(Stream::Operator, monotonic_ns());
             if let Some(a) = self.anticipate.as_mut() {
                 a.arrived(o.header.publish_ns);
@@ -122,19 +127,24 @@ impl<'a> Inputs<'a> {
         })
     }
 
-    /// What the newest command asks (hold without one).
+    /// What the newest command asks (hold without one). Never an error: a command is
+    /// checked when it arrives, and one that must be refused is never kept.
     pub fn ask(&self) -> Result<Ask, String> {
-        let Some(cmd) = &self.operator else {
-            return Ok(Ask::Hold);
-        };
-        let d = self.operators.decode(cmd).map_err(|e| e.to_string())?;
-        Ok(match (d.status, d.op) {
-            (OperatorStatus::Running, Some(o)) => Ask::Run(OperatorKey {
-                name: o.name.clone(),
-                args: o.args.clone(),
-            }),
-            (OperatorStatus::GoalReached, _) => Ask::Finish,
-            _ => Ask::Hold,
+        Ok(match self.operator {
+            Some(_) => self.asked.clone(),
+            None => Ask::Hold,
         })
+    }
+}
+
+/// What a checked command asks of motion.
+fn asks(d: dpdl_codec::Decoded<'_>) -> Ask {
+    match (d.status, d.op) {
+        (OperatorStatus::Running, Some(o)) => Ask::Run(OperatorKey {
+            name: o.name.clone(),
+            args: o.args.clone(),
+        }),
+        (OperatorStatus::GoalReached, _) => Ask::Finish,
+        _ => Ask::Hold,
     }
 }

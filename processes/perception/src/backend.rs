@@ -1,8 +1,11 @@
 //! Perception backends: what turns a camera frame (and, for the oracle alone, privileged
 //! truth) into predicate probabilities.
 
-use anyhow::Context;
+use anyhow::{Context, Result, bail};
 use dpdl_kitchen::{FactTable, KitchenConfig, ObjectPermanence, Tracker};
+use dpdl_rt::PipelineConfig;
+use dpdl_symbolic::ArbiterSettings;
+use shm_types::MAX_PREDICATES;
 use shm_types::{ImageHeader, JointState, PredicateState, WorldTruth};
 use std::path::Path;
 
@@ -231,6 +234,24 @@ impl Perceiver {
         let compute_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
         dpdl_codec::predicate_state(self.hash, &probs, compute_us, frame.header)
     }
+}
+
+/// The domain's ground facts in wire order and their table's hash. They do not depend on
+/// the task (the kitchen's things are domain constants): the configured task's grounding
+/// gives them.
+pub fn ground_facts(config: &PipelineConfig) -> Result<(GroundFacts, u64)> {
+    let arbiter: ArbiterSettings = config.section()?;
+    let ground = arbiter.task_world(&config.dir, &arbiter.task)?.ground;
+    if ground.facts.len() > MAX_PREDICATES {
+        bail!(
+            "the domain has {} ground facts; the wire carries at most {MAX_PREDICATES}",
+            ground.facts.len()
+        );
+    }
+    let facts = (ground.facts.iter())
+        .map(|f| (f.predicate.clone(), f.args.clone()))
+        .collect();
+    Ok((facts, ground.table_hash()))
 }
 
 #[cfg(test)]

@@ -13,18 +13,14 @@ mod images;
 mod pairing;
 mod serve;
 
-use anyhow::{Context, Result, bail};
-use backend::{Backend, BackendKind, GroundFacts, Perceiver};
+use anyhow::{Context, Result};
+use backend::{Backend, BackendKind, Perceiver, ground_facts};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{
-    Pipeline, PipelineArgs, PipelineConfig, Refusals, monotonic_ns, shutdown, wait_for_input,
-};
-use dpdl_symbolic::ArbiterSettings;
+use dpdl_rt::{Pipeline, PipelineArgs, Refusals, monotonic_ns, shutdown, wait_for_input};
 use images::ExpectedImage;
 use pairing::Pairing;
 use serve::{Perception, Ports};
-use shm_types::MAX_PREDICATES;
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -143,22 +139,4 @@ fn run(cli: &Cli) -> Result<()> {
         p.refused.count()
     );
     Ok(())
-}
-
-/// The domain's ground facts in wire order and their table's hash. They do not depend on
-/// the task (the kitchen's things are domain constants): the configured task's grounding
-/// gives them.
-fn ground_facts(config: &PipelineConfig) -> Result<(GroundFacts, u64)> {
-    let arbiter: ArbiterSettings = config.section()?;
-    let ground = arbiter.task_world(&config.dir, &arbiter.task)?.ground;
-    if ground.facts.len() > MAX_PREDICATES {
-        bail!(
-            "the domain has {} ground facts; the wire carries at most {MAX_PREDICATES}",
-            ground.facts.len()
-        );
-    }
-    let facts = (ground.facts.iter())
-        .map(|f| (f.predicate.clone(), f.args.clone()))
-        .collect();
-    Ok((facts, ground.table_hash()))
 }

@@ -9,14 +9,18 @@
 //! numbers are this publisher's own, and a frame's capture time is the moment it is
 //! replayed. `--zero-truth` keeps each truth's header and blanks the rest.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Parser;
-use dpdl_dataset::{Episode, ImageKind};
-use dpdl_rt::clock::monotonic_ns;
+use dpdl_dataset::Episode;
 use dpdl_rt::{Pipeline, PipelineConfig, shutdown};
-use shm_types::{ImageEncoding, ImageHeader, JointState, WorldTruth, service, topic};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+
+mod schedule;
+mod writers;
+
+use schedule::schedule;
+use writers::{Writers, wait_for_readers};
 
 #[derive(Parser)]
 #[command(about = "DPDL-RT replay: a recorded episode back on the wire", version)]
@@ -41,13 +45,6 @@ struct Cli {
     /// to read the truth is checked against.
     #[arg(long)]
     zero_truth: bool,
-}
-
-/// One thing to publish, in the order the sim published them.
-enum Event<'a> {
-    Joint(&'a JointState),
-    Truth(&'a WorldTruth),
-    Image(ImageKind, ImageHeader, &'a [u8]),
 }
 
 fn main() -> std::process::ExitCode {
@@ -118,134 +115,4 @@ fn run(cli: &Cli) -> Result<()> {
         start.elapsed().as_secs_f64()
     );
     Ok(())
-}
-
-/// Everything to publish as (sim time, order within a tick, event), in the order the sim
-/// published it: a tick's joint state and truth first, then its frame's RGB, depth and
-/// segmentation.
-fn schedule(ep: &Episode) -> Vec<(u64, u8, Event<'_>)> {
-    // (sim time, order within a tick, event): state first, then the frame's images.
-    let mut events: Vec<(u64, u8, Event)> = Vec::new();
-    for j in &ep.joint_states {
-        events.push((j.header.sim_time_ns, 0, Event::Joint(j)));
-    }
-    for t in &ep.truths {
-        events.push((t.header.sim_time_ns, 1, Event::Truth(t)));
-    }
-    for f in &ep.frames {
-        let t = f.header.header.sim_time_ns;
-        events.push((t, 2, Event::Image(ImageKind::Rgb, f.header, &f.rgb)));
-        let with = |encoding| {
-            let mut h = ImageHeader::packed(f.header.width, f.header.height, encoding);
-            h.header = f.header.header;
-            h
-        };
-        if let Some(d) = &f.depth {
-            events.push((
-                t,
-                3,
-                Event::Image(ImageKind::Depth, with(ImageEncoding::DepthF32M), d),
-            ));
-        }
-        if let Some(s) = &f.seg {
-            events.push((
-                t,
-                4,
-                Event::Image(ImageKind::Seg, with(ImageEncoding::SegU8), s),
-            ));
-        }
-    }
-    events.sort_by_key(|(t, order, _)| (*t, *order));
-    events
-}
-
-/// Waits (at most 30 s) until `n` readers subscribed to the RGB camera, the joint states
-/// and the world truth each; `false` when a shutdown was asked for meanwhile.
-fn wait_for_readers(pipeline: &Pipeline, n: usize) -> Result<bool> {
-    let waited = Instant::now();
-    let fewest = || -> Result<usize> {
-        Ok(pipeline
-            .image_subscribers(topic::CAMERA_RGB)?
-            .min(pipeline.subscribers(topic::JOINT_STATE)?)
-            .min(pipeline.subscribers(topic::WORLD_TRUTH)?))
-    };
-    while fewest()? < n {
-        if shutdown::requested() {
-            return Ok(false);
-        }
-        if waited.elapsed() > Duration::from_secs(30) {
-            bail!(
-                "fewer than {} readers on {}, {} and {} after 30 s",
-                n,
-                service::CAMERA_RGB,
-                service::JOINT_STATE,
-                service::WORLD_TRUTH
-            );
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    Ok(true)
-}
-
-/// What the replay publishes on: the sim's services.
-struct Writers {
-    joints: dpdl_rt::Writer<JointState>,
-    truths: dpdl_rt::Writer<WorldTruth>,
-    images: [(ImageKind, dpdl_rt::ImageWriter); 3],
-}
-
-impl Writers {
-    /// The writers, images of `frame_bytes` at most (depth twice that).
-    fn open(pipeline: &Pipeline, frame_bytes: usize) -> Result<Self> {
-        Ok(Self {
-            joints: pipeline.writer(topic::JOINT_STATE)?,
-            truths: pipeline.writer(topic::WORLD_TRUTH)?,
-            images: [
-                (
-                    ImageKind::Rgb,
-                    pipeline.image_writer(topic::CAMERA_RGB, frame_bytes)?,
-                ),
-                (
-                    ImageKind::Depth,
-                    pipeline.image_writer(topic::CAMERA_DEPTH, frame_bytes * 2)?,
-                ),
-                (
-                    ImageKind::Seg,
-                    pipeline.image_writer(topic::CAMERA_SEG, frame_bytes)?,
-                ),
-            ],
-        })
-    }
-
-    /// Publishes one recorded message (`zero_truth`: a truth's header alone); a frame's
-    /// capture time is now.
-    fn publish(&mut self, event: &Event, zero_truth: bool) -> Result<()> {
-        match event {
-            Event::Joint(j) => {
-                self.joints.publish(j)?;
-            }
-            Event::Truth(w) if zero_truth => {
-                self.truths.publish(&WorldTruth {
-                    header: w.header,
-                    object_count: w.object_count,
-                    attached_object: shm_types::NO_OBJECT,
-                    ..Default::default()
-                })?;
-            }
-            Event::Truth(w) => {
-                self.truths.publish(w)?;
-            }
-            Event::Image(kind, header, pixels) => {
-                let mut h = *header;
-                h.header.trace.frame_capture_ns = monotonic_ns();
-                let (_, writer) = self
-                    .images
-                    .iter_mut()
-                    .find(|(k, _)| k == kind)
-                    .context("every image kind has a writer")?;
-                writer.publish_from_slice(&h, pixels)?;
-            }
-        }
-        Ok(())
-    }
 }
