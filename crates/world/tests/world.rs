@@ -118,6 +118,17 @@ fn the_drawer_stops_at_its_limits() {
     assert!((nudged - 0.1).abs() < 3e-3, "nudged to {nudged}");
 }
 
+/// Shuts the fingers with the arm in its home posture and waits half a second; returns
+/// that command, for the test to change.
+fn close_fingers(w: &mut World, c: &KitchenConfig) -> [f64; 9] {
+    let mut target = c.robot.home;
+    target[7] = 0.0;
+    target[8] = 0.0;
+    w.command(&target);
+    run(w, 120);
+    target
+}
+
 #[test]
 fn grasp_attaches_carries_and_releases_and_the_object_falls_onto_the_counter() {
     let (c, mut w) = near_counter(3);
@@ -129,11 +140,7 @@ fn grasp_attaches_carries_and_releases_and_the_object_falls_onto_the_counter() {
     let center = tcp.translation - DVec3::Z * (c.objects[0].size_m[2] / 2.0 - 0.03);
     let pose = DAffine3::from_rotation_translation(DQuat::from_rotation_z(yaw), center);
     w.teleport(0, &pose).unwrap();
-    let mut target = c.robot.home;
-    target[7] = 0.0;
-    target[8] = 0.0;
-    w.command(&target);
-    run(&mut w, 120);
+    let mut target = close_fingers(&mut w, &c);
     let t = w.truth();
     assert_eq!(t.attached, Some(0), "the sugar box is held");
     assert!(
@@ -190,11 +197,7 @@ fn a_thing_nearly_as_wide_as_the_open_fingers_is_let_go_when_they_open_fully() {
         tcp.translation,
     );
     w.teleport(can, &pose).unwrap();
-    let mut target = c.robot.home;
-    target[7] = 0.0;
-    target[8] = 0.0;
-    w.command(&target);
-    run(&mut w, 120);
+    let mut target = close_fingers(&mut w, &c);
     let t = w.truth();
     assert_eq!(t.attached, Some(can));
     let height = c.objects[can].size_m[2];

@@ -158,25 +158,18 @@ fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
     assert!(out.status.success(), "{}", printed(&out));
     let (rust, cases) = in_rust(task, serde_json::from_slice(&out.stdout).unwrap());
     let py = in_python(&python, &cases);
-    let Rust {
-        table,
-        predicates,
-        commands,
-        received,
-        disturbances,
-        refused_disturbances: [not_unit, unknown],
-    } = rust;
 
     // Python encodes what Rust encodes, byte for byte.
     let py_predicates: PredicateState = unhex(&py["predicates"]);
-    assert_eq!(wire_bytes(&py_predicates), wire_bytes(&predicates));
-    for (mine, theirs) in commands.iter().zip(py["commands"].as_array().unwrap()) {
+    assert_eq!(wire_bytes(&py_predicates), wire_bytes(&rust.predicates));
+    for (mine, theirs) in rust.commands.iter().zip(py["commands"].as_array().unwrap()) {
         assert_eq!(
             wire_bytes(&unhex::<OperatorCommand>(theirs)),
             wire_bytes(mine)
         );
     }
-    for (mine, theirs) in disturbances
+    for (mine, theirs) in rust
+        .disturbances
         .iter()
         .zip(py["disturbances"].as_array().unwrap())
     {
@@ -184,8 +177,8 @@ fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
     }
     // Python decodes what Rust encodes, and refuses what Rust refuses.
     let decoded = py["decoded_commands"].as_array().unwrap();
-    for (cmd, theirs) in received.iter().zip(decoded) {
-        match table.decode(cmd) {
+    for (cmd, theirs) in rust.received.iter().zip(decoded) {
+        match rust.table.decode(cmd) {
             Ok(d) => {
                 assert_eq!(theirs["status"], d.status as u32, "{theirs}");
                 assert_eq!(theirs["index"], json!(d.index), "{theirs}");
@@ -207,7 +200,7 @@ fn the_python_codecs_encode_and_decode_as_the_rust_ones_do() {
     assert_eq!(decoded[0][1], 1);
     assert_eq!(decoded[1], json!(["set-drawer", 0.12]));
     assert_eq!(decoded[2], json!(["drop"]));
-    for (d, theirs) in [not_unit, unknown].iter().zip(&decoded[3..]) {
+    for (d, theirs) in rust.refused_disturbances.iter().zip(&decoded[3..]) {
         assert!(wire::decode(d).is_err());
         assert!(theirs.get("refused").is_some(), "python took {theirs}");
     }
