@@ -471,31 +471,41 @@ impl ExpertPolicy {
         for g in goals {
             let mut q = seed;
             if let Some(tcp) = g.tcp {
-                q = self
-                    .panda
-                    .inverse_kinematics(base, &tcp, &seed, opts)
-                    .or_else(|| {
-                        // The driving posture turned towards the target: the same branch as
-                        // every other solution, from a seed with the base joint already right.
-                        let mut home = self.scene.robot.home;
-                        home[7..].copy_from_slice(&seed[7..]);
-                        let local = base.inverse().transform_point3(tcp.translation);
-                        home[0] = local.y.atan2(local.x);
-                        self.panda.inverse_kinematics(
-                            base,
-                            &tcp,
-                            &home,
-                            IkOptions {
-                                max_iterations: 1500,
-                                ..opts
-                            },
-                        )
-                    })
-                    .ok_or_else(|| PolicyError::Unreachable {
+                let reach = |tcp: &DAffine3| {
+                    self.panda
+                        .inverse_kinematics(base, tcp, &seed, opts)
+                        .or_else(|| {
+                            // The driving posture turned towards the target: the same branch
+                            // as every other solution, from a seed with the base joint right.
+                            let mut home = self.scene.robot.home;
+                            home[7..].copy_from_slice(&seed[7..]);
+                            let local = base.inverse().transform_point3(tcp.translation);
+                            home[0] = local.y.atan2(local.x);
+                            self.panda.inverse_kinematics(
+                                base,
+                                tcp,
+                                &home,
+                                IkOptions {
+                                    max_iterations: 1500,
+                                    ..opts
+                                },
+                            )
+                        })
+                };
+                // Every goal is a top-down hand and the fingers are symmetric: turned half a
+                // turn about the vertical it is the same grasp, which the wrist's last joint
+                // may reach when it cannot reach the first (pick-spam 500038's lift).
+                let half_turned = DAffine3::from_mat3_translation(
+                    DMat3::from_rotation_z(std::f64::consts::PI) * tcp.matrix3,
+                    tcp.translation,
+                );
+                q = reach(&tcp).or_else(|| reach(&half_turned)).ok_or_else(|| {
+                    PolicyError::Unreachable {
                         op: op.into(),
                         what: g.what,
                         at_m: tcp.translation.to_array(),
-                    })?;
+                    }
+                })?;
             }
             q[7] = g.fingers_m;
             q[8] = g.fingers_m;

@@ -4,7 +4,7 @@
 //! episode with its reason come out.
 
 use crate::episode::GoalCheck;
-use crate::stall::Stall;
+use crate::stall::{NO_PLAN, Stall};
 use dpdl_rt::Refusals;
 use shm_types::{JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth};
 
@@ -153,16 +153,22 @@ impl<'g> Monitor<'g> {
             (OperatorStatus::Running, Some(op)) => op.to_string(),
             (OperatorStatus::Running, None) => "running nothing".into(),
             (OperatorStatus::GoalReached, _) => "goal reached".into(),
-            (OperatorStatus::NoPlan, _) => "no plan".into(),
+            (OperatorStatus::NoPlan, _) => NO_PLAN.into(),
             (OperatorStatus::Idle, _) => "idle".into(),
         };
         self.goal_claimed = decoded.status == OperatorStatus::GoalReached;
         if self.goal_claimed {
             self.claimed_at_s = sim_s;
         }
-        if decoded.status == OperatorStatus::Running {
-            self.operators.push(what.clone());
-            self.stall.chosen(&what, sim_s);
+        match decoded.status {
+            OperatorStatus::Running => {
+                self.operators.push(what.clone());
+                self.stall.chosen(&what, sim_s);
+            }
+            // So that an episode left with no plan ends saying so, not naming the
+            // operator before it.
+            OperatorStatus::NoPlan => self.stall.chosen(NO_PLAN, sim_s),
+            _ => {}
         }
         let changed = changes(
             &self.goal.facts,

@@ -13,7 +13,11 @@ pub const MAX_PERIOD: usize = 3;
 /// longest operator takes a few seconds; a whole put-away takes about 15).
 pub const STUCK_S: f64 = 60.0;
 
-/// The operators chosen so far (name, sim time when chosen).
+/// What the supervisor records when the arbiter has no plan (no operator applies to what
+/// perception sees, e.g. an object knocked off the counter).
+pub const NO_PLAN: &str = "no plan";
+
+/// The operators chosen so far (name, sim time when chosen; [`NO_PLAN`] when none).
 #[derive(Debug, Default)]
 pub struct Stall {
     chosen: Vec<(String, f64)>,
@@ -54,10 +58,14 @@ impl Stall {
         }
         let (name, since) = self.chosen.last()?;
         (sim_s - since > STUCK_S).then(|| {
-            format!(
-                "no progress: {name} has run for {:.0} s of sim time (since {since:.2} s)",
-                sim_s - since
-            )
+            let lasted = sim_s - since;
+            if name == NO_PLAN {
+                format!("no progress: no plan for {lasted:.0} s of sim time (since {since:.2} s)")
+            } else {
+                format!(
+                    "no progress: {name} has run for {lasted:.0} s of sim time (since {since:.2} s)"
+                )
+            }
         })
     }
 }
@@ -133,5 +141,9 @@ mod tests {
         );
         // No operator chosen yet (the arbiter finds no plan): nothing to say here.
         assert_eq!(Stall::default().check(1000.0), None);
+        // No plan left after an operator: said so, not blamed on that operator.
+        s.chosen(NO_PLAN, 80.0);
+        let why = s.check(80.0 + STUCK_S + 1.0).expect("stuck");
+        assert!(why.starts_with("no progress: no plan for 61 s"), "{why}");
     }
 }
