@@ -336,7 +336,10 @@ mod tests {
 
     #[test]
     fn an_empty_window_hands_back_to_blocking_and_forgets_the_schedule() {
-        let mut a = Anticipator::new(1000.0, 0, MS).unwrap();
+        // Due 50 ms after the arrival, polled for 30 ms: a test thread descheduled, or a
+        // sleep woken late, by a few ms on a loaded machine still lands in the window (at
+        // 1 kHz with a 1 ms window it often did not, and then nothing was polled at all).
+        let mut a = Anticipator::new(20.0, 0, 30 * MS).unwrap();
         a.arrived(monotonic_ns());
         let found = a
             .wait(monotonic_ns() + 1000 * MS, || Ok::<_, ()>(false))

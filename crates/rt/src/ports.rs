@@ -366,48 +366,38 @@ impl Pipeline {
     /// ports the pipeline's graph declares for it.
     pub fn port_pids(&self, service: &str) -> Result<PortPids, RtError> {
         use shm_types::topic as t;
-        let fixed = |cfg: &PubSubConfig| Ok(PortPids::of(cfg));
-        match service {
-            s if [t::CAMERA_RGB, t::CAMERA_DEPTH, t::CAMERA_SEG]
-                .iter()
-                .any(|i| i.name() == s) =>
-            {
-                fixed(self.image_service(s)?.dynamic_config())
-            }
-            s if s == t::JOINT_STATE.name() => fixed(
-                self.fixed_service::<shm_types::JointState>(s)?
-                    .dynamic_config(),
-            ),
-            s if s == t::JOINT_COMMAND.name() => fixed(
-                self.fixed_service::<shm_types::JointCommand>(s)?
-                    .dynamic_config(),
-            ),
-            s if s == t::WORLD_TRUTH.name() => fixed(
-                self.fixed_service::<shm_types::WorldTruth>(s)?
-                    .dynamic_config(),
-            ),
-            s if s == t::PREDICATES.name() => fixed(
-                self.fixed_service::<shm_types::PredicateState>(s)?
-                    .dynamic_config(),
-            ),
-            s if s == t::OPERATOR.name() => fixed(
-                self.fixed_service::<shm_types::OperatorCommand>(s)?
-                    .dynamic_config(),
-            ),
-            s if s == t::DISTURBANCE.name() => fixed(
-                self.fixed_service::<shm_types::Disturbance>(s)?
-                    .dynamic_config(),
-            ),
-            s if s == t::EPISODE.name() => fixed(
-                self.fixed_service::<shm_types::EpisodeControl>(s)?
-                    .dynamic_config(),
-            ),
-            other => Err(RtError::port(
-                other,
+        let is = |name: &str| service == name;
+        let images = [t::CAMERA_RGB, t::CAMERA_DEPTH, t::CAMERA_SEG];
+        if images.iter().any(|i| is(i.name())) {
+            return Ok(PortPids::of(self.image_service(service)?.dynamic_config()));
+        }
+        if is(t::JOINT_STATE.name()) {
+            self.message_pids(t::JOINT_STATE)
+        } else if is(t::JOINT_COMMAND.name()) {
+            self.message_pids(t::JOINT_COMMAND)
+        } else if is(t::WORLD_TRUTH.name()) {
+            self.message_pids(t::WORLD_TRUTH)
+        } else if is(t::PREDICATES.name()) {
+            self.message_pids(t::PREDICATES)
+        } else if is(t::OPERATOR.name()) {
+            self.message_pids(t::OPERATOR)
+        } else if is(t::DISTURBANCE.name()) {
+            self.message_pids(t::DISTURBANCE)
+        } else if is(t::EPISODE.name()) {
+            self.message_pids(t::EPISODE)
+        } else {
+            Err(RtError::port(
+                service,
                 "look up its ports",
                 "not a service of the wire contract",
-            )),
+            ))
         }
+    }
+
+    fn message_pids<T: Message>(&self, topic: Topic<T>) -> Result<PortPids, RtError> {
+        Ok(PortPids::of(
+            self.fixed_service::<T>(topic.name())?.dynamic_config(),
+        ))
     }
 
     /// A reader of `topic`'s messages, keeping the latest (`State`) or a queue of them.
