@@ -30,60 +30,95 @@ fn config(prefix: &str) -> PathBuf {
         .write(prefix)
 }
 
-#[test]
-fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
-    let prefix = format!("dpdl-test-{}-arbiter", std::process::id());
-    let cfg = config(&prefix);
-    let trace = std::env::temp_dir().join(format!("{prefix}.jsonl"));
-    let mut child = Command::new(arbiter_bin())
-        .args(["--config"])
-        .arg(&cfg)
-        .args(["--task", "put-away-sugar", "--trace"])
-        .arg(&trace)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = mpsc::channel();
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines() {
-            let _ = tx.send(line.unwrap_or_default());
+/// A running `dpdl-arbiter` with this test as its perception: its stderr lines, a
+/// predicate writer and an operator reader on its prefix.
+struct Harness {
+    child: std::process::Child,
+    stderr: mpsc::Receiver<String>,
+    cfg: PathBuf,
+    trace: PathBuf,
+    t: GroundTask,
+    predicates: dpdl_rt::Writer<PredicateState>,
+    commands: dpdl_rt::Reader<OperatorCommand>,
+    waitset: WaitSet<ipc::Service>,
+    _pipeline: Pipeline,
+}
+
+impl Harness {
+    /// Starts the arbiter on put-away-sugar with a decision trace, and waits until it runs.
+    fn start(prefix: &str) -> Self {
+        let cfg = config(prefix);
+        let trace = std::env::temp_dir().join(format!("{prefix}.jsonl"));
+        let mut child = Command::new(arbiter_bin())
+            .args(["--config"])
+            .arg(&cfg)
+            .args(["--task", "put-away-sugar", "--trace"])
+            .arg(&trace)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, stderr) = mpsc::channel();
+        let pipe = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines() {
+                let _ = tx.send(line.unwrap_or_default());
+            }
+        });
+        let first = stderr
+            .recv_timeout(Duration::from_secs(20))
+            .expect("the arbiter starts");
+        assert!(first.contains("table hash"), "{first}");
+        let pipeline = Pipeline::new(prefix, "test-perception").unwrap();
+        let predicates = pipeline.writer(topic::PREDICATES).unwrap();
+        let commands = pipeline.reader(topic::OPERATOR, StreamKind::State).unwrap();
+        let waitset = pipeline.waitset().unwrap();
+        Self {
+            child,
+            stderr,
+            cfg,
+            trace,
+            t: ground("put-away-sugar"),
+            predicates,
+            commands,
+            waitset,
+            _pipeline: pipeline,
         }
-    });
-    let first = rx
-        .recv_timeout(Duration::from_secs(20))
-        .expect("the arbiter starts");
-    assert!(first.contains("table hash"), "{first}");
+    }
 
-    let t = ground("put-away-sugar");
-    let pipeline = Pipeline::new(&prefix, "test-perception").unwrap();
-    let mut predicates = pipeline.writer(topic::PREDICATES).unwrap();
-    let commands = pipeline.reader(topic::OPERATOR, StreamKind::State).unwrap();
-    let waitset = pipeline.waitset().unwrap();
-    let _g = waitset.attach_notification(&commands).unwrap();
-
-    let publish = |w: &mut dpdl_rt::Writer<PredicateState>,
-                   s: &dpdl_symbolic::BitSet,
-                   frame: u64,
-                   hash: u64| {
+    /// Publishes the symbolic state `s` as crisp predicates of `frame` on table `hash`.
+    fn publish(&self, s: &dpdl_symbolic::BitSet, frame: u64, hash: u64) {
         let mut p = PredicateState {
             domain_hash: hash,
-            count: t.num_facts() as u32,
+            count: self.t.num_facts() as u32,
             ..Default::default()
         };
-        for (i, v) in crisp(&t, s).into_iter().enumerate() {
+        for (i, v) in crisp(&self.t, s).into_iter().enumerate() {
             p.probability[i] = v;
             p.set(i, v >= 0.5);
         }
         p.header.trace.frame_seq = frame;
-        w.publish(&p).unwrap();
-    };
-    // Waits for the command that answers `frame`.
-    let answer = |frame: u64| -> OperatorCommand {
+        self.predicates.publish(&p).unwrap();
+    }
+
+    /// Publishes predicates of the right table with one bad probability.
+    fn publish_bad(&self, frame: u64, value: f32) {
+        let mut p = PredicateState {
+            domain_hash: self.t.table_hash(),
+            count: self.t.num_facts() as u32,
+            ..Default::default()
+        };
+        p.probability[2] = value;
+        p.header.trace.frame_seq = frame;
+        self.predicates.publish(&p).unwrap();
+    }
+
+    /// Waits for the command that answers `frame`.
+    fn answer(&self, frame: u64) -> OperatorCommand {
+        let _g = self.waitset.attach_notification(&self.commands).unwrap();
         let deadline = Instant::now() + Duration::from_secs(10);
         while Instant::now() < deadline {
             let mut found = None;
-            commands
+            self.commands
                 .drain(|c| {
                     if c.header.trace.frame_seq == frame {
                         found = Some(*c)
@@ -93,7 +128,7 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
             if let Some(c) = found {
                 return c;
             }
-            waitset
+            self.waitset
                 .wait_and_process_once_with_timeout(
                     |_| CallbackProgression::Continue,
                     Duration::from_millis(100),
@@ -101,15 +136,32 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
                 .unwrap();
         }
         panic!("no answer to frame {frame}");
-    };
+    }
 
-    let expected = plan(&t, &t.init, &t.goal, SearchKind::Astar, Limits::default()).unwrap();
+    /// The frames of the commands received since the last call.
+    fn answered_frames(&self) -> Vec<u64> {
+        let mut seen = Vec::new();
+        self.commands
+            .drain(|c| seen.push(c.header.trace.frame_seq))
+            .unwrap();
+        seen
+    }
+
+    fn next_line(&self) -> String {
+        self.stderr.recv_timeout(Duration::from_secs(5)).unwrap()
+    }
+}
+
+/// Steps the symbolic world through what the arbiter asks until it says the goal is
+/// reached; returns the operators it ran and the next frame number.
+fn drive_to_the_goal(h: &Harness) -> (Vec<usize>, u64) {
+    let t = &h.t;
     let mut s = t.init.clone();
     let mut executed = Vec::new();
     let mut frame = 0;
     loop {
-        publish(&mut predicates, &s, frame, t.table_hash());
-        let c = answer(frame);
+        h.publish(&s, frame, t.table_hash());
+        let c = h.answer(frame);
         assert_eq!(c.domain_hash, t.table_hash());
         match c.status() {
             Some(OperatorStatus::Running) => {
@@ -120,73 +172,65 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
                 executed.push(c.operator_index as usize);
                 s = op.apply(&s);
             }
-            Some(OperatorStatus::GoalReached) => break,
+            Some(OperatorStatus::GoalReached) => return (executed, frame),
             other => panic!("unexpected status {other:?}"),
         }
         frame += 1;
         assert!(frame < 40, "no goal after 40 decisions");
     }
+}
+
+#[test]
+fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
+    let prefix = format!("dpdl-test-{}-arbiter", std::process::id());
+    let mut h = Harness::start(&prefix);
+    let t = &h.t;
+    let expected = plan(t, &t.init, &t.goal, SearchKind::Astar, Limits::default()).unwrap();
+    let (executed, frame) = drive_to_the_goal(&h);
     assert_eq!(
         executed, expected.ops,
         "the process executes the plan's chain in order"
     );
 
     // Predicates from another domain are refused: only the heartbeat (old trace) answers.
-    publish(&mut predicates, &t.init, 1000, 12345);
-    let beat = answer(frame);
+    h.publish(&h.t.init, 1000, 12345);
+    let beat = h.answer(frame);
     assert_eq!(beat.status(), Some(OperatorStatus::GoalReached));
     std::thread::sleep(Duration::from_millis(100));
-    let mut stale = Vec::new();
-    commands
-        .drain(|c| stale.push(c.header.trace.frame_seq))
-        .unwrap();
     assert!(
-        !stale.contains(&1000),
+        !h.answered_frames().contains(&1000),
         "a foreign domain's predicates were decided on"
     );
-    let refusal = rx.recv_timeout(Duration::from_secs(5)).unwrap();
+    let refusal = h.next_line();
     assert!(refusal.contains("another table"), "{refusal}");
     // The right table with a NaN, then a 5.0: refused whole, counted, logged at a
     // falling rate (the 1st and 2nd refusal are logged, the 3rd is not); a sound state
     // after them is decided on.
-    let publish_bad = |w: &mut dpdl_rt::Writer<PredicateState>, frame: u64, value: f32| {
-        let mut p = PredicateState {
-            domain_hash: t.table_hash(),
-            count: t.num_facts() as u32,
-            ..Default::default()
-        };
-        p.probability[2] = value;
-        p.header.trace.frame_seq = frame;
-        w.publish(&p).unwrap();
-    };
-    publish_bad(&mut predicates, 1001, f32::NAN);
-    let refusal = rx.recv_timeout(Duration::from_secs(5)).unwrap();
+    h.publish_bad(1001, f32::NAN);
+    let refusal = h.next_line();
     assert!(refusal.contains("probability NaN"), "{refusal}");
     assert!(refusal.contains("2 refused so far"), "{refusal}");
-    publish_bad(&mut predicates, 1002, 5.0);
+    h.publish_bad(1002, 5.0);
     // A state reader keeps the newest sample only: let the arbiter take this one before
     // the next replaces it (it answers refused states with nothing to wait on).
     std::thread::sleep(Duration::from_millis(300));
-    publish(&mut predicates, &t.init, 1003, t.table_hash());
-    let sound = answer(1003);
+    h.publish(&h.t.init, 1003, h.t.table_hash());
+    let sound = h.answer(1003);
     assert_eq!(sound.status(), Some(OperatorStatus::Running));
-    let mut seen = Vec::new();
-    commands
-        .drain(|c| seen.push(c.header.trace.frame_seq))
-        .unwrap();
+    let seen = h.answered_frames();
     assert!(!seen.contains(&1001) && !seen.contains(&1002), "{seen:?}");
 
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let status = child.wait().unwrap();
+    unsafe { libc::kill(h.child.id() as i32, libc::SIGTERM) };
+    let status = h.child.wait().unwrap();
     assert!(status.success(), "SIGTERM ends the arbiter cleanly");
     // The stderr reader ends at the child's exit.
-    let rest: Vec<String> = rx.iter().collect();
+    let rest: Vec<String> = h.stderr.iter().collect();
     assert!(
         rest.iter()
             .any(|l| l.contains("3 predicate states refused")),
         "{rest:?}"
     );
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&h.trace)
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
@@ -199,8 +243,8 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
     assert_eq!(lines[executed.len()]["chosen"], "goal-reached");
     assert_eq!(lines[0]["chosen"], "(approach-drawer)");
     assert!(lines[0]["unmet_above"].as_array().unwrap().len() == expected.ops.len() - 1);
-    let _ = std::fs::remove_file(&trace);
-    let _ = std::fs::remove_file(&cfg);
+    let _ = std::fs::remove_file(&h.trace);
+    let _ = std::fs::remove_file(&h.cfg);
 }
 
 #[test]
