@@ -107,36 +107,90 @@ fn answer(
     got
 }
 
+/// Both objects standing on the counter, the drawer shut, the arm at home: what the
+/// oracle test shows perception, one tick at a time.
+struct CounterWorld<'a> {
+    scene: &'a KitchenConfig,
+    state: dpdl_kitchen::SceneState,
+    tcp: glam::DAffine3,
+}
+
+impl<'a> CounterWorld<'a> {
+    fn new(scene: &'a KitchenConfig) -> Self {
+        let mut state = scene.sample(0);
+        state.drawer_opening_m = 0.0;
+        for (k, o) in state.objects.iter_mut().enumerate() {
+            *o = glam::DAffine3::from_translation(glam::DVec3::new(
+                0.6,
+                0.05 + 0.2 * k as f64,
+                scene.counter_top_m() + scene.objects[k].size_m[2] / 2.0,
+            ));
+        }
+        let panda = Panda::load(scene.urdf_path()).unwrap();
+        let tcp = panda.tcp_pose(state.base, &scene.robot.home);
+        Self { scene, state, tcp }
+    }
+
+    /// Publishes the frame of `tick` (its segmentation showing the sugar box on
+    /// `sugar_px` pixels, and the can on one when that is above 0), then the tick's joint
+    /// state and truth (`attached`: the held object), and waits for the predicates.
+    fn tick(
+        &self,
+        sim: &TestSim,
+        tick: u64,
+        attached: u32,
+        sim_time_ns: u64,
+        sugar_px: usize,
+    ) -> PredicateState {
+        let (sugar_id, can_id) = (self.scene.objects[0].seg_id, self.scene.objects[1].seg_id);
+        let mut js = JointState {
+            position: self.scene.robot.home,
+            ..Default::default()
+        };
+        js.header.trace.sim_tick = tick;
+        let mut wt = WorldTruth {
+            tcp_pose: pose(&self.tcp),
+            gripper_opening_m: 0.08,
+            object_count: 2,
+            attached_object: attached,
+            ..Default::default()
+        };
+        wt.object_pose[0] = pose(&self.state.objects[0]);
+        wt.object_pose[1] = pose(&self.state.objects[1]);
+        wt.header.trace.sim_tick = tick;
+        // The frame first, then the state of its tick: perception must wait for both.
+        let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
+        meta.header.trace.sim_tick = tick;
+        meta.header.sim_time_ns = sim_time_ns;
+        let frame_seq = sim.rgb.publish_from_fn(&meta, |i| i as u8).unwrap();
+        let mut seg_meta = ImageHeader::packed(64, 64, ImageEncoding::SegU8);
+        seg_meta.header = meta.header;
+        sim.seg
+            .publish_from_fn(&seg_meta, |i| match i {
+                i if i < sugar_px => sugar_id,
+                i if i == 4095 && sugar_px > 0 => can_id,
+                _ => 0,
+            })
+            .unwrap();
+        sim.joints.publish(&js).unwrap();
+        sim.truths.publish(&wt).unwrap();
+        answer(&sim.pipeline, &sim.predicates, frame_seq, 10)
+            .unwrap_or_else(|| panic!("no predicates for frame {frame_seq}"))
+    }
+}
+
 #[test]
 fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
     let prefix = format!("dpdl-test-{}-perception", std::process::id());
     let cfg = config_for(&prefix);
 
-    let TestSim {
-        pipeline,
-        joints,
-        truths,
-        rgb,
-        seg,
-        predicates,
-    } = TestSim::new(&prefix);
+    let sim = TestSim::new(&prefix);
 
     let (mut child, _stderr, line) = start_perception(&cfg, &[]);
     assert!(line.contains("backend oracle"), "{line}");
 
     let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
-    let mut state = scene.sample(0);
-    state.drawer_opening_m = 0.0;
-    for (k, o) in state.objects.iter_mut().enumerate() {
-        // Both objects on the counter.
-        *o = glam::DAffine3::from_translation(glam::DVec3::new(
-            0.6,
-            0.05 + 0.2 * k as f64,
-            scene.counter_top_m() + scene.objects[k].size_m[2] / 2.0,
-        ));
-    }
-    let panda = Panda::load(scene.urdf_path()).unwrap();
-    let tcp = panda.tcp_pose(state.base, &scene.robot.home);
+    let world = CounterWorld::new(&scene);
     let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
     let t = Task::load(root().join("config/tasks/put-away-sugar.toml"), &d).unwrap();
     let g = GroundTask::new(&d, &t.problem).unwrap();
@@ -144,47 +198,12 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
 
     // The first frame's segmentation shows the sugar box's id on 200 pixels (of 4096,
     // above the detection threshold) and the can's on one; the second shows neither.
-    let sugar_id = scene.objects[0].seg_id;
-    let can_id = scene.objects[1].seg_id;
-    let mut answers = Vec::new();
-    for (tick, attached, sim_time_ns, sugar_px) in
-        [(0u64, NO_OBJECT, 0u64, 200usize), (4, 0, 200_000_000, 0)]
-    {
-        let mut js = JointState {
-            position: scene.robot.home,
-            ..Default::default()
-        };
-        js.header.trace.sim_tick = tick;
-        let mut wt = WorldTruth {
-            tcp_pose: pose(&tcp),
-            gripper_opening_m: 0.08,
-            object_count: 2,
-            attached_object: attached,
-            ..Default::default()
-        };
-        wt.object_pose[0] = pose(&state.objects[0]);
-        wt.object_pose[1] = pose(&state.objects[1]);
-        wt.header.trace.sim_tick = tick;
-        // The frame first, then the state of its tick: perception must wait for both.
-        let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
-        meta.header.trace.sim_tick = tick;
-        meta.header.sim_time_ns = sim_time_ns;
-        let frame_seq = rgb.publish_from_fn(&meta, |i| i as u8).unwrap();
-        let mut seg_meta = ImageHeader::packed(64, 64, ImageEncoding::SegU8);
-        seg_meta.header = meta.header;
-        seg.publish_from_fn(&seg_meta, |i| match i {
-            i if i < sugar_px => sugar_id,
-            i if i == 4095 && sugar_px > 0 => can_id,
-            _ => 0,
+    let answers: Vec<PredicateState> = [(0u64, NO_OBJECT, 0u64, 200usize), (4, 0, 200_000_000, 0)]
+        .into_iter()
+        .map(|(tick, attached, sim_time_ns, sugar_px)| {
+            world.tick(&sim, tick, attached, sim_time_ns, sugar_px)
         })
-        .unwrap();
-        joints.publish(&js).unwrap();
-        truths.publish(&wt).unwrap();
-        answers.push(
-            answer(&pipeline, &predicates, frame_seq, 10)
-                .unwrap_or_else(|| panic!("no predicates for frame {frame_seq}")),
-        );
-    }
+        .collect();
     let (a, b) = (answers[0], answers[1]);
     assert_eq!(
         a.domain_hash,
