@@ -28,6 +28,49 @@ fn contiguous(seqs: impl Iterator<Item = u64>) -> bool {
     seqs.enumerate().all(|(i, s)| s == i as u64)
 }
 
+/// Each frame's labels can be made again from the truth recorded with it: what the
+/// oracle published is what the kitchen computes from that tick's truth and joints
+/// (training labels closed-loop runs of a learned perception this way).
+fn labels_are_remade_from_the_recorded_truth(ep: &Episode, samples: &[dpdl_dataset::Sample]) {
+    // `obj-detected` comes from the recorded segmentation; `obj-tracked` from the recorded
+    // frames' sightings, which the oracle saw at the camera's full rate: whenever the
+    // recorded frames say an object is tracked, the oracle said so too.
+    let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let table = FactTable::from_names(scene.clone(), &ep.facts).unwrap();
+    let tracked: Vec<bool> = ep
+        .facts
+        .iter()
+        .map(|f| f.starts_with("(obj-tracked"))
+        .collect();
+    let mut tracker = Tracker::new(&scene);
+    let (mut positives, mut detections) = (0, 0);
+    for (i, s) in samples.iter().enumerate() {
+        let (js, wt) = s.truth.expect("every labelled frame's tick is recorded");
+        let f = s.frames.last().unwrap();
+        let ids = f.seg.as_deref().expect("segmentation recorded");
+        let (w, h) = (f.header.width as usize, f.header.height as usize);
+        let seg = SegImage {
+            ids,
+            width: w,
+            height: h,
+            stride: ids.len() / h,
+        };
+        let seen = tracker.see_image(f.header.header.sim_time_ns, &seg);
+        detections += seen.detected.iter().filter(|&&d| d).count();
+        let truth = table.eval_wire(js, wt, Some(&seen)).unwrap();
+        for (k, (t, published)) in truth.iter().zip(&s.labels).enumerate() {
+            if tracked[k] {
+                assert!(!t || *published, "frame {i}: {}", ep.facts[k]);
+            } else {
+                assert_eq!(t, published, "frame {i}: {}", ep.facts[k]);
+            }
+        }
+        positives += truth.iter().filter(|&&v| v).count();
+    }
+    assert!(positives > samples.len(), "some facts hold: {positives}");
+    assert!(detections > 0, "the objects were seen");
+}
+
 #[test]
 fn a_recorded_lockstep_episode_reads_back_as_published() {
     let prefix = format!("dpdl-test-{}-record", std::process::id());
@@ -101,46 +144,7 @@ fn a_recorded_lockstep_episode_reads_back_as_published() {
             .iter()
             .any(|s| s.operator == Some("(grasp-obj sugar_box)"))
     );
-    // Each frame's labels can be made again from the truth recorded with it: what the
-    // oracle published is what the kitchen computes from that tick's truth and joints
-    // (training labels closed-loop runs of a learned perception this way).
-    // `obj-detected` comes from the recorded segmentation; `obj-tracked` from the recorded
-    // frames' sightings, which the oracle saw at the camera's full rate: whenever the
-    // recorded frames say an object is tracked, the oracle said so too.
-    let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
-    let table = FactTable::from_names(scene.clone(), &ep.facts).unwrap();
-    let tracked: Vec<bool> = ep
-        .facts
-        .iter()
-        .map(|f| f.starts_with("(obj-tracked"))
-        .collect();
-    let mut tracker = Tracker::new(&scene);
-    let (mut positives, mut detections) = (0, 0);
-    for (i, s) in samples.iter().enumerate() {
-        let (js, wt) = s.truth.expect("every labelled frame's tick is recorded");
-        let f = s.frames.last().unwrap();
-        let ids = f.seg.as_deref().expect("segmentation recorded");
-        let (w, h) = (f.header.width as usize, f.header.height as usize);
-        let seg = SegImage {
-            ids,
-            width: w,
-            height: h,
-            stride: ids.len() / h,
-        };
-        let seen = tracker.see_image(f.header.header.sim_time_ns, &seg);
-        detections += seen.detected.iter().filter(|&&d| d).count();
-        let truth = table.eval_wire(js, wt, Some(&seen)).unwrap();
-        for (k, (t, published)) in truth.iter().zip(&s.labels).enumerate() {
-            if tracked[k] {
-                assert!(!t || *published, "frame {i}: {}", ep.facts[k]);
-            } else {
-                assert_eq!(t, published, "frame {i}: {}", ep.facts[k]);
-            }
-        }
-        positives += truth.iter().filter(|&&v| v).count();
-    }
-    assert!(positives > samples.len(), "some facts hold: {positives}");
-    assert!(detections > 0, "the objects were seen");
+    labels_are_remade_from_the_recorded_truth(&ep, &samples);
     let (alive, dead) = Pipeline::nodes_of(&prefix).unwrap();
     assert!(
         alive.is_empty() && dead.is_empty(),
