@@ -191,6 +191,36 @@ fn lockstep_names_the_tick_nobody_answered() {
     assert!(err.contains("no joint command answered tick 0"), "{err}");
 }
 
+/// The first world truth that `wanted` accepts, waiting on `waitset` (which `truths` is
+/// attached to) until `deadline`.
+fn first_truth(
+    waitset: &WaitSet<ipc::Service>,
+    truths: &dpdl_rt::Reader<WorldTruth>,
+    deadline: Instant,
+    wanted: impl Fn(&WorldTruth) -> bool,
+) -> Option<WorldTruth> {
+    while Instant::now() < deadline {
+        let mut seen = None;
+        truths
+            .drain(|t| {
+                if seen.is_none() && wanted(t) {
+                    seen = Some(*t)
+                }
+            })
+            .unwrap();
+        if seen.is_some() {
+            return seen;
+        }
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(100),
+            )
+            .unwrap();
+    }
+    None
+}
+
 #[test]
 fn realtime_applies_joint_commands_and_stamps_disturbances() {
     let prefix = format!("dpdl-test-{}-realtime", std::process::id());
@@ -207,18 +237,8 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
     // Wait for the first truth, then teleport the can onto the counter and close the gripper.
     let waitset = pipeline.waitset().unwrap();
     let _g = waitset.attach_notification(&truths).unwrap();
-    let mut last = None;
     let deadline = Instant::now() + Duration::from_secs(30);
-    while last.is_none() && Instant::now() < deadline {
-        waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_millis(100),
-            )
-            .unwrap();
-        last = truths.latest().unwrap();
-    }
-    let first = last.expect("world truth arrives");
+    let first = first_truth(&waitset, &truths, deadline, |_| true).expect("world truth arrives");
     let target_z = 0.74 + 0.0775 / 2.0;
     let d = Disturbance {
         id: 42,
@@ -241,26 +261,10 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         ..Default::default()
     };
     commands.publish(&c).unwrap();
-    let mut seen = None;
-    while Instant::now() < deadline {
-        waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_millis(100),
-            )
-            .unwrap();
-        truths
-            .drain(|t| {
-                if t.header.trace.disturbance_id == 42 && seen.is_none() {
-                    seen = Some(*t)
-                }
-            })
-            .unwrap();
-        if seen.is_some() {
-            break;
-        }
-    }
-    let t = seen.expect("a truth stamped with the disturbance");
+    let t = first_truth(&waitset, &truths, deadline, |t| {
+        t.header.trace.disturbance_id == 42
+    })
+    .expect("a truth stamped with the disturbance");
     assert!(t.header.trace.disturbance_applied_ns > first.header.publish_ns);
     let p = t.object_pose[1].position_m;
     assert!(
