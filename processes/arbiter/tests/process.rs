@@ -2,7 +2,7 @@
 //! `plan` command line.
 
 use dpdl_rt::{Pipeline, StreamKind};
-use dpdl_symbolic::{Domain, GroundTask, Limits, SearchKind, Task, crisp, plan};
+use dpdl_symbolic::{GroundTask, Limits, SearchKind, TaskWorld, crisp, plan};
 use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{OperatorCommand, OperatorStatus, PredicateState, topic};
@@ -18,9 +18,10 @@ fn arbiter_bin() -> PathBuf {
 }
 
 fn ground(task: &str) -> GroundTask {
-    let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
-    let t = Task::load(root().join(format!("config/tasks/{task}.toml")), &d).unwrap();
-    GroundTask::new(&d, &t.problem).unwrap()
+    let domain = root().join("config/domain/kitchen.pddl");
+    TaskWorld::load(&domain, &root().join("config/tasks"), task)
+        .unwrap()
+        .ground
 }
 
 /// A pipeline config for this test: its own prefix, absolute paths.

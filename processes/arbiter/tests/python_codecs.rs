@@ -6,7 +6,7 @@
 use dpdl_codec::{OperatorTable, predicate_state};
 use dpdl_dataset::{from_wire_bytes, wire_bytes};
 use dpdl_disturb::{Resolved, wire};
-use dpdl_symbolic::{Choice, ChoiceKind, Domain, GroundTask, Task};
+use dpdl_symbolic::{Choice, ChoiceKind, TaskWorld};
 use dpdl_test_support::{printed, python, root};
 use glam::{DAffine3, DQuat, DVec3};
 use serde_json::{Value, json};
@@ -38,10 +38,42 @@ struct Rust {
     refused_disturbances: [Disturbance; 2],
 }
 
+/// One disturbance of each kind as Rust encodes it, two Rust refuses (an orientation that
+/// is no unit quaternion, an unknown kind), and the inputs of the first three for Python.
+fn disturbances() -> (Vec<Disturbance>, [Disturbance; 2], Value) {
+    let pose = DAffine3::from_rotation_translation(
+        DQuat::from_rotation_z(0.7),
+        DVec3::new(0.5, -0.2, 0.9),
+    );
+    let resolved = [
+        Resolved::Teleport(1, pose),
+        Resolved::SetDrawer(0.12),
+        Resolved::Drop,
+    ];
+    let disturbances: Vec<Disturbance> = resolved
+        .iter()
+        .enumerate()
+        .map(|(i, r)| wire::encode(10 + i as u64, r))
+        .collect();
+    let mut not_unit = disturbances[0];
+    not_unit.pose.orientation_xyzw = [0.0, 0.0, 0.0, 2.0];
+    let mut unknown = disturbances[2];
+    unknown.kind = 99;
+    let (_, q, t) = pose.to_scale_rotation_translation();
+    let inputs = json!([
+        {"id": 10, "teleport": [1, t.to_array(), q.to_array()]},
+        {"id": 11, "set_drawer_m": 0.12},
+        {"id": 12, "drop": true},
+    ]);
+    (disturbances, [not_unit, unknown], inputs)
+}
+
+/// The messages the Rust codecs make of the cases, and the cases for Python.
 fn in_rust(task: &str, table_json: Value) -> (Rust, Value) {
-    let domain = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
-    let problem = Task::load(root().join(format!("config/tasks/{task}.toml")), &domain).unwrap();
-    let ground = GroundTask::new(&domain, &problem.problem).unwrap();
+    let domain = root().join("config/domain/kitchen.pddl");
+    let ground = TaskWorld::load(&domain, &root().join("config/tasks"), task)
+        .unwrap()
+        .ground;
     let table = OperatorTable::new(&ground);
     // An operator with object arguments, to see them numbered alike.
     let with_args = ground.ops.iter().position(|o| o.args.len() == 1).unwrap();
@@ -73,26 +105,7 @@ fn in_rust(task: &str, table_json: Value) -> (Rust, Value) {
     beyond.operator_index = ground.ops.len() as u32;
     let received = [commands.clone(), vec![other_table, bad_status, beyond]].concat();
 
-    let pose = DAffine3::from_rotation_translation(
-        DQuat::from_rotation_z(0.7),
-        DVec3::new(0.5, -0.2, 0.9),
-    );
-    let resolved = [
-        Resolved::Teleport(1, pose),
-        Resolved::SetDrawer(0.12),
-        Resolved::Drop,
-    ];
-    let disturbances: Vec<Disturbance> = resolved
-        .iter()
-        .enumerate()
-        .map(|(i, r)| wire::encode(10 + i as u64, r))
-        .collect();
-    let mut not_unit = disturbances[0];
-    not_unit.pose.orientation_xyzw = [0.0, 0.0, 0.0, 2.0];
-    let mut unknown = disturbances[2];
-    unknown.kind = 99;
-    let (_, q, t) = pose.to_scale_rotation_translation();
-
+    let (disturbances, [not_unit, unknown], disturbance_inputs) = disturbances();
     let sent_disturbances: Vec<String> = [disturbances.clone(), vec![not_unit, unknown]]
         .concat()
         .iter()
@@ -110,11 +123,7 @@ fn in_rust(task: &str, table_json: Value) -> (Rust, Value) {
             {"status": OperatorStatus::NoPlan as u32, "index": null, "epoch": 5},
         ],
         "commands": received.iter().map(|c| hex(wire_bytes(c))).collect::<Vec<_>>(),
-        "disturbance_inputs": [
-            {"id": 10, "teleport": [1, t.to_array(), q.to_array()]},
-            {"id": 11, "set_drawer_m": 0.12},
-            {"id": 12, "drop": true},
-        ],
+        "disturbance_inputs": disturbance_inputs,
         "disturbance_bytes": sent_disturbances,
     });
     let rust = Rust {

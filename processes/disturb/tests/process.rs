@@ -82,6 +82,40 @@ impl Drop for Sim {
     }
 }
 
+/// The truth once a disturbance with an id of at least `id_at_least` is applied, after
+/// 150 ms more to settle (disturbance ids are the sender's CLOCK_MONOTONIC time, so each is
+/// larger than the one before).
+fn settled(
+    truths: &dpdl_rt::Reader<shm_types::WorldTruth>,
+    id_at_least: u64,
+) -> shm_types::WorldTruth {
+    let end = Instant::now() + Duration::from_secs(10);
+    loop {
+        assert!(
+            Instant::now() < end,
+            "no truth after disturbance {id_at_least}"
+        );
+        if let Some(t) = truths.latest().unwrap()
+            && t.header.trace.disturbance_id >= id_at_least
+        {
+            std::thread::sleep(Duration::from_millis(150));
+            return truths.latest().unwrap().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Runs `dpdl-disturb args` on `prefix`, which must succeed; returns what it printed.
+fn ok(prefix: &str, args: &[&str]) -> String {
+    let out = disturb(prefix, args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
 #[test]
 fn each_disturbance_changes_the_world_truth_as_asked() {
     let prefix = format!("dpdl-test-{}-disturb", std::process::id());
@@ -96,33 +130,8 @@ fn each_disturbance_changes_the_world_truth_as_asked() {
     let truths = watcher
         .reader(topic::WORLD_TRUTH, StreamKind::State)
         .unwrap();
-    // The truth once the disturbance is applied, after 150 ms more to settle (disturbance
-    // ids are the sender's CLOCK_MONOTONIC time, so each is larger than the one before).
-    let settled = |id_at_least: u64| {
-        let end = Instant::now() + Duration::from_secs(10);
-        loop {
-            assert!(
-                Instant::now() < end,
-                "no truth after disturbance {id_at_least}"
-            );
-            if let Some(t) = truths.latest().unwrap()
-                && t.header.trace.disturbance_id >= id_at_least
-            {
-                std::thread::sleep(Duration::from_millis(150));
-                return truths.latest().unwrap().unwrap();
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    };
-    let ok = |args: &[&str]| {
-        let out = disturb(&prefix, args);
-        assert!(
-            out.status.success(),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).to_string()
-    };
+    let settled = |id_at_least: u64| settled(&truths, id_at_least);
+    let ok = |args: &[&str]| ok(&prefix, args);
     let said = ok(&[
         "teleport",
         "--object",

@@ -3,7 +3,7 @@
 
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::{ImageWriter, Pipeline, Reader, StreamKind, Writer};
-use dpdl_symbolic::{Domain, GroundTask, Task};
+use dpdl_symbolic::{GroundTask, TaskWorld};
 use dpdl_test_support::{TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
@@ -22,6 +22,14 @@ fn config_for(prefix: &str) -> PathBuf {
         .set("camera.width", 64)
         .set("camera.height", 64)
         .write(prefix)
+}
+
+/// The grounding of put-away-sugar (the fact table perception publishes in).
+fn put_away_sugar() -> GroundTask {
+    let domain = root().join("config/domain/kitchen.pddl");
+    TaskWorld::load(&domain, &root().join("config/tasks"), "put-away-sugar")
+        .unwrap()
+        .ground
 }
 
 /// The sim's side of a perception test: its output ports and the predicates' reader.
@@ -191,9 +199,7 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
 
     let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
     let world = CounterWorld::new(&scene);
-    let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
-    let t = Task::load(root().join("config/tasks/put-away-sugar.toml"), &d).unwrap();
-    let g = GroundTask::new(&d, &t.problem).unwrap();
+    let g = put_away_sugar();
     let fact = |p: &str, a: &[&str]| g.fact(p, a).unwrap();
 
     // The first frame's segmentation shows the sugar box's id on 200 pixels (of 4096,
@@ -277,74 +283,82 @@ fn tiny_model(dir: &std::path::Path, facts: Vec<String>) {
 /// The learned backend in a real process: it answers every frame from pixels and joints
 /// alone, identically whether or not a world truth is published (it never opens that
 /// service), and a model trained for another fact table is refused, naming both tables.
+/// Runs `dpdl-perception --backend vtcn` with the model in `dir/model` on four frames
+/// and joint states (and world truths, `with_truth`); returns the probabilities it
+/// published for each.
+fn vtcn_answers(
+    dir: &std::path::Path,
+    g: &GroundTask,
+    label: &str,
+    with_truth: bool,
+) -> Vec<Vec<f32>> {
+    let names: Vec<String> = g.facts.iter().map(|f| f.to_string()).collect();
+    let prefix = format!("dpdl-test-{}-vtcn-{label}", std::process::id());
+    let cfg = config_for(&prefix);
+    let TestSim {
+        pipeline,
+        joints,
+        truths,
+        rgb,
+        seg: _,
+        predicates,
+    } = TestSim::new(&prefix);
+    let model = dir.join("model");
+    let (mut child, _stderr, line) = start_perception(
+        &cfg,
+        &[
+            "--backend".as_ref(),
+            "vtcn".as_ref(),
+            "--model".as_ref(),
+            model.as_os_str(),
+        ],
+    );
+    assert!(line.contains("backend vtcn"), "{line}");
+    let mut answers = Vec::new();
+    for k in 0..4u64 {
+        let tick = 4 * k;
+        let mut js = JointState::default();
+        js.position[0] = 0.1 * k as f64;
+        js.header.trace.sim_tick = tick;
+        let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
+        meta.header.trace.sim_tick = tick;
+        meta.header.sim_time_ns = k * 33_333_333;
+        let frame_seq = rgb
+            .publish_from_fn(&meta, |i| (i as u64 * (k + 1)) as u8)
+            .unwrap();
+        joints.publish(&js).unwrap();
+        if with_truth {
+            let mut wt = WorldTruth {
+                object_count: 2,
+                gripper_opening_m: 0.08,
+                ..Default::default()
+            };
+            wt.header.trace.sim_tick = tick;
+            truths.publish(&wt).unwrap();
+        }
+        let p = answer(&pipeline, &predicates, frame_seq, 20)
+            .unwrap_or_else(|| panic!("{label}: no predicates for frame {frame_seq}"));
+        assert_eq!(p.count as usize, names.len());
+        assert_eq!(p.domain_hash, g.table_hash());
+        let probs = p.probability[..names.len()].to_vec();
+        assert!(probs.iter().all(|x| (0.0..=1.0).contains(x)), "{probs:?}");
+        answers.push(probs);
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+    let _ = std::fs::remove_file(&cfg);
+    answers
+}
+
 #[test]
 fn the_vtcn_backend_sees_pixels_and_joints_only() {
-    let d = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
-    let t = Task::load(root().join("config/tasks/put-away-sugar.toml"), &d).unwrap();
-    let g = GroundTask::new(&d, &t.problem).unwrap();
+    let g = put_away_sugar();
     let names: Vec<String> = g.facts.iter().map(|f| f.to_string()).collect();
     let dir = std::env::temp_dir().join(format!("dpdl-perception-vtcn-{}", std::process::id()));
     tiny_model(&dir.join("model"), names.clone());
 
-    let run = |label: &str, with_truth: bool| -> Vec<Vec<f32>> {
-        let prefix = format!("dpdl-test-{}-vtcn-{label}", std::process::id());
-        let cfg = config_for(&prefix);
-        let TestSim {
-            pipeline,
-            joints,
-            truths,
-            rgb,
-            seg: _,
-            predicates,
-        } = TestSim::new(&prefix);
-        let model = dir.join("model");
-        let (mut child, _stderr, line) = start_perception(
-            &cfg,
-            &[
-                "--backend".as_ref(),
-                "vtcn".as_ref(),
-                "--model".as_ref(),
-                model.as_os_str(),
-            ],
-        );
-        assert!(line.contains("backend vtcn"), "{line}");
-        let mut answers = Vec::new();
-        for k in 0..4u64 {
-            let tick = 4 * k;
-            let mut js = JointState::default();
-            js.position[0] = 0.1 * k as f64;
-            js.header.trace.sim_tick = tick;
-            let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
-            meta.header.trace.sim_tick = tick;
-            meta.header.sim_time_ns = k * 33_333_333;
-            let frame_seq = rgb
-                .publish_from_fn(&meta, |i| (i as u64 * (k + 1)) as u8)
-                .unwrap();
-            joints.publish(&js).unwrap();
-            if with_truth {
-                let mut wt = WorldTruth {
-                    object_count: 2,
-                    gripper_opening_m: 0.08,
-                    ..Default::default()
-                };
-                wt.header.trace.sim_tick = tick;
-                truths.publish(&wt).unwrap();
-            }
-            let p = answer(&pipeline, &predicates, frame_seq, 20)
-                .unwrap_or_else(|| panic!("{label}: no predicates for frame {frame_seq}"));
-            assert_eq!(p.count as usize, names.len());
-            assert_eq!(p.domain_hash, g.table_hash());
-            let probs = p.probability[..names.len()].to_vec();
-            assert!(probs.iter().all(|x| (0.0..=1.0).contains(x)), "{probs:?}");
-            answers.push(probs);
-        }
-        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-        assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
-        let _ = std::fs::remove_file(&cfg);
-        answers
-    };
-    let without = run("no-truth", false);
-    let with = run("truth", true);
+    let without = vtcn_answers(&dir, &g, "no-truth", false);
+    let with = vtcn_answers(&dir, &g, "truth", true);
     assert_eq!(without, with, "the world truth changes nothing");
     assert_ne!(without[0], without[3], "the frames and joints do");
 
