@@ -495,17 +495,19 @@ impl ExpertPolicy {
                 // Every goal is a top-down hand and the fingers are symmetric: turned half a
                 // turn about the vertical it is the same grasp, which the wrist's last joint
                 // may reach when it cannot reach the first (pick-spam 500038's lift).
-                let half_turned = DAffine3::from_mat3_translation(
-                    DMat3::from_rotation_z(std::f64::consts::PI) * tcp.matrix3,
-                    tcp.translation,
-                );
-                q = reach(&tcp).or_else(|| reach(&half_turned)).ok_or_else(|| {
-                    PolicyError::Unreachable {
+                let half_turned = || {
+                    DAffine3::from_mat3_translation(
+                        DMat3::from_rotation_z(std::f64::consts::PI) * tcp.matrix3,
+                        tcp.translation,
+                    )
+                };
+                q = reach(&tcp)
+                    .or_else(|| reach(&half_turned()))
+                    .ok_or_else(|| PolicyError::Unreachable {
                         op: op.into(),
                         what: g.what,
                         at_m: tcp.translation.to_array(),
-                    }
-                })?;
+                    })?;
             }
             q[7] = g.fingers_m;
             q[8] = g.fingers_m;

@@ -168,6 +168,8 @@ pub struct World {
     drawer: RigidBodyHandle,
     /// The URDF's joint velocity limits, wire order.
     velocity_limits: [f64; 9],
+    /// How far each finger opens (the URDF's upper limit), m.
+    finger_max_m: f64,
     held: Option<Held>,
     /// The drawer is being pushed by the hand (kinematic until the push ends).
     pushing: bool,
@@ -383,6 +385,7 @@ impl World {
             links.push(Some(body));
         }
         let velocity_limits = panda.velocity_limits();
+        let finger_max_m = panda.position_limits().1[7];
         Ok(Self {
             pw,
             scene: scene.clone(),
@@ -397,6 +400,7 @@ impl World {
             objects,
             drawer,
             velocity_limits,
+            finger_max_m,
             held: None,
             pushing: false,
             dt: 1.0 / rate_hz,
@@ -553,8 +557,8 @@ impl World {
             Some(_) => {
                 // Asked to open past what they hold, or as wide as they go: an object nearly
                 // as wide as the open fingers (a can lying across them) must come free too.
-                let finger_max = self.panda.position_limits().1[7];
-                if self.q_target[7] > (finger_min + RELEASE_MARGIN_M).min(finger_max - 1e-6) {
+                let past = (finger_min + RELEASE_MARGIN_M).min(self.finger_max_m - 1e-6);
+                if self.q_target[7] > past {
                     self.release();
                 }
             }
