@@ -108,7 +108,8 @@ impl Motion<'_> {
                 time_s,
                 sim_time_ns: js.header.sim_time_ns,
                 policy: PolicyInput::with_truth(&obs),
-                operator: self.inputs.ask(),
+                // Refused commands were counted and dropped on arrival (`Inputs::drain`).
+                operator: Ok(self.inputs.ask()),
                 hold,
             })
             .context("cannot even hold the arm")?;

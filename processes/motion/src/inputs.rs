@@ -127,13 +127,13 @@ impl<'a> Inputs<'a> {
         })
     }
 
-    /// What the newest command asks (hold without one). Never an error: a command is
-    /// checked when it arrives, and one that must be refused is never kept.
-    pub fn ask(&self) -> Result<Ask, String> {
-        Ok(match self.operator {
+    /// What the newest command asks (hold without one). A command is checked when it
+    /// arrives, and one that must be refused is never kept, so there is no refusal here.
+    pub fn ask(&self) -> Ask {
+        match self.operator {
             Some(_) => self.asked.clone(),
             None => Ask::Hold,
-        })
+        }
     }
 }
 
