@@ -20,6 +20,7 @@
 
 mod decimate;
 mod reader;
+pub mod view;
 mod writer;
 
 pub use decimate::FrameDecimator;

@@ -1,16 +1,12 @@
 //! Writing one episode: [`EpisodeWriter`].
 
+use crate::view::{ViewChannel, raw_image};
 use crate::{DatasetError, topics, wire_bytes};
 use foxglove::Encode;
-use foxglove::messages::{
-    CameraCalibration, FrameTransform, FrameTransforms, JointState as FoxJoint, JointStates,
-    Quaternion, RawImage, Timestamp, Vector3,
-};
 use glam::{DMat3, DQuat, DVec3};
 use mcap::records::MessageHeader;
 use shm_types::{
-    ImageHeader, JointState, Message, NO_OPERATOR, OperatorCommand, OperatorStatus, PredicateState,
-    WorldTruth, service,
+    ImageHeader, JointState, Message, OperatorCommand, PredicateState, WorldTruth, service,
 };
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
@@ -105,7 +101,7 @@ impl ImageKind {
         }
     }
 
-    fn encoding(self) -> &'static str {
+    pub(crate) fn encoding(self) -> &'static str {
         match self {
             ImageKind::Rgb => "rgb8",
             ImageKind::Depth => "32FC1",
@@ -121,13 +117,10 @@ pub(crate) fn wire_topic(service: &str) -> String {
 
 /// Channel ids of one file.
 struct Channels {
-    images: BTreeMap<ImageKind, (u16, u16)>,
-    calibration: u16,
-    joint_states: u16,
-    tf: u16,
-    tf_static: u16,
-    predicates: u16,
-    operator: u16,
+    /// The viewer channels by topic ([`ViewChannel::all`]).
+    view: BTreeMap<&'static str, u16>,
+    /// The wire channels of the camera streams.
+    wire_images: BTreeMap<ImageKind, u16>,
     wire_joint: u16,
     wire_truth: u16,
     wire_predicates: u16,
@@ -145,45 +138,6 @@ pub struct EpisodeWriter<W: Write + Seek> {
     buf: Vec<u8>,
 }
 
-fn ts(ns: u64) -> Option<Timestamp> {
-    Some(Timestamp::new(
-        (ns / 1_000_000_000) as u32,
-        (ns % 1_000_000_000) as u32,
-    ))
-}
-
-fn transform(t: u64, child: &str, position: [f64; 3], q: [f64; 4]) -> FrameTransform {
-    FrameTransform {
-        timestamp: ts(t),
-        parent_frame_id: "world".into(),
-        child_frame_id: child.into(),
-        translation: Some(Vector3 {
-            x: position[0],
-            y: position[1],
-            z: position[2],
-        }),
-        rotation: Some(Quaternion {
-            x: q[0],
-            y: q[1],
-            z: q[2],
-            w: q[3],
-        }),
-    }
-}
-
-/// JSON schema of the predicates channel.
-const PREDICATES_SCHEMA: &str = r#"{"title":"dpdl.Predicates","type":"object","properties":{
-"sim_time_s":{"type":"number"},"frame_seq":{"type":"integer"},"compute_us":{"type":"integer"},
-"true":{"type":"array","items":{"type":"string"},"description":"the facts that hold"},
-"facts":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},
-"p":{"type":"number"},"holds":{"type":"boolean"}}}}}}"#;
-
-/// JSON schema of the operator channel.
-const OPERATOR_SCHEMA: &str = r#"{"title":"dpdl.Operator","type":"object","properties":{
-"sim_time_s":{"type":"number"},"frame_seq":{"type":"integer"},"status":{"type":"string"},
-"operator":{"type":"string"},"index":{"type":"integer"},"args":{"type":"array",
-"items":{"type":"string"}},"plan_epoch":{"type":"integer"}}}"#;
-
 impl<W: Write + Seek> EpisodeWriter<W> {
     /// Starts an episode file on `w` (`path` is only for error messages): schemas,
     /// channels, the run's metadata and attachments, and the static frames at time 0.
@@ -200,55 +154,25 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             .create(w)
             .map_err(werr)?;
         let no_meta = BTreeMap::new();
-        let fox = |mcap: &mut mcap::Writer<W>, schema: Option<foxglove::Schema>, topic: &str| {
-            let s = schema.expect("foxglove's well-known types have schemas");
-            let id = mcap.add_schema(&s.name, &s.encoding, &s.data)?;
-            mcap.add_channel(id, topic, "protobuf", &no_meta)
-        };
-        let mut images = BTreeMap::new();
+        let mut view = BTreeMap::new();
+        for c in ViewChannel::all() {
+            let id = mcap
+                .add_schema(&c.schema_name, &c.schema_encoding, &c.schema)
+                .map_err(werr)?;
+            let channel = mcap
+                .add_channel(id, c.topic, c.message_encoding, &no_meta)
+                .map_err(werr)?;
+            view.insert(c.topic, channel);
+        }
+        let mut wire_images = BTreeMap::new();
         for kind in ImageKind::ALL {
-            let view = fox(&mut mcap, RawImage::get_schema(), kind.topic()).map_err(werr)?;
             let wire =
                 Self::wire_channel::<ImageHeader>(&mut mcap, kind.service()).map_err(werr)?;
-            images.insert(kind, (view, wire));
+            wire_images.insert(kind, wire);
         }
-        let calibration = fox(
-            &mut mcap,
-            CameraCalibration::get_schema(),
-            topics::CALIBRATION,
-        )
-        .map_err(werr)?;
-        let joint_states =
-            fox(&mut mcap, JointStates::get_schema(), topics::JOINT_STATES).map_err(werr)?;
-        let tf = fox(&mut mcap, FrameTransforms::get_schema(), topics::TF).map_err(werr)?;
-        let tf_static =
-            fox(&mut mcap, FrameTransforms::get_schema(), topics::TF_STATIC).map_err(werr)?;
-        let json = |mcap: &mut mcap::Writer<W>, name: &str, schema: &str, topic: &str| {
-            let id = mcap.add_schema(name, "jsonschema", schema.as_bytes())?;
-            mcap.add_channel(id, topic, "json", &no_meta)
-        };
-        let predicates = json(
-            &mut mcap,
-            "dpdl.Predicates",
-            PREDICATES_SCHEMA,
-            topics::PREDICATES,
-        )
-        .map_err(werr)?;
-        let operator = json(
-            &mut mcap,
-            "dpdl.Operator",
-            OPERATOR_SCHEMA,
-            topics::OPERATOR,
-        )
-        .map_err(werr)?;
         let ch = Channels {
-            images,
-            calibration,
-            joint_states,
-            tf,
-            tf_static,
-            predicates,
-            operator,
+            view,
+            wire_images,
             wire_joint: Self::wire_channel::<JointState>(&mut mcap, service::JOINT_STATE)
                 .map_err(werr)?,
             wire_truth: Self::wire_channel::<WorldTruth>(&mut mcap, service::WORLD_TRUTH)
@@ -294,15 +218,8 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             counts: BTreeMap::new(),
             buf: Vec::new(),
         };
-        let (eye, q) = writer.info.camera.optical_pose();
-        let (base_p, base_q) = writer.info.robot_base;
-        let statics = FrameTransforms {
-            transforms: vec![
-                transform(0, "panda_link0", base_p, base_q),
-                transform(0, "camera", eye, q),
-            ],
-        };
-        writer.fox(writer.ch.tf_static, topics::TF_STATIC, 0, 0, 0, &statics)?;
+        let statics = writer.info.static_transforms();
+        writer.fox(topics::TF_STATIC, 0, 0, 0, &statics)?;
         Ok(writer)
     }
 
@@ -353,10 +270,10 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         Ok(())
     }
 
+    /// A viewer message on its topic's channel.
     fn fox<M: Encode>(
         &mut self,
-        channel: u16,
-        topic: &str,
+        topic: &'static str,
         seq: u64,
         log_ns: u64,
         publish_ns: u64,
@@ -371,9 +288,22 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             path: self.path.clone(),
             what: format!("{topic}: encoding failed: {e}"),
         })?;
-        let r = self.put(channel, topic, seq, log_ns, publish_ns, &buf);
+        let r = self.view(topic, seq, log_ns, publish_ns, &buf);
         self.buf = buf;
         r
+    }
+
+    /// Encoded bytes on a viewer topic's channel.
+    fn view(
+        &mut self,
+        topic: &'static str,
+        seq: u64,
+        log_ns: u64,
+        publish_ns: u64,
+        data: &[u8],
+    ) -> Result<(), DatasetError> {
+        let channel = self.ch.view[topic];
+        self.put(channel, topic, seq, log_ns, publish_ns, data)
     }
 
     fn wire<T: Message>(
@@ -396,25 +326,8 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     /// A joint state: `/joint_states` and its wire channel.
     pub fn joint_state(&mut self, js: &JointState) -> Result<(), DatasetError> {
         let h = js.header;
-        let joints = self
-            .info
-            .joint_names
-            .iter()
-            .enumerate()
-            .map(|(i, name)| FoxJoint {
-                name: name.clone(),
-                position: Some(js.position[i]),
-                velocity: Some(js.velocity[i]),
-                acceleration: None,
-                effort: Some(js.effort[i]),
-            })
-            .collect();
-        let msg = JointStates {
-            timestamp: ts(h.sim_time_ns),
-            joints,
-        };
+        let msg = self.info.joint_states(js);
         self.fox(
-            self.ch.joint_states,
             topics::JOINT_STATES,
             h.seq,
             h.sim_time_ns,
@@ -427,57 +340,16 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     /// A world truth: the objects', handle's and hand's frames on `/tf`, and its wire channel.
     pub fn world_truth(&mut self, wt: &WorldTruth) -> Result<(), DatasetError> {
         let h = wt.header;
-        let t = h.sim_time_ns;
-        let n = (wt.object_count as usize).min(wt.object_pose.len());
-        let mut transforms: Vec<FrameTransform> = self
-            .info
-            .scene_objects
-            .iter()
-            .zip(&wt.object_pose[..n])
-            .map(|(name, p)| transform(t, name, p.position_m, p.orientation_xyzw))
-            .collect();
-        let p = wt.handle_pose;
-        transforms.push(transform(
-            t,
-            "drawer_handle",
-            p.position_m,
-            p.orientation_xyzw,
-        ));
-        let p = wt.tcp_pose;
-        transforms.push(transform(
-            t,
-            "panda_hand_tcp",
-            p.position_m,
-            p.orientation_xyzw,
-        ));
-        let msg = FrameTransforms { transforms };
-        self.fox(self.ch.tf, topics::TF, h.seq, t, h.publish_ns, &msg)?;
+        let msg = self.info.transforms(wt);
+        self.fox(topics::TF, h.seq, h.sim_time_ns, h.publish_ns, &msg)?;
         self.wire(self.ch.wire_truth, service::WORLD_TRUTH, wt)
     }
 
     /// A predicate state: `/dpdl/predicates` with the fact names, and its wire channel.
     pub fn predicates(&mut self, p: &PredicateState) -> Result<(), DatasetError> {
         let h = p.header;
-        let n = (p.count as usize).min(self.info.facts.len());
-        let facts: Vec<serde_json::Value> = (0..n)
-            .map(|i| {
-                serde_json::json!({"name": self.info.facts[i], "p": p.probability[i], "holds": p.get(i)})
-            })
-            .collect();
-        let holding: Vec<&String> = (0..n)
-            .filter(|&i| p.get(i))
-            .map(|i| &self.info.facts[i])
-            .collect();
-        let json = serde_json::json!({
-            "sim_time_s": h.sim_time_ns as f64 * 1e-9,
-            "frame_seq": h.trace.frame_seq,
-            "compute_us": p.compute_us,
-            "true": holding,
-            "facts": facts,
-        });
-        let bytes = serde_json::to_vec(&json).expect("JSON values serialize");
-        self.put(
-            self.ch.predicates,
+        let bytes = self.info.predicates_json(p);
+        self.view(
             topics::PREDICATES,
             h.seq,
             h.sim_time_ns,
@@ -487,51 +359,11 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         self.wire(self.ch.wire_predicates, service::PREDICATES, p)
     }
 
-    /// The operator's name as the arbiter's ground operator table spells it.
-    pub fn operator_name(&self, o: &OperatorCommand) -> String {
-        match o.status() {
-            Some(OperatorStatus::Running) if o.operator_index != NO_OPERATOR => self
-                .info
-                .operators
-                .get(o.operator_index as usize)
-                .cloned()
-                .unwrap_or_else(|| format!("operator #{}", o.operator_index)),
-            Some(s) => format!("{s:?}"),
-            None => format!("status {}", o.status),
-        }
-    }
-
     /// An operator decision: `/dpdl/operator` with names, and its wire channel.
     pub fn operator(&mut self, o: &OperatorCommand) -> Result<(), DatasetError> {
         let h = o.header;
-        let args: Vec<String> = o.args[..(o.arg_count as usize).min(o.args.len())]
-            .iter()
-            .map(|&a| {
-                self.info
-                    .objects
-                    .get(a as usize)
-                    .cloned()
-                    .unwrap_or_else(|| format!("object #{a}"))
-            })
-            .collect();
-        let json = serde_json::json!({
-            "sim_time_s": h.sim_time_ns as f64 * 1e-9,
-            "frame_seq": h.trace.frame_seq,
-            "status": o.status().map(|s| format!("{s:?}")).unwrap_or_else(|| o.status.to_string()),
-            "operator": self.operator_name(o),
-            "index": o.operator_index,
-            "args": args,
-            "plan_epoch": o.plan_epoch,
-        });
-        let bytes = serde_json::to_vec(&json).expect("JSON values serialize");
-        self.put(
-            self.ch.operator,
-            topics::OPERATOR,
-            h.seq,
-            h.sim_time_ns,
-            h.publish_ns,
-            &bytes,
-        )?;
+        let bytes = self.info.operator_json(o);
+        self.view(topics::OPERATOR, h.seq, h.sim_time_ns, h.publish_ns, &bytes)?;
         self.wire(self.ch.wire_operator, service::OPERATOR, o)
     }
 
@@ -545,42 +377,22 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     ) -> Result<(), DatasetError> {
         let h = header.header;
         let t = h.sim_time_ns;
-        let msg = RawImage {
-            timestamp: ts(t),
-            frame_id: "camera".into(),
-            width: header.width,
-            height: header.height,
-            encoding: kind.encoding().into(),
-            step: header.row_stride_bytes,
-            data: foxglove::bytes::Bytes::copy_from_slice(pixels),
-        };
-        let (view, wire) = self.ch.images[&kind];
-        self.fox(view, kind.topic(), h.seq, t, h.publish_ns, &msg)?;
+        self.fox(
+            kind.topic(),
+            h.seq,
+            t,
+            h.publish_ns,
+            &raw_image(
+                kind,
+                header,
+                foxglove::bytes::Bytes::copy_from_slice(pixels),
+            ),
+        )?;
         if kind == ImageKind::Rgb {
-            let c = &self.info.camera;
-            let f = c.focal_px();
-            let (cx, cy) = (header.width as f64 / 2.0, header.height as f64 / 2.0);
-            let cal = CameraCalibration {
-                timestamp: ts(t),
-                frame_id: "camera".into(),
-                width: header.width,
-                height: header.height,
-                distortion_model: "plumb_bob".into(),
-                d: vec![0.0; 5],
-                k: vec![f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0],
-                r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                p: vec![f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-            };
-            self.fox(
-                self.ch.calibration,
-                topics::CALIBRATION,
-                h.seq,
-                t,
-                h.publish_ns,
-                &cal,
-            )?;
+            let cal = self.info.calibration(header);
+            self.fox(topics::CALIBRATION, h.seq, t, h.publish_ns, &cal)?;
         }
-        self.wire(wire, kind.service(), header)
+        self.wire(self.ch.wire_images[&kind], kind.service(), header)
     }
 
     /// Messages written so far, per topic.

@@ -428,6 +428,11 @@ writes = ["sim/disturbance"]
 command = "dpdl-record"
 reads = ["camera/rgb", "world/truth"]
 writes = []
+
+[roles.view]
+command = "dpdl-view"
+reads = ["camera/rgb", "robot/joint_state"]
+writes = []
 "#;
 
     fn err(text: &str) -> String {

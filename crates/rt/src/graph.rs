@@ -1,7 +1,7 @@
 //! `[roles.*]` of `config/pipeline.toml`: the pipeline's graph. Each role names the command
 //! that plays it and the services it reads and writes; a supervisor derives from it the
 //! order in which roles start, when each is ready, which ones are restarted, and what a
-//! recorder records.
+//! recorder records and what the live view shows.
 //!
 //! The start order follows from two facts of the wire contract. A stream's message is
 //! lost for a reader that subscribes after it was sent (a state topic hands its last value
@@ -14,13 +14,14 @@ use serde::Deserialize;
 use shm_types::{Delivery, service, topic};
 
 /// The roles a pipeline has, in the order `[roles]` lists them.
-pub const ROLE_NAMES: [&str; 6] = [
+pub const ROLE_NAMES: [&str; 7] = [
     "sim",
     "perception",
     "arbiter",
     "motion",
     "disturb",
     "record",
+    "view",
 ];
 
 /// One role of the graph.
@@ -77,6 +78,8 @@ pub struct RolesConfig {
     pub disturb: RoleSpec,
     /// The recorder (started only with `--record FILE.mcap`).
     pub record: RoleSpec,
+    /// The live view (started only with `--view`).
+    pub view: RoleSpec,
 }
 
 /// A graph that cannot be used: the dotted key it is about and what is wrong.
@@ -98,6 +101,7 @@ impl RolesConfig {
             "motion" => &self.motion,
             "disturb" => &self.disturb,
             "record" => &self.record,
+            "view" => &self.view,
             _ => return None,
         })
     }
@@ -110,6 +114,7 @@ impl RolesConfig {
             "motion" => &mut self.motion,
             "disturb" => &mut self.disturb,
             "record" => &mut self.record,
+            "view" => &mut self.view,
             _ => return None,
         })
     }
@@ -379,6 +384,7 @@ mod tests {
             ),
             disturb: role(&[service::WORLD_TRUTH], &[service::DISTURBANCE]),
             record: role(&[service::CAMERA_RGB, service::OPERATOR], &[]),
+            view: role(&[service::CAMERA_RGB, service::JOINT_STATE], &[]),
         }
     }
 

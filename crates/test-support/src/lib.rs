@@ -16,22 +16,23 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
-/// The interpreter for the Python example nodes: `DPDL_PYTHON` if set (then it must have
-/// the `iceoryx2` and `numpy` packages: CI sets it, and a test that needs it must run),
-/// else `python3` when it has them; `None` means the caller skips, saying so.
+/// The interpreter for the Python example nodes and test clients: `DPDL_PYTHON` if set
+/// (then it must have the packages of `examples/python/requirements.txt`: CI sets it, and
+/// a test that needs it must run), else `python3` when it has them; `None` means the
+/// caller skips, saying so.
 pub fn python() -> Option<String> {
     let (python, required) = match std::env::var("DPDL_PYTHON") {
         Ok(p) => (p, true),
         Err(_) => ("python3".to_string(), false),
     };
     let usable = std::process::Command::new(&python)
-        .args(["-c", "import iceoryx2, numpy"])
+        .args(["-c", "import iceoryx2, numpy, websockets"])
         .stderr(std::process::Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
     assert!(
         usable || !required,
-        "DPDL_PYTHON={python} cannot import iceoryx2 and numpy"
+        "DPDL_PYTHON={python} cannot import iceoryx2, numpy and websockets (pip install -r examples/python/requirements.txt)"
     );
     usable.then_some(python)
 }

@@ -1,59 +1,29 @@
-//! What a recording says about its run (the episode's metadata and attachments), and
-//! `dpdl-record info`: a recording read back and summarized.
+//! What a recording or a live view says about its run (the names of its facts,
+//! operators, objects and joints, the camera, the static frames; a recording's
+//! attachments), and `dpdl-record info`: a recording read back and summarized.
 
-use crate::Cli;
 use anyhow::{Context, Result};
 use dpdl_dataset::{Camera, EpisodeInfo};
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::PipelineConfig;
 use dpdl_symbolic::{ArbiterSettings, TaskWorld};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::Path;
 
-/// What the file says about the run: tables, names, camera, static frames, attachments.
+/// The run's names and frames: `task` (default: the configuration's) names the ground
+/// operators, `seed` places the robot base. No attachments.
 pub fn episode_info(
-    cli: &Cli,
     config: &PipelineConfig,
     scene: &KitchenConfig,
+    task: Option<&str>,
+    seed: u64,
 ) -> Result<EpisodeInfo> {
     let arbiter: ArbiterSettings = config.section()?;
-    let domain_path = arbiter.domain_file(&config.dir);
-    let task_name = cli.task.clone().unwrap_or_else(|| arbiter.task.clone());
+    let task_name = task.map_or_else(|| arbiter.task.clone(), str::to_string);
     let TaskWorld { ground, .. } = arbiter.task_world(&config.dir, &task_name)?;
-    let task_path = arbiter
-        .tasks_dir(&config.dir)
-        .join(format!("{task_name}.toml"));
-    let base = scene.sample(cli.seed).base;
+    let base = scene.sample(seed).base;
     let (_, q, p) = base.to_scale_rotation_translation();
     let c = &scene.camera;
-    let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
-    let mut attachments = vec![
-        (
-            "pipeline.toml".to_string(),
-            "application/toml".to_string(),
-            read(&cli.pipeline.config)?,
-        ),
-        (
-            "kitchen.toml".to_string(),
-            "application/toml".to_string(),
-            read(&config.scene_file())?,
-        ),
-        (
-            "task.toml".to_string(),
-            "application/toml".to_string(),
-            read(&task_path)?,
-        ),
-        (
-            "domain.pddl".to_string(),
-            "text/plain".to_string(),
-            read(&domain_path)?,
-        ),
-    ];
-    attachments.push((
-        "panda.urdf".to_string(),
-        "application/xml".to_string(),
-        read(&scene.urdf_path())?,
-    ));
     Ok(EpisodeInfo {
         facts: ground.facts.iter().map(|f| f.to_string()).collect(),
         operators: ground.ops.iter().map(|o| o.to_string()).collect(),
@@ -74,20 +44,49 @@ pub fn episode_info(
         robot_base: (p.to_array(), q.to_array()),
         run: BTreeMap::from([
             ("task".to_string(), task_name),
-            ("seed".to_string(), cli.seed.to_string()),
+            ("seed".to_string(), seed.to_string()),
             (
                 "mode".to_string(),
                 format!("{:?}", config.mode).to_lowercase(),
             ),
             ("prefix".to_string(), config.prefix.clone()),
-            ("image_rate_hz".to_string(), cli.rate.to_string()),
             (
                 "domain_hash".to_string(),
                 format!("{:#018x}", ground.table_hash()),
             ),
         ]),
-        attachments,
+        attachments: Vec::new(),
     })
+}
+
+/// A recording's attachments: the configuration files the run read (`config_path` is the
+/// pipeline's), the task's, the domain and the robot's URDF.
+pub fn attachments(
+    config: &PipelineConfig,
+    config_path: &Path,
+    scene: &KitchenConfig,
+    task: Option<&str>,
+) -> Result<Vec<(String, String, Vec<u8>)>> {
+    let arbiter: ArbiterSettings = config.section()?;
+    let task_name = task.map_or_else(|| arbiter.task.clone(), str::to_string);
+    let task_path = arbiter
+        .tasks_dir(&config.dir)
+        .join(format!("{task_name}.toml"));
+    let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let file = |name: &str, media_type: &str, path: &Path| -> Result<(String, String, Vec<u8>)> {
+        Ok((name.to_string(), media_type.to_string(), read(path)?))
+    };
+    Ok(vec![
+        file("pipeline.toml", "application/toml", config_path)?,
+        file("kitchen.toml", "application/toml", &config.scene_file())?,
+        file("task.toml", "application/toml", &task_path)?,
+        file(
+            "domain.pddl",
+            "text/plain",
+            &arbiter.domain_file(&config.dir),
+        )?,
+        file("panda.urdf", "application/xml", &scene.urdf_path())?,
+    ])
 }
 
 /// `dpdl-record info FILE`.

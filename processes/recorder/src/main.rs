@@ -11,23 +11,22 @@
 //! streams (joint states, truth, predicates, operator) at their full rate: the data set's
 //! low-level targets are the joint positions at the instant an operator ends.
 
-mod info;
-mod ports;
 mod writer;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_dataset::{EpisodeWriter, FrameDecimator};
 use dpdl_kitchen::KitchenConfig;
+use dpdl_recorder::info;
+use dpdl_recorder::ports::Streams;
 use dpdl_rt::{Pipeline, PipelineArgs, PipelineConfig, shutdown};
 use iceoryx2::prelude::*;
-use ports::Recorded;
 use shm_types::topic;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::mpsc::sync_channel;
 use std::time::Duration;
-use writer::{Record, Written};
+use writer::{Written, offer};
 
 #[derive(Parser)]
 #[command(
@@ -35,29 +34,29 @@ use writer::{Record, Written};
     version
 )]
 #[command(args_conflicts_with_subcommands = true)]
-pub(crate) struct Cli {
+struct Cli {
     #[command(subcommand)]
-    pub(crate) command: Option<Command>,
+    command: Option<Command>,
     /// The MCAP file to write (its directory must exist).
     #[arg(long, required = true)]
-    pub(crate) out: Option<PathBuf>,
+    out: Option<PathBuf>,
     /// Camera frames recorded per second of sim time (0: every frame).
     #[arg(long, default_value_t = 0.0)]
-    pub(crate) rate: f64,
+    rate: f64,
     #[command(flatten)]
-    pub(crate) pipeline: PipelineArgs,
+    pipeline: PipelineArgs,
     /// Kitchen scene; default: the configuration's `scene`.
     #[arg(long)]
-    pub(crate) scene: Option<PathBuf>,
+    scene: Option<PathBuf>,
     /// The run's task (names the ground operators; default: the configuration's).
     #[arg(long)]
-    pub(crate) task: Option<String>,
+    task: Option<String>,
     /// The run's scene seed (places the robot base in the file's static frames).
     #[arg(long, default_value_t = 0)]
-    pub(crate) seed: u64,
+    seed: u64,
     /// Messages the writer thread may have queued before new ones are dropped.
     #[arg(long, default_value_t = 256)]
-    pub(crate) queue: usize,
+    queue: usize,
 }
 
 #[derive(clap::Subcommand)]
@@ -92,16 +91,19 @@ fn run(cli: &Cli) -> Result<()> {
     let config = cli.pipeline.load_with_scene(cli.scene.as_deref())?;
     check_recordable(&config, &cli.pipeline.config)?;
     let scene = KitchenConfig::load(config.scene_file())?;
-    let info = info::episode_info(cli, &config, &scene)?;
+    let task = cli.task.as_deref();
+    let mut info = info::episode_info(&config, &scene, task, cli.seed)?;
+    info.attachments = info::attachments(&config, &cli.pipeline.config, &scene, task)?;
+    (info.run).insert("image_rate_hz".into(), cli.rate.to_string());
     let file =
         std::fs::File::create(&out).with_context(|| format!("creating {}", out.display()))?;
     let writer = EpisodeWriter::create(std::io::BufWriter::new(file), &out, info)?;
-    let (tx, rx) = sync_channel::<Record>(cli.queue.max(1));
+    let (tx, rx) = sync_channel(cli.queue.max(1));
     let writer_thread = writer::spawn(writer, rx, out.clone())?;
 
     // What it records is what the graph says it reads (`[roles.record] reads`).
     let pipeline = Pipeline::from_config(&config, "record")?;
-    let recorded = Recorded::open(&pipeline, &config.roles.record.reads)?;
+    let recorded = Streams::open(&pipeline, &config.roles.record.reads)?;
     let waitset = pipeline.waitset()?;
     let _guards = (recorded.listeners().into_iter())
         .map(|l| waitset.attach_notification(l))
@@ -130,7 +132,11 @@ fn run(cli: &Cli) -> Result<()> {
                 )
                 .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         }
-        recorded.drain(&tx, &mut drops, &mut frames, &mut refused)?;
+        recorded.drain(
+            |_, h| frames.keep(h.header.seq, h.header.sim_time_ns),
+            &mut refused,
+            |r| offer(&tx, &mut drops, r),
+        )?;
         if stopping {
             break;
         }

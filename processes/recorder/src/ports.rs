@@ -1,17 +1,38 @@
-//! The services the recorder reads: exactly those the graph lists (`[roles.record]
-//! reads`), each drained into records as it comes.
+//! The services the recorder and the live view read: exactly those the graph lists for
+//! their role (`[roles.record] reads`, `[roles.view] reads`), each drained into records as
+//! it comes.
 
-use crate::writer::{Record, offer};
 use anyhow::Result;
-use dpdl_dataset::{FrameDecimator, ImageKind, topics};
+use dpdl_dataset::{ImageKind, topics};
 use dpdl_rt::{ImageReader, Pipeline, Reader, Refusals, StreamKind};
 use iceoryx2::prelude::*;
-use shm_types::{JointState, OperatorCommand, PredicateState, WorldTruth, topic};
-use std::collections::BTreeMap;
-use std::sync::mpsc::SyncSender;
+use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth, topic};
 
-/// The recorded services (`None`: not in the graph's list).
-pub struct Recorded {
+/// One message copied out of shared memory.
+pub enum Record {
+    Joint(JointState),
+    Truth(WorldTruth),
+    Predicates(PredicateState),
+    Operator(OperatorCommand),
+    /// A camera image: its header and its pixels (`header.payload_len()` bytes).
+    Image(ImageKind, ImageHeader, Vec<u8>),
+}
+
+impl Record {
+    /// The viewer topic it goes to.
+    pub fn topic(&self) -> &'static str {
+        match self {
+            Record::Joint(_) => topics::JOINT_STATES,
+            Record::Truth(_) => topics::TF,
+            Record::Predicates(_) => topics::PREDICATES,
+            Record::Operator(_) => topics::OPERATOR,
+            Record::Image(k, ..) => k.topic(),
+        }
+    }
+}
+
+/// The services read (`None`: not in the graph's list).
+pub struct Streams {
     joints: Option<Reader<JointState>>,
     truths: Option<Reader<WorldTruth>>,
     predicates: Option<Reader<PredicateState>>,
@@ -19,7 +40,7 @@ pub struct Recorded {
     pub images: Vec<(ImageKind, ImageReader)>,
 }
 
-impl Recorded {
+impl Streams {
     /// Opens a reader for each service in `reads`.
     pub fn open(pipeline: &Pipeline, reads: &[String]) -> Result<Self> {
         let records = |t: &str| reads.iter().any(|s| s == t);
@@ -75,15 +96,14 @@ impl Recorded {
         .collect()
     }
 
-    /// Everything that arrived, offered to the writer (images of the frames `frames`
-    /// keeps); any process may publish images, so one that does not match its own header
+    /// Everything that arrived, handed to `each`; an image is copied out only when `keep`
+    /// wants it. Any process may publish images, so one that does not match its own header
     /// is refused and counted.
     pub fn drain(
         &self,
-        tx: &SyncSender<Record>,
-        drops: &mut BTreeMap<String, u64>,
-        frames: &mut FrameDecimator,
+        mut keep: impl FnMut(ImageKind, &ImageHeader) -> bool,
         refused: &mut Refusals,
+        mut each: impl FnMut(Record) -> Result<()>,
     ) -> Result<()> {
         let mut batch = Vec::new();
         if let Some(r) = &self.joints {
@@ -99,7 +119,7 @@ impl Recorded {
             r.drain(|m| batch.push(Record::Operator(*m)))?;
         }
         for r in batch {
-            offer(tx, drops, r)?;
+            each(r)?;
         }
         for (kind, reader) in &self.images {
             reader.clear_events()?;
@@ -114,8 +134,8 @@ impl Recorded {
                     Err(e) => return Err(e.into()),
                 };
                 let h = *f.header();
-                if frames.keep(h.header.seq, h.header.sim_time_ns) {
-                    offer(tx, drops, Record::Image(*kind, h, f.pixels().to_vec()))?;
+                if keep(*kind, &h) {
+                    each(Record::Image(*kind, h, f.pixels().to_vec()))?;
                 }
             }
         }

@@ -3,34 +3,13 @@
 //! ends the file where it is.
 
 use anyhow::{Context, Result, bail};
-use dpdl_dataset::{EpisodeWriter, ImageKind, topics};
-use shm_types::{ImageHeader, JointState, OperatorCommand, PredicateState, WorldTruth};
+use dpdl_dataset::EpisodeWriter;
+use dpdl_recorder::ports::Record;
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
-
-/// What the receiving loop hands the writer thread.
-pub enum Record {
-    Joint(JointState),
-    Truth(WorldTruth),
-    Predicates(PredicateState),
-    Operator(OperatorCommand),
-    Image(ImageKind, ImageHeader, Vec<u8>),
-}
-
-impl Record {
-    pub fn topic(&self) -> &'static str {
-        match self {
-            Record::Joint(_) => topics::JOINT_STATES,
-            Record::Truth(_) => topics::TF,
-            Record::Predicates(_) => topics::PREDICATES,
-            Record::Operator(_) => topics::OPERATOR,
-            Record::Image(k, ..) => k.topic(),
-        }
-    }
-}
 
 /// What the writer thread did: wrote everything (the writer, to finish), or stopped at a
 /// write error and counted what came after it.

@@ -29,6 +29,7 @@ fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> 
         task: task.to_string(),
         scenario: None,
         record: None,
+        view: common.view,
         seed,
         mode: Mode::Lockstep,
         perception: common.perception,
@@ -40,6 +41,17 @@ fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> 
         timeout_s: common.timeout,
         max_sim_s: common.max_sim_s,
         dwell_max_s: None,
+    }
+}
+
+/// Refuses a live view for parallel pipelines: they would all serve on one address.
+fn one_view(common: &Common, jobs: usize) -> Result<()> {
+    match common.view {
+        Some(addr) if jobs > 1 => Err(Refused::new(format!(
+            "--view {addr} serves one pipeline: use it with --jobs 1, or start dpdl-view --prefix dpdl-<kind>-<pid>-<job> for one of the pipelines"
+        ))
+        .into()),
+        _ => Ok(()),
     }
 }
 
@@ -134,6 +146,7 @@ pub fn collect(
     if jobs == 0 || episodes == 0 {
         return Err(Refused::new("--jobs and --episodes must be at least 1").into());
     }
+    one_view(common, jobs)?;
     if !(rate > 0.0 && rate.is_finite()) {
         return Err(Refused::new("--rate must be above 0 (frames per second of sim time)").into());
     }
@@ -279,6 +292,7 @@ pub fn eval(
     if jobs == 0 || seeds == 0 {
         return Err(Refused::new("--jobs and --seeds must be at least 1").into());
     }
+    one_view(common, jobs)?;
     let (work, skipped) = eval_work(&config, &tasks, seeds, first_seed)?;
     let (outcomes, errors) = run_pool(&config, &work, jobs, |job, task, seed| Spec {
         scenario: scenario.as_ref().map(|s| s.0.clone()),

@@ -54,6 +54,11 @@ pub struct Common {
     /// as there), repeatable.
     #[arg(long = "role", value_name = "ROLE=COMMAND")]
     pub roles: Vec<String>,
+    /// Watch it live in Foxglove: start the `view` role (dpdl-view) serving a Foxglove
+    /// WebSocket on this address (default 127.0.0.1:8765). With `eval` and `collect`,
+    /// only with `--jobs 1` (each episode in turn on the one address).
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub view: Option<std::net::SocketAddr>,
 }
 
 #[derive(Args, Clone)]

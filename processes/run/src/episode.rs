@@ -48,6 +48,8 @@ pub struct Spec {
     /// Record the episode (the `record` role): the MCAP file and the image rate, Hz of
     /// sim time (0: every frame).
     pub record: Option<(PathBuf, f64)>,
+    /// Serve the live view (the `view` role) on this address.
+    pub view: Option<std::net::SocketAddr>,
     /// Demonstration pacing: the arbiter holds each change of choice for a random
     /// 0..this many seconds of sim time (`--dwell-max-s`, seeded by the scene seed).
     pub dwell_max_s: Option<f64>,

@@ -35,7 +35,7 @@ impl Running {
 }
 
 /// The roles a run of `spec` plays: the four of every run, the disturbance tool when it
-/// has a scenario, the recorder when it records.
+/// has a scenario, the recorder when it records, the live view when it is asked for.
 pub fn roles_of(spec: &Spec) -> Vec<&'static str> {
     let mut roles = vec!["sim", "perception", "arbiter", "motion"];
     if spec.scenario.is_some() {
@@ -43,6 +43,9 @@ pub fn roles_of(spec: &Spec) -> Vec<&'static str> {
     }
     if spec.record.is_some() {
         roles.push("record");
+    }
+    if spec.view.is_some() {
+        roles.push("view");
     }
     roles
 }
@@ -59,6 +62,10 @@ pub fn fill(w: &str, spec: &Spec) -> String {
         .replace("{motion}", spec.motion.name())
         .replace("{scenario}", &path(spec.scenario.as_ref()))
         .replace("{record}", &path(spec.record.as_ref().map(|r| &r.0)))
+        .replace(
+            "{view_bind}",
+            &spec.view.map(|a| a.to_string()).unwrap_or_default(),
+        )
         .replace(
             "{record_rate}",
             &spec.record.as_ref().map(|r| r.1).unwrap_or(0.0).to_string(),

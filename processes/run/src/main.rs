@@ -111,6 +111,7 @@ fn run_one(a: &RunArgs) -> Result<bool> {
         task,
         scenario: scenario.map(|s| s.0),
         record: a.record.clone().map(|p| (p, a.record_rate)),
+        view: a.common.view,
         seed: a.seed,
         mode: a.mode,
         perception: a.common.perception,

@@ -42,6 +42,7 @@ pub fn preflight(a: &RunArgs) -> Result<bool> {
         log_dir: PathBuf::new(),
         scenario: None,
         record: None,
+        view: a.common.view,
         dwell_max_s: None,
     };
     for role in launcher::roles_of(&spec) {

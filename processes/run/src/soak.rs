@@ -428,6 +428,7 @@ pub fn command(
         task,
         scenario: None,
         record: None,
+        view: common.view,
         seed: first_seed,
         mode,
         perception: common.perception,
