@@ -11,6 +11,7 @@ mod perception;
 mod plan;
 mod reaction;
 mod sim;
+mod watch;
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};

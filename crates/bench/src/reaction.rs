@@ -11,6 +11,7 @@
 //! render and the perception backend's own compute time: what the pipeline adds).
 //! Every stamp is a `header.publish_ns` set by the writer (one clock, one machine).
 
+use crate::watch::{Watch, Watched};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use dpdl_disturb::random_counter_pose;
@@ -44,9 +45,10 @@ pub struct ReactionArgs {
     /// Shortest and longest pause between teleports, s.
     #[arg(long, value_delimiter = ',', default_value = "0.4,1.2")]
     gap_s: Vec<f64>,
-    /// Scheduling variants to measure, one pipeline each, in this order: `normal` (the
-    /// normal scheduler, blocking waits), `fifo` (SCHED_FIFO, `realtime.fifo_priority` or
-    /// 10), `rate-aware` waits, or both joined by `+` (`fifo+rate-aware`).
+    /// Variants to measure, one pipeline each, in this order: `normal` (the normal
+    /// scheduler, blocking waits), `fifo` (SCHED_FIFO, `realtime.fifo_priority` or 10),
+    /// `rate-aware` waits, `view` (the live view runs, with a client reading every
+    /// channel), joined by `+` (`fifo+rate-aware`, `fifo+view`).
     #[arg(long, value_delimiter = ',', default_value = "normal,fifo")]
     variants: Vec<String>,
     /// Perception backend: `oracle` or `vtcn` (the shipped model, one thread).
@@ -138,7 +140,7 @@ pub fn run(args: &ReactionArgs) -> Result<()> {
     for v in variants {
         let copy = ConfigCopy::with(&args.config, &v)?;
         eprintln!("reaction: variant {}", v.name);
-        let m = measure(args, &config, &copy.path, gap_min, gap_max)?;
+        let m = measure(args, &config, &copy.path, &v, (gap_min, gap_max))?;
         results.push((v, m));
     }
     report(args, &config, &results)
@@ -150,6 +152,8 @@ struct Variant {
     name: String,
     fifo_priority: u8,
     wait: WaitStrategy,
+    /// The live view runs beside the pipeline, watched by one client.
+    view: bool,
 }
 
 impl Variant {
@@ -158,6 +162,7 @@ impl Variant {
             name: s.to_string(),
             fifo_priority: 0,
             wait: WaitStrategy::Blocking,
+            view: false,
         };
         for word in s.split('+') {
             match word {
@@ -169,17 +174,19 @@ impl Variant {
                     }
                 }
                 "rate-aware" => v.wait = WaitStrategy::RateAware,
+                "view" => v.view = true,
                 other => bail!(
-                    "--variants: unknown {other:?} in {s:?} (normal, fifo, rate-aware, joined by +)"
+                    "--variants: unknown {other:?} in {s:?} (normal, fifo, rate-aware, view, joined by +)"
                 ),
             }
         }
         Ok(v)
     }
 
-    /// Whether this is how the configuration itself runs.
+    /// Whether this is how the configuration itself runs (with no view).
     fn is_configured(&self, config: &PipelineConfig) -> bool {
-        (self.fifo_priority > 0) == (config.realtime.fifo_priority > 0)
+        !self.view
+            && (self.fifo_priority > 0) == (config.realtime.fifo_priority > 0)
             && self.wait == config.realtime.wait
     }
 }
@@ -234,14 +241,16 @@ struct Measured {
     samples: usize,
     incomplete: usize,
     seen: BTreeMap<u64, Seen>,
+    /// The view's cost, in the `view` variants.
+    watched: Option<Watched>,
 }
 
 fn measure(
     args: &ReactionArgs,
     config: &PipelineConfig,
     config_path: &Path,
-    gap_min: f64,
-    gap_max: f64,
+    variant: &Variant,
+    (gap_min, gap_max): (f64, f64),
 ) -> Result<Measured> {
     let scene = KitchenConfig::load(config.scene_file())?;
     let prefix = format!("dpdl-bench-reaction-{}", std::process::id());
@@ -293,6 +302,9 @@ fn measure(
                 .with_context(|| format!("starting {}", path.display()))?,
         );
     }
+    let watch = (variant.view)
+        .then(|| Watch::start(&bin("dpdl-view")?, &cfg, &prefix, &args.task))
+        .transpose()?;
     eprintln!(
         "reaction: pipeline {prefix} running {} (seed {}), camera {} Hz; {} teleports {gap_min}-{gap_max} s apart",
         args.task, args.seed, config.rates.camera_hz, args.count
@@ -411,6 +423,7 @@ fn measure(
             bail!("the pipeline never published an operator (is the workspace built?)");
         }
     }
+    let watched = watch.map(Watch::finish).transpose()?;
     drop(roles);
 
     let mut h: [LatencyHistogram; 6] = Default::default();
@@ -431,6 +444,7 @@ fn measure(
         incomplete: missing,
         stages,
         seen,
+        watched,
     })
 }
 
@@ -456,6 +470,15 @@ fn report(
             println!(
                 "{name:<11} {:>10.1} {:>10.1} {:>10.1}",
                 s.p50_us, s.p99_us, s.max_us
+            );
+        }
+        if let Some(w) = &m.watched {
+            println!(
+                "view: {:.1} % of a core over {:.0} s; its client received {} messages, {:.1} MB/s",
+                w.view_cpu_percent,
+                w.seconds,
+                w.client_messages,
+                w.client_bytes as f64 / 1e6 / w.seconds.max(1e-9)
             );
         }
     }
@@ -495,6 +518,12 @@ fn report(
                         "samples": m.samples,
                         "incomplete": m.incomplete,
                         "stages": stage_json(&m.stages),
+                        "view": m.watched.map(|w| serde_json::json!({
+                            "cpu_percent_of_a_core": w.view_cpu_percent,
+                            "seconds": w.seconds,
+                            "client_messages": w.client_messages,
+                            "client_bytes": w.client_bytes,
+                        })),
                     }),
                 )
             })
