@@ -766,6 +766,25 @@ pub trait Message: ZeroCopySend + Copy + core::fmt::Debug + 'static {
     fn header_mut(&mut self) -> &mut Header;
 }
 
+/// The `#[repr(C)]` bytes of a wire message, as they lie in shared memory (what a
+/// recording's wire channel and a bridge carry). The payloads are plain data with no
+/// implicit padding (their layout is pinned by this crate's tests), so every byte is
+/// initialized.
+pub fn wire_bytes<T: Message>(msg: &T) -> &[u8] {
+    // SAFETY: `T` is a `#[repr(C)]`, `Copy`, padding-free payload of this crate; reading
+    // its bytes reads initialized memory of exactly `size_of::<T>()` bytes.
+    unsafe { core::slice::from_raw_parts((msg as *const T).cast::<u8>(), size_of::<T>()) }
+}
+
+/// A wire message from its bytes, or `None` when the length is not the type's.
+pub fn from_wire_bytes<T: Message>(bytes: &[u8]) -> Option<T> {
+    (bytes.len() == size_of::<T>()).then(|| {
+        // SAFETY: the length matches, the read is unaligned-safe, and every payload of
+        // this crate is plain integers and floats, for which any bit pattern is a value.
+        unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) }
+    })
+}
+
 macro_rules! impl_message {
     ($($t:ty),* $(,)?) => {$(
         impl Message for $t {

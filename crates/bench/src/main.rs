@@ -6,6 +6,7 @@
 //! cost (`perception.rs`); `reaction`: disturbance to reaction
 //! through the whole pipeline (`reaction.rs`).
 
+mod bridge;
 mod ipc;
 mod perception;
 mod plan;
@@ -33,6 +34,9 @@ enum Command {
     Sim(sim::SimArgs),
     /// V-TCN inference per new frame and cold, and the memory it takes.
     Perception(perception::PerceptionArgs),
+    /// One-way image latency across a Zenoh bridge (two `dpdl-bridge` over loopback)
+    /// beside the iceoryx2 hop, per image size.
+    Bridge(bridge::BridgeArgs),
     /// Disturbance-to-reaction latency of the whole pipeline in real time, per stage.
     Reaction(reaction::ReactionArgs),
     /// The publishing side of `ipc`, started by it as a second process.
@@ -53,6 +57,7 @@ fn main() -> Result<()> {
         Command::Plan(args) => plan::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Reaction(args) => reaction::run(&args),
+        Command::Bridge(args) => bridge::run(&args),
         Command::Perception(args) => perception::run(&args),
     }
 }

@@ -48,7 +48,8 @@ pub struct ReactionArgs {
     /// Variants to measure, one pipeline each, in this order: `normal` (the normal
     /// scheduler, blocking waits), `fifo` (SCHED_FIFO, `realtime.fifo_priority` or 10),
     /// `rate-aware` waits, `view` (the live view runs, with a client reading every
-    /// channel), joined by `+` (`fifo+rate-aware`, `fifo+view`).
+    /// channel), `bridge` (perception in a second prefix, across two Zenoh bridges on
+    /// loopback), joined by `+` (`fifo+rate-aware`, `fifo+view`, `fifo+bridge`).
     #[arg(long, value_delimiter = ',', default_value = "normal,fifo")]
     variants: Vec<String>,
     /// Perception backend: `oracle` or `vtcn` (the shipped model, one thread).
@@ -154,6 +155,8 @@ struct Variant {
     wait: WaitStrategy,
     /// The live view runs beside the pipeline, watched by one client.
     view: bool,
+    /// Perception runs in another prefix, across two bridges.
+    bridge: bool,
 }
 
 impl Variant {
@@ -163,6 +166,7 @@ impl Variant {
             fifo_priority: 0,
             wait: WaitStrategy::Blocking,
             view: false,
+            bridge: false,
         };
         for word in s.split('+') {
             match word {
@@ -175,8 +179,9 @@ impl Variant {
                 }
                 "rate-aware" => v.wait = WaitStrategy::RateAware,
                 "view" => v.view = true,
+                "bridge" => v.bridge = true,
                 other => bail!(
-                    "--variants: unknown {other:?} in {s:?} (normal, fifo, rate-aware, view, joined by +)"
+                    "--variants: unknown {other:?} in {s:?} (normal, fifo, rate-aware, view, bridge, joined by +)"
                 ),
             }
         }
@@ -186,6 +191,7 @@ impl Variant {
     /// Whether this is how the configuration itself runs (with no view).
     fn is_configured(&self, config: &PipelineConfig) -> bool {
         !self.view
+            && !self.bridge
             && (self.fifo_priority > 0) == (config.realtime.fifo_priority > 0)
             && self.wait == config.realtime.wait
     }
@@ -272,6 +278,15 @@ fn measure(
     let common = ["--config", cfg.as_str(), "--prefix", prefix.as_str()];
     let seed = args.seed.to_string();
     let mut roles = Roles(Vec::new());
+    if variant.bridge {
+        roles.0.extend(remote_perception(
+            &bin("dpdl-bridge")?,
+            &bin("dpdl-perception")?,
+            &cfg,
+            &prefix,
+            &args.perception,
+        )?);
+    }
     for (name, extra) in [
         (
             "dpdl-perception",
@@ -290,6 +305,9 @@ fn measure(
             vec!["--mode", "realtime", "--seed", seed.as_str()],
         ),
     ] {
+        if variant.bridge && name == "dpdl-perception" {
+            continue;
+        }
         let path = bin(name)?;
         roles.0.push(
             Command::new(&path)
@@ -446,6 +464,61 @@ fn measure(
         seen,
         watched,
     })
+}
+
+/// What perception reads, across the bridge; the predicates come back.
+const TO_REMOTE: &str = "camera/rgb,camera/seg,robot/joint_state,world/truth";
+
+/// Perception in prefix `<prefix>-b` and the two bridges between it and `prefix`, on a
+/// free loopback port (as `docs/multi-host.md` runs them on two hosts).
+fn remote_perception(
+    bridge: &Path,
+    perception: &Path,
+    cfg: &str,
+    prefix: &str,
+    backend: &str,
+) -> Result<Vec<Child>> {
+    let remote = format!("{prefix}-b");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let link = format!("{prefix}-link");
+    let quiet = |c: &mut Command| {
+        c.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+    };
+    let mut p = Command::new(perception);
+    p.args([
+        "--config",
+        cfg,
+        "--prefix",
+        &remote,
+        "--mode",
+        "realtime",
+        "--backend",
+        backend,
+    ]);
+    quiet(&mut p);
+    let mut b = Command::new(bridge);
+    b.args(["--config", cfg, "--prefix", &remote, "--mode", "realtime"])
+        .args(["--receive", TO_REMOTE, "--send", "perception/predicates"])
+        .args(["--listen", &endpoint, "--link", &link]);
+    quiet(&mut b);
+    let mut a = Command::new(bridge);
+    a.args(["--config", cfg, "--prefix", prefix, "--mode", "realtime"])
+        .args(["--send", TO_REMOTE, "--receive", "perception/predicates"])
+        .args(["--connect", &endpoint, "--link", &link]);
+    quiet(&mut a);
+    let mut children = Vec::new();
+    for mut c in [p, b, a] {
+        children.push(
+            c.spawn()
+                .context("starting the remote perception and its bridges")?,
+        );
+    }
+    Ok(children)
 }
 
 fn report(

@@ -105,20 +105,4 @@ pub enum DatasetError {
     },
 }
 
-/// The `#[repr(C)]` bytes of a wire message. The shm-types payloads are plain data with no
-/// implicit padding (their layout is pinned by shm-types' tests), so every byte is
-/// initialized.
-pub fn wire_bytes<T: shm_types::Message>(msg: &T) -> &[u8] {
-    // SAFETY: `T` is a `#[repr(C)]`, `Copy`, padding-free shm-types payload; reading its
-    // bytes reads initialized memory of exactly `size_of::<T>()` bytes.
-    unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), size_of::<T>()) }
-}
-
-/// A wire message from its bytes, or `None` when the length is not the type's.
-pub fn from_wire_bytes<T: shm_types::Message>(bytes: &[u8]) -> Option<T> {
-    (bytes.len() == size_of::<T>()).then(|| {
-        // SAFETY: the length matches, the read is unaligned-safe, and every shm-types
-        // payload is plain integers and floats, for which any bit pattern is a value.
-        unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) }
-    })
-}
+pub use shm_types::{from_wire_bytes, wire_bytes};

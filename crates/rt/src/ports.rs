@@ -583,14 +583,20 @@ impl<C: Carried> Writer<C> {
         let header = stamp(&mut sample);
         header.seq = seq;
         header.publish_ns = monotonic_ns();
+        self.deliver(sample)?;
+        self.seq.set(seq + 1);
+        Ok(seq)
+    }
+
+    /// Sends a written sample as it is and wakes the readers.
+    fn deliver(&self, sample: SampleMut<Ipc, C::Payload, C::UserHeader>) -> Result<(), RtError> {
         sample
             .send()
             .map_err(|e| RtError::io(&self.name, "send", e))?;
         self.notifier
             .notify_with_custom_event_id(EventId::new(event::SAMPLE_SENT))
             .map_err(|e| RtError::io(&self.name, "notify", e))?;
-        self.seq.set(seq + 1);
-        Ok(seq)
+        Ok(())
     }
 
     /// For state services: if a reader announced itself since the last call, hands it the
@@ -639,6 +645,19 @@ impl<T: Message> Writer<T> {
         let sample = unsafe { sample.assume_init() };
         self.send(sample, |s| s.payload_mut().header_mut())
     }
+
+    /// Sends `msg` with its header as it is: the sequence number, publish stamp and trace
+    /// of the writer that first published it (a bridge forwarding another prefix's
+    /// samples, so that readers count the link's losses and latency end to end).
+    pub fn forward(&self, msg: &T) -> Result<(), RtError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        sample.payload_mut().write(*msg);
+        // SAFETY: the payload was fully written on the line above.
+        self.deliver(unsafe { sample.assume_init() })
+    }
 }
 
 impl Writer<Image> {
@@ -654,6 +673,17 @@ impl Writer<Image> {
         *sample.user_header_mut() = *meta;
         let sample = sample.write_from_slice(pixels);
         self.send(sample, |s| &mut s.user_header_mut().header)
+    }
+
+    /// [`Writer::publish_from_slice`] with the header as it is (see [`Writer::forward`]).
+    pub fn forward_from_slice(&self, meta: &ImageHeader, pixels: &[u8]) -> Result<(), RtError> {
+        self.check(meta, pixels.len())?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(pixels.len())
+            .map_err(|e| RtError::io(&self.name, "loan", e))?;
+        *sample.user_header_mut() = *meta;
+        self.deliver(sample.write_from_slice(pixels))
     }
 
     /// Sends an image whose byte `i` is `pixel(i)`, generated in place in shared memory.
@@ -911,6 +941,39 @@ mod tests {
             vec![me]
         );
         assert!(p.port_pids("camera/rgbx").is_err());
+    }
+
+    #[test]
+    fn a_forwarded_sample_keeps_the_header_it_was_first_published_with() {
+        use shm_types::{ImageEncoding, ImageHeader, JointState, topic};
+        let prefix = format!("dpdl-test-forward-{}", std::process::id());
+        let p = super::Pipeline::new(&prefix, "t").unwrap();
+        let joints = p.writer(topic::JOINT_STATE).unwrap();
+        let reader = p
+            .reader(topic::JOINT_STATE, super::StreamKind::Queue(8))
+            .unwrap();
+        let images = p.image_writer(topic::CAMERA_RGB, 12).unwrap();
+        let image_reader = p.image_reader(topic::CAMERA_RGB, 8).unwrap();
+        // As another prefix's writer stamped it: seq 41, published at 1234 ns, tick 7.
+        let mut js = JointState::default();
+        js.header.seq = 41;
+        js.header.publish_ns = 1234;
+        js.header.trace.sim_tick = 7;
+        joints.forward(&js).unwrap();
+        let mut meta = ImageHeader::packed(2, 2, ImageEncoding::Rgb8);
+        meta.header = js.header;
+        images.forward_from_slice(&meta, &[9; 12]).unwrap();
+        assert_eq!(*reader.receive().unwrap().unwrap().wire_header(), js.header);
+        let image = image_reader.receive().unwrap().unwrap();
+        assert_eq!(
+            (*image.wire_header(), image.pixels()),
+            (js.header, &[9u8; 12][..])
+        );
+        // The writer's own numbering is untouched: its next publish is seq 0.
+        joints.publish(&JointState::default()).unwrap();
+        assert_eq!(reader.receive().unwrap().unwrap().wire_header().seq, 0);
+        // An image unlike its header is refused when forwarded too.
+        assert!(images.forward_from_slice(&meta, &[0; 11]).is_err());
     }
 
     #[test]
