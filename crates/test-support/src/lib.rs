@@ -16,6 +16,18 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// A release binary of the workspace (`target/release/NAME`), which the process tests
+/// start; missing means the tests were not run as `cargo test --workspace --release`.
+pub fn release_bin(name: &str) -> PathBuf {
+    let path = root().join("target/release").join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace --release`",
+        path.display()
+    );
+    path
+}
+
 /// The interpreter for the Python example nodes and test clients: `DPDL_PYTHON` if set
 /// (then it must have the packages of `examples/python/requirements.txt`: CI sets it, and
 /// a test that needs it must run), else `python3` when it has them; `None` means the

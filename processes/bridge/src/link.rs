@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use zenoh::Wait;
+use zenoh::bytes::ZBytes;
 use zenoh::sample::SampleKind;
 
 /// `--listen`, `--connect` and the rest of the link's settings.
@@ -78,9 +79,10 @@ pub struct LinkPublisher {
 }
 
 impl LinkPublisher {
-    /// Sends one sample's bytes (a congested link drops it or waits, `--congestion`).
-    pub fn put(&self, bytes: &[u8]) -> Result<()> {
-        (self.publisher.put(bytes.to_vec()))
+    /// Sends one sample's bytes, taking them (a congested link drops it or waits,
+    /// `--congestion`).
+    pub fn put(&self, bytes: Vec<u8>) -> Result<()> {
+        (self.publisher.put(bytes))
             .wait()
             .map_err(|e| anyhow!("{}: {e}", self.publisher.key_expr()))
     }
@@ -221,17 +223,17 @@ impl Link {
     }
 
     /// Subscribes to each service of `services`; their samples arrive on the returned
-    /// channel as (index in `services`, bytes), the newest dropped when it is full.
-    pub fn subscribe(&mut self, services: &[String]) -> Result<Receiver<(usize, Vec<u8>)>> {
-        let (tx, rx): (SyncSender<(usize, Vec<u8>)>, _) = sync_channel(self.queue);
+    /// channel as (index in `services`, payload), the newest dropped when it is full.
+    pub fn subscribe(&mut self, services: &[String]) -> Result<Receiver<(usize, ZBytes)>> {
+        let (tx, rx): (SyncSender<(usize, ZBytes)>, _) = sync_channel(self.queue);
         for (i, s) in services.iter().enumerate() {
             let (tx, dropped) = (tx.clone(), self.peers.dropped.clone());
             let sub = self
                 .session
                 .declare_subscriber(self.key(s))
                 .callback(move |sample| {
-                    let bytes = sample.payload().to_bytes().into_owned();
-                    if let Err(TrySendError::Full(_)) = tx.try_send((i, bytes)) {
+                    // The payload itself travels on: copied once, into shared memory.
+                    if let Err(TrySendError::Full(_)) = tx.try_send((i, sample.payload().clone())) {
                         dropped.fetch_add(1, Ordering::Relaxed);
                     }
                 })

@@ -117,7 +117,7 @@ fn run(cli: &Cli) -> Result<()> {
                 PeerEvent::Joined(name) => {
                     eprintln!("dpdl-bridge: peer {name} is connected");
                     for (&i, bytes) in &last {
-                        publishers[i].put(bytes)?;
+                        publishers[i].put(bytes.clone())?;
                     }
                 }
                 PeerEvent::Left(name) => eprintln!(
@@ -129,14 +129,12 @@ fn run(cli: &Cli) -> Result<()> {
             let state = services::is_state(o.service());
             let mut result = Ok(());
             o.drain(&mut |bytes| {
-                if result.is_ok() {
-                    result = publishers[i].put(bytes);
-                }
                 sent[i] += 1;
                 if state {
-                    let keep = last.entry(i).or_default();
-                    keep.clear();
-                    keep.extend_from_slice(bytes);
+                    last.insert(i, bytes.clone());
+                }
+                if result.is_ok() {
+                    result = publishers[i].put(bytes);
                 }
             })?;
             result.with_context(|| format!("sending {}", o.service()))?;
@@ -165,7 +163,7 @@ fn receive_loop(
     prefix: &str,
     receive: &[String],
     max_image_bytes: usize,
-    samples: &Receiver<(usize, Vec<u8>)>,
+    samples: &Receiver<(usize, zenoh::bytes::ZBytes)>,
     peers: &link::Peers,
 ) -> Result<()> {
     if receive.is_empty() {
@@ -188,7 +186,7 @@ fn receive_loop(
         match next {
             Ok((i, bytes)) => {
                 received[i] += 1;
-                if let Err(e) = w[i].publish(&bytes) {
+                if let Err(e) = w[i].publish(&bytes.to_bytes()) {
                     refused.log(e);
                 }
             }

@@ -16,8 +16,9 @@ pub trait Outgoing {
     fn service(&self) -> &'static str;
     /// The listener to wake the loop on.
     fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>;
-    /// Every sample that arrived, as link bytes, to `send`.
-    fn drain(&self, send: &mut dyn FnMut(&[u8])) -> Result<()>;
+    /// Every sample that arrived, as link bytes (copied out of shared memory once, and
+    /// handed on), to `send`.
+    fn drain(&self, send: &mut dyn FnMut(Vec<u8>)) -> Result<()>;
     /// Samples lost before the bridge read them (its queue overwritten).
     fn gaps(&self) -> u64;
 }
@@ -43,8 +44,8 @@ impl<T: Message> Outgoing for MessageOut<T> {
     fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service> {
         self.reader.listener()
     }
-    fn drain(&self, send: &mut dyn FnMut(&[u8])) -> Result<()> {
-        self.reader.drain(|m| send(wire_bytes(m)))?;
+    fn drain(&self, send: &mut dyn FnMut(Vec<u8>)) -> Result<()> {
+        self.reader.drain(|m| send(wire_bytes(m).to_vec()))?;
         Ok(())
     }
     fn gaps(&self) -> u64 {
@@ -55,7 +56,6 @@ impl<T: Message> Outgoing for MessageOut<T> {
 struct ImageOut {
     service: &'static str,
     reader: Reader<Image>,
-    buf: std::cell::RefCell<Vec<u8>>,
 }
 
 impl Outgoing for ImageOut {
@@ -65,9 +65,8 @@ impl Outgoing for ImageOut {
     fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service> {
         self.reader.listener()
     }
-    fn drain(&self, send: &mut dyn FnMut(&[u8])) -> Result<()> {
+    fn drain(&self, send: &mut dyn FnMut(Vec<u8>)) -> Result<()> {
         self.reader.clear_events()?;
-        let mut buf = self.buf.borrow_mut();
         loop {
             let frame = match self.reader.receive() {
                 Ok(Some(f)) => f,
@@ -76,10 +75,11 @@ impl Outgoing for ImageOut {
                 Err(RtError::BadImage { .. }) => continue,
                 Err(e) => return Err(e.into()),
             };
-            buf.clear();
-            buf.extend_from_slice(wire_bytes(frame.header()));
-            buf.extend_from_slice(frame.pixels());
-            send(&buf);
+            let header = wire_bytes(frame.header());
+            let mut bytes = Vec::with_capacity(header.len() + frame.pixels().len());
+            bytes.extend_from_slice(header);
+            bytes.extend_from_slice(frame.pixels());
+            send(bytes);
         }
     }
     fn gaps(&self) -> u64 {
@@ -146,7 +146,6 @@ fn image_out(p: &Pipeline, t: Topic<Image>) -> Result<Box<dyn Outgoing>> {
     Ok(Box::new(ImageOut {
         service: t.name(),
         reader: p.image_reader(t, IMAGE_QUEUE)?,
-        buf: Default::default(),
     }))
 }
 

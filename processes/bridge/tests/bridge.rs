@@ -4,21 +4,12 @@
 //! loopback TCP.
 
 use dpdl_rt::Pipeline;
+use dpdl_test_support::release_bin as bin;
 use dpdl_test_support::{printed, root};
 use shm_types::topic;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin(name: &str) -> PathBuf {
-    let path = root().join("target/release").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run the tests with `cargo test --workspace --release`",
-        path.display()
-    );
-    path
-}
 
 /// What host A's perception reads, sent from A; the predicates come back.
 const TO_B: &str = "camera/rgb,camera/seg,robot/joint_state,world/truth";

@@ -5,10 +5,38 @@
 use anyhow::{Context, Result};
 use dpdl_dataset::{Camera, EpisodeInfo};
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::PipelineConfig;
+use dpdl_rt::{PipelineArgs, PipelineConfig};
 use dpdl_symbolic::{ArbiterSettings, TaskWorld};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// The run a recording or a live view shows (`--scene`, `--task`, `--seed`).
+#[derive(Debug, clap::Args)]
+pub struct RunNames {
+    /// Kitchen scene; default: the configuration's `scene`.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// The run's task (names the ground operators; default: the configuration's).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// The run's scene seed (places the robot base in the static frames).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl RunNames {
+    /// The pipeline's configuration (with this scene), the scene, and the run's names
+    /// and frames ([`episode_info`]).
+    pub fn load(
+        &self,
+        pipeline: &PipelineArgs,
+    ) -> Result<(PipelineConfig, KitchenConfig, EpisodeInfo)> {
+        let config = pipeline.load_with_scene(self.scene.as_deref())?;
+        let scene = KitchenConfig::load(config.scene_file())?;
+        let info = episode_info(&config, &scene, self.task.as_deref(), self.seed)?;
+        Ok((config, scene, info))
+    }
+}
 
 /// The run's names and frames: `task` (default: the configuration's) names the ground
 /// operators, `seed` places the robot base. No attachments.

@@ -16,7 +16,6 @@ mod writer;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_dataset::{EpisodeWriter, FrameDecimator};
-use dpdl_kitchen::KitchenConfig;
 use dpdl_recorder::info;
 use dpdl_recorder::ports::Streams;
 use dpdl_rt::{Pipeline, PipelineArgs, PipelineConfig, shutdown};
@@ -45,15 +44,8 @@ struct Cli {
     rate: f64,
     #[command(flatten)]
     pipeline: PipelineArgs,
-    /// Kitchen scene; default: the configuration's `scene`.
-    #[arg(long)]
-    scene: Option<PathBuf>,
-    /// The run's task (names the ground operators; default: the configuration's).
-    #[arg(long)]
-    task: Option<String>,
-    /// The run's scene seed (places the robot base in the file's static frames).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    #[command(flatten)]
+    run: info::RunNames,
     /// Messages the writer thread may have queued before new ones are dropped.
     #[arg(long, default_value_t = 256)]
     queue: usize,
@@ -88,11 +80,9 @@ fn run(cli: &Cli) -> Result<()> {
         bail!("--rate must be 0 (every frame) or a positive number of frames per second");
     }
     // The mode is written into the file; the recorder works the same in both.
-    let config = cli.pipeline.load_with_scene(cli.scene.as_deref())?;
+    let (config, scene, mut info) = cli.run.load(&cli.pipeline)?;
     check_recordable(&config, &cli.pipeline.config)?;
-    let scene = KitchenConfig::load(config.scene_file())?;
-    let task = cli.task.as_deref();
-    let mut info = info::episode_info(&config, &scene, task, cli.seed)?;
+    let task = cli.run.task.as_deref();
     info.attachments = info::attachments(&config, &cli.pipeline.config, &scene, task)?;
     (info.run).insert("image_rate_hz".into(), cli.rate.to_string());
     let file =

@@ -4,20 +4,11 @@
 use dpdl_dataset::{DatasetError, Episode};
 use dpdl_kitchen::{FactTable, KitchenConfig, SegImage, Tracker};
 use dpdl_rt::Pipeline;
+use dpdl_test_support::release_bin as bin;
 use dpdl_test_support::{printed, root};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin(name: &str) -> PathBuf {
-    let path = root().join("target/release").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run the tests with `cargo test --workspace --release`",
-        path.display()
-    );
-    path
-}
 
 fn tmp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("dpdl-record-test-{}-{name}", std::process::id()))

@@ -5,22 +5,13 @@
 
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
+use dpdl_test_support::release_bin as bin;
 use dpdl_test_support::root;
 use shm_types::topic;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin(name: &str) -> PathBuf {
-    let path = root().join("target/release").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run the tests with `cargo test --workspace --release`",
-        path.display()
-    );
-    path
-}
 
 fn tmp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("dpdl-replay-test-{}-{name}", std::process::id()))

@@ -3,6 +3,7 @@
 //! in real time when the arbiter goes away and comes back.
 
 use dpdl_rt::{Pipeline, StreamKind};
+use dpdl_test_support::release_bin as bin;
 use dpdl_test_support::{TestConfig, printed, python, root};
 use shm_types::{OperatorStatus, topic};
 use std::path::PathBuf;
@@ -11,16 +12,6 @@ use std::time::{Duration, Instant};
 
 /// A role's binary, built by `cargo test --workspace --release` (which builds every
 /// binary of the workspace before any test runs).
-fn bin(name: &str) -> PathBuf {
-    let path = root().join("target/release").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run the tests with `cargo test --workspace --release`",
-        path.display()
-    );
-    path
-}
-
 /// Runs one lockstep episode through `dpdl-run` and returns its result JSON.
 fn episode(task: &str, seed: u64) -> serde_json::Value {
     episode_with(task, seed, &[])

@@ -14,7 +14,6 @@ mod live;
 use anyhow::{Context, Result};
 use clap::Parser;
 use dpdl_dataset::{FrameDecimator, ImageKind};
-use dpdl_kitchen::KitchenConfig;
 use dpdl_recorder::info;
 use dpdl_recorder::ports::Streams;
 use dpdl_rt::{Pipeline, PipelineArgs, shutdown};
@@ -22,7 +21,6 @@ use iceoryx2::prelude::*;
 use live::Live;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -45,15 +43,8 @@ struct Cli {
     status_every_s: f64,
     #[command(flatten)]
     pipeline: PipelineArgs,
-    /// Kitchen scene; default: the configuration's `scene`.
-    #[arg(long)]
-    scene: Option<PathBuf>,
-    /// The run's task (names the ground operators; default: the configuration's).
-    #[arg(long)]
-    task: Option<String>,
-    /// The run's scene seed (places the robot base in the static frames).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    #[command(flatten)]
+    run: info::RunNames,
 }
 
 fn main() -> std::process::ExitCode {
@@ -71,9 +62,7 @@ fn run(cli: &Cli) -> Result<()> {
         .with_ansi(false)
         .with_target(false)
         .init();
-    let config = cli.pipeline.load_with_scene(cli.scene.as_deref())?;
-    let scene = KitchenConfig::load(config.scene_file())?;
-    let info = info::episode_info(&config, &scene, cli.task.as_deref(), cli.seed)?;
+    let (config, _, info) = cli.run.load(&cli.pipeline)?;
     let pipeline = Pipeline::from_config(&config, "view")?;
     let streams = Streams::open(&pipeline, &config.roles.view.reads)?;
     let waitset = pipeline.waitset()?;

@@ -3,20 +3,11 @@
 //! (`tests/python/foxglove_client.py`, on the `websockets` package).
 
 use dpdl_dataset::view::ViewChannel;
+use dpdl_test_support::release_bin as bin;
 use dpdl_test_support::{printed, python, root};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin(name: &str) -> PathBuf {
-    let path = root().join("target/release").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run the tests with `cargo test --workspace --release`",
-        path.display()
-    );
-    path
-}
 
 /// A pipeline run by `dpdl-run` with the view on a free port, its logs in a directory of
 /// its own.
