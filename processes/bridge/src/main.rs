@@ -24,7 +24,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dpdl_rt::{Pipeline, PipelineArgs, shutdown};
 use iceoryx2::prelude::*;
-use link::{Link, LinkArgs, PeerEvent};
+use link::{Link, LinkArgs, LinkPublisher, PeerEvent};
 use std::collections::BTreeMap;
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
@@ -96,9 +96,7 @@ fn run(cli: &Cli) -> Result<()> {
     let _guards = (outgoing.iter())
         .map(|o| waitset.attach_notification(o.listener()))
         .collect::<Result<Vec<_>, _>>()?;
-    // The last sample of each state service, for a peer that arrives later.
-    let mut last: BTreeMap<usize, Vec<u8>> = BTreeMap::new();
-    let mut sent = vec![0u64; outgoing.len()];
+    let mut sending = Sending::new(publishers);
     let mut status = Instant::now();
     while !shutdown::requested() {
         if outgoing.is_empty() {
@@ -113,40 +111,14 @@ fn run(cli: &Cli) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         }
         for event in link.events() {
-            match event {
-                PeerEvent::Joined(name) => {
-                    eprintln!("dpdl-bridge: peer {name} is connected");
-                    for (&i, bytes) in &last {
-                        publishers[i].put(bytes.clone())?;
-                    }
-                }
-                PeerEvent::Left(name) => eprintln!(
-                    "dpdl-bridge: lost peer {name}; its readers get nothing until it is back (Zenoh reconnects)"
-                ),
-            }
+            sending.peer(event)?;
         }
-        for (i, o) in outgoing.iter().enumerate() {
-            let state = services::is_state(o.service());
-            let mut result = Ok(());
-            o.drain(&mut |bytes| {
-                sent[i] += 1;
-                if state {
-                    last.insert(i, bytes.clone());
-                }
-                if result.is_ok() {
-                    result = publishers[i].put(bytes);
-                }
-            })?;
-            result.with_context(|| format!("sending {}", o.service()))?;
-        }
+        sending.send_all(&outgoing)?;
         if status.elapsed().as_secs_f64() >= cli.status_every_s {
-            let lines: Vec<String> = (outgoing.iter().zip(&sent))
-                .map(|(o, n)| format!("{} {n} (lost before read {})", o.service(), o.gaps()))
-                .collect();
             eprintln!(
                 "dpdl-bridge: {} peer(s); sent: {}",
                 link.peer_count(),
-                lines.join(", ")
+                sending.counts(&outgoing)
             );
             status = Instant::now();
         }
@@ -155,6 +127,70 @@ fn run(cli: &Cli) -> Result<()> {
     receiving
         .join()
         .map_err(|_| anyhow::anyhow!("the receiving thread panicked"))?
+}
+
+/// The sending side: what arrived here on the `--send` services (the readers, in the
+/// order of `publishers`) goes onto the link.
+struct Sending {
+    publishers: Vec<LinkPublisher>,
+    /// The last sample of each state service, for a peer that arrives later.
+    last: BTreeMap<usize, Vec<u8>>,
+    sent: Vec<u64>,
+}
+
+impl Sending {
+    fn new(publishers: Vec<LinkPublisher>) -> Self {
+        let sent = vec![0; publishers.len()];
+        Self {
+            publishers,
+            last: BTreeMap::new(),
+            sent,
+        }
+    }
+
+    /// Says who came or went; a peer that came gets the last state samples.
+    fn peer(&self, event: PeerEvent) -> Result<()> {
+        match event {
+            PeerEvent::Joined(name) => {
+                eprintln!("dpdl-bridge: peer {name} is connected");
+                for (&i, bytes) in &self.last {
+                    self.publishers[i].put(bytes.clone())?;
+                }
+            }
+            PeerEvent::Left(name) => eprintln!(
+                "dpdl-bridge: lost peer {name}; its readers get nothing until it is back (Zenoh reconnects)"
+            ),
+        }
+        Ok(())
+    }
+
+    /// Every sample that arrived, onto the link.
+    fn send_all(&mut self, outgoing: &[Box<dyn services::Outgoing>]) -> Result<()> {
+        for (i, o) in outgoing.iter().enumerate() {
+            let state = services::is_state(o.service());
+            let (publisher, sent, last) = (&self.publishers[i], &mut self.sent[i], &mut self.last);
+            let mut result = Ok(());
+            o.drain(&mut |bytes| {
+                *sent += 1;
+                if state {
+                    last.insert(i, bytes.clone());
+                }
+                if result.is_ok() {
+                    result = publisher.put(bytes);
+                }
+            })?;
+            result.with_context(|| format!("sending {}", o.service()))?;
+        }
+        Ok(())
+    }
+
+    /// Sent and lost before read, per service.
+    fn counts(&self, outgoing: &[Box<dyn services::Outgoing>]) -> String {
+        let lines: Vec<String> = (outgoing.iter().zip(&self.sent))
+            .map(|(o, n)| format!("{} {n} (lost before read {})", o.service(), o.gaps()))
+            .collect();
+        lines.join(", ")
+    }
 }
 
 /// Publishes what the link brings into `prefix`, on writers opened once a peer is seen
