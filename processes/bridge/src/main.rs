@@ -96,7 +96,7 @@ fn run(cli: &Cli) -> Result<()> {
     let _guards = (outgoing.iter())
         .map(|o| waitset.attach_notification(o.listener()))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut sending = Sending::new(publishers);
+    let mut sending = Sending::new(publishers, &outgoing);
     let mut status = Instant::now();
     while !shutdown::requested() {
         if outgoing.is_empty() {
@@ -133,15 +133,20 @@ fn run(cli: &Cli) -> Result<()> {
 /// order of `publishers`) goes onto the link.
 struct Sending {
     publishers: Vec<LinkPublisher>,
+    /// Which services keep their last sample for late joiners.
+    state: Vec<bool>,
     /// The last sample of each state service, for a peer that arrives later.
     last: BTreeMap<usize, Vec<u8>>,
     sent: Vec<u64>,
 }
 
 impl Sending {
-    fn new(publishers: Vec<LinkPublisher>) -> Self {
+    fn new(publishers: Vec<LinkPublisher>, outgoing: &[Box<dyn services::Outgoing>]) -> Self {
         let sent = vec![0; publishers.len()];
         Self {
+            state: (outgoing.iter())
+                .map(|o| services::is_state(o.service()))
+                .collect(),
             publishers,
             last: BTreeMap::new(),
             sent,
@@ -167,7 +172,7 @@ impl Sending {
     /// Every sample that arrived, onto the link.
     fn send_all(&mut self, outgoing: &[Box<dyn services::Outgoing>]) -> Result<()> {
         for (i, o) in outgoing.iter().enumerate() {
-            let state = services::is_state(o.service());
+            let state = self.state[i];
             let (publisher, sent, last) = (&self.publishers[i], &mut self.sent[i], &mut self.last);
             let mut result = Ok(());
             o.drain(&mut |bytes| {

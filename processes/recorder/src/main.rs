@@ -95,9 +95,7 @@ fn run(cli: &Cli) -> Result<()> {
     let pipeline = Pipeline::from_config(&config, "record")?;
     let recorded = Streams::open(&pipeline, &config.roles.record.reads)?;
     let waitset = pipeline.waitset()?;
-    let _guards = (recorded.listeners().into_iter())
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()?;
+    let _guards = recorded.attach(&waitset)?;
     let images = if cli.rate > 0.0 {
         format!("at {} Hz of sim time", cli.rate)
     } else {

@@ -82,8 +82,19 @@ impl Streams {
         })
     }
 
+    /// Attaches every reader to `waitset`, so that the loop wakes when anything arrives;
+    /// the guards keep them attached.
+    pub fn attach<'w>(
+        &'w self,
+        waitset: &'w WaitSet<ipc::Service>,
+    ) -> Result<Vec<iceoryx2::waitset::WaitSetGuard<'w, 'w, ipc::Service>>> {
+        (self.listeners().into_iter())
+            .map(|l| Ok(waitset.attach_notification(l)?))
+            .collect()
+    }
+
     /// Every reader's listener, to wake the loop on.
-    pub fn listeners(&self) -> Vec<&iceoryx2::port::listener::Listener<ipc::Service>> {
+    fn listeners(&self) -> Vec<&iceoryx2::port::listener::Listener<ipc::Service>> {
         [
             self.joints.as_ref().map(|r| r.listener()),
             self.truths.as_ref().map(|r| r.listener()),

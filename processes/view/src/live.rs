@@ -12,6 +12,7 @@ use dpdl_recorder::ports::Record;
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Context as FoxContext, Encode, RawChannel, Schema, SinkId, WebSocketServer};
 use foxglove::{PartialMetadata, WebSocketServerHandle};
+use shm_types::ImageHeader;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -93,6 +94,7 @@ impl Live {
     }
 
     /// Whether a client is subscribed to `kind`'s images (only then are they copied out).
+    /// Foxglove counts a sink only once a client subscribed, so no client, no copy.
     pub fn wants(&self, kind: ImageKind) -> bool {
         self.channels[kind.topic()].has_sinks()
     }
@@ -113,17 +115,21 @@ impl Live {
         self.buf = buf;
     }
 
-    /// Shows one message on its topic, if anyone is subscribed to it. An RGB frame also
-    /// moves the clients' clock (sim time, the time of every message) and brings the
-    /// calibration.
-    pub fn show(&mut self, r: Record) {
-        if let Record::Image(ImageKind::Rgb, h, _) = &r {
-            self.server.broadcast_time(h.header.sim_time_ns);
-            if self.channels[topics::CALIBRATION].has_sinks() {
-                let cal = self.info.calibration(h);
-                self.log_proto(topics::CALIBRATION, h.header.sim_time_ns, &cal);
-            }
+    /// A camera frame (its RGB header) moves the clients' clock (sim time, the time of
+    /// every message) and brings the calibration.
+    pub fn frame(&mut self, h: &ImageHeader) {
+        if self.clients() == 0 {
+            return;
         }
+        self.server.broadcast_time(h.header.sim_time_ns);
+        if self.channels[topics::CALIBRATION].has_sinks() {
+            let cal = self.info.calibration(h);
+            self.log_proto(topics::CALIBRATION, h.header.sim_time_ns, &cal);
+        }
+    }
+
+    /// Shows one message on its topic, if anyone is subscribed to it.
+    pub fn show(&mut self, r: Record) {
         if !self.channels[r.topic()].has_sinks() {
             return;
         }

@@ -6,8 +6,8 @@
 //! It only reads shared memory: its readers' queues overwrite when it falls behind (the
 //! loss is counted from sequence numbers), and a slow client loses its oldest queued
 //! messages inside foxglove, never holding the loop up. Images are copied out of shared
-//! memory only while a client is connected, at `--image-rate` (sim time; default: every
-//! frame, the camera's rate).
+//! memory only for a topic a client subscribed to, at `--image-rate` (sim time; default:
+//! every frame, the camera's rate).
 
 mod live;
 
@@ -19,6 +19,7 @@ use dpdl_recorder::ports::Streams;
 use dpdl_rt::{Pipeline, PipelineArgs, shutdown};
 use iceoryx2::prelude::*;
 use live::Live;
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -66,9 +67,7 @@ fn run(cli: &Cli) -> Result<()> {
     let pipeline = Pipeline::from_config(&config, "view")?;
     let streams = Streams::open(&pipeline, &config.roles.view.reads)?;
     let waitset = pipeline.waitset()?;
-    let _guards = (streams.listeners().into_iter())
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()?;
+    let _guards = streams.attach(&waitset)?;
     let mut live = Live::start(info, cli.bind, cli.backlog)?;
     eprintln!(
         "dpdl-view: serving prefix {} on ws://{}:{} (Foxglove: Open connection, Foxglove WebSocket)",
@@ -87,21 +86,22 @@ fn run(cli: &Cli) -> Result<()> {
             )
             .map_err(|e| anyhow::anyhow!("WaitSet: {e:?}"))?;
         live.answer_requests();
-        // Snapshot of what clients watch, so `keep` and `show` do not both borrow `live`.
-        // RGB frames move the clients' clock: copied out whenever a client is connected.
-        let connected = live.clients() > 0;
-        let (depth, seg) = (live.wants(ImageKind::Depth), live.wants(ImageKind::Seg));
-        let wanted = move |kind| match kind {
-            ImageKind::Rgb => connected,
-            ImageKind::Depth => connected && depth,
-            ImageKind::Seg => connected && seg,
-        };
+        // Both steps of the drain use the view, one call at a time: each RGB frame's
+        // header moves the clients' clock before its images go out; pixels are copied
+        // out only for a topic a client subscribed to.
+        let shared = RefCell::new(&mut live);
         streams
             .drain(
-                |kind, h| wanted(kind) && frames.keep(h.header.seq, h.header.sim_time_ns),
+                |kind, h| {
+                    let mut live = shared.borrow_mut();
+                    if kind == ImageKind::Rgb {
+                        live.frame(h);
+                    }
+                    live.wants(kind) && frames.keep(h.header.seq, h.header.sim_time_ns)
+                },
                 &mut refused,
                 |r| {
-                    live.show(r);
+                    shared.borrow_mut().show(r);
                     Ok(())
                 },
             )
