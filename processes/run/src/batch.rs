@@ -4,6 +4,7 @@
 
 use crate::cli::{COLLECT_TASKS, Common, TASKS};
 use crate::episode::{self, Outcome, Quiet, Spec};
+use crate::matrix::Shard;
 use crate::{check, scenario, write_json};
 use anyhow::{Context, Result, bail};
 use dpdl_rt::{Mode, PipelineConfig, Refused};
@@ -22,7 +23,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// The spec of a pooled lockstep episode (`kind`: eval, collect): its own prefix per job
 /// and its logs under `target/runs/<kind>-<pid>/<task>-<seed>`; no scenario, no recording.
-fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> Spec {
+pub(crate) fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> Spec {
     let pid = std::process::id();
     Spec {
         config_path: common.config.clone(),
@@ -45,7 +46,7 @@ fn pool_spec(common: &Common, kind: &str, job: usize, task: &str, seed: u64) -> 
 }
 
 /// Refuses a live view for parallel pipelines: they would all serve on one address.
-fn one_view(common: &Common, jobs: usize) -> Result<()> {
+pub(crate) fn one_view(common: &Common, jobs: usize) -> Result<()> {
     match common.view {
         Some(addr) if jobs > 1 => Err(Refused::new(format!(
             "--view {addr} serves one pipeline: use it with --jobs 1, or start dpdl-view --prefix dpdl-<kind>-<pid>-<job> for one of the pipelines"
@@ -55,15 +56,20 @@ fn one_view(common: &Common, jobs: usize) -> Result<()> {
     }
 }
 
-/// Runs the lockstep episodes `work` (task, seed), `jobs` at a time, each with the spec
-/// `spec(job, task, seed)`, under a progress bar; returns the outcomes (in completion
-/// order) and the episodes that could not be run at all.
-fn run_pool(
+/// What a pool ran: the outcomes with their items' indices, and the items that could not
+/// be run at all, with why.
+pub(crate) type Pooled = (Vec<(usize, Outcome)>, Vec<(usize, String)>);
+
+/// Runs the lockstep episodes `work`, `jobs` at a time, each with the spec
+/// `spec(job, item)`, under a progress bar; returns the outcomes with the index of their
+/// item in `work` (in completion order) and the items that could not be run at all (with
+/// their index and why).
+pub(crate) fn run_pool<W: Sync>(
     config: &PipelineConfig,
-    work: &[(String, u64)],
+    work: &[W],
     jobs: usize,
-    spec: impl Fn(usize, &str, u64) -> Spec + Sync,
-) -> Result<(Vec<Outcome>, Vec<String>)> {
+    spec: impl Fn(usize, &W) -> Spec + Sync,
+) -> Result<Pooled> {
     let bar = ProgressBar::new(work.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -73,33 +79,38 @@ fn run_pool(
     );
     let bar = &bar;
     let next = AtomicUsize::new(0);
-    let outcomes: Mutex<Vec<Outcome>> = Mutex::new(Vec::new());
-    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let outcomes: Mutex<Vec<(usize, Outcome)>> = Mutex::new(Vec::new());
+    let errors: Mutex<Vec<(usize, String)>> = Mutex::new(Vec::new());
     std::thread::scope(|s| {
         for job in 0..jobs {
             let (next, outcomes, errors, spec) = (&next, &outcomes, &errors, &spec);
             s.spawn(move || {
                 loop {
                     let i = next.fetch_add(1, Ordering::SeqCst);
-                    let Some((task, seed)) = work.get(i) else {
+                    let Some(item) = work.get(i) else {
                         break;
                     };
                     if dpdl_rt::shutdown::requested() {
                         break;
                     }
-                    match episode::run(config, &spec(job, task, *seed), &Quiet) {
+                    let spec = spec(job, item);
+                    let (task, seed) = (&spec.task, spec.seed);
+                    match episode::run(config, &spec, &Quiet) {
                         Ok(o) => {
                             if !o.success {
                                 bar.println(format!("{task} seed {seed}: FAILED: {}", o.reason));
                             }
-                            outcomes.lock().expect("no panics while locked").push(o);
+                            outcomes
+                                .lock()
+                                .expect("no panics while locked")
+                                .push((i, o));
                         }
                         Err(e) => {
                             bar.println(format!("{task} seed {seed}: ERROR: {e:#}"));
                             errors
                                 .lock()
                                 .expect("no panics while locked")
-                                .push(format!("{task} {seed}: {e:#}"));
+                                .push((i, format!("{task} {seed}: {e:#}")));
                         }
                     }
                     bar.inc(1);
@@ -112,6 +123,17 @@ fn run_pool(
         outcomes.into_inner().expect("threads joined"),
         errors.into_inner().expect("threads joined"),
     ))
+}
+
+/// The pool's results without their items' indices.
+fn drop_index(
+    outcomes: Vec<(usize, Outcome)>,
+    errors: Vec<(usize, String)>,
+) -> (Vec<Outcome>, Vec<String>) {
+    (
+        outcomes.into_iter().map(|(_, o)| o).collect(),
+        errors.into_iter().map(|(_, e)| e).collect(),
+    )
 }
 
 /// Episodes to run: (task, seed).
@@ -135,7 +157,7 @@ pub fn collect(
     common: &Common,
     episodes: usize,
     out: &std::path::Path,
-    jobs: usize,
+    (jobs, shard): (usize, Option<Shard>),
     (rate, dwell_max_s): (f64, f64),
     (first_seed, shared_scenes): (u64, bool),
     tasks: Vec<String>,
@@ -154,14 +176,18 @@ pub fn collect(
         return Err(Refused::new("--dwell-max-s must be within 0..=60 s").into());
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let work = collect_work(&config, &tasks, episodes, first_seed, shared_scenes)?;
+    let mut work = collect_work(&config, &tasks, episodes, first_seed, shared_scenes)?;
+    if let Some(s) = shard {
+        work = s.take(&work).into_iter().map(|(_, w)| w).collect();
+    }
     let file_of = |task: &str, seed: u64| out.join(format!("{task}-seed{seed:04}.mcap"));
     let t0 = std::time::Instant::now();
-    let (outcomes, errors) = run_pool(&config, &work, jobs, |job, task, seed| Spec {
-        record: Some((file_of(task, seed), rate)),
+    let (outcomes, errors) = run_pool(&config, &work, jobs, |job, (task, seed)| Spec {
+        record: Some((file_of(task, *seed), rate)),
         dwell_max_s: (dwell_max_s > 0.0).then_some(dwell_max_s),
-        ..pool_spec(common, "collect", job, task, seed)
+        ..pool_spec(common, "collect", job, task, *seed)
     })?;
+    let (outcomes, errors) = drop_index(outcomes, errors);
     let wall_s = t0.elapsed().as_secs_f64();
     let (index, bytes, unreadable) = read_back(&work, &outcomes, file_of);
     let ok = index.iter().filter(|e| e["success"] == true).count();
@@ -178,6 +204,7 @@ pub fn collect(
         "rate_hz": rate,
         "dwell_max_s": dwell_max_s,
         "shared_scenes": shared_scenes,
+        "shard": shard,
         "tasks": tasks,
         "succeeded": ok,
         "wall_s": wall_s,
@@ -294,10 +321,11 @@ pub fn eval(
     }
     one_view(common, jobs)?;
     let (work, skipped) = eval_work(&config, &tasks, seeds, first_seed)?;
-    let (outcomes, errors) = run_pool(&config, &work, jobs, |job, task, seed| Spec {
+    let (outcomes, errors) = run_pool(&config, &work, jobs, |job, (task, seed)| Spec {
         scenario: scenario.as_ref().map(|s| s.0.clone()),
-        ..pool_spec(common, "eval", job, task, seed)
+        ..pool_spec(common, "eval", job, task, *seed)
     })?;
+    let (outcomes, errors) = drop_index(outcomes, errors);
     if dpdl_rt::shutdown::requested() {
         bail!("interrupted after {} episodes", outcomes.len());
     }
@@ -351,19 +379,35 @@ fn eval_work(
     let mut skipped = Vec::new();
     for t in tasks {
         let goal = episode::GoalCheck::load(config, t)?;
-        let mut seed = first_seed;
-        let mut taken = 0;
-        while taken < seeds {
-            if goal.holds_at_start(seed) {
-                skipped.push(serde_json::json!({"task": t, "seed": seed}));
-            } else {
-                work.push((t.clone(), seed));
-                taken += 1;
-            }
-            seed += 1;
-        }
+        let (taken, at_goal) = scenes(&goal, seeds, first_seed);
+        work.extend(taken.into_iter().map(|seed| (t.clone(), seed)));
+        skipped.extend(
+            at_goal
+                .into_iter()
+                .map(|seed| serde_json::json!({"task": t, "seed": seed})),
+        );
     }
     Ok((work, skipped))
+}
+
+/// The first `seeds` scenes from `first_seed` on whose sampled start is not already at
+/// `goal`, and those skipped on the way.
+pub(crate) fn scenes(
+    goal: &episode::GoalCheck,
+    seeds: u64,
+    first_seed: u64,
+) -> (Vec<u64>, Vec<u64>) {
+    let (mut taken, mut skipped) = (Vec::new(), Vec::new());
+    let mut seed = first_seed;
+    while (taken.len() as u64) < seeds {
+        if goal.holds_at_start(seed) {
+            skipped.push(seed);
+        } else {
+            taken.push(seed);
+        }
+        seed += 1;
+    }
+    (taken, skipped)
 }
 
 /// Prints the success table, a row a task, and returns its rows for the JSON.

@@ -1,5 +1,6 @@
 //! `dpdl-run`'s command line: one episode (the default), or a subcommand.
 
+use crate::matrix::Shard;
 use crate::names::Perception;
 use clap::{Args, Parser, Subcommand};
 use dpdl_motion::PolicyKind;
@@ -138,7 +139,8 @@ pub enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
-    /// Every task over seeded scenes, in lockstep.
+    /// Every task over seeded scenes, in lockstep; or, with `--matrix`, every column of an
+    /// evaluation matrix (the paper's Table II: `--matrix paper`) on its rows.
     Eval {
         #[command(flatten)]
         common: Common,
@@ -157,6 +159,31 @@ pub enum Command {
         /// Write every outcome and the table as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// An evaluation matrix: a name in config/matrices (`paper`: the paper's Table II)
+        /// or a file. Its columns say the perception and motion, its rows the tasks and
+        /// scenarios.
+        #[arg(long, conflicts_with_all = ["tasks", "perception", "motion", "scenario"])]
+        matrix: Option<String>,
+        /// Run only the shard I of N of the matrix's episodes (I from 0, a deterministic
+        /// split); join the parts' `--json` files with `dpdl-run merge`.
+        #[arg(long, value_name = "I/N", requires_all = ["matrix", "json"])]
+        shard: Option<Shard>,
+        /// Draw the matrix as grouped bars (ours beside the paper's) into this SVG.
+        #[arg(long, requires = "matrix")]
+        figure: Option<PathBuf>,
+    },
+    /// Joins the `--json` parts of a matrix run with `--shard` into the whole table
+    /// (`scripts/eval merge`).
+    Merge {
+        /// The parts, one per shard, in any order.
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// Write the merged report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Draw the merged table as grouped bars into this SVG.
+        #[arg(long)]
+        figure: Option<PathBuf>,
     },
     /// Record expert demonstrations in lockstep over randomized scenes (scripts/collect):
     /// one MCAP per episode and an index.json.
@@ -188,6 +215,10 @@ pub enum Command {
         /// perception model never shown a resting arm reads it as moving); 0 turns it off.
         #[arg(long, default_value_t = 1.0, value_name = "S")]
         dwell_max_s: f64,
+        /// Record only the shard I of N of the episodes (I from 0, a deterministic split:
+        /// the same seeds as one machine recording all), into this shard's own `--out`.
+        #[arg(long, value_name = "I/N")]
+        shard: Option<Shard>,
         /// Let the tasks share scenes (each task takes seeds from the first one on, so one
         /// scene is demonstrated for several tasks). By default every episode gets a scene
         /// of its own: for a given number of episodes, more scenes to learn from.

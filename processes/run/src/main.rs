@@ -9,13 +9,18 @@
 //! shared memory of its prefix behind. Exit status: 0 success, 1 failure, 2 bad arguments.
 //!
 //! `dpdl-run eval` runs every task over seeded scenes in lockstep, several pipelines at a
-//! time with distinct prefixes, and prints the success table.
+//! time with distinct prefixes, and prints the success table; `eval --matrix paper` runs
+//! the paper's Table II (columns: systems, rows: tasks), or one `--shard` of it, and
+//! `dpdl-run merge` joins the shards' parts.
 
 mod batch;
 mod cli;
 mod control;
 mod episode;
+mod eval_matrix;
+mod figure;
 mod launcher;
+mod matrix;
 mod monitor;
 mod names;
 mod preflight;
@@ -62,10 +67,35 @@ fn main() -> std::process::ExitCode {
             common,
             seeds,
             first_seed,
+            jobs,
+            json,
+            matrix: Some(matrix),
+            shard,
+            figure,
+            ..
+        }) => eval_matrix::run(
+            &common,
+            &matrix,
+            (seeds, first_seed),
+            jobs,
+            shard,
+            &eval_matrix::Outputs { json, figure },
+        ),
+        Some(Command::Eval {
+            common,
+            seeds,
+            first_seed,
             tasks,
             jobs,
             json,
+            matrix: None,
+            ..
         }) => batch::eval(&common, seeds, first_seed, tasks, jobs, json),
+        Some(Command::Merge {
+            parts,
+            json,
+            figure,
+        }) => eval_matrix::merge(&parts, &eval_matrix::Outputs { json, figure }),
         Some(Command::Collect {
             common,
             episodes,
@@ -76,11 +106,12 @@ fn main() -> std::process::ExitCode {
             tasks,
             dwell_max_s,
             shared_scenes,
+            shard,
         }) => batch::collect(
             &common,
             episodes,
             &out,
-            jobs,
+            (jobs, shard),
             (rate, dwell_max_s),
             (first_seed, shared_scenes),
             tasks,

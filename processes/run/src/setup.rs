@@ -14,6 +14,11 @@ pub(crate) fn scenario(common: &Common) -> Result<Option<(PathBuf, String)>> {
     let Some(name) = &common.scenario else {
         return Ok(None);
     };
+    scenario_named(name).map(Some)
+}
+
+/// A scenario by name (a file, or a name in config/scenarios): its file and its task.
+pub(crate) fn scenario_named(name: &str) -> Result<(PathBuf, String)> {
     let direct = PathBuf::from(name);
     let path = if direct.is_file() {
         direct
@@ -32,7 +37,7 @@ pub(crate) fn scenario(common: &Common) -> Result<Option<(PathBuf, String)>> {
     }
     let head: Head =
         toml_task(&text).map_err(|e| Refused::new(format!("{}: {e}", path.display())))?;
-    Ok(Some((path, head.task)))
+    Ok((path, head.task))
 }
 
 fn toml_task<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
