@@ -574,25 +574,74 @@ columns = ["A"]
     }
 
     #[test]
-    fn the_table_shows_ours_beside_the_papers_and_says_what_did_not_run() {
-        let r = report(
-            None,
-            vec![
-                episode(0, "A", "Pick", true),
-                episode(1, "A", "Pick", false),
-                episode(2, "A", "Shaken", true),
-                episode(3, "A", "Shaken", true),
-            ],
-        );
+    fn the_table_of_a_fixed_report_shows_ours_beside_the_papers_and_what_did_not_run() {
+        let text = include_str!("../tests/fixtures/matrix-report.json");
+        let r: Report = serde_json::from_str(text).expect("the fixture is a report");
+        // The cells are what the episodes say.
+        assert_eq!(r.cells, cells(&r.matrix, &r.unavailable, &r.episodes));
         let want = "\
-| | A | B |
+| | Oracle | DPDL |
 |---|---|---|
-| ours, Pick | 1/2 (50 %) | n/a |
-| paper, Pick | 100 | 0 |
-| ours, Shaken | 2/2 (100 %) |  |
+| ours, Pick Sugar | 1/2 (50 %) | n/a |
+| paper, Pick Sugar | 100 | 95 |
+| ours, Reactivity | 2/2 (100 %) | n/a |
+| paper, Reactivity | | 85 |
 
-n/a: B: no perception backend `pose` in this build.
+n/a: DPDL: no motion policy `vtcn` in this build.
 ";
         assert_eq!(r.table(), want);
+    }
+
+    #[test]
+    fn the_shipped_paper_matrix_holds_the_papers_table_ii() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/matrices/paper.toml");
+        let m = Matrix::load(&path).expect("the paper's matrix loads");
+        let names: Vec<&str> = m.columns.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "Oracle",
+                "Oracle (low level)",
+                "Oracle (high level)",
+                "Pose estimation",
+                "V-TCN (single)",
+                "DPDL"
+            ]
+        );
+        // Table II as the paper prints it, row by row, in the columns' order.
+        let table: [(&str, [f64; 6]); 5] = [
+            ("open-drawer", [100., 95., 75., 100., 0., 70.]),
+            ("pick-spam", [100., 100., 100., 0., 50., 90.]),
+            ("pick-sugar", [100., 100., 100., 0., 45., 95.]),
+            ("put-away-spam", [100., 100., 95., 0., 0., 90.]),
+            ("put-away-sugar", [100., 95., 80., 0., 0., 85.]),
+        ];
+        for (row, (task, rates)) in m.rows.iter().zip(table) {
+            assert_eq!(row.task.as_deref(), Some(task));
+            let got: Vec<f64> = names.iter().map(|n| row.paper[*n]).collect();
+            assert_eq!(got, rates, "{task}");
+        }
+        let reactive = &m.rows[5];
+        assert_eq!(reactive.scenario.as_deref(), Some("reactive-pick"));
+        assert_eq!(
+            (reactive.paper["DPDL"], reactive.paper["V-TCN (single)"]),
+            (85., 30.)
+        );
+        assert_eq!(m.rows[6].task.as_deref(), Some("put-away-both"));
+        assert!(
+            m.rows[6].paper.is_empty(),
+            "the paper gives no zero-shot rate"
+        );
+    }
+
+    #[test]
+    fn a_wrong_key_in_a_matrix_file_is_refused_naming_the_file_and_the_key() {
+        let dir = std::env::temp_dir().join(format!("dpdl-matrix-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a temp dir");
+        let path = dir.join("bad.toml");
+        let text = "description = \"x\"\n[[columns]]\nname = \"A\"\nperception = \"oracle\"\nmotoin = \"expert\"\n[[rows]]\nlabel = \"P\"\ntask = \"pick-sugar\"\n";
+        std::fs::write(&path, text).expect("written");
+        let e = Matrix::load(&path).expect_err("refused").to_string();
+        assert!(e.contains("bad.toml") && e.contains("motoin"), "{e}");
     }
 }
