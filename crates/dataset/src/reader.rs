@@ -65,8 +65,13 @@ pub struct Sample<'a> {
     pub labels: Vec<bool>,
     /// The operator being executed at the newest frame (its name), if any.
     pub operator: Option<&'a str>,
+    /// Its index in the episode's ground operator table ([`Episode::operators`]).
+    pub operator_index: Option<usize>,
     /// The joint configuration reached when that operator ended: the low-level target.
     pub target_joints: Option<[f64; shm_types::JOINTS]>,
+    /// When that operator ended, sim ns (`None`: it was still running when the recording
+    /// ended, and the target is the last joint state).
+    pub target_time_ns: Option<u64>,
     /// The joint state and world truth of the newest frame's tick, as the oracle saw them
     /// (`None` when the recording lacks that tick's messages): ground truth to label the
     /// frame with, whichever perception ran when it was recorded.
@@ -301,31 +306,40 @@ impl Episode {
             else {
                 continue;
             };
-            let (operator, target_joints) = self.operator_and_target(f.header.header.sim_time_ns);
+            let target = self.operator_and_target(f.header.header.sim_time_ns);
             let tick = f.header.header.trace.sim_tick;
             let truth = state_of.get(&tick).zip(truth_of.get(&tick));
             out.push(Sample {
                 frames,
                 joints,
                 labels: (0..self.facts.len()).map(|k| p.get(k)).collect(),
-                operator,
-                target_joints,
+                operator: target.operator,
+                operator_index: target.index,
+                target_joints: target.joints,
+                target_time_ns: target.end_ns,
                 truth: truth.map(|(j, t)| (*j, *t)),
             });
         }
         out
     }
 
-    /// The operator running at `t_ns` and the joint positions when it stopped running.
-    fn operator_and_target(&self, t_ns: u64) -> (Option<&str>, Option<[f64; shm_types::JOINTS]>) {
+    /// The operator running at `t_ns`, its index, the joint positions when it stopped
+    /// running and when that was.
+    fn operator_and_target(&self, t_ns: u64) -> Target<'_> {
+        let none = Target {
+            operator: None,
+            index: None,
+            joints: None,
+            end_ns: None,
+        };
         let i = self
             .decisions
             .partition_point(|d| d.header.sim_time_ns <= t_ns);
         let Some(current) = i.checked_sub(1).map(|i| &self.decisions[i]) else {
-            return (None, None);
+            return none;
         };
         let Some(name) = self.operator_name(current) else {
-            return (None, None);
+            return none;
         };
         let same = |d: &OperatorCommand| {
             d.operator_index == current.operator_index && d.status == current.status
@@ -334,7 +348,7 @@ impl Episode {
             .iter()
             .find(|d| !same(d))
             .map(|d| d.header.sim_time_ns);
-        let target = match end_ns {
+        let joints = match end_ns {
             Some(end) => {
                 let k = self
                     .joint_states
@@ -343,8 +357,21 @@ impl Episode {
             }
             None => self.joint_states.last().map(|j| j.position),
         };
-        (Some(name), target)
+        Target {
+            operator: Some(name),
+            index: Some(current.operator_index as usize),
+            joints,
+            end_ns,
+        }
     }
+}
+
+/// The operator running at a time and where it ended ([`Episode::samples`]).
+struct Target<'a> {
+    operator: Option<&'a str>,
+    index: Option<usize>,
+    joints: Option<[f64; shm_types::JOINTS]>,
+    end_ns: Option<u64>,
 }
 
 /// The longest record an episode file may hold (its chunks are a few MB): a damaged length

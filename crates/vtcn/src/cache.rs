@@ -5,8 +5,12 @@
 //! A cache is a directory with `cache.json` ([`CacheHeader`]: sizes, the fact table, one
 //! entry per episode) and `frames.bin`: records of [`CacheHeader::record_len`] bytes, each
 //! RGB (`3 x S x S`, channel-major), depth and segmentation targets (`T x T` u8 each), the
-//! 9 joints (f32 LE, raw units) and one label byte per fact. Episodes' records are
-//! contiguous and in frame order, so a sample's history is the records before it.
+//! 9 joints (f32 LE, raw units), one label byte per fact, then the low level's targets: the
+//! 9 joints reached when the running operator ended (f32 LE; NaN with no operator), the
+//! operator's index in the ground operator table (u16 LE, `u16::MAX` for none) and the
+//! episode-relative index of the record at the operator's end (u32 LE: its depth and
+//! segmentation are the low level's auxiliary targets). Episodes' records are contiguous
+//! and in frame order, so a sample's history is the records before it.
 
 use crate::VtcnError;
 use crate::frame::{depth_target, resample_rgb, seg_target};
@@ -17,8 +21,15 @@ use std::path::{Path, PathBuf};
 /// Version of the layout and labels below; a cache of another version is rebuilt, never
 /// misread. (2: `labels` names where the labels came from. 3: truth labels of
 /// `obj-detected` and `obj-tracked` come from the recorded segmentation, occlusion
-/// counting, no longer from the object's centre being in view.)
-pub const CACHE_VERSION: u32 = 3;
+/// counting, no longer from the object's centre being in view. 4: the low level's targets
+/// and the operator table.)
+pub const CACHE_VERSION: u32 = 4;
+
+/// The operator field of a record with no operator running.
+const NO_OPERATOR: u16 = u16::MAX;
+
+/// Bytes of a record's low-level part: target joints, operator, target record.
+const LOW_LEVEL_BYTES: usize = 9 * 4 + 2 + 4;
 
 /// A frame's labels, in the episode's fact order, from the sample the reader gives; `None`
 /// leaves the frame out (e.g. its tick's world truth is missing from the recording).
@@ -57,6 +68,8 @@ pub struct CacheHeader {
     pub target_px: usize,
     /// Ground facts in wire order (every episode's table must be this one).
     pub facts: Vec<String>,
+    /// Ground operators in wire order (likewise).
+    pub operators: Vec<String>,
     /// Where the labels came from (the builder's word: `recorded`, `truth`).
     pub labels: String,
     /// Frames left out because their labels could not be made.
@@ -72,6 +85,7 @@ impl CacheHeader {
             + 2 * self.target_px * self.target_px
             + 9 * 4
             + self.facts.len()
+            + LOW_LEVEL_BYTES
     }
 
     /// Records in the cache.
@@ -92,6 +106,12 @@ pub struct FrameView<'a> {
     pub joints: [f64; 9],
     /// One 0/1 byte per fact.
     pub labels: &'a [u8],
+    /// The low level's target: the operator running (its index in the header's
+    /// `operators`) and the joints reached when it ended; `None` with no operator.
+    pub target: Option<(usize, [f64; 9])>,
+    /// Episode-relative index of the record at that operator's end (this record's own
+    /// index when there is none).
+    pub target_record: usize,
 }
 
 /// A cache in memory.
@@ -146,18 +166,24 @@ impl Cache {
         let (rgb, r) = r.split_at(3 * h.input_px * h.input_px);
         let (depth, r) = r.split_at(h.target_px * h.target_px);
         let (seg, r) = r.split_at(h.target_px * h.target_px);
-        let (j, labels) = r.split_at(36);
-        let mut joints = [0f64; 9];
-        for (k, q) in joints.iter_mut().enumerate() {
-            let b = [j[4 * k], j[4 * k + 1], j[4 * k + 2], j[4 * k + 3]];
-            *q = f32::from_le_bytes(b) as f64;
-        }
+        let (j, r) = r.split_at(36);
+        let (labels, r) = r.split_at(h.facts.len());
+        let (tj, r) = r.split_at(36);
+        let f32s = |j: &[u8]| -> [f64; 9] {
+            std::array::from_fn(|k| {
+                f32::from_le_bytes([j[4 * k], j[4 * k + 1], j[4 * k + 2], j[4 * k + 3]]) as f64
+            })
+        };
+        let operator = u16::from_le_bytes([r[0], r[1]]);
+        let target_record = u32::from_le_bytes([r[2], r[3], r[4], r[5]]) as usize;
         FrameView {
             rgb,
             depth,
             seg,
-            joints,
+            joints: f32s(j),
             labels,
+            target: (operator != NO_OPERATOR).then(|| (operator as usize, f32s(tj))),
+            target_record,
         }
     }
 
@@ -194,6 +220,7 @@ pub fn build(
         input_px,
         target_px,
         facts: Vec::new(),
+        operators: Vec::new(),
         labels: labels_from.to_string(),
         unlabelled: 0,
         episodes: Vec::new(),
@@ -204,23 +231,41 @@ pub fn build(
         let ep = dpdl_dataset::Episode::open(path)?;
         if header.episodes.is_empty() && header.facts.is_empty() {
             header.facts = ep.facts.clone();
+            header.operators = ep.operators.clone();
         } else if ep.facts != header.facts {
             return Err(VtcnError::FactTable {
                 what: path.display().to_string(),
                 theirs: ep.facts.len(),
                 ours: header.facts.len(),
             });
+        } else if ep.operators != header.operators {
+            return Err(VtcnError::FactTable {
+                what: format!("{} (its operator table)", path.display()),
+                theirs: ep.operators.len(),
+                ours: header.operators.len(),
+            });
         }
-        let mut len = 0usize;
+        let mut labelled = Vec::new();
         for s in ep.samples(1) {
-            let Some(labels) = labeler(&s) else {
-                header.unlabelled += 1;
-                continue;
-            };
-            let rec = record(&s, &labels, input_px, target_px)?;
-            w.write_all(&rec).map_err(io(&bin))?;
-            len += 1;
+            match labeler(&s) {
+                Some(labels) => labelled.push((s, labels)),
+                None => header.unlabelled += 1,
+            }
         }
+        // The record at each operator's end: the last one at or before it.
+        let times: Vec<u64> = (labelled.iter())
+            .map(|(s, _)| s.frames[s.frames.len() - 1].header.header.sim_time_ns)
+            .collect();
+        for (k, (s, labels)) in labelled.iter().enumerate() {
+            let target_record = match (s.operator_index, s.target_time_ns) {
+                (None, _) => k,
+                (Some(_), None) => times.len() - 1,
+                (Some(_), Some(end)) => times.partition_point(|&t| t <= end).max(1) - 1,
+            };
+            let rec = record(s, labels, input_px, target_px, target_record)?;
+            w.write_all(&rec).map_err(io(&bin))?;
+        }
+        let len = labelled.len();
         header.episodes.push(CacheEpisode {
             file: path
                 .file_name()
@@ -247,12 +292,14 @@ pub fn build(
     Ok(header)
 }
 
-/// One sample's newest frame with its labels as a cache record.
+/// One sample's newest frame with its labels and low-level targets as a cache record
+/// (`target_record`: the episode-relative record at its operator's end).
 pub fn record(
     s: &dpdl_dataset::Sample<'_>,
     labels: &[bool],
     input_px: usize,
     target_px: usize,
+    target_record: usize,
 ) -> Result<Vec<u8>, VtcnError> {
     let f = s.frames[s.frames.len() - 1];
     let (w, h) = (f.header.width as usize, f.header.height as usize);
@@ -272,5 +319,14 @@ pub fn record(
         rec.extend((q as f32).to_le_bytes());
     }
     rec.extend(labels.iter().map(|&l| l as u8));
+    let (operator, target) = match (s.operator_index, s.target_joints) {
+        (Some(i), Some(t)) if i < NO_OPERATOR as usize => (i as u16, t),
+        _ => (NO_OPERATOR, [f64::NAN; 9]),
+    };
+    for q in target {
+        rec.extend((q as f32).to_le_bytes());
+    }
+    rec.extend(operator.to_le_bytes());
+    rec.extend((target_record as u32).to_le_bytes());
     Ok(rec)
 }

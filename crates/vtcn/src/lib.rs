@@ -20,7 +20,7 @@ mod predictor;
 pub mod train;
 
 pub use manifest::{Manifest, facts_hash, load_model, load_weights, save_weights};
-pub use model::{Vtcn, VtcnConfig};
+pub use model::{ModelKind, Vtcn, VtcnConfig};
 pub use predictor::{FrameIn, Predictor};
 
 use std::path::PathBuf;

@@ -11,6 +11,11 @@
 //! 5. heads: one logit per ground predicate, and deconvolution decoders for depth and
 //!    segmentation (auxiliary outputs, trained only).
 //!
+//! The low-level V-TCN (the paper's π_ll, [`ModelKind::Motion`]) is the same network with
+//! the ground operator as one more input (one-hot, beside the time slices into the dense
+//! layer) and the 9 joints at the operator's end as its output (in `frame::JOINT_SCALE`
+//! units); its decoders reconstruct depth and segmentation at the operator's end.
+//!
 //! The frame encoder is separate from the temporal head so that a running perception
 //! encodes each new frame once and keeps the encoding ([`crate::Predictor`]).
 
@@ -24,6 +29,20 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::frame::SEG_CLASSES;
+
+/// What a V-TCN predicts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// The high level: one logit per ground predicate.
+    #[default]
+    Perception,
+    /// The low level (π_ll): the 9 joints at the end of the given operator.
+    Motion,
+}
+
+/// Joints the low level predicts (7 arm, 2 fingers).
+pub const JOINTS: usize = 9;
 
 /// The network's shape. Stored in every model's manifest: a model is loaded by building
 /// this architecture and filling in its weights.
@@ -47,6 +66,12 @@ pub struct VtcnConfig {
     /// from before this field read it as false.
     #[serde(default)]
     pub leaky_encoder: bool,
+    /// What it predicts (models from before the low level: perception).
+    #[serde(default)]
+    pub kind: ModelKind,
+    /// Ground operators of the one-hot operator input (0: no such input, the high level).
+    #[serde(default)]
+    pub operators: usize,
 }
 
 impl VtcnConfig {
@@ -60,6 +85,8 @@ impl VtcnConfig {
             history: 3,
             facts,
             leaky_encoder: true,
+            kind: ModelKind::Perception,
+            operators: 0,
         }
     }
 
@@ -73,6 +100,26 @@ impl VtcnConfig {
             history: 3,
             facts,
             leaky_encoder: true,
+            kind: ModelKind::Perception,
+            operators: 0,
+        }
+    }
+
+    /// This shape as the low level over `operators` ground operators (no facts out).
+    pub fn motion(self, operators: usize) -> Self {
+        Self {
+            kind: ModelKind::Motion,
+            operators,
+            facts: 0,
+            ..self
+        }
+    }
+
+    /// Width of the output head: the facts, or the joints.
+    pub fn outputs(&self) -> usize {
+        match self.kind {
+            ModelKind::Perception => self.facts,
+            ModelKind::Motion => JOINTS,
         }
     }
 
@@ -99,8 +146,11 @@ impl VtcnConfig {
                 self.input_px
             ));
         }
-        if self.history == 0 || self.facts == 0 || self.latent == 0 || self.dense == 0 {
+        if self.history == 0 || self.outputs() == 0 || self.latent == 0 || self.dense == 0 {
             return Err("history, facts, latent and dense must be at least 1".into());
+        }
+        if (self.kind == ModelKind::Motion) != (self.operators > 0) {
+            return Err("the low level (kind motion) and only it has an operator input".into());
         }
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
@@ -170,7 +220,7 @@ pub struct Vtcn {
 
 /// Everything the network outputs for a batch (training).
 pub struct VtcnOutput {
-    /// Predicate logits `[B, facts]`.
+    /// Predicate logits `[B, facts]` (the low level: scaled joints `[B, 9]`).
     pub logits: Tensor<2>,
     /// Latent mean and log-variance `[B, latent]`.
     pub mean: Tensor<2>,
@@ -198,11 +248,11 @@ impl Vtcn {
             temporal: Conv1dConfig::new(config.encoding_len(), config.dense, config.history)
                 .with_initializer(he())
                 .init(device),
-            dense: linear(config.dense, config.dense, device),
+            dense: linear(config.dense + config.operators, config.dense, device),
             mean: LinearConfig::new(config.dense, config.latent).init(device),
             log_var: LinearConfig::new(config.dense, config.latent).init(device),
             pred_hidden: linear(config.latent, config.dense, device),
-            pred_out: LinearConfig::new(config.dense, config.facts).init(device),
+            pred_out: LinearConfig::new(config.dense, config.outputs()).init(device),
             dec_in: LinearConfig::new(config.latent, c[3] * d0 * d0).init(device),
             dec1: deconv(c[3], c[2], device),
             dec2: deconv(c[2], c[1], device),
@@ -258,18 +308,27 @@ impl Vtcn {
         x.reshape([n, self.config.encoding_len()])
     }
 
-    /// The temporal head: encodings `[B, history, E]`, oldest first -> latent mean and
-    /// log-variance `[B, latent]`.
-    pub fn latent(&self, encodings: Tensor<3>) -> (Tensor<2>, Tensor<2>) {
+    /// The temporal head: encodings `[B, history, E]`, oldest first, and for the low level
+    /// the operators one-hot `[B, operators]` -> latent mean and log-variance `[B, latent]`.
+    pub fn latent(
+        &self,
+        encodings: Tensor<3>,
+        operator: Option<Tensor<2>>,
+    ) -> (Tensor<2>, Tensor<2>) {
         let [b, _, _] = encodings.dims();
         // Conv1d wants [B, channels, time].
         let x = relu(self.temporal.forward(encodings.swap_dims(1, 2)));
         let x = x.reshape([b, self.config.dense]);
+        let x = match operator {
+            Some(op) if self.config.operators > 0 => Tensor::cat(vec![x, op], 1),
+            _ => x,
+        };
         let x = relu(self.dense.forward(x));
         (self.mean.forward(x.clone()), self.log_var.forward(x))
     }
 
-    /// Predicate logits `[B, facts]` from a latent sample `[B, latent]`.
+    /// The output head on a latent sample `[B, latent]`: predicate logits `[B, facts]`,
+    /// or for the low level the scaled joints `[B, 9]`.
     pub fn predicate_logits(&self, z: Tensor<2>) -> Tensor<2> {
         self.pred_out.forward(relu(self.pred_hidden.forward(z)))
     }
@@ -287,12 +346,19 @@ impl Vtcn {
 
     /// The whole network for training: frames `[B * history, 3, S, S]` and joints
     /// `[B * history, 9]` grouped by sample (oldest first), `noise` `[B, latent]` for the
-    /// reparameterization (zeros: the mean).
-    pub fn forward(&self, rgb: Tensor<4>, joints: Tensor<2>, noise: Tensor<2>) -> VtcnOutput {
+    /// reparameterization (zeros: the mean), and for the low level the operators one-hot
+    /// `[B, operators]`.
+    pub fn forward(
+        &self,
+        rgb: Tensor<4>,
+        joints: Tensor<2>,
+        operator: Option<Tensor<2>>,
+        noise: Tensor<2>,
+    ) -> VtcnOutput {
         let e = self.encode(rgb, joints);
         let [bh, len] = e.dims();
         let b = bh / self.config.history;
-        let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]));
+        let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]), operator);
         let z = mean.clone() + (log_var.clone() * 0.5).exp() * noise;
         let logits = self.predicate_logits(z.clone());
         let (depth_logits, seg_logits) = self.decode(z);

@@ -90,7 +90,7 @@ impl Predictor {
             .collect();
         let len = self.model.config().encoding_len();
         let x = Tensor::cat(slices, 0).reshape([1, h, len]);
-        let (mean, _) = self.model.latent(x);
+        let (mean, _) = self.model.latent(x, None);
         let p = sigmoid(self.model.predicate_logits(mean));
         p.into_data().try_to_vec::<f32>().unwrap_or_default()
     }
@@ -114,7 +114,7 @@ impl Predictor {
         let joints = Tensor::<2>::from_data(TensorData::new(joints, [h, 9]), &self.device);
         let e = self.model.encode(rgb, joints);
         let len = self.model.config().encoding_len();
-        let (mean, _) = self.model.latent(e.reshape([1, h, len]));
+        let (mean, _) = self.model.latent(e.reshape([1, h, len]), None);
         let p = sigmoid(self.model.predicate_logits(mean));
         p.into_data().try_to_vec::<f32>().unwrap_or_default()
     }

@@ -1,6 +1,7 @@
 //! Training the V-TCN on a [`Cache`]: the paper's loss
 //! (`λ_depth·L2(depth) + λ_seg·CE(seg) + λ_pred·BCE(predicates) + λ_kl·KL`, with 1, 0.1, 10
-//! and 1e-6), Adam, validation after every epoch (per-fact accuracy, precision, recall, F1),
+//! and 1e-6; for the low level `λ_q·MSE(q at t')` in place of the predicates' term, and
+//! depth and segmentation at t', the operator's end), Adam, validation after every epoch (per-fact accuracy, precision, recall, F1),
 //! and a checkpoint after every epoch (weights, optimizer state, epoch and history), so a
 //! stopped run resumes where it was. The shuffle and the latent noise of epoch `k` derive
 //! from `(seed, k)` alone, so a resumed run takes the same batches as an unbroken one.
@@ -8,7 +9,7 @@
 use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 use crate::manifest::{load_weights, save_weights};
-use crate::{Vtcn, VtcnConfig, VtcnError};
+use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_softmax, relu, sigmoid, softplus};
@@ -21,6 +22,9 @@ pub const LAMBDA_DEPTH: f32 = 1.0;
 pub const LAMBDA_SEG: f32 = 0.1;
 pub const LAMBDA_PRED: f32 = 10.0;
 pub const LAMBDA_KL: f32 = 1e-6;
+/// The low level's joint term: the paper gives none; the predicates' weight, so that the
+/// auxiliary terms weigh the same against the main one in both networks.
+pub const LAMBDA_JOINTS: f32 = 10.0;
 
 /// What a training run does.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -68,6 +72,9 @@ pub struct Loss {
     pub seg: f64,
     pub pred: f64,
     pub kl: f64,
+    /// The low level's joint MSE (scaled units; 0 for the high level).
+    #[serde(default)]
+    pub joints: f64,
 }
 
 impl Loss {
@@ -77,7 +84,28 @@ impl Loss {
         self.seg += o.seg * w;
         self.pred += o.pred * w;
         self.kl += o.kl * w;
+        self.joints += o.joints * w;
     }
+}
+
+/// The low level's validation: how far its joints at the operator's end are from the
+/// demonstration's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MotionMetrics {
+    /// Mean absolute error over the 7 arm joints, rad.
+    pub arm_mean_abs_rad: f64,
+    /// Mean absolute error of each joint (7 arm rad, 2 fingers m).
+    pub per_joint_abs: Vec<f64>,
+    /// The arm's mean absolute error per operator (the action schema, arguments merged).
+    pub per_operator: Vec<OperatorError>,
+}
+
+/// One operator's share of [`MotionMetrics`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OperatorError {
+    pub operator: String,
+    pub samples: usize,
+    pub arm_mean_abs_rad: f64,
 }
 
 /// One fact's validation figures (threshold 0.5).
@@ -104,9 +132,21 @@ pub struct Validation {
     pub frame_accuracy: f64,
     pub frames: usize,
     pub per_fact: Vec<FactMetrics>,
+    /// The low level's figures (`None` for the high level).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<MotionMetrics>,
 }
 
 impl Validation {
+    /// Higher is better: the mean F1 of the high level, minus the arm's mean error of the
+    /// low level. The best epoch is the one with the highest.
+    pub fn score(&self) -> f64 {
+        match &self.motion {
+            Some(m) => -m.arm_mean_abs_rad,
+            None => self.mean_f1,
+        }
+    }
+
     /// The `n` facts with the lowest F1 (accuracy for those never true), worst first.
     pub fn worst(&self, n: usize) -> Vec<&FactMetrics> {
         let mut v: Vec<&FactMetrics> = self.per_fact.iter().collect();
@@ -135,7 +175,7 @@ pub struct TrainState {
     /// Validation episodes (indices into the cache's episodes).
     pub validation_episodes: Vec<usize>,
     pub history: Vec<EpochRecord>,
-    /// The epoch whose weights are `best.bpk` (highest validation mean F1).
+    /// The epoch whose weights are `best.bpk` (best [`Validation::score`]).
     pub best_epoch: usize,
 }
 
@@ -194,6 +234,11 @@ struct Batch {
     depth: Tensor<4>,
     seg_onehot: Tensor<4>,
     size: usize,
+    /// The low level's: operators one-hot `[B, operators]`, the scaled target joints
+    /// `[B, 9]`, and each sample's operator index and raw target.
+    operators: Option<Tensor<2>>,
+    targets: Option<Tensor<2>>,
+    target_raw: Vec<(usize, [f64; 9])>,
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -209,12 +254,18 @@ struct JointAugment {
 fn make_batch(
     cache: &Cache,
     items: &[(usize, usize)],
-    history: usize,
+    arch: &VtcnConfig,
     augment: &[JointAugment],
     device: &Device,
 ) -> Batch {
+    let history = arch.history;
+    let motion = arch.kind == ModelKind::Motion;
     let h = &cache.header;
     let (s, t, f) = (h.input_px, h.target_px, h.facts.len());
+    let ops = arch.operators;
+    let mut onehot = vec![0f32; items.len() * ops];
+    let mut targets = Vec::with_capacity(items.len() * 9);
+    let mut target_raw = Vec::new();
     let b = items.len();
     let mut rgb = Vec::with_capacity(b * history * 3 * s * s);
     let mut joints = Vec::with_capacity(b * history * 9);
@@ -232,12 +283,28 @@ fn make_batch(
                 if a.drop { 0.0 } else { q * JOINT_SCALE[k] }
             }));
         }
-        let v = cache.frame(cache.header.episodes[e].first + i);
+        let first = cache.header.episodes[e].first;
+        let v = cache.frame(first + i);
         labels.extend(v.labels.iter().map(|&l| l as f32));
         label_bits.extend_from_slice(v.labels);
-        depth.extend(v.depth.iter().map(|&d| d as f32 / 255.0));
-        for (p, &c) in v.seg.iter().enumerate() {
+        // The low level reconstructs the scene at its operator's end.
+        let aux = if motion {
+            cache.frame(first + v.target_record)
+        } else {
+            cache.frame(first + i)
+        };
+        depth.extend(aux.depth.iter().map(|&d| d as f32 / 255.0));
+        for (p, &c) in aux.seg.iter().enumerate() {
             seg[n * SEG_CLASSES * t * t + c as usize * t * t + p] = 1.0;
+        }
+        if motion {
+            // Only samples with a target are given to the low level (`samples_of`).
+            let (op, q) = v.target.unwrap_or((0, v.joints));
+            if op < ops {
+                onehot[n * ops + op] = 1.0;
+            }
+            targets.extend((0..9).map(|k| q[k] as f32 * JOINT_SCALE[k]));
+            target_raw.push((op, q));
         }
     }
     Batch {
@@ -248,27 +315,44 @@ fn make_batch(
         depth: Tensor::from_data(TensorData::new(depth, [b, 1, t, t]), device),
         seg_onehot: Tensor::from_data(TensorData::new(seg, [b, SEG_CLASSES, t, t]), device),
         size: b,
+        operators: motion.then(|| Tensor::from_data(TensorData::new(onehot, [b, ops]), device)),
+        targets: motion.then(|| Tensor::from_data(TensorData::new(targets, [b, 9]), device)),
+        target_raw,
     }
 }
 
 /// The loss of `model` on `batch` (`noise`: the latent's reparameterization noise;
 /// `pos_weight` `[1, facts]`: the weight of each fact's positives), as a tensor (for the
-/// backward pass), its terms, and the predicate probabilities.
+/// backward pass), its terms, and the predicate probabilities (the low level: its scaled
+/// joints).
 fn loss(
     model: &Vtcn,
     batch: &Batch,
     noise: Tensor<2>,
     pos_weight: &Tensor<2>,
 ) -> (Tensor<1>, Loss, Tensor<2>) {
-    let out = model.forward(batch.rgb.clone(), batch.joints.clone(), noise);
+    let out = model.forward(
+        batch.rgb.clone(),
+        batch.joints.clone(),
+        batch.operators.clone(),
+        noise,
+    );
     let x = out.logits;
-    // Weighted binary cross-entropy on logits in the stable form:
-    // w y log(1 + e^-x) + (1 - y) log(1 + e^x), log(1 + e^±x) = log(1 + e^-|x|) + max(±x, 0).
-    let tail = softplus(x.clone().abs().neg(), 1.0);
-    let y = batch.labels.clone();
-    let bce = pos_weight.clone() * y.clone() * (tail.clone() + relu(x.clone().neg()))
-        + (y.neg() + 1.0) * (tail + relu(x.clone()));
-    let pred = bce.mean();
+    let device = x.device();
+    let zero = || Tensor::<1>::zeros([1], &device);
+    let (pred, joints) = match &batch.targets {
+        // The low level: the joints at the operator's end.
+        Some(q) => (zero(), (x.clone() - q.clone()).square().mean()),
+        None => {
+            // Weighted binary cross-entropy on logits in the stable form: w y log(1 + e^-x)
+            // + (1 - y) log(1 + e^x), log(1 + e^±x) = log(1 + e^-|x|) + max(±x, 0).
+            let tail = softplus(x.clone().abs().neg(), 1.0);
+            let y = batch.labels.clone();
+            let bce = pos_weight.clone() * y.clone() * (tail.clone() + relu(x.clone().neg()))
+                + (y.neg() + 1.0) * (tail + relu(x.clone()));
+            (bce.mean(), zero())
+        }
+    };
     let depth = (sigmoid(out.depth_logits) - batch.depth.clone())
         .square()
         .mean();
@@ -283,6 +367,7 @@ fn loss(
     let total = depth.clone() * LAMBDA_DEPTH
         + seg.clone() * LAMBDA_SEG
         + pred.clone() * LAMBDA_PRED
+        + joints.clone() * LAMBDA_JOINTS
         + kl.clone() * LAMBDA_KL;
     let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let terms = Loss {
@@ -291,16 +376,32 @@ fn loss(
         seg: scalar(&seg),
         pred: scalar(&pred),
         kl: scalar(&kl),
+        joints: scalar(&joints),
     };
-    (total, terms, sigmoid(x))
+    let out = if batch.targets.is_some() {
+        x
+    } else {
+        sigmoid(x)
+    };
+    (total, terms, out)
 }
 
-/// All `(episode, frame)` samples of the given episodes.
-fn samples_of(cache: &Cache, episodes: &[usize]) -> Vec<(usize, usize)> {
-    episodes
+/// All `(episode, frame)` samples of the given episodes; for the low level, those where
+/// an operator runs (the only ones with a target).
+pub fn samples_of(cache: &Cache, episodes: &[usize], kind: ModelKind) -> Vec<(usize, usize)> {
+    let all = episodes
         .iter()
-        .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)))
-        .collect()
+        .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)));
+    match kind {
+        ModelKind::Perception => all.collect(),
+        ModelKind::Motion => all
+            .filter(|&(e, i)| {
+                let v = cache.frame(cache.header.episodes[e].first + i);
+                v.target
+                    .is_some_and(|(_, q)| q.iter().all(|x| x.is_finite()))
+            })
+            .collect(),
+    }
 }
 
 /// Each fact's weight on its positives: `sqrt(negatives / positives)` over `samples`,
@@ -360,8 +461,10 @@ pub fn validate(
         &device,
     );
     let f = cache.header.facts.len();
-    let latent = model.config().latent;
-    let history = model.config().history;
+    let arch = model.config().clone();
+    let latent = arch.latent;
+    let motion = arch.kind == ModelKind::Motion;
+    let mut joint_err = MotionSums::new(cache.header.operators.len());
     let (mut tp, mut fp, mut tn, mut fneg) = (
         vec![0usize; f],
         vec![0usize; f],
@@ -371,11 +474,19 @@ pub fn validate(
     let mut all_right = 0usize;
     let mut sum = Loss::default();
     for chunk in samples.chunks(batch.max(1)) {
-        let b = make_batch(cache, chunk, history, &[], &device);
+        let b = make_batch(cache, chunk, &arch, &[], &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
         let (_, terms, probs) = loss(model, &b, noise, &weights);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
+        if motion {
+            for (n, (op, q)) in b.target_raw.iter().enumerate() {
+                let said: [f64; 9] =
+                    std::array::from_fn(|k| p[n * 9 + k] as f64 / JOINT_SCALE[k] as f64);
+                joint_err.add(*op, &said, q);
+            }
+            continue;
+        }
         for n in 0..b.size {
             let mut right = true;
             for k in 0..f {
@@ -423,6 +534,75 @@ pub fn validate(
         frame_accuracy: all_right as f64 / frames as f64,
         frames: samples.len(),
         per_fact,
+        motion: motion.then(|| joint_err.metrics(&cache.header.operators)),
+    }
+}
+
+/// Sums of the low level's absolute joint errors, overall and per operator.
+struct MotionSums {
+    per_joint: [f64; 9],
+    samples: usize,
+    /// Per ground operator: (samples, sum of the arm's mean absolute error).
+    per_operator: Vec<(usize, f64)>,
+}
+
+impl MotionSums {
+    fn new(operators: usize) -> Self {
+        Self {
+            per_joint: [0.0; 9],
+            samples: 0,
+            per_operator: vec![(0, 0.0); operators],
+        }
+    }
+
+    fn add(&mut self, op: usize, said: &[f64; 9], truth: &[f64; 9]) {
+        let abs: [f64; 9] = std::array::from_fn(|k| (said[k] - truth[k]).abs());
+        for (sum, a) in self.per_joint.iter_mut().zip(abs) {
+            *sum += a;
+        }
+        self.samples += 1;
+        if let Some(o) = self.per_operator.get_mut(op) {
+            o.0 += 1;
+            o.1 += abs[..7].iter().sum::<f64>() / 7.0;
+        }
+    }
+
+    /// The figures, operators grouped by their action schema (`approach-obj` for
+    /// `(approach-obj sugar_box)` and `(approach-obj potted_meat_can)`).
+    fn metrics(&self, operators: &[String]) -> MotionMetrics {
+        let n = self.samples.max(1) as f64;
+        let per_joint_abs: Vec<f64> = self.per_joint.iter().map(|s| s / n).collect();
+        let mut schemas: Vec<(String, usize, f64)> = Vec::new();
+        for (name, &(count, sum)) in operators.iter().zip(&self.per_operator) {
+            if count == 0 {
+                continue;
+            }
+            let schema = name
+                .trim_start_matches('(')
+                .split([' ', ')'])
+                .next()
+                .unwrap_or(name)
+                .to_string();
+            match schemas.iter_mut().find(|s| s.0 == schema) {
+                Some(s) => {
+                    s.1 += count;
+                    s.2 += sum;
+                }
+                None => schemas.push((schema, count, sum)),
+            }
+        }
+        MotionMetrics {
+            arm_mean_abs_rad: per_joint_abs[..7].iter().sum::<f64>() / 7.0,
+            per_joint_abs,
+            per_operator: schemas
+                .into_iter()
+                .map(|(operator, samples, sum)| OperatorError {
+                    operator,
+                    samples,
+                    arm_mean_abs_rad: sum / samples.max(1) as f64,
+                })
+                .collect(),
+        }
     }
 }
 
@@ -453,11 +633,15 @@ pub fn train(
 ) -> Result<TrainState, VtcnError> {
     let arch = &options.architecture;
     arch.validate().map_err(VtcnError::Model)?;
-    if arch.facts != cache.header.facts.len() {
+    let (theirs, ours) = match arch.kind {
+        ModelKind::Perception => (cache.header.facts.len(), arch.facts),
+        ModelKind::Motion => (cache.header.operators.len(), arch.operators),
+    };
+    if theirs != ours {
         return Err(VtcnError::FactTable {
             what: "the cache".into(),
-            theirs: cache.header.facts.len(),
-            ours: arch.facts,
+            theirs,
+            ours,
         });
     }
     if arch.input_px != cache.header.input_px || arch.target_px() != cache.header.target_px {
@@ -514,8 +698,8 @@ pub fn train(
             ..saved
         };
     }
-    let train_samples = samples_of(cache, &train_eps);
-    let val_samples = samples_of(cache, &val_eps);
+    let train_samples = samples_of(cache, &train_eps, arch.kind);
+    let val_samples = samples_of(cache, &val_eps, arch.kind);
     let pos_weight = positive_weights(cache, &train_samples, options.pos_weight_max);
     let weights = Tensor::<2>::from_data(
         TensorData::new(pos_weight.clone(), [1, pos_weight.len()]),
@@ -549,7 +733,7 @@ pub fn train(
                     }),
                 })
                 .collect();
-            let b = make_batch(cache, chunk, arch.history, &augment, &device);
+            let b = make_batch(cache, chunk, arch, &augment, &device);
             let noise = Tensor::<2>::random(
                 [b.size, arch.latent],
                 Distribution::Normal(0.0, 1.0),
@@ -587,7 +771,7 @@ pub fn train(
         let best_so_far = state
             .history
             .iter()
-            .all(|r| r.validation.mean_f1 < record.validation.mean_f1);
+            .all(|r| r.validation.score() < record.validation.score());
         if best_so_far {
             save_weights(&model, &out.join("best.bpk"))?;
             state.best_epoch = epoch;
@@ -606,7 +790,8 @@ pub fn train(
     Ok(state)
 }
 
-/// The training curves (loss terms and validation F1 per epoch) as an SVG.
+/// The training curves (loss terms and validation F1, or the low level's joint error, per
+/// epoch) as an SVG.
 pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<(), VtcnError> {
     use plotters::prelude::*;
     let err = |e: String| VtcnError::Format {
@@ -672,15 +857,25 @@ pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<(), VtcnError
         .draw()
         .map_err(|e| err(e.to_string()))?;
     type Line<'a> = (&'a str, RGBColor, &'a dyn Fn(&EpochRecord) -> f64);
-    let lines: [Line; 3] = [
-        ("mean F1", RGBColor(44, 160, 44), &|r| r.validation.mean_f1),
-        ("mean accuracy", RGBColor(31, 119, 180), &|r| {
-            r.validation.accuracy
-        }),
-        ("frames all right", RGBColor(214, 39, 40), &|r| {
-            r.validation.frame_accuracy
-        }),
-    ];
+    let motion = history.iter().any(|r| r.validation.motion.is_some());
+    let lines: Vec<Line> = if motion {
+        vec![("arm mean |error|, rad", RGBColor(214, 39, 40), &|r| {
+            r.validation
+                .motion
+                .as_ref()
+                .map_or(0.0, |m| m.arm_mean_abs_rad)
+        })]
+    } else {
+        vec![
+            ("mean F1", RGBColor(44, 160, 44), &|r| r.validation.mean_f1),
+            ("mean accuracy", RGBColor(31, 119, 180), &|r| {
+                r.validation.accuracy
+            }),
+            ("frames all right", RGBColor(214, 39, 40), &|r| {
+                r.validation.frame_accuracy
+            }),
+        ]
+    };
     for (name, color, f) in lines {
         chart
             .draw_series(LineSeries::new(series(f), color.stroke_width(2)))

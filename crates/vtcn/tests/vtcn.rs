@@ -20,6 +20,12 @@ fn facts() -> Vec<String> {
     vec!["(square-left)".into(), "(joint-high)".into()]
 }
 
+/// The ground operators of the synthetic episodes: the first runs for the first half of
+/// the frames, the second for the rest.
+fn operators() -> Vec<String> {
+    vec!["(reach square)".into(), "(retreat)".into()]
+}
+
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("dpdl-vtcn-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -56,7 +62,7 @@ fn write_episode(dir: &Path, e: u64) -> PathBuf {
     let path = dir.join(format!("synthetic-seed{}.mcap", 1_000_000 + e));
     let info = EpisodeInfo {
         facts: facts(),
-        operators: vec!["(wait)".into()],
+        operators: operators(),
         objects: vec!["square".into()],
         joint_names: (1..=9).map(|i| format!("j{i}")).collect(),
         scene_objects: vec!["square".into()],
@@ -107,6 +113,8 @@ fn write_episode(dir: &Path, e: u64) -> PathBuf {
         w.predicates(&p).unwrap();
         let o = OperatorCommand {
             header: p.header,
+            operator_index: (k / (FRAMES / 2)) as u32,
+            status: shm_types::OperatorStatus::Running as u32,
             ..Default::default()
         };
         w.operator(&o).unwrap();
@@ -155,6 +163,7 @@ fn the_cache_holds_what_the_episode_reader_gives() {
     let (dir, files) = data("cache", 2);
     let header = build_cache(&files, &dir);
     assert_eq!(header.facts, facts());
+    assert_eq!(header.operators, operators());
     assert_eq!(header.frames(), 2 * FRAMES as usize);
     let c = Cache::open(dir.join("cache")).unwrap();
     assert_eq!(c.header, header);
@@ -165,7 +174,7 @@ fn the_cache_holds_what_the_episode_reader_gives() {
         assert_eq!(singles.len(), FRAMES as usize);
         for (i, s) in singles.iter().enumerate() {
             let v = c.frame(c.header.episodes[e].first + i);
-            let rec = cache::record(s, &s.labels, 32, 16).unwrap();
+            let rec = cache::record(s, &s.labels, 32, 16, v.target_record).unwrap();
             let mine = [v.rgb, v.depth, v.seg].concat();
             assert_eq!(&rec[..mine.len()], &mine[..], "episode {e} frame {i}");
             assert_eq!(
@@ -173,6 +182,14 @@ fn the_cache_holds_what_the_episode_reader_gives() {
                 s.labels.iter().map(|&l| l as u8).collect::<Vec<_>>()
             );
             assert_eq!(v.joints[0], s.joints[0][0] as f32 as f64);
+            // The low level's target: the operator and the joints at its end, and the
+            // record at its end (the first half's ends where the second begins).
+            let (op, q) = v.target.expect("an operator runs in every frame");
+            assert_eq!(Some(op), s.operator_index);
+            assert_eq!(q[0], s.target_joints.unwrap()[0] as f32 as f64);
+            let half = FRAMES as usize / 2;
+            let want = if i < half { half } else { FRAMES as usize - 1 };
+            assert_eq!(v.target_record, want, "frame {i}");
             // The history the trainer takes is the dataset reader's N = 3 frames.
             let hist = c.history(e, i, 3);
             for (r, f) in hist.iter().zip(&triples[i].frames) {
@@ -375,4 +392,46 @@ fn the_shipped_model_looks_at_the_image() {
         diff > 1e-3 * size.max(1.0),
         "encoding blind to the image: |diff| {diff}, |grey| {size}"
     );
+}
+
+#[test]
+fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
+    let (dir, files) = data("motion", 6);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let out = dir.join("run");
+    let motion = |epochs| TrainOptions {
+        architecture: VtcnConfig::tiny(0).motion(operators().len()),
+        ..options(epochs)
+    };
+    let first = train::train(&c, &out, &motion(2), false, &mut |_| {}).unwrap();
+    // Resumed where it stopped, as the high level.
+    let state = train::train(&c, &out, &motion(30), true, &mut |_| {}).unwrap();
+    assert_eq!(state.history.len(), 30);
+    assert!((state.history[1].train.total - first.history[1].train.total).abs() < 1e-9);
+    let (j0, j1) = (
+        state.history[0].train.joints,
+        state.history[29].train.joints,
+    );
+    assert!(j0 > 0.0 && j1 < 0.5 * j0, "joint loss {j0} -> {j1}");
+    assert_eq!(state.history[29].train.pred, 0.0, "no predicate term");
+    let m = state.history[29]
+        .validation
+        .motion
+        .as_ref()
+        .expect("motion metrics");
+    assert_eq!(m.per_joint_abs.len(), 9);
+    let names: Vec<&str> = m.per_operator.iter().map(|o| o.operator.as_str()).collect();
+    assert_eq!(names, ["reach", "retreat"]);
+    assert!(m.arm_mean_abs_rad.is_finite());
+    // The high level's network is refused for a low-level cache's operators, and the
+    // other way round: a motion model over another operator count.
+    let wrong = TrainOptions {
+        architecture: VtcnConfig::tiny(0).motion(5),
+        ..options(1)
+    };
+    let err =
+        train::train(&c, &dir.join("wrong"), &wrong, false, &mut |_| {}).expect_err("refused");
+    assert!(err.to_string().contains("5"), "{err}");
+    train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
 }
