@@ -82,6 +82,12 @@ pub enum PolicyError {
     /// The policy plans from the sim's privileged state and was given none.
     #[error("the expert policy needs the world truth, and this tick has none")]
     NoTruth,
+    /// A learned policy plans from camera frames and none has come yet.
+    #[error("the learned policy needs a camera frame, and none has come")]
+    NoCamera,
+    /// A learned policy's model has no input for this operator.
+    #[error("the learned policy's model has no operator `{0}`")]
+    UnknownToModel(String),
 }
 
 /// One waypoint: joints (7 arm rad, 2 fingers m) and what it is, for logs.

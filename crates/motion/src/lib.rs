@@ -16,7 +16,7 @@ pub mod watchdog;
 
 pub use controller::{Ask, Controller, TickInput, TickOutput};
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
-pub use policy::{Expert, Policy, PolicyInput};
+pub use policy::{CameraFrame, Expert, Policy, PolicyInput};
 pub use settings::{MotionSettings, PolicyKind};
 pub use trajectory::{JointLimits, TargetError, Trajectory};
 pub use watchdog::{Stream, Watchdog};

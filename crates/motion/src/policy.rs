@@ -18,6 +18,18 @@ const REPLAN_MOVED_M: f64 = 0.02;
 /// same grasp), rad.
 const REPLAN_TURNED_RAD: f64 = 0.15;
 
+/// The newest camera frame, as a learned policy sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct CameraFrame<'a> {
+    /// RGB8 pixels, rows `stride` bytes apart.
+    pub rgb: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+    pub stride: usize,
+    /// The frame's sim time, ns since the episode's reset.
+    pub sim_time_ns: u64,
+}
+
 /// What a policy sees at one control tick.
 #[derive(Debug, Clone, Copy)]
 pub struct PolicyInput<'a> {
@@ -26,6 +38,8 @@ pub struct PolicyInput<'a> {
     /// The sim's privileged state of this tick, for the expert; `None` where the policy
     /// must do without (a learned policy is given none).
     pub truth: Option<&'a Observation<'a>>,
+    /// The newest camera frame, for a learned policy (`None` for the expert).
+    pub camera: Option<CameraFrame<'a>>,
 }
 
 impl<'a> PolicyInput<'a> {
@@ -34,6 +48,16 @@ impl<'a> PolicyInput<'a> {
         Self {
             joints: &obs.joints,
             truth: Some(obs),
+            camera: None,
+        }
+    }
+
+    /// The input of a learned policy: joints and the newest frame, no truth.
+    pub fn learned(joints: &'a [f64; 9], camera: Option<CameraFrame<'a>>) -> Self {
+        Self {
+            joints,
+            truth: None,
+            camera,
         }
     }
 }

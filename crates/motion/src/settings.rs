@@ -12,6 +12,9 @@ use dpdl_kitchen::Panda;
 pub enum PolicyKind {
     /// The manually engineered operator policies ([`crate::Expert`]).
     Expert,
+    /// The low-level V-TCN (the paper's π_ll, `models/vtcn-motion`): from camera frames,
+    /// joints and the operator to the joints at the operator's end; no world truth.
+    Vtcn,
 }
 
 impl PolicyKind {
@@ -19,6 +22,7 @@ impl PolicyKind {
     pub fn name(self) -> &'static str {
         match self {
             PolicyKind::Expert => "expert",
+            PolicyKind::Vtcn => "vtcn",
         }
     }
 }
@@ -34,7 +38,8 @@ impl std::str::FromStr for PolicyKind {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "expert" => Ok(PolicyKind::Expert),
-            other => Err(format!("expected expert, got {other:?}")),
+            "vtcn" => Ok(PolicyKind::Vtcn),
+            other => Err(format!("expected expert or vtcn, got {other:?}")),
         }
     }
 }

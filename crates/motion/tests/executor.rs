@@ -231,6 +231,7 @@ fn any_policy_plugs_in_and_a_non_finite_target_it_returns_holds_the_arm() {
     let input = PolicyInput {
         joints: &home,
         truth: None,
+        camera: None,
     };
     let mut last = home;
     for k in 0..200 {
@@ -257,6 +258,7 @@ fn the_expert_refuses_a_tick_without_the_truth() {
     let input = PolicyInput {
         joints: &scene.robot.home,
         truth: None,
+        camera: None,
     };
     let err = exec
         .step(0.0, Some(&op("approach-drawer", &[])), &input)

@@ -9,7 +9,8 @@ use std::path::Path;
 /// `manifest.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Manifest {
-    /// What the network predicts: `perception` (predicates).
+    /// What the network predicts: `perception` (predicates) or `motion` (the joints at
+    /// the operator's end).
     pub kind: String,
     /// The network's shape.
     pub architecture: VtcnConfig,
@@ -18,6 +19,12 @@ pub struct Manifest {
     /// Ground facts in output order, and their [`facts_hash`] (hex).
     pub facts: Vec<String>,
     pub facts_hash: String,
+    /// The low level's ground operators in input order (one-hot), and their hash (the
+    /// same FNV-1a as the facts'); empty for the high level.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub operators: Vec<String>,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub operators_hash: String,
     /// Where the data came from: scene seed range `[first, last]`, episodes used.
     pub data: serde_json::Value,
     /// The command that trained it, the commit it was trained at, when, how long.
@@ -59,7 +66,35 @@ impl Manifest {
                 why: "its fact list, fact count and facts_hash disagree".into(),
             });
         }
+        let operators_agree = m.architecture.operators == m.operators.len()
+            && (m.operators.is_empty() || facts_hash(&m.operators) == m.operators_hash);
+        if !operators_agree {
+            return Err(VtcnError::Format {
+                path,
+                why: "its operator list, operator count and operators_hash disagree".into(),
+            });
+        }
         Ok(m)
+    }
+
+    /// Refuses a low-level model unless its operators are exactly `operators` (the
+    /// domain's ground operators, in wire order), naming both tables' hashes.
+    pub fn check_operators(&self, operators: &[String], dir: &Path) -> Result<(), VtcnError> {
+        if self.operators == operators {
+            return Ok(());
+        }
+        Err(VtcnError::Model(format!(
+            "the model in {} was trained for operator table {} ({} operators), the domain has {} ({} operators)",
+            dir.display(),
+            if self.operators_hash.is_empty() {
+                "(none)"
+            } else {
+                &self.operators_hash
+            },
+            self.operators.len(),
+            facts_hash(operators),
+            operators.len()
+        )))
     }
 
     /// Refuses the model unless its facts are exactly `facts` (the domain's, in wire

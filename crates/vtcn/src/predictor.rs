@@ -3,7 +3,7 @@
 //! (the paper's 5 Hz history from a 30 Hz camera), so a prediction costs one encoder pass
 //! plus the head, not `history` encoder passes.
 
-use crate::frame::{joints_input, resample_rgb};
+use crate::frame::{JOINT_SCALE, joints_input, resample_rgb};
 use crate::{Vtcn, VtcnConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -55,6 +55,32 @@ impl Predictor {
     /// Encodes `frame`, keeps it, and returns one probability per fact. A frame older than
     /// the last one (a new episode) clears the history first.
     pub fn predict(&mut self, frame: &FrameIn) -> Vec<f32> {
+        let mean = self.latent_of(frame, None);
+        let p = sigmoid(self.model.predicate_logits(mean));
+        p.into_data().try_to_vec::<f32>().unwrap_or_default()
+    }
+
+    /// The low level: encodes `frame` as [`Predictor::predict`] does and returns the joints
+    /// (7 arm rad, 2 fingers m) at the end of ground operator `operator` (its index in the
+    /// model's operator table).
+    pub fn predict_target(&mut self, frame: &FrameIn, operator: usize) -> [f64; 9] {
+        let ops = self.model.config().operators;
+        let mut onehot = vec![0f32; ops];
+        if let Some(x) = onehot.get_mut(operator) {
+            *x = 1.0;
+        }
+        let op = Tensor::<2>::from_data(TensorData::new(onehot, [1, ops]), &self.device);
+        let mean = self.latent_of(frame, Some(op));
+        let q = self.model.predicate_logits(mean);
+        let q = q.into_data().try_to_vec::<f32>().unwrap_or_default();
+        std::array::from_fn(|k| {
+            q.get(k)
+                .map_or(f64::NAN, |v| *v as f64 / JOINT_SCALE[k] as f64)
+        })
+    }
+
+    /// Encodes and keeps `frame`, then the latent mean of the history ending there.
+    fn latent_of(&mut self, frame: &FrameIn, operator: Option<Tensor<2>>) -> Tensor<2> {
         if self
             .encodings
             .back()
@@ -90,9 +116,7 @@ impl Predictor {
             .collect();
         let len = self.model.config().encoding_len();
         let x = Tensor::cat(slices, 0).reshape([1, h, len]);
-        let (mean, _) = self.model.latent(x, None);
-        let p = sigmoid(self.model.predicate_logits(mean));
-        p.into_data().try_to_vec::<f32>().unwrap_or_default()
+        self.model.latent(x, operator).0
     }
 
     /// The whole network on `history` frames at once (oldest first), without the kept

@@ -329,6 +329,8 @@ fn a_model_for_another_fact_table_is_refused_naming_both() {
         frame_spacing_s: 0.2,
         facts: facts(),
         facts_hash: facts_hash(&facts()),
+        operators: vec![],
+        operators_hash: String::new(),
         data: serde_json::json!({}),
         command: String::new(),
         commit: String::new(),

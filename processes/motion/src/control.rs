@@ -4,7 +4,7 @@
 use crate::inputs::Inputs;
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::wire::WireState;
-use dpdl_motion::{Controller, PolicyInput, TickInput};
+use dpdl_motion::{CameraFrame, Controller, PolicyInput, TickInput};
 use dpdl_rt::ports::Ipc;
 use dpdl_rt::{Writer, monotonic_ns, shutdown, wait_for_input, wait_until};
 use iceoryx2::prelude::*;
@@ -102,12 +102,26 @@ impl Motion<'_> {
         };
         let state = WireState::new(&js, &wt);
         let obs = state.observation();
+        // A learned policy sees the joints and the newest frame, never the truth.
+        let policy = match (&self.inputs.ports.camera, &self.inputs.frame) {
+            (None, _) => PolicyInput::with_truth(&obs),
+            (Some(_), frame) => PolicyInput::learned(
+                &js.position,
+                frame.as_ref().map(|f| CameraFrame {
+                    rgb: &f.rgb,
+                    width: f.header.width as usize,
+                    height: f.header.height as usize,
+                    stride: (f.header.row_stride_bytes as usize).max(3 * f.header.width as usize),
+                    sim_time_ns: f.header.header.sim_time_ns,
+                }),
+            ),
+        };
         let out = self
             .controller
             .tick(TickInput {
                 time_s,
                 sim_time_ns: js.header.sim_time_ns,
-                policy: PolicyInput::with_truth(&obs),
+                policy,
                 // Refused commands were counted and dropped on arrival (`Inputs::drain`).
                 operator: Ok(self.inputs.ask()),
                 hold,

@@ -5,8 +5,13 @@
 use anyhow::Result;
 use dpdl_codec::OperatorTable;
 use dpdl_motion::{Ask, OperatorKey, Stream, Watchdog};
-use dpdl_rt::{Anticipator, Pipeline, Reader, Refusals, StreamKind, monotonic_ns};
-use shm_types::{JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, topic};
+use dpdl_rt::{
+    Anticipator, ImageReader, Pipeline, Reader, Refusals, RtError, StreamKind, monotonic_ns,
+};
+use shm_types::{
+    ImageEncoding, ImageHeader, JointState, OperatorCommand, OperatorStatus, PredicateState,
+    WorldTruth, topic,
+};
 
 /// The services motion reads, opened where the graph says (`[roles.motion] reads`).
 pub struct Ports {
@@ -14,17 +19,29 @@ pub struct Ports {
     pub truths: Reader<WorldTruth>,
     pub operator_commands: Reader<OperatorCommand>,
     pub predicates: Reader<PredicateState>,
+    /// The camera, for a learned policy only (the expert plans from the truth).
+    pub camera: Option<ImageReader>,
 }
 
 impl Ports {
-    pub fn open(pipeline: &Pipeline) -> Result<Self> {
+    pub fn open(pipeline: &Pipeline, camera: bool) -> Result<Self> {
         Ok(Self {
             joint_states: pipeline.reader(topic::JOINT_STATE, StreamKind::Queue(16))?,
             truths: pipeline.reader(topic::WORLD_TRUTH, StreamKind::Queue(16))?,
             operator_commands: pipeline.reader(topic::OPERATOR, StreamKind::Queue(16))?,
             predicates: pipeline.reader(topic::PREDICATES, StreamKind::State)?,
+            camera: camera
+                .then(|| pipeline.image_reader(topic::CAMERA_RGB, 4))
+                .transpose()?,
         })
     }
+}
+
+/// The newest camera frame, copied out of shared memory (a learned policy may plan from
+/// it at any control tick).
+pub struct Frame {
+    pub header: ImageHeader,
+    pub rgb: Vec<u8>,
 }
 
 /// A decision as motion tells one from the next (status, operator, plan epoch,
@@ -38,6 +55,10 @@ pub struct Inputs<'a> {
     pub joints: Option<JointState>,
     pub truth: Option<WorldTruth>,
     pub operator: Option<OperatorCommand>,
+    /// The newest RGB frame of the configured size (learned policies only).
+    pub frame: Option<Frame>,
+    /// The camera's size, px (other images are refused).
+    camera_px: (u32, u32),
     /// What `operator` asks, decoded once when it arrived (control ticks run far more
     /// often than decisions change).
     asked: Ask,
@@ -53,6 +74,7 @@ impl<'a> Inputs<'a> {
         operators: &'a OperatorTable,
         watchdog: Watchdog,
         anticipate: Option<Anticipator>,
+        camera_px: (u32, u32),
     ) -> Self {
         Self {
             ports,
@@ -60,6 +82,8 @@ impl<'a> Inputs<'a> {
             joints: None,
             truth: None,
             operator: None,
+            frame: None,
+            camera_px,
             asked: Ask::Hold,
             watchdog,
             anticipate,
@@ -76,6 +100,9 @@ impl<'a> Inputs<'a> {
             self.watchdog.fed(Stream::JointState, monotonic_ns());
         }
         p.truths.drain(|t| self.truth = Some(*t))?;
+        if let Some(camera) = &p.camera {
+            self.drain_camera(camera)?;
+        }
         // Any process may write operator commands: one that names no operator of the
         // table (another domain, an index beyond it, an unknown status) is refused at
         // once, counted, and neither followed nor taken as the arbiter's heartbeat.
@@ -97,6 +124,36 @@ impl<'a> Inputs<'a> {
             self.watchdog.fed(Stream::Predicates, monotonic_ns());
         }
         Ok(())
+    }
+
+    /// Keeps the newest RGB frame of the camera's size; others are refused and counted.
+    fn drain_camera(&mut self, camera: &ImageReader) -> Result<()> {
+        loop {
+            match camera.receive() {
+                Ok(Some(image)) => {
+                    let h = image.header();
+                    let ok = h.encoding() == Some(ImageEncoding::Rgb8)
+                        && (h.width, h.height) == self.camera_px;
+                    if !ok {
+                        self.refused.log(format_args!(
+                            "camera frame {}: {}x{} px, encoding {}: not the camera's",
+                            h.header.seq, h.width, h.height, h.encoding
+                        ));
+                        continue;
+                    }
+                    let frame = self.frame.get_or_insert_with(|| Frame {
+                        header: *h,
+                        rgb: Vec::new(),
+                    });
+                    frame.header = *h;
+                    frame.rgb.clear();
+                    frame.rgb.extend_from_slice(image.pixels());
+                }
+                Ok(None) => return Ok(()),
+                Err(e @ RtError::BadImage { .. }) => self.refused.log(format_args!("{e}")),
+                Err(e) => return Err(e.into()),
+            }
+        }
     }
 
     /// Realtime: why the arm must hold now (a stream too old, or not there yet).

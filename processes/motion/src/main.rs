@@ -19,6 +19,7 @@
 
 mod control;
 mod inputs;
+mod learned;
 
 use control::Motion;
 
@@ -38,14 +39,25 @@ use std::time::Duration;
 struct Cli {
     #[command(flatten)]
     pipeline: PipelineArgs,
-    /// Policy (default: the configured `[motion] policy`): expert.
+    /// Policy (default: the configured `[motion] policy`): expert, or vtcn (the learned
+    /// low-level V-TCN: camera frames and joints, no world truth).
     #[arg(long)]
     policy: Option<PolicyKind>,
+    /// The low-level model directory (manifest.json + model.bpk); default: the shipped
+    /// model, `models/vtcn-motion` beside the configuration's directory.
+    #[arg(long)]
+    model: Option<std::path::PathBuf>,
+    /// CPU threads of a learned policy (on 2 cores the sim and its renderer need the other).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Lockstep: longest wait for the decision answering a frame before holding, s
     /// (keep it below the sim's own lockstep timeout).
     #[arg(long, default_value_t = 2.0)]
     lockstep_timeout_s: f64,
 }
+
+/// The shipped low-level V-TCN, relative to the configuration file's directory.
+const SHIPPED_MODEL: &str = "../models/vtcn-motion";
 
 fn main() -> std::process::ExitCode {
     dpdl_rt::exit::finish("dpdl-motion", run(&Cli::parse()).map(|()| true))
@@ -58,23 +70,35 @@ fn run(cli: &Cli) -> Result<()> {
     let scene = KitchenConfig::load(config.scene_file())?;
     let panda = Panda::load(scene.urdf_path())?;
     let limits = m.limits(&panda);
-    let controller = Controller::new(Executor::new(
-        match policy {
-            PolicyKind::Expert => Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
-        },
-        limits,
-    ));
     // The ground operators do not depend on the task (the kitchen's things are domain
     // constants): the configured task's grounding gives the operator table.
     let arbiter: ArbiterSettings = config.section()?;
-    let operators = OperatorTable::new(&arbiter.task_world(&config.dir, &arbiter.task)?.ground);
+    let ground = arbiter.task_world(&config.dir, &arbiter.task)?.ground;
+    let operators = OperatorTable::new(&ground);
+    let learned = policy == PolicyKind::Vtcn;
+    let controller = Controller::new(Executor::new(
+        match policy {
+            PolicyKind::Expert => Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
+            PolicyKind::Vtcn => {
+                // Before burn's first use: its thread pool reads this once.
+                // SAFETY: no other thread exists yet.
+                unsafe { std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string()) };
+                let dir = (cli.model.clone())
+                    .unwrap_or_else(|| config.resolve(std::path::Path::new(SHIPPED_MODEL)));
+                let names: Vec<String> = ground.ops.iter().map(|o| o.to_string()).collect();
+                Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?)
+            }
+        },
+        limits,
+    ));
 
-    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest.
-    if let Some(warning) = config.realtime.apply(config.mode) {
+    // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest; not
+    // for a learned policy, whose milliseconds of inference would starve the sim.
+    if !learned && let Some(warning) = config.realtime.apply(config.mode) {
         eprintln!("dpdl-motion: {warning}");
     }
     let pipeline = Pipeline::from_config(&config, "motion")?;
-    let ports = Ports::open(&pipeline)?;
+    let ports = Ports::open(&pipeline, learned)?;
     let joint_commands = pipeline.writer(topic::JOINT_COMMAND)?;
     let waitset = pipeline.waitset()?;
     let _on_state = waitset.attach_notification(&ports.joint_states)?;
@@ -91,7 +115,13 @@ fn run(cli: &Cli) -> Result<()> {
     // rate-aware): between control ticks, sleep until one is due, then poll.
     let anticipate = (config.realtime).anticipator(config.mode, config.rates.camera_hz as f64)?;
     let mut motion = Motion {
-        inputs: Inputs::new(&ports, &operators, m.watchdog(), anticipate),
+        inputs: Inputs::new(
+            &ports,
+            &operators,
+            m.watchdog(),
+            anticipate,
+            (config.camera.width, config.camera.height),
+        ),
         controller,
         joint_commands,
         waitset: &waitset,

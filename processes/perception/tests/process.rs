@@ -266,6 +266,8 @@ fn tiny_model(dir: &std::path::Path, facts: Vec<String>) {
         frame_spacing_s: 0.2,
         facts_hash: dpdl_vtcn::facts_hash(&facts),
         facts,
+        operators: vec![],
+        operators_hash: String::new(),
         data: serde_json::json!({}),
         command: "test".into(),
         commit: String::new(),

@@ -4,9 +4,10 @@
 use crate::batch::{one_view, pool_spec, run_pool, scenes};
 use crate::cli::Common;
 use crate::episode::{GoalCheck, Spec};
-use crate::matrix::{self, Episode, Matrix, Report, Shard, Unavailable};
+use crate::matrix::{self, Episode, Matrix, Report, Shard, System, Unavailable};
 use crate::{check, setup, write_json};
 use anyhow::{Context, Result, bail};
+use dpdl_motion::PolicyKind;
 use dpdl_rt::Refused;
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -55,15 +56,16 @@ pub fn run(
         .collect::<Result<_>>()?;
     let tasks: Vec<String> = resolved.iter().map(|r| r.0.clone()).collect();
     let config = check(common, &tasks)?;
+    let system = |c: &matrix::Column| c.system().and_then(|s| models_present(&config, s));
     let unavailable: Vec<Unavailable> = (m.columns.iter())
         .filter_map(|c| {
-            (c.system().err()).map(|why| Unavailable {
+            (system(c).err()).map(|why| Unavailable {
                 column: c.name.clone(),
                 why,
             })
         })
         .collect();
-    let runnable: Vec<bool> = m.columns.iter().map(|c| c.system().is_ok()).collect();
+    let runnable: Vec<bool> = m.columns.iter().map(|c| system(c).is_ok()).collect();
     let mut goals: HashMap<String, Vec<u64>> = HashMap::new();
     let all = matrix::items(&m, &resolved, &runnable, &mut |task| {
         if let Some(s) = goals.get(task) {
@@ -156,6 +158,30 @@ pub fn run(
     );
     finish(&report, out)?;
     Ok(report.episodes.iter().all(|e| e.success))
+}
+
+/// The system, if the shipped models its learned parts load are there.
+fn models_present(config: &dpdl_rt::PipelineConfig, s: System) -> Result<System, String> {
+    let need = |learned: bool, dir: &str, make: &str| -> Result<(), String> {
+        let path = config
+            .resolve(std::path::Path::new(dir))
+            .join("manifest.json");
+        match learned && !path.exists() {
+            true => Err(format!("no model at {} ({make} makes it)", path.display())),
+            false => Ok(()),
+        }
+    };
+    need(
+        s.perception.is_learned(),
+        "../models/vtcn-perception",
+        "scripts/train perception",
+    )?;
+    need(
+        s.motion == PolicyKind::Vtcn,
+        "../models/vtcn-motion",
+        "scripts/train motion",
+    )?;
+    Ok(s)
 }
 
 /// `merge`: the parts of a sharded matrix run joined into the table of the whole.

@@ -16,7 +16,10 @@ pub struct Cli {
 #[derive(Subcommand)]
 pub enum Command {
     /// The high-level V-TCN: frames + joints -> the domain's predicates.
-    Perception(PerceptionArgs),
+    Perception(TrainArgs),
+    /// The low-level V-TCN (the paper's π_ll): frames + joints + the running operator ->
+    /// the joints at the operator's end (the goal of motion's trajectory).
+    Motion(TrainArgs),
     /// A trained model's per-fact accuracy, precision, recall and F1 on the episodes of
     /// a data directory (e.g. scenes of evaluation seeds, labelled by the oracle).
     Evaluate {
@@ -79,8 +82,9 @@ pub struct DataArgs {
     pub scene: PathBuf,
 }
 
+/// A training run's flags (the high and the low level share them).
 #[derive(clap::Args)]
-pub struct PerceptionArgs {
+pub struct TrainArgs {
     #[command(flatten)]
     pub data: DataArgs,
     /// Where the model, its manifest, metrics, curves and checkpoints go.

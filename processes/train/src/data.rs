@@ -181,7 +181,7 @@ pub fn truth_table(data: &DataArgs, files: &[(PathBuf, usize)]) -> Result<Option
 
 /// What the model was trained on, for its manifest.
 pub fn data_summary(
-    a: &PerceptionArgs,
+    a: &TrainArgs,
     cache: &Cache,
     state: &train::TrainState,
     seeds: &[u64],

@@ -1,10 +1,11 @@
-//! `dpdl-train perception`: the training run, its fine-tuning start and its progress bar.
+//! `dpdl-train perception` and `dpdl-train motion`: the training run, its fine-tuning start
+//! and its progress bar.
 
 use anyhow::{Context, Result};
 use dpdl_rt::Refused;
 use dpdl_vtcn::cache::Cache;
 use dpdl_vtcn::train::{self, Event, TrainOptions};
-use dpdl_vtcn::{Manifest, VtcnConfig};
+use dpdl_vtcn::{Manifest, ModelKind, VtcnConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -13,8 +14,9 @@ use crate::cli::*;
 use crate::data::*;
 use crate::ship::*;
 
-/// Trains the high-level V-TCN on the episodes of `a.data` and ships it to `a.out`.
-pub fn perception(a: &PerceptionArgs) -> Result<()> {
+/// Trains the high-level (`kind` perception) or the low-level V-TCN on the episodes of
+/// `a.data` and ships it to `a.out`.
+pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     if let Some(t) = a.threads {
         // Before burn's first use: its thread pool reads this once.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
@@ -41,6 +43,9 @@ pub fn perception(a: &PerceptionArgs) -> Result<()> {
         VtcnConfig::shipped(facts)
     };
     architecture.input_px = input_px;
+    if kind == ModelKind::Motion {
+        architecture = architecture.motion(cache.header.operators.len());
+    }
     let init = fine_tune_from(a, &cache, &architecture)?;
     let options = TrainOptions {
         architecture,
@@ -64,7 +69,7 @@ pub fn perception(a: &PerceptionArgs) -> Result<()> {
 }
 
 /// The input size, once the numeric flags are checked.
-pub fn checked_input_px(a: &PerceptionArgs) -> Result<usize> {
+pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
     if a.epochs == 0
         || a.batch == 0
         || a.lr.is_nan()
@@ -93,15 +98,18 @@ pub fn checked_input_px(a: &PerceptionArgs) -> Result<usize> {
 /// facts. Its weights are copied first, since `--out` may be the same directory; returns
 /// the copy and where it came from, for the manifest.
 pub fn fine_tune_from(
-    a: &PerceptionArgs,
+    a: &TrainArgs,
     cache: &Cache,
     architecture: &VtcnConfig,
 ) -> Result<Option<(PathBuf, serde_json::Value)>> {
     Ok(match &a.init {
         Some(dir) => {
             let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
-            m.check_facts(&cache.header.facts, dir)
-                .map_err(|e| Refused::new(e.to_string()))?;
+            match architecture.kind {
+                ModelKind::Perception => m.check_facts(&cache.header.facts, dir),
+                ModelKind::Motion => m.check_operators(&cache.header.operators, dir),
+            }
+            .map_err(|e| Refused::new(e.to_string()))?;
             if m.architecture != *architecture {
                 return Err(Refused::new(format!(
                     "--init {}: its architecture {:?} is not the one trained here {:?}",
@@ -179,9 +187,14 @@ impl TrainProgress {
             } => {
                 bar.set_prefix(format!("{epoch}/{epochs}"));
                 bar.set_position(step as u64);
+                let main = if loss.joints > 0.0 {
+                    format!("joints {:.4}", loss.joints)
+                } else {
+                    format!("pred {:.4}", loss.pred)
+                };
                 let msg = format!(
-                    "loss {:.3} (depth {:.4} seg {:.3} pred {:.4} kl {:.1})",
-                    loss.total, loss.depth, loss.seg, loss.pred, loss.kl
+                    "loss {:.3} (depth {:.4} seg {:.3} {main} kl {:.1})",
+                    loss.total, loss.depth, loss.seg, loss.kl
                 );
                 // Not a terminal (a log file): a line every tenth of an epoch instead of a bar.
                 let steps = self.steps;
@@ -196,17 +209,33 @@ impl TrainProgress {
                 let worst: Vec<String> = (r.validation.worst(3).iter())
                     .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
                     .collect();
-                let line = format!(
-                    "epoch {}: train loss {:.4}, validation loss {:.4}, accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}, {:.1} samples/s; worst: {}",
-                    r.epoch,
-                    r.train.total,
-                    r.validation.loss.total,
-                    r.validation.accuracy,
-                    r.validation.mean_f1,
-                    r.validation.frame_accuracy,
-                    r.samples_per_s,
-                    worst.join(", ")
-                );
+                let line = if let Some(m) = &r.validation.motion {
+                    let ops: Vec<String> = (m.per_operator.iter())
+                        .map(|o| format!("{} {:.3}", o.operator, o.arm_mean_abs_rad))
+                        .collect();
+                    format!(
+                        "epoch {}: train loss {:.4}, validation loss {:.4}, joints {:.4}, arm mean |error| {:.4} rad, {:.1} samples/s; per operator (rad): {}",
+                        r.epoch,
+                        r.train.total,
+                        r.validation.loss.total,
+                        r.validation.loss.joints,
+                        m.arm_mean_abs_rad,
+                        r.samples_per_s,
+                        ops.join(", ")
+                    )
+                } else {
+                    format!(
+                        "epoch {}: train loss {:.4}, validation loss {:.4}, accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}, {:.1} samples/s; worst: {}",
+                        r.epoch,
+                        r.train.total,
+                        r.validation.loss.total,
+                        r.validation.accuracy,
+                        r.validation.mean_f1,
+                        r.validation.frame_accuracy,
+                        r.samples_per_s,
+                        worst.join(", ")
+                    )
+                };
                 // println draws above the bar, and not at all when the bar is hidden (a log).
                 if bar.is_hidden() {
                     eprintln!("{line}")

@@ -4,6 +4,7 @@
 //! a training cache (`DIR/cache-<px>px/`, rebuilt when missing), trains with a progress
 //! bar, validates after every epoch, checkpoints (`--resume` continues a stopped run), and
 //! writes the shipped model: `model.bpk`, `manifest.json`, `metrics.json`, `curves.svg`.
+//! `dpdl-train motion` does the same for the low-level V-TCN (π_ll) on the same data.
 //! Exit status: 0 trained, 1 failure, 2 refused input.
 
 mod cli;
@@ -23,12 +24,13 @@ const FIRST_TRAINING_SEED: u64 = 1_000_000;
 const FRAME_SPACING_S: f64 = 0.2;
 
 use data::{cache_dir, open_cache};
-use fit::perception;
+use dpdl_vtcn::ModelKind;
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Perception(a) => perception(a),
+        Command::Perception(a) => fit::train_model(a, ModelKind::Perception),
+        Command::Motion(a) => fit::train_model(a, ModelKind::Motion),
         Command::Evaluate {
             model,
             data,

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use dpdl_vtcn::cache::Cache;
 use dpdl_vtcn::train::{self};
-use dpdl_vtcn::{Manifest, facts_hash};
+use dpdl_vtcn::{Manifest, ModelKind, facts_hash};
 
 use crate::FRAME_SPACING_S;
 use crate::cli::*;
@@ -23,7 +23,7 @@ pub fn git_commit() -> String {
 
 /// The best epoch's weights as the model, with its manifest, metrics and curves.
 pub fn ship(
-    a: &PerceptionArgs,
+    a: &TrainArgs,
     cache: &Cache,
     state: &train::TrainState,
     seeds: &[u64],
@@ -38,12 +38,41 @@ pub fn ship(
     std::fs::copy(a.out.join("best.bpk"), a.out.join("model.bpk")).context("copying best.bpk")?;
     let commit = git_commit();
     let per_s: Vec<f64> = state.history.iter().map(|r| r.samples_per_s).collect();
+    let motion = state.options.architecture.kind == ModelKind::Motion;
+    // The high level outputs the facts; the low level takes the operators.
+    let (facts, operators) = if motion {
+        (Vec::new(), cache.header.operators.clone())
+    } else {
+        (cache.header.facts.clone(), Vec::new())
+    };
+    let metrics = match &best.validation.motion {
+        Some(m) => serde_json::json!({
+            "validation_arm_mean_abs_rad": m.arm_mean_abs_rad,
+            "validation_per_joint_abs": m.per_joint_abs,
+            "validation_per_operator": m.per_operator,
+            "validation_loss": best.validation.loss,
+            "validation_samples": best.validation.frames,
+        }),
+        None => serde_json::json!({
+            "validation_accuracy": best.validation.accuracy,
+            "validation_mean_f1": best.validation.mean_f1,
+            "validation_frame_accuracy": best.validation.frame_accuracy,
+            "validation_loss": best.validation.loss,
+            "worst": best.validation.worst(5).iter().map(|m| serde_json::json!({"fact": m.fact, "f1": m.f1, "accuracy": m.accuracy})).collect::<Vec<_>>(),
+        }),
+    };
     let manifest = Manifest {
-        kind: "perception".into(),
+        kind: if motion { "motion" } else { "perception" }.into(),
         architecture: state.options.architecture.clone(),
         frame_spacing_s: FRAME_SPACING_S,
-        facts: cache.header.facts.clone(),
-        facts_hash: facts_hash(&cache.header.facts),
+        facts_hash: facts_hash(&facts),
+        facts,
+        operators_hash: if operators.is_empty() {
+            String::new()
+        } else {
+            facts_hash(&operators)
+        },
+        operators,
         data: data_summary(a, cache, state, seeds),
         command: std::env::args().collect::<Vec<_>>().join(" "),
         commit,
@@ -56,13 +85,7 @@ pub fn ship(
             "samples_per_s": per_s,
             "threads": std::env::var("RAYON_NUM_THREADS").ok(),
         }),
-        metrics: serde_json::json!({
-            "validation_accuracy": best.validation.accuracy,
-            "validation_mean_f1": best.validation.mean_f1,
-            "validation_frame_accuracy": best.validation.frame_accuracy,
-            "validation_loss": best.validation.loss,
-            "worst": best.validation.worst(5).iter().map(|m| serde_json::json!({"fact": m.fact, "f1": m.f1, "accuracy": m.accuracy})).collect::<Vec<_>>(),
-        }),
+        metrics,
         init,
     };
     let write = |name: &str, v: &dyn Fn() -> serde_json::Result<String>| -> Result<()> {
@@ -74,6 +97,17 @@ pub fn ship(
         serde_json::to_string_pretty(&state.history)
     })?;
     train::plot_curves(&state.history, &a.out.join("curves.svg"))?;
+    if let Some(m) = &best.validation.motion {
+        println!(
+            "dpdl-train: {} (epoch {} of {}): validation arm mean |error| {:.4} rad over {} samples",
+            a.out.join("model.bpk").display(),
+            state.best_epoch,
+            state.history.len(),
+            m.arm_mean_abs_rad,
+            best.validation.frames
+        );
+        return Ok(());
+    }
     println!(
         "dpdl-train: {} (epoch {} of {}): validation accuracy {:.4}, mean F1 {:.4}, frames all right {:.3}",
         a.out.join("model.bpk").display(),

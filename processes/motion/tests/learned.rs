@@ -1,0 +1,174 @@
+//! `dpdl-motion --policy vtcn` in a real lockstep pipeline: the learned policy's goal
+//! becomes the arm's trajectory, and a goal outside the joint limits is refused and the arm
+//! holds. The models are tiny networks whose head answers one fixed joint configuration
+//! whatever it sees (every weight zero, the output bias set), so the test knows the goal.
+
+use burn::module::{Module, ModuleMapper, Param};
+use burn::tensor::{Tensor, TensorData};
+use dpdl_test_support::{release_bin, root};
+use dpdl_vtcn::{Manifest, Vtcn, VtcnConfig, facts_hash, frame::JOINT_SCALE, save_weights};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Zeroes every parameter and sets the output head's bias to `bias`.
+struct Constant {
+    path: Vec<String>,
+    bias: Vec<f32>,
+}
+
+impl ModuleMapper for Constant {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.path.pop();
+    }
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let head_bias = self
+            .path
+            .ends_with(&["pred_out".to_string(), "bias".to_string()]);
+        param.map(|t| {
+            let (dims, device) = (t.dims(), t.device());
+            if head_bias && D == 1 {
+                Tensor::from_data(TensorData::new(self.bias.clone(), dims), &device)
+            } else {
+                Tensor::zeros(dims, &device)
+            }
+        })
+    }
+}
+
+/// The domain's ground operators, in wire order.
+fn operators() -> Vec<String> {
+    let domain = root().join("config/domain/kitchen.pddl");
+    let world = dpdl_symbolic::TaskWorld::load(&domain, &root().join("config/tasks"), "pick-sugar")
+        .unwrap();
+    world.ground.ops.iter().map(|o| o.to_string()).collect()
+}
+
+/// A low-level model in `dir` that always answers `goal` (7 arm rad, 2 fingers m).
+fn constant_model(dir: &Path, goal: [f64; 9]) {
+    let ops = operators();
+    let config = VtcnConfig::tiny(0).motion(ops.len());
+    let bias = (0..9).map(|k| goal[k] as f32 * JOINT_SCALE[k]).collect();
+    let model = Vtcn::new(&config, &dpdl_vtcn::device()).map(&mut Constant {
+        path: Vec::new(),
+        bias,
+    });
+    std::fs::create_dir_all(dir).unwrap();
+    save_weights(&model, &dir.join("model.bpk")).unwrap();
+    let manifest = Manifest {
+        kind: "motion".into(),
+        architecture: config,
+        frame_spacing_s: 0.2,
+        facts: vec![],
+        facts_hash: facts_hash(&[]),
+        operators_hash: facts_hash(&ops),
+        operators: ops,
+        data: serde_json::json!({}),
+        command: "test".into(),
+        commit: String::new(),
+        training: serde_json::json!({}),
+        metrics: serde_json::json!({}),
+        init: None,
+    };
+    let text = serde_json::to_string_pretty(&manifest).unwrap();
+    std::fs::write(dir.join("manifest.json"), text).unwrap();
+}
+
+/// A lockstep pick-sugar of 3 s of sim time with the learned policy over `model`:
+/// (the joints of the first and the last recorded joint state, motion's log).
+fn run_with(model: &Path, name: &str) -> ([f64; 9], [f64; 9], String) {
+    for role in [
+        "dpdl-sim",
+        "dpdl-perception",
+        "dpdl-arbiter",
+        "dpdl-motion",
+        "dpdl-record",
+    ] {
+        release_bin(role);
+    }
+    let dir = std::env::temp_dir().join(format!("dpdl-learned-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let record = dir.join("episode.mcap");
+    let motion = format!(
+        "motion=target/release/dpdl-motion --config {{config}} --prefix {{prefix}} --mode {{mode}} --policy {{motion}} --model {}",
+        model.display()
+    );
+    let prefix = format!("dpdl-test-{}-learned-{name}", std::process::id());
+    let out = Command::new(release_bin("dpdl-run"))
+        .current_dir(root())
+        .args(["--mode", "lockstep", "--task", "pick-sugar", "--seed", "0"])
+        .args(["--motion", "vtcn", "--max-sim-s", "3", "--prefix", &prefix])
+        .args(["--role", &motion, "--logs"])
+        .arg(dir.join("logs"))
+        .arg("--record")
+        .arg(&record)
+        .output()
+        .unwrap();
+    println!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The goal of pick-sugar is never reached this way: the run ends on its limit.
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "dpdl-run ends as a failed episode"
+    );
+    let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();
+    assert!(alive.is_empty() && dead.is_empty(), "nothing left behind");
+    let log = std::fs::read_to_string(dir.join("logs/motion.log")).unwrap();
+    let ep = dpdl_dataset::Episode::open(&record).unwrap();
+    let first = ep.joint_states.first().unwrap().position;
+    let last = ep.joint_states.last().unwrap().position;
+    (first, last, log)
+}
+
+/// The scene's home pose (the start is it with noise).
+fn home() -> [f64; 9] {
+    let scene = dpdl_kitchen::KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    scene.robot.home
+}
+
+#[test]
+fn the_learned_policys_goal_is_where_the_arm_goes() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("dpdl-vtcn-motion-{}", std::process::id()));
+    // A goal off the start pose (the scene's home with noise): the first joint turned.
+    let mut goal = home();
+    goal[0] = 0.4;
+    constant_model(&dir.join("goal"), goal);
+    let (first, last, log) = run_with(&dir.join("goal"), "goal");
+    assert!(log.contains("policy vtcn"), "{log}");
+    assert!(
+        (first[0] - 0.4).abs() > 0.1,
+        "the start is elsewhere: {first:?}"
+    );
+    for k in 0..9 {
+        assert!(
+            (last[k] - goal[k]).abs() < 0.01,
+            "joint {k}: {last:?} vs {goal:?}"
+        );
+    }
+}
+
+#[test]
+fn a_learned_goal_outside_the_joint_limits_is_refused_and_the_arm_holds() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("dpdl-vtcn-motion-bad-{}", std::process::id()));
+    // Joint 4 (index 3) must stay below -0.07 rad: 1 rad is far outside.
+    let mut goal = home();
+    goal[3] = 1.0;
+    constant_model(&dir.join("bad"), goal);
+    let (first, last, log) = run_with(&dir.join("bad"), "bad");
+    assert!(log.contains("target refused"), "{log}");
+    for k in 0..9 {
+        assert!(
+            (last[k] - first[k]).abs() < 0.01,
+            "joint {k} held: {first:?} -> {last:?}"
+        );
+    }
+}
