@@ -38,6 +38,7 @@ pub fn bars(report: &Report, path: &Path) -> Result<()> {
         .configure_mesh()
         .disable_x_mesh()
         .disable_x_axis()
+        .light_line_style(WHITE)
         .y_labels(12)
         .y_label_formatter(&|y| {
             if *y < 0.0 {
