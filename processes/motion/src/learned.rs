@@ -24,6 +24,8 @@ pub struct VtcnPolicy {
     /// Sim time of the frame last asked about, ns; a query every `spacing_ns` of frames.
     last_query_ns: Option<u64>,
     spacing_ns: u64,
+    /// Wall time of each query (encoder pass and head), said when the process stops.
+    inference: dpdl_rt::LatencyHistogram,
 }
 
 impl VtcnPolicy {
@@ -48,6 +50,7 @@ impl VtcnPolicy {
             limits,
             last_query_ns: None,
             spacing_ns,
+            inference: dpdl_rt::LatencyHistogram::new(),
         })
     }
 
@@ -108,11 +111,24 @@ impl Policy for VtcnPolicy {
             joints: input.joints,
             sim_time_ns: t,
         };
+        let t0 = std::time::Instant::now();
         let q = self.predictor.predict_target(&frame, index);
+        self.inference.record_ns(t0.elapsed().as_nanos() as u64);
         self.last_query_ns = Some(t);
         Ok(Some(vec![Waypoint {
             joints: self.clamped(q),
             what: "the learned goal",
         }]))
+    }
+}
+
+impl Drop for VtcnPolicy {
+    fn drop(&mut self) {
+        if !self.inference.is_empty() {
+            eprintln!(
+                "dpdl-motion: learned policy: inference per query {}",
+                self.inference.summary()
+            );
+        }
     }
 }
