@@ -10,10 +10,11 @@ use dpdl_vtcn::{FrameIn, ModelKind, Predictor};
 use std::path::Path;
 
 /// A prediction this close beyond a joint's limit is put on the limit (the network's
-/// regression noise around targets that lie on it, e.g. open fingers); one further out is
+/// regression noise around targets that lie on it, e.g. open fingers: measured 2 mm past
+/// the open 40 mm); one further out is
 /// passed on and the executor refuses it (the arm holds). rad for the arm, m for fingers.
 const CLAMP_ARM_RAD: f64 = 0.05;
-const CLAMP_FINGER_M: f64 = 0.002;
+const CLAMP_FINGER_M: f64 = 0.005;
 
 /// The policy: a predictor over the shipped low-level model.
 pub struct VtcnPolicy {
