@@ -192,7 +192,7 @@ watchdog_joint_state_s = 0.1
             e.contains("key `motion.policy`") && e.contains("missing"),
             "{e}"
         );
-        let e = err(&MOTION.replace("policy = \"expert\"", "policy = \"vtcn\""));
+        let e = err(&MOTION.replace("policy = \"expert\"", "policy = \"crystal-ball\""));
         assert!(
             e.starts_with("p.toml:3:") && e.contains("key `motion.policy`") && e.contains("expert"),
             "{e}"
