@@ -25,6 +25,7 @@ pub mod config;
 mod error;
 pub mod exit;
 pub mod graph;
+pub mod images;
 pub mod ports;
 pub mod rate;
 pub mod refusals;
@@ -41,6 +42,7 @@ pub use config::{ConfigError, Mode, PipelineConfig, RealtimeConfig, WaitStrategy
 pub use error::RtError;
 pub use exit::Refused;
 pub use graph::{RoleSpec, RolesConfig};
+pub use images::ExpectedImage;
 pub use ports::{
     ImageReader, ImageSample, ImageWriter, Pipeline, PortPids, Reader, Received, Slot, StreamKind,
     Writer,

@@ -107,12 +107,15 @@ impl Motion<'_> {
             (None, _) => PolicyInput::with_truth(&obs),
             (Some(_), frame) => PolicyInput::learned(
                 &js.position,
-                frame.as_ref().map(|f| CameraFrame {
-                    rgb: &f.rgb,
-                    width: f.header.width as usize,
-                    height: f.header.height as usize,
-                    stride: (f.header.row_stride_bytes as usize).max(3 * f.header.width as usize),
-                    sim_time_ns: f.header.header.sim_time_ns,
+                frame.as_ref().map(|f| {
+                    let h = f.header();
+                    CameraFrame {
+                        rgb: f.pixels(),
+                        width: h.width as usize,
+                        height: h.height as usize,
+                        stride: (h.row_stride_bytes as usize).max(3 * h.width as usize),
+                        sim_time_ns: h.header.sim_time_ns,
+                    }
                 }),
             ),
         };

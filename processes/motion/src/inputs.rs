@@ -6,11 +6,11 @@ use anyhow::Result;
 use dpdl_codec::OperatorTable;
 use dpdl_motion::{Ask, OperatorKey, Stream, Watchdog};
 use dpdl_rt::{
-    Anticipator, ImageReader, Pipeline, Reader, Refusals, RtError, StreamKind, monotonic_ns,
+    Anticipator, ExpectedImage, ImageReader, ImageSample, Pipeline, Reader, Refusals, StreamKind,
+    monotonic_ns,
 };
 use shm_types::{
-    ImageEncoding, ImageHeader, JointState, OperatorCommand, OperatorStatus, PredicateState,
-    WorldTruth, topic,
+    ImageEncoding, JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, topic,
 };
 
 /// The services motion reads, opened where the graph says (`[roles.motion] reads`).
@@ -37,13 +37,6 @@ impl Ports {
     }
 }
 
-/// The newest camera frame, copied out of shared memory (a learned policy may plan from
-/// it at any control tick).
-pub struct Frame {
-    pub header: ImageHeader,
-    pub rgb: Vec<u8>,
-}
-
 /// A decision as motion tells one from the next (status, operator, plan epoch,
 /// disturbance): a new one is acted on between ticks.
 pub type DecisionKey = (u32, u32, u64, u64);
@@ -55,10 +48,11 @@ pub struct Inputs<'a> {
     pub joints: Option<JointState>,
     pub truth: Option<WorldTruth>,
     pub operator: Option<OperatorCommand>,
-    /// The newest RGB frame of the configured size (learned policies only).
-    pub frame: Option<Frame>,
-    /// The camera's size, px (other images are refused).
-    camera_px: (u32, u32),
+    /// The newest RGB frame of the camera's, still in shared memory (learned policies
+    /// only; an older one is released when a newer arrives).
+    pub frame: Option<ImageSample>,
+    /// The camera's size (other images are refused).
+    camera: ExpectedImage,
     /// What `operator` asks, decoded once when it arrived (control ticks run far more
     /// often than decisions change).
     asked: Ask,
@@ -74,7 +68,7 @@ impl<'a> Inputs<'a> {
         operators: &'a OperatorTable,
         watchdog: Watchdog,
         anticipate: Option<Anticipator>,
-        camera_px: (u32, u32),
+        camera: ExpectedImage,
     ) -> Self {
         Self {
             ports,
@@ -83,7 +77,7 @@ impl<'a> Inputs<'a> {
             truth: None,
             operator: None,
             frame: None,
-            camera_px,
+            camera,
             asked: Ask::Hold,
             watchdog,
             anticipate,
@@ -128,32 +122,13 @@ impl<'a> Inputs<'a> {
 
     /// Keeps the newest RGB frame of the camera's size; others are refused and counted.
     fn drain_camera(&mut self, camera: &ImageReader) -> Result<()> {
-        loop {
-            match camera.receive() {
-                Ok(Some(image)) => {
-                    let h = image.header();
-                    let ok = h.encoding() == Some(ImageEncoding::Rgb8)
-                        && (h.width, h.height) == self.camera_px;
-                    if !ok {
-                        self.refused.log(format_args!(
-                            "camera frame {}: {}x{} px, encoding {}: not the camera's",
-                            h.header.seq, h.width, h.height, h.encoding
-                        ));
-                        continue;
-                    }
-                    let frame = self.frame.get_or_insert_with(|| Frame {
-                        header: *h,
-                        rgb: Vec::new(),
-                    });
-                    frame.header = *h;
-                    frame.rgb.clear();
-                    frame.rgb.extend_from_slice(image.pixels());
-                }
-                Ok(None) => return Ok(()),
-                Err(e @ RtError::BadImage { .. }) => self.refused.log(format_args!("{e}")),
-                Err(e) => return Err(e.into()),
-            }
+        while let Some(image) = self
+            .camera
+            .next(camera, ImageEncoding::Rgb8, &mut self.refused)?
+        {
+            self.frame = Some(image);
         }
+        Ok(())
     }
 
     /// Realtime: why the arm must hold now (a stream too old, or not there yet).

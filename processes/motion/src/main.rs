@@ -120,7 +120,10 @@ fn run(cli: &Cli) -> Result<()> {
             &operators,
             m.watchdog(),
             anticipate,
-            (config.camera.width, config.camera.height),
+            dpdl_rt::ExpectedImage {
+                width: config.camera.width,
+                height: config.camera.height,
+            },
         ),
         controller,
         joint_commands,

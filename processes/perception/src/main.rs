@@ -9,7 +9,6 @@
 //! segmentation's service.
 
 mod backend;
-mod images;
 mod pairing;
 mod serve;
 
@@ -17,8 +16,9 @@ use anyhow::{Context, Result};
 use backend::{Backend, BackendKind, Perceiver, ground_facts};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
-use dpdl_rt::{Pipeline, PipelineArgs, Refusals, monotonic_ns, shutdown, wait_for_input};
-use images::ExpectedImage;
+use dpdl_rt::{
+    ExpectedImage, Pipeline, PipelineArgs, Refusals, monotonic_ns, shutdown, wait_for_input,
+};
 use pairing::Pairing;
 use serve::{Perception, Ports};
 use std::path::{Path, PathBuf};

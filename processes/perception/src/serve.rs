@@ -2,10 +2,10 @@
 //! the frames whose tick is complete).
 
 use crate::backend::{FrameInput, Perceiver};
-use crate::images::ExpectedImage;
 use crate::pairing::Pairing;
 use anyhow::Result;
 use dpdl_kitchen::{KitchenConfig, SegImage, visible_pixels};
+use dpdl_rt::ExpectedImage;
 use dpdl_rt::{
     Anticipator, ImageReader, ImageSample, Pipeline, Reader, Refusals, StreamKind, Writer,
 };

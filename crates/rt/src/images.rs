@@ -1,10 +1,10 @@
-//! Camera images as a backend takes them: the configured camera's size and encoding.
+//! Camera images as a consumer takes them (perception's backend, a learned motion policy):
+//! the configured camera's size and encoding, anything else refused and counted.
 
-use anyhow::Result;
-use dpdl_rt::{Refusals, RtError};
+use crate::{ImageReader, ImageSample, Refusals, RtError};
 use shm_types::{ImageEncoding, ImageHeader};
 
-/// The images a backend is built for: the configured camera's size.
+/// The images a consumer is built for: the configured camera's size.
 pub struct ExpectedImage {
     pub width: u32,
     pub height: u32,
@@ -16,10 +16,10 @@ impl ExpectedImage {
     /// skipped.
     pub fn next(
         &self,
-        reader: &dpdl_rt::ImageReader,
+        reader: &ImageReader,
         encoding: ImageEncoding,
         refused: &mut Refusals,
-    ) -> Result<Option<dpdl_rt::ImageSample>> {
+    ) -> Result<Option<ImageSample>, RtError> {
         loop {
             match reader.receive() {
                 Ok(Some(image)) => match self.check(image.header(), encoding) {
@@ -28,7 +28,7 @@ impl ExpectedImage {
                 },
                 Ok(None) => return Ok(None),
                 Err(e @ RtError::BadImage { .. }) => refused.log(e),
-                Err(e) => return Err(e.into()),
+                Err(e) => return Err(e),
             }
         }
     }
