@@ -287,19 +287,19 @@ fn make_batch(
         let v = cache.frame(first + i);
         labels.extend(v.labels.iter().map(|&l| l as f32));
         label_bits.extend_from_slice(v.labels);
+        // Only samples with a target are given to the low level (`samples_of`).
+        let (op, q) = v.target.unwrap_or((0, v.joints));
         // The low level reconstructs the scene at its operator's end.
         let aux = if motion {
             cache.frame(first + v.target_record)
         } else {
-            cache.frame(first + i)
+            v
         };
         depth.extend(aux.depth.iter().map(|&d| d as f32 / 255.0));
         for (p, &c) in aux.seg.iter().enumerate() {
             seg[n * SEG_CLASSES * t * t + c as usize * t * t + p] = 1.0;
         }
         if motion {
-            // Only samples with a target are given to the low level (`samples_of`).
-            let (op, q) = v.target.unwrap_or((0, v.joints));
             if op < ops {
                 onehot[n * ops + op] = 1.0;
             }

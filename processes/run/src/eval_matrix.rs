@@ -56,16 +56,19 @@ pub fn run(
         .collect::<Result<_>>()?;
     let tasks: Vec<String> = resolved.iter().map(|r| r.0.clone()).collect();
     let config = check(common, &tasks)?;
-    let system = |c: &matrix::Column| c.system().and_then(|s| models_present(&config, s));
-    let unavailable: Vec<Unavailable> = (m.columns.iter())
-        .filter_map(|c| {
-            (system(c).err()).map(|why| Unavailable {
+    // What each column runs, checked once: its names and its models.
+    let systems: Vec<Result<System, String>> = (m.columns.iter())
+        .map(|c| c.system().and_then(|s| models_present(&config, s)))
+        .collect();
+    let unavailable: Vec<Unavailable> = (m.columns.iter().zip(&systems))
+        .filter_map(|(c, s)| {
+            (s.clone().err()).map(|why| Unavailable {
                 column: c.name.clone(),
                 why,
             })
         })
         .collect();
-    let runnable: Vec<bool> = m.columns.iter().map(|c| system(c).is_ok()).collect();
+    let runnable: Vec<bool> = systems.iter().map(Result::is_ok).collect();
     let mut goals: HashMap<String, Vec<u64>> = HashMap::new();
     let all = matrix::items(&m, &resolved, &runnable, &mut |task| {
         if let Some(s) = goals.get(task) {
@@ -97,7 +100,7 @@ pub fn run(
     let pid = std::process::id();
     let (outcomes, errors) = run_pool(&config, &mine, jobs, |job, (_, item)| {
         let column = &m.columns[item.column];
-        let system = column.system().expect("only runnable columns have items");
+        let system = *(systems[item.column].as_ref()).expect("only runnable columns have items");
         let base = pool_spec(common, "matrix", job, &item.task, item.seed);
         Spec {
             perception: system.perception,

@@ -76,12 +76,7 @@ pub struct Row {
 impl Matrix {
     /// `--matrix NAME`: a file, or a name in `config/matrices`.
     pub fn path_of(name: &str) -> PathBuf {
-        let direct = PathBuf::from(name);
-        if direct.is_file() {
-            direct
-        } else {
-            PathBuf::from("config/matrices").join(format!("{name}.toml"))
-        }
+        crate::setup::named_file(name, "config/matrices")
     }
 
     /// Reads and checks a matrix file; errors name the file and the key.

@@ -17,14 +17,19 @@ pub(crate) fn scenario(common: &Common) -> Result<Option<(PathBuf, String)>> {
     scenario_named(name).map(Some)
 }
 
-/// A scenario by name (a file, or a name in config/scenarios): its file and its task.
-pub(crate) fn scenario_named(name: &str) -> Result<(PathBuf, String)> {
+/// What a `--scenario` or `--matrix` names: a file, or `<dir>/<name>.toml`.
+pub(crate) fn named_file(name: &str, dir: &str) -> PathBuf {
     let direct = PathBuf::from(name);
-    let path = if direct.is_file() {
+    if direct.is_file() {
         direct
     } else {
-        PathBuf::from("config/scenarios").join(format!("{name}.toml"))
-    };
+        PathBuf::from(dir).join(format!("{name}.toml"))
+    }
+}
+
+/// A scenario by name (a file, or a name in config/scenarios): its file and its task.
+pub(crate) fn scenario_named(name: &str) -> Result<(PathBuf, String)> {
+    let path = named_file(name, "config/scenarios");
     let text = std::fs::read_to_string(&path).map_err(|e| {
         Refused::new(format!(
             "--scenario {name}: cannot read {}: {e}",
