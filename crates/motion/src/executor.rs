@@ -5,7 +5,8 @@
 //! learned policy: a new frame). A plan becomes a trajectory from where the last command
 //! left the arm (stopping smoothly first if it was moving), checked against the joint
 //! limits; each tick samples it. With no operator to run (goal reached, no plan, a stale
-//! input) it stops and holds; a refused plan holds the arm until the operator changes.
+//! input) it stops and holds; a refused plan holds the arm until the operator changes (a
+//! learned policy is asked again at its next frame).
 
 use crate::policy::{Policy, PolicyInput};
 use crate::trajectory::{JointLimits, TargetError, Trajectory};
@@ -159,8 +160,11 @@ impl Executor {
             }
             Some(op) => {
                 let started = self.active.as_ref().is_none_or(|a| a.key != *op);
-                // A refused operator is not asked again until it changes.
-                let failed = !started && self.active.as_ref().is_some_and(|a| a.failed);
+                // A refused operator is not asked again until it changes (unless the
+                // policy's next plan may differ: a learned one's next frame).
+                let failed = !started
+                    && !self.policy.retries_refused()
+                    && self.active.as_ref().is_some_and(|a| a.failed);
                 let plan = if failed {
                     Ok(None)
                 } else {

@@ -76,6 +76,14 @@ pub trait Policy {
         started: bool,
         input: &PolicyInput,
     ) -> Result<Option<Vec<Waypoint>>, PolicyError>;
+
+    /// Whether a refused plan is asked again when the policy next wants to plan, rather
+    /// than only once the operator changes. A learned policy's next frame brings a new
+    /// prediction (one refused target is noise, not a verdict); the expert's plan for
+    /// the same state would be refused again.
+    fn retries_refused(&self) -> bool {
+        false
+    }
 }
 
 /// The expert (the paper's demonstrator): waypoints from the privileged state, planned

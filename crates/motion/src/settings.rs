@@ -15,6 +15,10 @@ pub enum PolicyKind {
     /// The low-level V-TCN (the paper's π_ll, `models/vtcn-motion`): from camera frames,
     /// joints and the operator to the joints at the operator's end; no world truth.
     Vtcn,
+    /// The paper's single V-TCN baseline (`models/vtcn-single`): from camera frames,
+    /// joints and the task's goal to the joints at the end of the current step; it takes
+    /// no operator, so no arbiter (and no perception) runs with it.
+    Single,
 }
 
 impl PolicyKind {
@@ -23,7 +27,18 @@ impl PolicyKind {
         match self {
             PolicyKind::Expert => "expert",
             PolicyKind::Vtcn => "vtcn",
+            PolicyKind::Single => "single",
         }
+    }
+
+    /// Whether it follows the arbiter's operators (all but the single V-TCN).
+    pub fn takes_operators(self) -> bool {
+        self != PolicyKind::Single
+    }
+
+    /// Whether it is a network that sees camera frames instead of the world truth.
+    pub fn is_learned(self) -> bool {
+        self != PolicyKind::Expert
     }
 }
 
@@ -39,7 +54,8 @@ impl std::str::FromStr for PolicyKind {
         match s {
             "expert" => Ok(PolicyKind::Expert),
             "vtcn" => Ok(PolicyKind::Vtcn),
-            other => Err(format!("expected expert or vtcn, got {other:?}")),
+            "single" => Ok(PolicyKind::Single),
+            other => Err(format!("expected expert, vtcn or single, got {other:?}")),
         }
     }
 }

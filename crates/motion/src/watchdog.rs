@@ -47,6 +47,16 @@ impl Watchdog {
         }
     }
 
+    /// Watches the joint state alone: motion running with no arbiter (and no perception)
+    /// has no operator or predicate stream to wait for.
+    pub fn joint_state_only(mut self) -> Self {
+        for s in [Stream::Operator, Stream::Predicates] {
+            self.limits_ns[Self::index(s)] = u64::MAX;
+            self.last_ns[Self::index(s)] = Some(0);
+        }
+        self
+    }
+
     /// `stream` was received at `now_ns`.
     pub fn fed(&mut self, stream: Stream, now_ns: u64) {
         self.last_ns[Self::index(stream)] = Some(now_ns);
@@ -94,5 +104,21 @@ mod tests {
         w.fed(Stream::Predicates, 1_400_000_000);
         assert_eq!(w.stale(1_400_000_000), None);
         assert_eq!(w.stale(1_600_000_001).map(|s| s.0), Some(Stream::Operator));
+    }
+
+    #[test]
+    fn without_an_arbiter_only_the_joint_state_is_watched() {
+        let mut w = Watchdog::new(0.5, 0.3, 0.1).joint_state_only();
+        assert_eq!(w.stale(5), Some((Stream::JointState, None)));
+        w.fed(Stream::JointState, 1_000_000_000);
+        assert_eq!(
+            w.stale(1_050_000_000),
+            None,
+            "no operator or predicates needed"
+        );
+        assert_eq!(
+            w.stale(1_200_000_000).map(|s| s.0),
+            Some(Stream::JointState)
+        );
     }
 }

@@ -109,6 +109,15 @@ pub struct GroundTask {
 }
 
 impl GroundTask {
+    /// The goal as one bit per fact (wire order): set for each fact the goal needs true
+    /// (the single V-TCN's goal input; its negative literals, none in the kitchen's
+    /// tasks, are not in it).
+    pub fn goal_bits(&self) -> Vec<bool> {
+        (0..self.facts.len())
+            .map(|f| self.goal.pos.contains(f))
+            .collect()
+    }
+
     /// Grounds `problem` in `domain`.
     pub fn new(domain: &Domain, problem: &Problem) -> Result<Self, SymbolicError> {
         let objects: Vec<Typed> = domain

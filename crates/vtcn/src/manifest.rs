@@ -9,14 +9,15 @@ use std::path::Path;
 /// `manifest.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Manifest {
-    /// What the network predicts: `perception` (predicates) or `motion` (the joints at
-    /// the operator's end).
+    /// What the network predicts: `perception` (predicates), `motion` (the joints at
+    /// the operator's end) or `single` (the same from the task's goal, no operator).
     pub kind: String,
     /// The network's shape.
     pub architecture: VtcnConfig,
     /// Spacing of the input frames, s (the paper's 5 Hz).
     pub frame_spacing_s: f64,
-    /// Ground facts in output order, and their [`facts_hash`] (hex).
+    /// Ground facts in output order (the single V-TCN: of its goal input), and their
+    /// [`facts_hash`] (hex).
     pub facts: Vec<String>,
     pub facts_hash: String,
     /// The low level's ground operators in input order (one-hot), and their hash (the
@@ -60,7 +61,8 @@ impl Manifest {
             path: path.clone(),
             why,
         })?;
-        if m.architecture.facts != m.facts.len() || facts_hash(&m.facts) != m.facts_hash {
+        if m.architecture.fact_table_len() != m.facts.len() || facts_hash(&m.facts) != m.facts_hash
+        {
             return Err(VtcnError::Format {
                 path,
                 why: "its fact list, fact count and facts_hash disagree".into(),

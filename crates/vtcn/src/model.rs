@@ -16,6 +16,11 @@
 //! layer) and the 9 joints at the operator's end as its output (in `frame::JOINT_SCALE`
 //! units); its decoders reconstruct depth and segmentation at the operator's end.
 //!
+//! The paper's single V-TCN ([`ModelKind::Single`], the baseline with no planning domain)
+//! is the low level without the operator input: the task's goal (one bit per ground fact
+//! of the goal) takes the operator's place, and the network must tell from the frames
+//! which step of the task it is at.
+//!
 //! The frame encoder is separate from the temporal head so that a running perception
 //! encodes each new frame once and keeps the encoding ([`crate::Predictor`]).
 
@@ -39,6 +44,25 @@ pub enum ModelKind {
     Perception,
     /// The low level (π_ll): the 9 joints at the end of the given operator.
     Motion,
+    /// The single V-TCN: the 9 joints at the end of the step the demonstration was at,
+    /// from the frames and the task's goal alone (no operator, no arbiter).
+    Single,
+}
+
+impl ModelKind {
+    /// Whether it predicts joints (the low level and the single V-TCN).
+    pub fn predicts_joints(self) -> bool {
+        self != ModelKind::Perception
+    }
+
+    /// The name in manifests and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Perception => "perception",
+            ModelKind::Motion => "motion",
+            ModelKind::Single => "single",
+        }
+    }
 }
 
 /// Joints the low level predicts (7 arm, 2 fingers).
@@ -72,6 +96,14 @@ pub struct VtcnConfig {
     /// Ground operators of the one-hot operator input (0: no such input, the high level).
     #[serde(default)]
     pub operators: usize,
+    /// Ground facts of the goal input, one bit each (the single V-TCN; 0: no such input).
+    #[serde(default)]
+    pub goal_facts: usize,
+    /// A joint-predicting model's head gives the target's offset from the newest frame's
+    /// joints instead of the target itself, so the answer shrinks to zero as the arm
+    /// arrives (the paper predicts the pose; this is measured against it in the README).
+    #[serde(default)]
+    pub residual: bool,
 }
 
 impl VtcnConfig {
@@ -87,6 +119,8 @@ impl VtcnConfig {
             leaky_encoder: true,
             kind: ModelKind::Perception,
             operators: 0,
+            goal_facts: 0,
+            residual: false,
         }
     }
 
@@ -102,6 +136,8 @@ impl VtcnConfig {
             leaky_encoder: true,
             kind: ModelKind::Perception,
             operators: 0,
+            goal_facts: 0,
+            residual: false,
         }
     }
 
@@ -115,12 +151,35 @@ impl VtcnConfig {
         }
     }
 
+    /// This shape as the single V-TCN, its goal input over `facts` ground facts.
+    pub fn single(self, facts: usize) -> Self {
+        Self {
+            kind: ModelKind::Single,
+            goal_facts: facts,
+            operators: 0,
+            facts: 0,
+            ..self
+        }
+    }
+
     /// Width of the output head: the facts, or the joints.
     pub fn outputs(&self) -> usize {
         match self.kind {
             ModelKind::Perception => self.facts,
-            ModelKind::Motion => JOINTS,
+            ModelKind::Motion | ModelKind::Single => JOINTS,
         }
+    }
+
+    /// Width of the conditioning input beside the time slices: the operator one-hot, or
+    /// the goal's bits (0 for the high level).
+    pub fn conditions(&self) -> usize {
+        self.operators + self.goal_facts
+    }
+
+    /// Length of the fact table the manifest names: the outputs of the high level, the
+    /// goal input of the single V-TCN, none for the low level.
+    pub fn fact_table_len(&self) -> usize {
+        self.facts + self.goal_facts
     }
 
     /// Side of the map after all five convolutions.
@@ -151,6 +210,12 @@ impl VtcnConfig {
         }
         if (self.kind == ModelKind::Motion) != (self.operators > 0) {
             return Err("the low level (kind motion) and only it has an operator input".into());
+        }
+        if (self.kind == ModelKind::Single) != (self.goal_facts > 0) {
+            return Err("the single V-TCN (kind single) and only it has a goal input".into());
+        }
+        if self.residual && !self.kind.predicts_joints() {
+            return Err("only a joint-predicting model (motion, single) can be residual".into());
         }
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
@@ -248,7 +313,7 @@ impl Vtcn {
             temporal: Conv1dConfig::new(config.encoding_len(), config.dense, config.history)
                 .with_initializer(he())
                 .init(device),
-            dense: linear(config.dense + config.operators, config.dense, device),
+            dense: linear(config.dense + config.conditions(), config.dense, device),
             mean: LinearConfig::new(config.dense, config.latent).init(device),
             log_var: LinearConfig::new(config.dense, config.latent).init(device),
             pred_hidden: linear(config.latent, config.dense, device),
@@ -308,19 +373,20 @@ impl Vtcn {
         x.reshape([n, self.config.encoding_len()])
     }
 
-    /// The temporal head: encodings `[B, history, E]`, oldest first, and for the low level
-    /// the operators one-hot `[B, operators]` -> latent mean and log-variance `[B, latent]`.
+    /// The temporal head: encodings `[B, history, E]`, oldest first, and the condition
+    /// `[B, conditions]` (the low level's operator one-hot, the single V-TCN's goal bits)
+    /// -> latent mean and log-variance `[B, latent]`.
     pub fn latent(
         &self,
         encodings: Tensor<3>,
-        operator: Option<Tensor<2>>,
+        condition: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<2>) {
         let [b, _, _] = encodings.dims();
         // Conv1d wants [B, channels, time].
         let x = relu(self.temporal.forward(encodings.swap_dims(1, 2)));
         let x = x.reshape([b, self.config.dense]);
-        let x = match operator {
-            Some(op) if self.config.operators > 0 => Tensor::cat(vec![x, op], 1),
+        let x = match condition {
+            Some(c) if self.config.conditions() > 0 => Tensor::cat(vec![x, c], 1),
             _ => x,
         };
         let x = relu(self.dense.forward(x));
@@ -346,19 +412,19 @@ impl Vtcn {
 
     /// The whole network for training: frames `[B * history, 3, S, S]` and joints
     /// `[B * history, 9]` grouped by sample (oldest first), `noise` `[B, latent]` for the
-    /// reparameterization (zeros: the mean), and for the low level the operators one-hot
-    /// `[B, operators]`.
+    /// reparameterization (zeros: the mean), and the condition `[B, conditions]` (see
+    /// [`Vtcn::latent`]).
     pub fn forward(
         &self,
         rgb: Tensor<4>,
         joints: Tensor<2>,
-        operator: Option<Tensor<2>>,
+        condition: Option<Tensor<2>>,
         noise: Tensor<2>,
     ) -> VtcnOutput {
         let e = self.encode(rgb, joints);
         let [bh, len] = e.dims();
         let b = bh / self.config.history;
-        let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]), operator);
+        let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]), condition);
         let z = mean.clone() + (log_var.clone() * 0.5).exp() * noise;
         let logits = self.predicate_logits(z.clone());
         let (depth_logits, seg_logits) = self.decode(z);

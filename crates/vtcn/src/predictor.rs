@@ -64,23 +64,39 @@ impl Predictor {
     /// (7 arm rad, 2 fingers m) at the end of ground operator `operator` (its index in the
     /// model's operator table).
     pub fn predict_target(&mut self, frame: &FrameIn, operator: usize) -> [f64; 9] {
-        let ops = self.model.config().operators;
-        let mut onehot = vec![0f32; ops];
+        let mut onehot = vec![0f32; self.model.config().operators];
         if let Some(x) = onehot.get_mut(operator) {
             *x = 1.0;
         }
-        let op = Tensor::<2>::from_data(TensorData::new(onehot, [1, ops]), &self.device);
-        let mean = self.latent_of(frame, Some(op));
+        self.predict_joints(frame, onehot)
+    }
+
+    /// The single V-TCN: the joints at the end of the task's current step, for the goal
+    /// whose facts are `goal` (one bit per fact of the model's fact table).
+    pub fn predict_for_goal(&mut self, frame: &FrameIn, goal: &[bool]) -> [f64; 9] {
+        let bits = (0..self.model.config().goal_facts)
+            .map(|k| goal.get(k).copied().unwrap_or(false) as u8 as f32)
+            .collect();
+        self.predict_joints(frame, bits)
+    }
+
+    /// The joints out of a joint-predicting model for `frame` and the condition vector.
+    fn predict_joints(&mut self, frame: &FrameIn, condition: Vec<f32>) -> [f64; 9] {
+        let n = condition.len();
+        let c = Tensor::<2>::from_data(TensorData::new(condition, [1, n]), &self.device);
+        let mean = self.latent_of(frame, Some(c));
         let q = self.model.predicate_logits(mean);
         let q = q.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let residual = self.model.config().residual;
         std::array::from_fn(|k| {
+            let base = if residual { frame.joints[k] } else { 0.0 };
             q.get(k)
-                .map_or(f64::NAN, |v| *v as f64 / JOINT_SCALE[k] as f64)
+                .map_or(f64::NAN, |v| base + *v as f64 / JOINT_SCALE[k] as f64)
         })
     }
 
     /// Encodes and keeps `frame`, then the latent mean of the history ending there.
-    fn latent_of(&mut self, frame: &FrameIn, operator: Option<Tensor<2>>) -> Tensor<2> {
+    fn latent_of(&mut self, frame: &FrameIn, condition: Option<Tensor<2>>) -> Tensor<2> {
         if self
             .encodings
             .back()
@@ -116,7 +132,7 @@ impl Predictor {
             .collect();
         let len = self.model.config().encoding_len();
         let x = Tensor::cat(slices, 0).reshape([1, h, len]);
-        self.model.latent(x, operator).0
+        self.model.latent(x, condition).0
     }
 
     /// The whole network on `history` frames at once (oldest first), without the kept

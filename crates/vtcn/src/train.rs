@@ -15,7 +15,11 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_softmax, relu, sigmoid, softplus};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+/// Each task's goal as bits over the cache's fact table (the single V-TCN's input).
+pub type TaskGoals = BTreeMap<String, Vec<bool>>;
 
 /// The paper's loss weights.
 pub const LAMBDA_DEPTH: f32 = 1.0;
@@ -62,6 +66,10 @@ pub struct TrainOptions {
     /// the scene's drawer state from it instead of from the image.
     #[serde(default)]
     pub joint_noise_rad: f64,
+    /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
+    /// must be here); empty for the other kinds.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub task_goals: TaskGoals,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -234,11 +242,12 @@ struct Batch {
     depth: Tensor<4>,
     seg_onehot: Tensor<4>,
     size: usize,
-    /// The low level's: operators one-hot `[B, operators]`, the scaled target joints
-    /// `[B, 9]`, and each sample's operator index and raw target.
-    operators: Option<Tensor<2>>,
+    /// The joint-predicting kinds': the condition `[B, conditions]` (operators one-hot,
+    /// or the goal's bits), the scaled target joints `[B, 9]`, and each sample's
+    /// operator index, raw target and the newest frame's joints.
+    conditions: Option<Tensor<2>>,
     targets: Option<Tensor<2>>,
-    target_raw: Vec<(usize, [f64; 9])>,
+    target_raw: Vec<(usize, [f64; 9], [f64; 9])>,
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -256,14 +265,15 @@ fn make_batch(
     items: &[(usize, usize)],
     arch: &VtcnConfig,
     augment: &[JointAugment],
+    goals: &TaskGoals,
     device: &Device,
 ) -> Batch {
     let history = arch.history;
-    let motion = arch.kind == ModelKind::Motion;
+    let motion = arch.kind.predicts_joints();
     let h = &cache.header;
     let (s, t, f) = (h.input_px, h.target_px, h.facts.len());
-    let ops = arch.operators;
-    let mut onehot = vec![0f32; items.len() * ops];
+    let width = arch.conditions();
+    let mut condition = vec![0f32; items.len() * width];
     let mut targets = Vec::with_capacity(items.len() * 9);
     let mut target_raw = Vec::new();
     let b = items.len();
@@ -289,6 +299,7 @@ fn make_batch(
         label_bits.extend_from_slice(v.labels);
         // Only samples with a target are given to the low level (`samples_of`).
         let (op, q) = v.target.unwrap_or((0, v.joints));
+        let now = v.joints;
         // The low level reconstructs the scene at its operator's end.
         let aux = if motion {
             cache.frame(first + v.target_record)
@@ -300,11 +311,24 @@ fn make_batch(
             seg[n * SEG_CLASSES * t * t + c as usize * t * t + p] = 1.0;
         }
         if motion {
-            if op < ops {
-                onehot[n * ops + op] = 1.0;
+            let row = &mut condition[n * width..(n + 1) * width];
+            match arch.kind {
+                ModelKind::Single => {
+                    // `train` checked that every episode's task has its goal here.
+                    let goal = goals.get(&cache.header.episodes[e].task);
+                    for (x, &bit) in row.iter_mut().zip(goal.into_iter().flatten()) {
+                        *x = bit as u8 as f32;
+                    }
+                }
+                _ => {
+                    if let Some(x) = row.get_mut(op) {
+                        *x = 1.0;
+                    }
+                }
             }
-            targets.extend((0..9).map(|k| q[k] as f32 * JOINT_SCALE[k]));
-            target_raw.push((op, q));
+            let base = |k: usize| if arch.residual { now[k] } else { 0.0 };
+            targets.extend((0..9).map(|k| (q[k] - base(k)) as f32 * JOINT_SCALE[k]));
+            target_raw.push((op, q, now));
         }
     }
     Batch {
@@ -315,7 +339,8 @@ fn make_batch(
         depth: Tensor::from_data(TensorData::new(depth, [b, 1, t, t]), device),
         seg_onehot: Tensor::from_data(TensorData::new(seg, [b, SEG_CLASSES, t, t]), device),
         size: b,
-        operators: motion.then(|| Tensor::from_data(TensorData::new(onehot, [b, ops]), device)),
+        conditions: motion
+            .then(|| Tensor::from_data(TensorData::new(condition, [b, width]), device)),
         targets: motion.then(|| Tensor::from_data(TensorData::new(targets, [b, 9]), device)),
         target_raw,
     }
@@ -334,7 +359,7 @@ fn loss(
     let out = model.forward(
         batch.rgb.clone(),
         batch.joints.clone(),
-        batch.operators.clone(),
+        batch.conditions.clone(),
         noise,
     );
     let x = out.logits;
@@ -394,7 +419,7 @@ pub fn samples_of(cache: &Cache, episodes: &[usize], kind: ModelKind) -> Vec<(us
         .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)));
     match kind {
         ModelKind::Perception => all.collect(),
-        ModelKind::Motion => all
+        ModelKind::Motion | ModelKind::Single => all
             .filter(|&(e, i)| {
                 let v = cache.frame(cache.header.episodes[e].first + i);
                 v.target
@@ -454,6 +479,7 @@ pub fn validate(
     samples: &[(usize, usize)],
     batch: usize,
     pos_weight: &[f32],
+    goals: &TaskGoals,
 ) -> Validation {
     let device = crate::device();
     let weights = Tensor::<2>::from_data(
@@ -463,7 +489,7 @@ pub fn validate(
     let f = cache.header.facts.len();
     let arch = model.config().clone();
     let latent = arch.latent;
-    let motion = arch.kind == ModelKind::Motion;
+    let motion = arch.kind.predicts_joints();
     let mut joint_err = MotionSums::new(cache.header.operators.len());
     let (mut tp, mut fp, mut tn, mut fneg) = (
         vec![0usize; f],
@@ -474,15 +500,17 @@ pub fn validate(
     let mut all_right = 0usize;
     let mut sum = Loss::default();
     for chunk in samples.chunks(batch.max(1)) {
-        let b = make_batch(cache, chunk, &arch, &[], &device);
+        let b = make_batch(cache, chunk, &arch, &[], goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
         let (_, terms, probs) = loss(model, &b, noise, &weights);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
         if motion {
-            for (n, (op, q)) in b.target_raw.iter().enumerate() {
-                let said: [f64; 9] =
-                    std::array::from_fn(|k| p[n * 9 + k] as f64 / JOINT_SCALE[k] as f64);
+            for (n, (op, q, now)) in b.target_raw.iter().enumerate() {
+                let said: [f64; 9] = std::array::from_fn(|k| {
+                    let base = if arch.residual { now[k] } else { 0.0 };
+                    base + p[n * 9 + k] as f64 / JOINT_SCALE[k] as f64
+                });
                 joint_err.add(*op, &said, q);
             }
             continue;
@@ -636,6 +664,7 @@ pub fn train(
     let (theirs, ours) = match arch.kind {
         ModelKind::Perception => (cache.header.facts.len(), arch.facts),
         ModelKind::Motion => (cache.header.operators.len(), arch.operators),
+        ModelKind::Single => (cache.header.facts.len(), arch.goal_facts),
     };
     if theirs != ours {
         return Err(VtcnError::FactTable {
@@ -643,6 +672,27 @@ pub fn train(
             theirs,
             ours,
         });
+    }
+    if arch.kind == ModelKind::Single {
+        let f = cache.header.facts.len();
+        for e in &cache.header.episodes {
+            match options.task_goals.get(&e.task) {
+                Some(g) if g.len() == f => {}
+                Some(g) => {
+                    return Err(VtcnError::Model(format!(
+                        "the goal of task {} has {} bits; the cache's fact table has {f} facts",
+                        e.task,
+                        g.len()
+                    )));
+                }
+                None => {
+                    return Err(VtcnError::Model(format!(
+                        "no goal given for task {} (episode {})",
+                        e.task, e.file
+                    )));
+                }
+            }
+        }
     }
     if arch.input_px != cache.header.input_px || arch.target_px() != cache.header.target_px {
         return Err(VtcnError::Model(format!(
@@ -733,7 +783,7 @@ pub fn train(
                     }),
                 })
                 .collect();
-            let b = make_batch(cache, chunk, arch, &augment, &device);
+            let b = make_batch(cache, chunk, arch, &augment, &options.task_goals, &device);
             let noise = Tensor::<2>::random(
                 [b.size, arch.latent],
                 Distribution::Normal(0.0, 1.0),
@@ -758,6 +808,7 @@ pub fn train(
             &val_samples,
             options.batch.max(1) * 2,
             &pos_weight,
+            &options.task_goals,
         );
         let mut train = Loss::default();
         train.add(&sum, 1.0 / train_samples.len().max(1) as f64);

@@ -155,6 +155,7 @@ fn options(epochs: usize) -> TrainOptions {
         init: None,
         joint_dropout: 0.0,
         joint_noise_rad: 0.0,
+        task_goals: BTreeMap::new(),
     }
 }
 
@@ -436,4 +437,62 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
         train::train(&c, &dir.join("wrong"), &wrong, false, &mut |_| {}).expect_err("refused");
     assert!(err.to_string().contains("5"), "{err}");
     train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
+}
+
+#[test]
+fn a_tiny_residual_single_model_learns_the_joints_from_the_goal_alone() {
+    let (dir, files) = data("single", 6);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    // Residual: the head answers the offset from the newest frame's joints.
+    let single = |epochs, goals: BTreeMap<String, Vec<bool>>| TrainOptions {
+        architecture: VtcnConfig {
+            residual: true,
+            ..VtcnConfig::tiny(0).single(facts().len())
+        },
+        task_goals: goals,
+        ..options(epochs)
+    };
+    // Every episode's task needs its goal: none given is refused, naming the task.
+    let err = train::train(
+        &c,
+        &dir.join("none"),
+        &single(1, BTreeMap::new()),
+        false,
+        &mut |_| {},
+    )
+    .expect_err("no goal for the task");
+    assert!(err.to_string().contains("synthetic"), "{err}");
+    let goals = BTreeMap::from([("synthetic".to_string(), vec![true, false])]);
+    let state = train::train(&c, &dir.join("run"), &single(30, goals), false, &mut |_| {}).unwrap();
+    let (j0, j1) = (
+        state.history[0].train.joints,
+        state.history[29].train.joints,
+    );
+    assert!(j0 > 0.0 && j1 < 0.5 * j0, "joint loss {j0} -> {j1}");
+    let m = state.history[29]
+        .validation
+        .motion
+        .as_ref()
+        .expect("joint metrics");
+    assert!(m.arm_mean_abs_rad.is_finite());
+    // Its manifest names the goal's fact table; a predictor answers for a goal.
+    let arch = state.options.architecture.clone();
+    assert_eq!(arch.fact_table_len(), facts().len());
+    let mut model = Vtcn::new(&arch, &dpdl_vtcn::device());
+    load_weights(&mut model, &dir.join("run").join("best.bpk")).unwrap();
+    let mut p = Predictor::new(model, dpdl_vtcn::device(), 0.2);
+    let (rgb, _, _) = image(0, 0);
+    let q = p.predict_for_goal(
+        &FrameIn {
+            rgb: &rgb,
+            width: W as usize,
+            height: W as usize,
+            stride: 3 * W as usize,
+            joints: &[0.0; 9],
+            sim_time_ns: 0,
+        },
+        &[true, false],
+    );
+    assert!(q.iter().all(|v| v.is_finite()), "{q:?}");
 }

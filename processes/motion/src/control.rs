@@ -4,7 +4,7 @@
 use crate::inputs::Inputs;
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::wire::WireState;
-use dpdl_motion::{CameraFrame, Controller, PolicyInput, TickInput};
+use dpdl_motion::{Ask, CameraFrame, Controller, OperatorKey, PolicyInput, TickInput};
 use dpdl_rt::ports::Ipc;
 use dpdl_rt::{Writer, monotonic_ns, shutdown, wait_for_input, wait_until};
 use iceoryx2::prelude::*;
@@ -18,6 +18,9 @@ pub struct Motion<'a> {
     pub joint_commands: Writer<JointCommand>,
     pub waitset: &'a WaitSet<Ipc>,
     pub sent: u64,
+    /// With no arbiter (the single V-TCN): the pseudo-operator of the whole task, run from
+    /// the first tick to the last instead of the arbiter's decisions.
+    pub whole_task: Option<OperatorKey>,
 }
 
 impl Motion<'_> {
@@ -69,6 +72,12 @@ impl Motion<'_> {
                 continue;
             };
             let mut hold = None;
+            if self.whole_task.is_some() {
+                // No arbiter: nothing to wait for but the tick's own state.
+                answered = Some(k);
+                self.act(k, k as f64 / control_hz, None)?;
+                continue;
+            }
             if k.is_multiple_of(frame_every) {
                 let answers_k = |o: &shm_types::OperatorCommand| o.header.trace.sim_tick == k;
                 let decided = wait_until(self.waitset, Instant::now() + timeout, || {
@@ -126,7 +135,10 @@ impl Motion<'_> {
                 sim_time_ns: js.header.sim_time_ns,
                 policy,
                 // Refused commands were counted and dropped on arrival (`Inputs::drain`).
-                operator: Ok(self.inputs.ask()),
+                operator: Ok(match &self.whole_task {
+                    Some(task) => Ask::Run(task.clone()),
+                    None => self.inputs.ask(),
+                }),
                 hold,
             })
             .context("cannot even hold the arm")?;

@@ -2,6 +2,10 @@
 //! newest camera frames, the joints and the running operator to the joint configuration at
 //! the operator's end, which becomes the goal of the executor's limit-respecting
 //! trajectory (the paper's GoTo). It never sees the world truth.
+//!
+//! The single V-TCN (`--policy single`, the paper's baseline) is the same policy with the
+//! task's goal in place of the operator: motion then runs without an arbiter and follows
+//! one pseudo-operator, the task, for the whole episode.
 
 use anyhow::{Context, Result};
 use dpdl_kitchen::{PolicyError, Waypoint};
@@ -16,11 +20,18 @@ use std::path::Path;
 const CLAMP_ARM_RAD: f64 = 0.05;
 const CLAMP_FINGER_M: f64 = 0.005;
 
-/// The policy: a predictor over the shipped low-level model.
+/// What the network is told beside the frames.
+enum Condition {
+    /// The low level: the running operator, one of these (the model's input order).
+    Operator(Vec<String>),
+    /// The single V-TCN: the task's goal, one bit per fact of the model's table.
+    Goal(Vec<bool>),
+}
+
+/// The policy: a predictor over a shipped joint-predicting model.
 pub struct VtcnPolicy {
     predictor: Predictor,
-    /// The model's operators, in its input order (the domain's ground operators).
-    operators: Vec<String>,
+    condition: Condition,
     limits: JointLimits,
     /// Sim time of the frame last asked about, ns; a query every `spacing_ns` of frames.
     last_query_ns: Option<u64>,
@@ -30,29 +41,68 @@ pub struct VtcnPolicy {
 }
 
 impl VtcnPolicy {
-    /// Loads the model in `dir` and refuses it unless it is a low-level model for exactly
+    /// Loads the low-level model in `dir` and refuses it unless it is one for exactly
     /// the domain's ground operators `operators` (in wire order).
     pub fn open(dir: &Path, operators: &[String], limits: JointLimits) -> Result<Self> {
+        let (manifest, predictor) = Self::load(dir, ModelKind::Motion)?;
+        manifest.check_operators(operators, dir)?;
+        Ok(Self::new(
+            predictor,
+            Condition::Operator(manifest.operators.clone()),
+            &manifest,
+            limits,
+        ))
+    }
+
+    /// Loads the single V-TCN in `dir` for the goal `goal` (one bit per fact of `facts`,
+    /// the domain's ground facts in wire order), refusing a model of another fact table.
+    pub fn open_single(
+        dir: &Path,
+        facts: &[String],
+        goal: Vec<bool>,
+        limits: JointLimits,
+    ) -> Result<Self> {
+        let (manifest, predictor) = Self::load(dir, ModelKind::Single)?;
+        manifest.check_facts(facts, dir)?;
+        Ok(Self::new(
+            predictor,
+            Condition::Goal(goal),
+            &manifest,
+            limits,
+        ))
+    }
+
+    fn load(dir: &Path, kind: ModelKind) -> Result<(dpdl_vtcn::Manifest, Predictor)> {
         let device = dpdl_vtcn::device();
         let (manifest, model) = dpdl_vtcn::load_model(dir, &device)
-            .with_context(|| format!("loading the low-level model {}", dir.display()))?;
-        if manifest.architecture.kind != ModelKind::Motion {
+            .with_context(|| format!("loading the {} model {}", kind.name(), dir.display()))?;
+        if manifest.architecture.kind != kind {
             anyhow::bail!(
-                "{} is a {} model, not a low-level (motion) one",
+                "{} is a {} model, not a {} one",
                 dir.display(),
-                manifest.kind
+                manifest.kind,
+                kind.name()
             );
         }
-        manifest.check_operators(operators, dir)?;
+        let predictor = Predictor::new(model, device, manifest.frame_spacing_s);
+        Ok((manifest, predictor))
+    }
+
+    fn new(
+        predictor: Predictor,
+        condition: Condition,
+        manifest: &dpdl_vtcn::Manifest,
+        limits: JointLimits,
+    ) -> Self {
         let spacing_ns = (manifest.frame_spacing_s * 1e9).round() as u64;
-        Ok(Self {
-            predictor: Predictor::new(model, device, manifest.frame_spacing_s),
-            operators: manifest.operators,
+        Self {
+            predictor,
+            condition,
             limits,
             last_query_ns: None,
             spacing_ns,
             inference: dpdl_rt::LatencyHistogram::new(),
-        })
+        }
     }
 
     /// `q` with the values just beyond a limit put on it.
@@ -72,7 +122,14 @@ impl VtcnPolicy {
 
 impl Policy for VtcnPolicy {
     fn name(&self) -> &'static str {
-        "vtcn"
+        match self.condition {
+            Condition::Operator(_) => "vtcn",
+            Condition::Goal(_) => "single",
+        }
+    }
+
+    fn retries_refused(&self) -> bool {
+        true
     }
 
     /// Plans on the operator's first tick and on each new frame the paper's 5 Hz apart.
@@ -101,9 +158,6 @@ impl Policy for VtcnPolicy {
         if !started && !due {
             return Ok(None);
         }
-        let name = op.to_string();
-        let index = (self.operators.iter().position(|o| *o == name))
-            .ok_or_else(|| PolicyError::UnknownToModel(name.clone()))?;
         let frame = FrameIn {
             rgb: cam.rgb,
             width: cam.width,
@@ -113,7 +167,15 @@ impl Policy for VtcnPolicy {
             sim_time_ns: t,
         };
         let t0 = std::time::Instant::now();
-        let q = self.predictor.predict_target(&frame, index);
+        let q = match &self.condition {
+            Condition::Operator(operators) => {
+                let name = op.to_string();
+                let index = (operators.iter().position(|o| *o == name))
+                    .ok_or(PolicyError::UnknownToModel(name))?;
+                self.predictor.predict_target(&frame, index)
+            }
+            Condition::Goal(goal) => self.predictor.predict_for_goal(&frame, goal),
+        };
         self.inference.record_ns(t0.elapsed().as_nanos() as u64);
         self.last_query_ns = Some(t);
         Ok(Some(vec![Waypoint {

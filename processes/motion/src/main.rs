@@ -16,6 +16,11 @@
 //!   truth of k and, when k has a camera frame, for the decision that answers that frame
 //!   (`trace.sim_tick == k`); then it answers with the command for k. A decision that does
 //!   not come within `--lockstep-timeout-s` is the lockstep watchdog: the arm holds.
+//!
+//! With `--policy single` (the paper's single V-TCN) no arbiter runs: motion follows one
+//! pseudo-operator, `(task <name>)`, from the first tick to the last, the network deciding
+//! from the frames where the task stands; only the joint state is watched, and lockstep
+//! waits for no decision.
 
 mod control;
 mod inputs;
@@ -43,10 +48,15 @@ struct Cli {
     /// low-level V-TCN: camera frames and joints, no world truth).
     #[arg(long)]
     policy: Option<PolicyKind>,
-    /// The low-level model directory (manifest.json + model.bpk); default: the shipped
-    /// model, `models/vtcn-motion` beside the configuration's directory.
+    /// The model directory (manifest.json + model.bpk); default: the shipped model,
+    /// `models/vtcn-motion` (`single`: `models/vtcn-single`) beside the configuration's
+    /// directory.
     #[arg(long)]
     model: Option<std::path::PathBuf>,
+    /// The task whose goal the single V-TCN is given (default: the configured `[arbiter]
+    /// task`); the other policies follow the arbiter's operators instead.
+    #[arg(long)]
+    task: Option<String>,
     /// CPU threads of a learned policy (on 2 cores the sim and its renderer need the other).
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -56,8 +66,10 @@ struct Cli {
     lockstep_timeout_s: f64,
 }
 
-/// The shipped low-level V-TCN, relative to the configuration file's directory.
+/// The shipped low-level V-TCN and single V-TCN, relative to the configuration file's
+/// directory.
 const SHIPPED_MODEL: &str = "../models/vtcn-motion";
+const SHIPPED_SINGLE: &str = "../models/vtcn-single";
 
 fn main() -> std::process::ExitCode {
     dpdl_rt::exit::finish("dpdl-motion", run(&Cli::parse()).map(|()| true))
@@ -73,24 +85,46 @@ fn run(cli: &Cli) -> Result<()> {
     // The ground operators do not depend on the task (the kitchen's things are domain
     // constants): the configured task's grounding gives the operator table.
     let arbiter: ArbiterSettings = config.section()?;
-    let ground = arbiter.task_world(&config.dir, &arbiter.task)?.ground;
+    let task = cli.task.clone().unwrap_or_else(|| arbiter.task.clone());
+    let ground = arbiter.task_world(&config.dir, &task)?.ground;
     let operators = OperatorTable::new(&ground);
-    let learned = policy == PolicyKind::Vtcn;
+    let learned = policy.is_learned();
+    if learned {
+        // Before burn's first use: its thread pool reads this once.
+        // SAFETY: no other thread exists yet.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string()) };
+    }
+    let model_dir = |shipped: &str| {
+        (cli.model.clone()).unwrap_or_else(|| config.resolve(std::path::Path::new(shipped)))
+    };
     let controller = Controller::new(Executor::new(
         match policy {
             PolicyKind::Expert => Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
             PolicyKind::Vtcn => {
-                // Before burn's first use: its thread pool reads this once.
-                // SAFETY: no other thread exists yet.
-                unsafe { std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string()) };
-                let dir = (cli.model.clone())
-                    .unwrap_or_else(|| config.resolve(std::path::Path::new(SHIPPED_MODEL)));
                 let names: Vec<String> = ground.ops.iter().map(|o| o.to_string()).collect();
+                let dir = model_dir(SHIPPED_MODEL);
                 Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?)
+            }
+            PolicyKind::Single => {
+                let facts: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
+                let dir = model_dir(SHIPPED_SINGLE);
+                let goal = ground.goal_bits();
+                Box::new(learned::VtcnPolicy::open_single(
+                    &dir, &facts, goal, limits,
+                )?)
             }
         },
         limits,
     ));
+    // No arbiter: the whole task is one pseudo-operator.
+    let whole_task = (!policy.takes_operators()).then(|| dpdl_motion::OperatorKey {
+        name: "task".into(),
+        args: vec![task.clone()],
+    });
+    let watchdog = match whole_task {
+        Some(_) => m.watchdog().joint_state_only(),
+        None => m.watchdog(),
+    };
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest; not
     // for a learned policy, whose milliseconds of inference would starve the sim.
@@ -118,7 +152,7 @@ fn run(cli: &Cli) -> Result<()> {
         inputs: Inputs::new(
             &ports,
             &operators,
-            m.watchdog(),
+            watchdog,
             anticipate,
             dpdl_rt::ExpectedImage {
                 width: config.camera.width,
@@ -129,6 +163,7 @@ fn run(cli: &Cli) -> Result<()> {
         joint_commands,
         waitset: &waitset,
         sent: 0,
+        whole_task,
     };
     let control_hz = config.rates.control_hz as f64;
     match config.mode {

@@ -1,6 +1,7 @@
 //! `dpdl-motion --policy vtcn` in a real lockstep pipeline: the learned policy's goal
 //! becomes the arm's trajectory, and a goal outside the joint limits is refused and the arm
-//! holds. The models are tiny networks whose head answers one fixed joint configuration
+//! holds; `--policy single` runs with no arbiter and no perception, and its episode is
+//! judged from the world truth alone. The models are tiny networks whose head answers one fixed joint configuration
 //! whatever it sees (every weight zero, the output bias set), so the test knows the goal.
 
 use burn::module::{Module, ModuleMapper, Param};
@@ -38,18 +39,35 @@ impl ModuleMapper for Constant {
     }
 }
 
-/// The domain's ground operators, in wire order.
-fn operators() -> Vec<String> {
+/// The domain's ground task (operators and facts in wire order).
+fn ground() -> dpdl_symbolic::GroundTask {
     let domain = root().join("config/domain/kitchen.pddl");
     let world = dpdl_symbolic::TaskWorld::load(&domain, &root().join("config/tasks"), "pick-sugar")
         .unwrap();
-    world.ground.ops.iter().map(|o| o.to_string()).collect()
+    world.ground
 }
 
 /// A low-level model in `dir` that always answers `goal` (7 arm rad, 2 fingers m).
 fn constant_model(dir: &Path, goal: [f64; 9]) {
-    let ops = operators();
+    let ops: Vec<String> = ground().ops.iter().map(|o| o.to_string()).collect();
     let config = VtcnConfig::tiny(0).motion(ops.len());
+    write_constant(dir, config, goal, vec![], ops);
+}
+
+/// A single V-TCN in `dir` that always answers `goal`.
+fn constant_single(dir: &Path, goal: [f64; 9]) {
+    let facts: Vec<String> = ground().facts.iter().map(|f| f.to_string()).collect();
+    let config = VtcnConfig::tiny(0).single(facts.len());
+    write_constant(dir, config, goal, facts, vec![]);
+}
+
+fn write_constant(
+    dir: &Path,
+    config: VtcnConfig,
+    goal: [f64; 9],
+    facts: Vec<String>,
+    ops: Vec<String>,
+) {
     let bias = (0..9).map(|k| goal[k] as f32 * JOINT_SCALE[k]).collect();
     let model = Vtcn::new(&config, &dpdl_vtcn::device()).map(&mut Constant {
         path: Vec::new(),
@@ -58,12 +76,16 @@ fn constant_model(dir: &Path, goal: [f64; 9]) {
     std::fs::create_dir_all(dir).unwrap();
     save_weights(&model, &dir.join("model.bpk")).unwrap();
     let manifest = Manifest {
-        kind: "motion".into(),
+        kind: config.kind.name().into(),
         architecture: config,
         frame_spacing_s: 0.2,
-        facts: vec![],
-        facts_hash: facts_hash(&[]),
-        operators_hash: facts_hash(&ops),
+        facts_hash: facts_hash(&facts),
+        facts,
+        operators_hash: if ops.is_empty() {
+            String::new()
+        } else {
+            facts_hash(&ops)
+        },
         operators: ops,
         data: serde_json::json!({}),
         command: "test".into(),
@@ -171,4 +193,73 @@ fn a_learned_goal_outside_the_joint_limits_is_refused_and_the_arm_holds() {
             "joint {k} held: {first:?} -> {last:?}"
         );
     }
+}
+
+#[test]
+fn the_single_vtcn_runs_with_no_arbiter_and_the_truth_judges_its_goal() {
+    for role in ["dpdl-sim", "dpdl-motion"] {
+        release_bin(role);
+    }
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("dpdl-vtcn-single-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // A scene whose drawer starts wide open: open-drawer's goal (drawer open, the arm free
+    // and in its driving posture) holds once the arm settles at home, which the model
+    // always answers.
+    let scene = dpdl_kitchen::KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let seed = (0..200u64)
+        .max_by(|a, b| {
+            let o = |s: u64| scene.sample(s).drawer_opening_m;
+            o(*a).total_cmp(&o(*b))
+        })
+        .unwrap();
+    constant_single(&dir.join("model"), home());
+    let motion = format!(
+        "motion=target/release/dpdl-motion --config {{config}} --prefix {{prefix}} --mode {{mode}} --policy {{motion}} --task {{task}} --model {}",
+        dir.join("model").display()
+    );
+    let prefix = format!("dpdl-test-{}-single", std::process::id());
+    let out = Command::new(release_bin("dpdl-run"))
+        .current_dir(root())
+        .args(["--mode", "lockstep", "--task", "open-drawer", "--seed"])
+        .arg(seed.to_string())
+        .args(["--perception", "none", "--motion", "single"])
+        .args(["--max-sim-s", "6", "--prefix", &prefix, "--role", &motion])
+        .arg("--logs")
+        .arg(dir.join("logs"))
+        .output()
+        .unwrap();
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{said}");
+    assert_eq!(out.status.code(), Some(0), "a success judged by the truth");
+    assert!(said.contains("goal held in the world truth"), "{said}");
+    let log = std::fs::read_to_string(dir.join("logs/motion.log")).unwrap();
+    assert!(log.contains("policy single"), "{log}");
+    for absent in ["arbiter.log", "perception.log"] {
+        assert!(
+            !dir.join("logs").join(absent).exists(),
+            "{absent}: no such role ran"
+        );
+    }
+    let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();
+    assert!(alive.is_empty() && dead.is_empty(), "nothing left behind");
+    // Without --perception none, dpdl-run refuses the single V-TCN before starting anything.
+    let refused = Command::new(release_bin("dpdl-run"))
+        .current_dir(root())
+        .args([
+            "--mode",
+            "lockstep",
+            "--task",
+            "open-drawer",
+            "--motion",
+            "single",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--perception none"));
 }

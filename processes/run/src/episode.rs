@@ -55,6 +55,14 @@ pub struct Spec {
     pub dwell_max_s: Option<f64>,
 }
 
+impl Spec {
+    /// Whether the arbiter (and perception) run: not for a motion policy that takes no
+    /// operators (the single V-TCN), whose success is judged from the world truth alone.
+    pub fn runs_arbiter(&self) -> bool {
+        self.motion.takes_operators()
+    }
+}
+
 /// How an episode ended.
 #[derive(Debug, Clone, Serialize)]
 pub struct Outcome {
@@ -68,7 +76,8 @@ pub struct Outcome {
     pub perception: Perception,
     /// Motion policy.
     pub motion: PolicyKind,
-    /// The arbiter reported the goal and the world's ground truth agrees.
+    /// The arbiter reported the goal and the world's ground truth agrees (with no
+    /// arbiter: the goal held in the world truth, and still held 1 s of sim time later).
     pub success: bool,
     /// Why it ended.
     pub reason: String,
@@ -292,6 +301,9 @@ fn follow(
 
     let mut outcome = Outcome::of(spec);
     let mut monitor = Monitor::new(goal, spec.max_sim_s);
+    if !spec.runs_arbiter() {
+        monitor = monitor.judged_by_truth();
+    }
     let run = Run {
         config,
         spec,

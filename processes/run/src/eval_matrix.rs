@@ -184,6 +184,11 @@ fn models_present(config: &dpdl_rt::PipelineConfig, s: System) -> Result<System,
         "../models/vtcn-motion",
         "scripts/train motion",
     )?;
+    need(
+        s.motion == PolicyKind::Single,
+        "../models/vtcn-single",
+        "scripts/train single",
+    )?;
     Ok(s)
 }
 

@@ -34,10 +34,14 @@ impl Running {
     }
 }
 
-/// The roles a run of `spec` plays: the four of every run, the disturbance tool when it
-/// has a scenario, the recorder when it records, the live view when it is asked for.
+/// The roles a run of `spec` plays: the four of every run (sim and motion alone when the
+/// motion policy takes no operators: no arbiter, no perception), the disturbance tool when
+/// it has a scenario, the recorder when it records, the live view when it is asked for.
 pub fn roles_of(spec: &Spec) -> Vec<&'static str> {
-    let mut roles = vec!["sim", "perception", "arbiter", "motion"];
+    let mut roles = match spec.runs_arbiter() {
+        true => vec!["sim", "perception", "arbiter", "motion"],
+        false => vec!["sim", "motion"],
+    };
     if spec.scenario.is_some() {
         roles.push("disturb");
     }

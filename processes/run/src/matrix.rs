@@ -134,15 +134,22 @@ pub struct System {
 impl Column {
     /// The backend and the policy this build has for the column, or why it cannot be run.
     pub fn system(&self) -> Result<System, String> {
-        if !self.arbiter {
-            return Err(
-                "no arbiter: judging the goal from the world's truth alone is not built yet".into(),
-            );
-        }
         let perception = <Perception as clap::ValueEnum>::from_str(&self.perception, false)
             .map_err(|_| format!("no perception backend `{}` in this build", self.perception))?;
         let motion: PolicyKind = (self.motion.parse())
             .map_err(|_| format!("no motion policy `{}` in this build", self.motion))?;
+        if self.arbiter != motion.takes_operators() {
+            return Err(format!(
+                "arbiter = {}, but motion policy {motion} {} operators",
+                self.arbiter,
+                if motion.takes_operators() {
+                    "follows"
+                } else {
+                    "takes no"
+                }
+            ));
+        }
+        crate::names::check_system(perception, motion)?;
         Ok(System { perception, motion })
     }
 }
@@ -585,6 +592,28 @@ columns = ["A"]
 n/a: DPDL: no motion policy `vtcn` in this build.
 ";
         assert_eq!(r.table(), want);
+    }
+
+    #[test]
+    fn a_columns_arbiter_must_agree_with_its_motion_policy() {
+        let column = |perception: &str, motion: &str, arbiter: bool| Column {
+            name: "c".into(),
+            perception: perception.into(),
+            motion: motion.into(),
+            arbiter,
+            note: None,
+        };
+        let single = column("none", "single", false).system().expect("runs");
+        assert_eq!(single.perception, Perception::None);
+        assert_eq!(single.motion, PolicyKind::Single);
+        let why = column("oracle", "expert", false).system().unwrap_err();
+        assert!(why.contains("follows"), "{why}");
+        let why = column("none", "single", true).system().unwrap_err();
+        assert!(why.contains("takes no"), "{why}");
+        let why = column("oracle", "single", false).system().unwrap_err();
+        assert!(why.contains("--perception none"), "{why}");
+        let why = column("none", "vtcn", true).system().unwrap_err();
+        assert!(why.contains("perception"), "{why}");
     }
 
     #[test]

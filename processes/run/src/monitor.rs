@@ -36,6 +36,11 @@ pub struct End {
     pub sim_time_s: f64,
 }
 
+/// With no arbiter, the goal must hold in the world truth for this long (sim time, s) to
+/// count: an object lifted past the counter's clearance in passing, a drawer swinging
+/// shut on its way, is not a success.
+pub const TRUTH_HOLD_S: f64 = 1.0;
+
 /// Follows one episode's messages.
 pub struct Monitor<'g> {
     goal: &'g GoalCheck,
@@ -57,6 +62,10 @@ pub struct Monitor<'g> {
     pub operators: Vec<String>,
     /// Times the arbiter re-planned.
     pub replans: u64,
+    /// No arbiter runs: success is the goal holding in the truth for [`TRUTH_HOLD_S`]...
+    judged_by_truth: bool,
+    /// ...since this sim time, s (`None`: it does not hold now).
+    holding_since_s: Option<f64>,
 }
 
 impl<'g> Monitor<'g> {
@@ -79,7 +88,16 @@ impl<'g> Monitor<'g> {
             predicates_refused: Refusals::new("dpdl-run", "a predicate state"),
             operators: Vec::new(),
             replans: 0,
+            judged_by_truth: false,
+            holding_since_s: None,
         }
+    }
+
+    /// With no arbiter: success is judged from the world truth alone, the goal holding
+    /// and still holding [`TRUTH_HOLD_S`] later (no report to wait for, no stall).
+    pub fn judged_by_truth(mut self) -> Self {
+        self.judged_by_truth = true;
+        self
     }
 
     /// The sim's latest world truth.
@@ -188,6 +206,9 @@ impl<'g> Monitor<'g> {
     /// truth disagrees with the report.
     pub fn end(&mut self) -> (Option<End>, Option<Event>) {
         let sim_s = self.sim_s();
+        if self.judged_by_truth {
+            return (self.held_in_truth(sim_s), None);
+        }
         if !self.goal_claimed {
             let stalled = self.stall.check(sim_s).map(|reason| End {
                 success: false,
@@ -224,6 +245,24 @@ impl<'g> Monitor<'g> {
             unmet.join(", ")
         );
         (None, Some(Event::Note(note)))
+    }
+}
+
+impl Monitor<'_> {
+    /// No arbiter: the end once the goal has held in the truth for [`TRUTH_HOLD_S`],
+    /// timed when it began to hold.
+    fn held_in_truth(&mut self, sim_s: f64) -> Option<End> {
+        let (t, j) = (self.truth.as_ref()?, self.joint.as_ref()?);
+        if !self.goal.unmet(t, j).is_empty() {
+            self.holding_since_s = None;
+            return None;
+        }
+        let since = *self.holding_since_s.get_or_insert(sim_s);
+        (sim_s - since >= TRUTH_HOLD_S).then(|| End {
+            success: true,
+            reason: format!("goal held in the world truth for {TRUTH_HOLD_S} s (no arbiter)"),
+            sim_time_s: since,
+        })
     }
 }
 
@@ -358,6 +397,35 @@ mod tests {
         feed(&mut m, &g, holds, 9.0);
         m.operator(&cmd(&g, ChoiceKind::GoalReached, 1, 8.5));
         assert_eq!(m.end().0.map(|e| e.sim_time_s), Some(8.5));
+    }
+
+    #[test]
+    fn with_no_arbiter_the_goal_must_hold_in_the_truth_for_a_second() {
+        let g = goal("open-drawer");
+        let (holds, fails) = scenes(&g);
+        let mut m = Monitor::new(&g, 180.0).judged_by_truth();
+        feed(&mut m, &g, fails, 2.0);
+        assert_eq!(m.end(), (None, None));
+        feed(&mut m, &g, holds, 3.0);
+        assert_eq!(m.end(), (None, None), "holds, but not for long yet");
+        feed(&mut m, &g, holds, 3.9);
+        assert_eq!(m.end(), (None, None));
+        // It stops holding before the second is up: the clock starts again.
+        feed(&mut m, &g, fails, 3.95);
+        assert_eq!(m.end(), (None, None));
+        feed(&mut m, &g, holds, 4.5);
+        assert_eq!(m.end(), (None, None));
+        feed(&mut m, &g, holds, 5.5);
+        let (end, note) = m.end();
+        assert_eq!(note, None);
+        let end = end.expect("held from 4.5 s to 5.5 s");
+        assert!(end.success, "{end:?}");
+        assert_eq!(end.sim_time_s, 4.5);
+        // No report of the arbiter's is needed, and none would count without the truth.
+        let mut m = Monitor::new(&g, 180.0).judged_by_truth();
+        m.operator(&cmd(&g, ChoiceKind::GoalReached, 1, 1.0));
+        feed(&mut m, &g, fails, 9.0);
+        assert_eq!(m.end(), (None, None));
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! roles' `{perception}` placeholder and the JSON outcomes name them (motion policies are
 //! `dpdl_motion::PolicyKind`).
 
+use dpdl_motion::PolicyKind;
 use serde::Serialize;
 
 /// A perception backend (`dpdl-perception --backend`).
@@ -12,6 +13,8 @@ pub enum Perception {
     Oracle,
     /// The high-level V-TCN: predicates from pixels and joints (`models/vtcn-perception`).
     Vtcn,
+    /// No perception (and no arbiter): the single V-TCN's runs (`--motion single`).
+    None,
 }
 
 impl Perception {
@@ -20,12 +23,28 @@ impl Perception {
         match self {
             Perception::Oracle => "oracle",
             Perception::Vtcn => "vtcn",
+            Perception::None => "none",
         }
     }
 
     /// Whether it is learned (its predicates flicker: the arbiter debounces them).
     pub fn is_learned(self) -> bool {
-        self != Perception::Oracle
+        self == Perception::Vtcn
+    }
+}
+
+/// Refuses a perception backend and a motion policy that cannot run together: a policy
+/// that follows the arbiter's operators needs a perception for the arbiter to plan on,
+/// and one that takes none (the single V-TCN) runs with neither.
+pub fn check_system(perception: Perception, motion: PolicyKind) -> Result<(), String> {
+    match (perception == Perception::None, motion.takes_operators()) {
+        (true, true) => Err(format!(
+            "--perception none: motion policy {motion} follows the arbiter, which plans on perception's predicates"
+        )),
+        (false, false) => Err(format!(
+            "motion policy {motion} takes no operator, so no arbiter or perception runs with it: use --perception none"
+        )),
+        _ => Ok(()),
     }
 }
 

@@ -91,6 +91,7 @@ pub(crate) fn check(common: &Common, tasks: &[String]) -> Result<PipelineConfig>
             .into());
         }
     }
+    crate::names::check_system(common.perception, common.motion).map_err(Refused::new)?;
     if !(common.timeout > 0.0 && common.max_sim_s > 0.0) {
         return Err(Refused::new("--timeout and --max-sim-s must be above 0").into());
     }

@@ -20,6 +20,9 @@ pub enum Command {
     /// The low-level V-TCN (the paper's π_ll): frames + joints + the running operator ->
     /// the joints at the operator's end (the goal of motion's trajectory).
     Motion(TrainArgs),
+    /// The paper's single V-TCN baseline: frames + joints + the task's goal -> the joints
+    /// at the end of the step the demonstration was at (no operator input, no arbiter).
+    Single(TrainArgs),
     /// A trained model's per-fact accuracy, precision, recall and F1 on the episodes of
     /// a data directory (e.g. scenes of evaluation seeds, labelled by the oracle).
     Evaluate {
@@ -90,6 +93,10 @@ pub struct TrainArgs {
     /// Where the model, its manifest, metrics, curves and checkpoints go.
     #[arg(long)]
     pub out: PathBuf,
+    /// The pipeline configuration whose domain and tasks give each task's goal (`single`
+    /// only: its goal input).
+    #[arg(long, default_value = "config/pipeline.toml")]
+    pub config: PathBuf,
     #[arg(long, default_value_t = 12)]
     pub epochs: usize,
     #[arg(long, default_value_t = 16)]
@@ -124,6 +131,10 @@ pub struct TrainArgs {
     /// (the start pose must not identify the scene).
     #[arg(long, default_value_t = 0.0)]
     pub joint_noise_rad: f64,
+    /// `motion`, `single`: predict the target's offset from the newest frame's joints
+    /// instead of the target (the answer shrinks to zero as the arm arrives).
+    #[arg(long)]
+    pub residual: bool,
     /// Fine-tune: start from this model directory's weights (same architecture and fact
     /// table) instead of random ones. Its provenance goes into the new manifest.
     #[arg(long, value_name = "MODEL_DIR")]

@@ -1,4 +1,4 @@
-//! `dpdl-train perception` and `dpdl-train motion`: the training run, its fine-tuning start
+//! `dpdl-train perception`, `motion` and `single`: the training run, its fine-tuning start
 //! and its progress bar.
 
 use anyhow::{Context, Result};
@@ -43,8 +43,20 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         VtcnConfig::shipped(facts)
     };
     architecture.input_px = input_px;
-    if kind == ModelKind::Motion {
-        architecture = architecture.motion(cache.header.operators.len());
+    let mut task_goals = train::TaskGoals::new();
+    match kind {
+        ModelKind::Perception => {}
+        ModelKind::Motion => architecture = architecture.motion(cache.header.operators.len()),
+        ModelKind::Single => {
+            architecture = architecture.single(facts);
+            task_goals = goals_of(&a.config, &cache)?;
+        }
+    }
+    if a.residual {
+        if !kind.predicts_joints() {
+            return Err(Refused::new("--residual: only for motion and single").into());
+        }
+        architecture.residual = true;
     }
     let init = fine_tune_from(a, &cache, &architecture)?;
     let options = TrainOptions {
@@ -58,6 +70,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         init: init.as_ref().map(|(copy, _)| copy.clone()),
         joint_dropout: a.joint_dropout,
         joint_noise_rad: a.joint_noise_rad,
+        task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let t0 = std::time::Instant::now();
@@ -66,6 +79,34 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     progress.bar.finish_and_clear();
     let wall_s = t0.elapsed().as_secs_f64();
     ship(a, &cache, &state, &seeds, wall_s, init.map(|(_, p)| p))
+}
+
+/// The goal of each task the cache's episodes demonstrate, as bits over the cache's fact
+/// table, from the domain and tasks of the pipeline configuration `config`.
+fn goals_of(path: &std::path::Path, cache: &Cache) -> Result<train::TaskGoals> {
+    let config = dpdl_rt::PipelineConfig::load(path)?;
+    let arbiter: dpdl_symbolic::ArbiterSettings = config.section()?;
+    let mut goals = train::TaskGoals::new();
+    for e in &cache.header.episodes {
+        if goals.contains_key(&e.task) {
+            continue;
+        }
+        let ground = arbiter
+            .task_world(&config.dir, &e.task)
+            .with_context(|| format!("the goal of task {} (episode {})", e.task, e.file))?
+            .ground;
+        let facts: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
+        if facts != cache.header.facts {
+            return Err(Refused::new(format!(
+                "task {} of {} grounds to another fact table than the cache's",
+                e.task,
+                path.display()
+            ))
+            .into());
+        }
+        goals.insert(e.task.clone(), ground.goal_bits());
+    }
+    Ok(goals)
 }
 
 /// The input size, once the numeric flags are checked.
@@ -108,6 +149,7 @@ pub fn fine_tune_from(
             match architecture.kind {
                 ModelKind::Perception => m.check_facts(&cache.header.facts, dir),
                 ModelKind::Motion => m.check_operators(&cache.header.operators, dir),
+                ModelKind::Single => m.check_facts(&cache.header.facts, dir),
             }
             .map_err(|e| Refused::new(e.to_string()))?;
             if m.architecture != *architecture {

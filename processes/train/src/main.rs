@@ -4,7 +4,9 @@
 //! a training cache (`DIR/cache-<px>px/`, rebuilt when missing), trains with a progress
 //! bar, validates after every epoch, checkpoints (`--resume` continues a stopped run), and
 //! writes the shipped model: `model.bpk`, `manifest.json`, `metrics.json`, `curves.svg`.
-//! `dpdl-train motion` does the same for the low-level V-TCN (π_ll) on the same data.
+//! `dpdl-train motion` does the same for the low-level V-TCN (π_ll) on the same data, and
+//! `dpdl-train single` for the paper's single V-TCN baseline (the task's goal in place of
+//! the operator).
 //! Exit status: 0 trained, 1 failure, 2 refused input.
 
 mod cli;
@@ -31,6 +33,7 @@ fn main() -> std::process::ExitCode {
     let result = match &cli.command {
         Command::Perception(a) => fit::train_model(a, ModelKind::Perception),
         Command::Motion(a) => fit::train_model(a, ModelKind::Motion),
+        Command::Single(a) => fit::train_model(a, ModelKind::Single),
         Command::Evaluate {
             model,
             data,
@@ -73,7 +76,7 @@ fn evaluate(
         .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)))
         .collect();
     let ones = vec![1.0; cache.header.facts.len()];
-    let v = train::validate(&net, &cache, &samples, 32, &ones);
+    let v = train::validate(&net, &cache, &samples, 32, &ones, &Default::default());
     let mut seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     seeds.sort();
     println!(

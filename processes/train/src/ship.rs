@@ -38,12 +38,12 @@ pub fn ship(
     std::fs::copy(a.out.join("best.bpk"), a.out.join("model.bpk")).context("copying best.bpk")?;
     let commit = git_commit();
     let per_s: Vec<f64> = state.history.iter().map(|r| r.samples_per_s).collect();
-    let motion = state.options.architecture.kind == ModelKind::Motion;
-    // The high level outputs the facts; the low level takes the operators.
-    let (facts, operators) = if motion {
-        (Vec::new(), cache.header.operators.clone())
-    } else {
-        (cache.header.facts.clone(), Vec::new())
+    let kind = state.options.architecture.kind;
+    // The high level outputs the facts; the low level takes the operators; the single
+    // V-TCN takes the goal over the facts.
+    let (facts, operators) = match kind {
+        ModelKind::Motion => (Vec::new(), cache.header.operators.clone()),
+        ModelKind::Perception | ModelKind::Single => (cache.header.facts.clone(), Vec::new()),
     };
     let metrics = match &best.validation.motion {
         Some(m) => serde_json::json!({
@@ -62,7 +62,7 @@ pub fn ship(
         }),
     };
     let manifest = Manifest {
-        kind: if motion { "motion" } else { "perception" }.into(),
+        kind: kind.name().into(),
         architecture: state.options.architecture.clone(),
         frame_spacing_s: FRAME_SPACING_S,
         facts_hash: facts_hash(&facts),
