@@ -55,5 +55,20 @@ pub enum Command {
     Scenario {
         /// The scenario file.
         file: PathBuf,
+        /// Where an operator trigger (`when = "cage-obj ..."`) looks: `arbiter`, its
+        /// choice on `arbiter/operator`; `truth`, for a system with no arbiter: the
+        /// operator's precondition holding in the world truth (the moment the Oracle's
+        /// arbiter could enter it).
+        #[arg(long, value_enum, default_value_t = OperatorSource::Arbiter)]
+        operators: OperatorSource,
     },
+}
+
+/// Where a scenario's operator triggers look.
+#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
+pub enum OperatorSource {
+    /// The arbiter's decisions.
+    Arbiter,
+    /// The operator's precondition on the ground-truth predicates.
+    Truth,
 }

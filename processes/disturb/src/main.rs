@@ -23,7 +23,7 @@ use std::time::Duration;
 mod cli;
 mod ports;
 
-use cli::{Cli, Command};
+use cli::{Cli, Command, OperatorSource};
 use ports::{Ports, describe, send, truth};
 
 fn main() -> std::process::ExitCode {
@@ -81,15 +81,16 @@ fn run(cli: &Cli) -> Result<()> {
         Command::Drop => Some(Action::Drop),
         Command::Scenario { .. } => None,
     };
-    let scenario = match &cli.command {
-        Command::Scenario { file } => Some(Scenario::load(file, &scene)?),
-        _ => None,
+    let (scenario, source) = match &cli.command {
+        Command::Scenario { file, operators } => (Some(Scenario::load(file, &scene)?), *operators),
+        _ => (None, OperatorSource::Arbiter),
     };
 
     let pipeline = Pipeline::from_config(&config, &format!("disturb-{}", std::process::id()))?;
     let ports = Ports {
         truths: pipeline.reader(topic::WORLD_TRUTH, StreamKind::State)?,
         operators: pipeline.reader(topic::OPERATOR, StreamKind::Queue(64))?,
+        joints: pipeline.reader(topic::JOINT_STATE, StreamKind::State)?,
         out: pipeline.writer(topic::DISTURBANCE)?,
         waitset: pipeline.waitset()?,
     };
@@ -109,13 +110,13 @@ fn run(cli: &Cli) -> Result<()> {
     let Some(scenario) = scenario else {
         return Ok(());
     };
-    run_scenario(&config, &scene, scenario, cli.seed, &ports, wait)
+    run_scenario(&config, &scene, (scenario, source), cli.seed, &ports, wait)
 }
 
 fn run_scenario(
     config: &PipelineConfig,
     scene: &KitchenConfig,
-    scenario: Scenario,
+    (scenario, source): (Scenario, OperatorSource),
     seed: u64,
     p: &Ports,
     wait: Duration,
@@ -127,6 +128,10 @@ fn run_scenario(
         .context("the scenario's task")?
         .ground;
     let table = OperatorTable::new(&ground);
+    let by_truth = match source {
+        OperatorSource::Arbiter => None,
+        OperatorSource::Truth => Some(TruthOperators::new(scene, &ground, &scenario)?),
+    };
     eprintln!(
         "dpdl-disturb: scenario {} ({} events): {}",
         scenario.file.display(),
@@ -154,6 +159,11 @@ fn run_scenario(
         let Some(t) = p.truths.latest()? else {
             continue;
         };
+        if let Some(by_truth) = &by_truth {
+            if let Some(js) = p.joints.latest()? {
+                active = by_truth.active(&js, &t);
+            }
+        }
         let sim_s = t.header.sim_time_ns as f64 / 1e9;
         let due = runner.poll(
             scene,
@@ -172,4 +182,56 @@ fn run_scenario(
     }
     eprintln!("dpdl-disturb: scenario done");
     Ok(())
+}
+
+/// With no arbiter: the scenario's trigger operators, each active while its precondition
+/// holds on the ground-truth predicates of the world truth (what the Oracle perception
+/// would report, and when its arbiter could enter the operator).
+struct TruthOperators {
+    facts: dpdl_kitchen::FactTable,
+    /// The triggers' ground operators: name, arguments, precondition.
+    operators: Vec<(String, Vec<String>, dpdl_symbolic::Cond)>,
+}
+
+impl TruthOperators {
+    fn new(
+        scene: &KitchenConfig,
+        ground: &dpdl_symbolic::GroundTask,
+        scenario: &Scenario,
+    ) -> Result<Self> {
+        let names: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
+        let facts = dpdl_kitchen::FactTable::from_names(scene.clone(), &names)?;
+        let mut operators = Vec::new();
+        for e in &scenario.events {
+            if let dpdl_disturb::Trigger::Operator { name, args, .. } = &e.trigger {
+                let op = (ground.ops.iter())
+                    .find(|o| &o.name == name && &o.args == args)
+                    .with_context(|| {
+                        format!(
+                            "the scenario's trigger ({name} {}) is no ground operator of its task",
+                            args.join(" ")
+                        )
+                    })?;
+                operators.push((name.clone(), args.clone(), op.pre.clone()));
+            }
+        }
+        Ok(Self { facts, operators })
+    }
+
+    /// The first trigger operator whose precondition holds now.
+    fn active(
+        &self,
+        js: &shm_types::JointState,
+        wt: &shm_types::WorldTruth,
+    ) -> Option<(String, Vec<String>)> {
+        let state = dpdl_kitchen::wire::WireState::new(js, wt);
+        let truth = self.facts.eval(&state.observation());
+        let mut bits = dpdl_symbolic::BitSet::new(truth.len());
+        for (i, _) in truth.iter().enumerate().filter(|(_, b)| **b) {
+            bits.insert(i);
+        }
+        (self.operators.iter())
+            .find(|(_, _, pre)| pre.holds(&bits))
+            .map(|(n, a, _)| (n.clone(), a.clone()))
+    }
 }

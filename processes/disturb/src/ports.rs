@@ -5,12 +5,14 @@ use anyhow::{Context, Result};
 use dpdl_disturb::Resolved;
 use dpdl_kitchen::KitchenConfig;
 use iceoryx2::prelude::*;
-use shm_types::{Disturbance, OperatorCommand, WorldTruth};
+use shm_types::{Disturbance, JointState, OperatorCommand, WorldTruth};
 use std::time::{Duration, Instant};
 
 pub struct Ports {
     pub truths: dpdl_rt::Reader<WorldTruth>,
     pub operators: dpdl_rt::Reader<OperatorCommand>,
+    /// With the truth's operator triggers: the joints, for the predicates.
+    pub joints: dpdl_rt::Reader<JointState>,
     pub out: dpdl_rt::Writer<Disturbance>,
     pub waitset: WaitSet<ipc::Service>,
 }

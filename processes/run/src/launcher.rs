@@ -64,6 +64,14 @@ pub fn fill(w: &str, spec: &Spec) -> String {
         .replace("{task}", &spec.task)
         .replace("{perception}", spec.perception.name())
         .replace("{motion}", spec.motion.name())
+        .replace(
+            "{operator_source}",
+            if spec.runs_arbiter() {
+                "arbiter"
+            } else {
+                "truth"
+            },
+        )
         .replace("{scenario}", &path(spec.scenario.as_ref()))
         .replace("{record}", &path(spec.record.as_ref().map(|r| &r.0)))
         .replace(

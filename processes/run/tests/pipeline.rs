@@ -111,6 +111,32 @@ fn a_can_teleported_while_caged_makes_the_arbiter_fall_back_and_the_pick_succeed
 }
 
 #[test]
+fn a_scenario_triggered_from_the_world_truth_teleports_the_can_while_it_is_caged() {
+    // What a run with no arbiter (`--motion single`) uses: the teleport fires when
+    // cage-obj's precondition holds in the truth. Run with the Oracle here, so that the
+    // arbiter's choices show when it fired: the same fall-back as with its own trigger.
+    let disturb = "disturb=target/release/dpdl-disturb --config {config} --prefix {prefix} --seed {seed} --wait-s 60 scenario {scenario} --operators truth";
+    let r = episode_with(
+        "pick-spam",
+        0,
+        &["--scenario", "reactive-pick", "--role", disturb],
+    );
+    assert_eq!(r["success"], true);
+    let ops: Vec<&str> = (r["operators"].as_array().unwrap().iter())
+        .map(|o| o.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        &ops[..3],
+        [
+            "(approach-obj potted_meat_can)",
+            "(cage-obj potted_meat_can)",
+            "(approach-obj potted_meat_can)",
+        ],
+        "the can was taken away while caged: {ops:?}"
+    );
+}
+
+#[test]
 fn the_python_example_node_stands_in_for_the_oracle_and_decides_the_same() {
     let Some(python) = python() else {
         eprintln!("skipped: no Python with the iceoryx2 and numpy packages (set DPDL_PYTHON)");
