@@ -159,10 +159,10 @@ fn run_scenario(
         let Some(t) = p.truths.latest()? else {
             continue;
         };
-        if let Some(by_truth) = &by_truth {
-            if let Some(js) = p.joints.latest()? {
-                active = by_truth.active(&js, &t);
-            }
+        if let Some(by_truth) = &by_truth
+            && let Some(js) = p.joints.latest()?
+        {
+            active = by_truth.active(&js, &t);
         }
         let sim_s = t.header.sim_time_ns as f64 / 1e9;
         let due = runner.poll(
