@@ -19,7 +19,7 @@ pub mod model;
 mod predictor;
 pub mod train;
 
-pub use manifest::{Manifest, facts_hash, load_model, load_weights, save_weights};
+pub use manifest::{Manifest, facts_hash, load_model, load_weights, operators_hash, save_weights};
 pub use model::{ModelKind, Vtcn, VtcnConfig};
 pub use predictor::{FrameIn, Predictor};
 

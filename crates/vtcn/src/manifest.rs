@@ -52,6 +52,16 @@ pub fn facts_hash(facts: &[String]) -> String {
     format!("{h:016x}")
 }
 
+/// [`facts_hash`] of a low-level model's operator table; empty for a model without one
+/// (the manifest's `operators_hash` is then left out).
+pub fn operators_hash(operators: &[String]) -> String {
+    if operators.is_empty() {
+        String::new()
+    } else {
+        facts_hash(operators)
+    }
+}
+
 impl Manifest {
     /// Reads `dir/manifest.json`.
     pub fn load(dir: &Path) -> Result<Self, VtcnError> {

@@ -81,11 +81,7 @@ fn write_constant(
         frame_spacing_s: 0.2,
         facts_hash: facts_hash(&facts),
         facts,
-        operators_hash: if ops.is_empty() {
-            String::new()
-        } else {
-            facts_hash(&ops)
-        },
+        operators_hash: dpdl_vtcn::operators_hash(&ops),
         operators: ops,
         data: serde_json::json!({}),
         command: "test".into(),

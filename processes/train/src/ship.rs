@@ -67,11 +67,7 @@ pub fn ship(
         frame_spacing_s: FRAME_SPACING_S,
         facts_hash: facts_hash(&facts),
         facts,
-        operators_hash: if operators.is_empty() {
-            String::new()
-        } else {
-            facts_hash(&operators)
-        },
+        operators_hash: dpdl_vtcn::operators_hash(&operators),
         operators,
         data: data_summary(a, cache, state, seeds),
         command: std::env::args().collect::<Vec<_>>().join(" "),
