@@ -5,6 +5,7 @@
 pub mod expert;
 pub mod panda;
 pub mod permanence;
+pub mod pose_estimate;
 pub mod predicates;
 pub mod scene;
 pub mod sightings;

@@ -22,8 +22,8 @@ use std::path::{Path, PathBuf};
 /// misread. (2: `labels` names where the labels came from. 3: truth labels of
 /// `obj-detected` and `obj-tracked` come from the recorded segmentation, occlusion
 /// counting, no longer from the object's centre being in view. 4: the low level's targets
-/// and the operator table.)
-pub const CACHE_VERSION: u32 = 4;
+/// and the operator table. 5: the pose estimator's targets.)
+pub const CACHE_VERSION: u32 = 5;
 
 /// The operator field of a record with no operator running.
 const NO_OPERATOR: u16 = u16::MAX;
@@ -39,6 +39,15 @@ pub type Labeler<'l> = &'l dyn Fn(&dpdl_dataset::Sample<'_>) -> Option<Vec<bool>
 /// oracle's, for a demonstration of the expert with the oracle).
 pub fn recorded_labels(s: &dpdl_dataset::Sample<'_>) -> Option<Vec<bool>> {
     Some(s.labels.clone())
+}
+
+/// A frame's pose-estimation targets from its sample and its labels (in the header's
+/// `pose` order); `None` leaves them NaN (no truth for that tick).
+pub type PoseLabeler<'l> = &'l dyn Fn(&dpdl_dataset::Sample<'_>, &[bool]) -> Option<Vec<f32>>;
+
+/// No pose targets: a cache for the V-TCNs alone.
+pub fn no_poses(_: &dpdl_dataset::Sample<'_>, _: &[bool]) -> Option<Vec<f32>> {
+    None
 }
 
 /// One episode's place in the cache.
@@ -74,6 +83,10 @@ pub struct CacheHeader {
     pub labels: String,
     /// Frames left out because their labels could not be made.
     pub unlabelled: usize,
+    /// The pose estimator's target entries (`dpdl_kitchen::pose_estimate`), in record
+    /// order; empty: none recorded.
+    #[serde(default)]
+    pub pose: Vec<String>,
     /// Episodes in record order.
     pub episodes: Vec<CacheEpisode>,
 }
@@ -86,6 +99,7 @@ impl CacheHeader {
             + 9 * 4
             + self.facts.len()
             + LOW_LEVEL_BYTES
+            + 4 * self.pose.len()
     }
 
     /// Records in the cache.
@@ -112,6 +126,8 @@ pub struct FrameView<'a> {
     /// Episode-relative index of the record at that operator's end (this record's own
     /// index when there is none).
     pub target_record: usize,
+    /// The pose estimator's targets (NaN where the frame has none).
+    pub pose: Vec<f32>,
 }
 
 /// A cache in memory.
@@ -176,6 +192,10 @@ impl Cache {
         };
         let operator = u16::from_le_bytes([r[0], r[1]]);
         let target_record = u32::from_le_bytes([r[2], r[3], r[4], r[5]]) as usize;
+        let pose = r[6..]
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
         FrameView {
             rgb,
             depth,
@@ -184,6 +204,7 @@ impl Cache {
             labels,
             target: (operator != NO_OPERATOR).then(|| (operator as usize, f32s(tj))),
             target_record,
+            pose,
         }
     }
 
@@ -201,7 +222,8 @@ impl Cache {
 
 /// Builds a cache at `out` from episode files: every frame that `labeler` labels becomes
 /// a record (`labels_from` names the labeler in the header). Each file comes with its
-/// group ([`CacheEpisode::group`]). Returns the header. Episodes whose fact table differs
+/// group ([`CacheEpisode::group`]). `poses` names the pose targets and makes them (empty
+/// names and [`no_poses`]: none). Returns the header. Episodes whose fact table differs
 /// from the first one's are refused.
 pub fn build(
     episodes: &[(PathBuf, usize)],
@@ -209,6 +231,7 @@ pub fn build(
     input_px: usize,
     target_px: usize,
     (labels_from, labeler): (&str, Labeler),
+    (pose_names, poser): (&[String], PoseLabeler),
     mut progress: impl FnMut(usize, &Path),
 ) -> Result<CacheHeader, VtcnError> {
     let out = out.as_ref();
@@ -223,6 +246,7 @@ pub fn build(
         operators: Vec::new(),
         labels: labels_from.to_string(),
         unlabelled: 0,
+        pose: pose_names.to_vec(),
         episodes: Vec::new(),
     };
     let mut first = 0usize;
@@ -262,7 +286,14 @@ pub fn build(
                 (Some(_), None) => times.len() - 1,
                 (Some(_), Some(end)) => times.partition_point(|&t| t <= end).max(1) - 1,
             };
-            let rec = record(s, labels, input_px, target_px, target_record)?;
+            let mut rec = record(s, labels, input_px, target_px, target_record)?;
+            let pose = poser(s, labels).filter(|p| p.len() == pose_names.len());
+            match pose {
+                Some(p) => p.iter().for_each(|x| rec.extend(x.to_le_bytes())),
+                None => rec.extend(
+                    std::iter::repeat_n(f32::NAN.to_le_bytes(), pose_names.len()).flatten(),
+                ),
+            }
             w.write_all(&rec).map_err(io(&bin))?;
         }
         let len = labelled.len();

@@ -24,7 +24,7 @@
 //! The frame encoder is separate from the temporal head so that a running perception
 //! encodes each new frame once and keeps the encoding ([`crate::Predictor`]).
 
-use burn::module::Module;
+use burn::module::{Module, ModuleMapper, Param};
 use burn::nn::conv::{
     Conv1d, Conv1dConfig, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
 };
@@ -47,12 +47,17 @@ pub enum ModelKind {
     /// The single V-TCN: the 9 joints at the end of the step the demonstration was at,
     /// from the frames and the task's goal alone (no operator, no arbiter).
     Single,
+    /// The pose estimator of the paper's *Pose estimation* baseline: the robot base's
+    /// offset, the drawer's opening, each object's centre and heading, and each object's
+    /// detection (`dpdl_kitchen::pose_estimate` gives the vector's meaning), from the same
+    /// frames.
+    Pose,
 }
 
 impl ModelKind {
     /// Whether it predicts joints (the low level and the single V-TCN).
     pub fn predicts_joints(self) -> bool {
-        self != ModelKind::Perception
+        matches!(self, ModelKind::Motion | ModelKind::Single)
     }
 
     /// The name in manifests and messages.
@@ -61,6 +66,7 @@ impl ModelKind {
             ModelKind::Perception => "perception",
             ModelKind::Motion => "motion",
             ModelKind::Single => "single",
+            ModelKind::Pose => "pose",
         }
     }
 }
@@ -104,6 +110,12 @@ pub struct VtcnConfig {
     /// arrives (the paper predicts the pose; this is measured against it in the README).
     #[serde(default)]
     pub residual: bool,
+    /// The pose estimator's outputs, of which the last `pose_binary` are logits (the
+    /// objects' detections) and the others regressed values (0: not a pose estimator).
+    #[serde(default)]
+    pub pose_outputs: usize,
+    #[serde(default)]
+    pub pose_binary: usize,
 }
 
 impl VtcnConfig {
@@ -121,6 +133,8 @@ impl VtcnConfig {
             operators: 0,
             goal_facts: 0,
             residual: false,
+            pose_outputs: 0,
+            pose_binary: 0,
         }
     }
 
@@ -138,6 +152,8 @@ impl VtcnConfig {
             operators: 0,
             goal_facts: 0,
             residual: false,
+            pose_outputs: 0,
+            pose_binary: 0,
         }
     }
 
@@ -162,11 +178,26 @@ impl VtcnConfig {
         }
     }
 
-    /// Width of the output head: the facts, or the joints.
+    /// This shape as the pose estimator of `outputs` values, the last `binary` of them
+    /// logits.
+    pub fn pose(self, outputs: usize, binary: usize) -> Self {
+        Self {
+            kind: ModelKind::Pose,
+            pose_outputs: outputs,
+            pose_binary: binary,
+            operators: 0,
+            goal_facts: 0,
+            facts: 0,
+            ..self
+        }
+    }
+
+    /// Width of the output head: the facts, the joints, or the pose vector.
     pub fn outputs(&self) -> usize {
         match self.kind {
             ModelKind::Perception => self.facts,
             ModelKind::Motion | ModelKind::Single => JOINTS,
+            ModelKind::Pose => self.pose_outputs,
         }
     }
 
@@ -176,10 +207,11 @@ impl VtcnConfig {
         self.operators + self.goal_facts
     }
 
-    /// Length of the fact table the manifest names: the outputs of the high level, the
-    /// goal input of the single V-TCN, none for the low level.
+    /// Length of the table the manifest's `facts` names: the outputs of the high level,
+    /// the goal input of the single V-TCN, the pose vector's entries of the pose
+    /// estimator, none for the low level.
     pub fn fact_table_len(&self) -> usize {
-        self.facts + self.goal_facts
+        self.facts + self.goal_facts + self.pose_outputs
     }
 
     /// Side of the map after all five convolutions.
@@ -213,6 +245,11 @@ impl VtcnConfig {
         }
         if (self.kind == ModelKind::Single) != (self.goal_facts > 0) {
             return Err("the single V-TCN (kind single) and only it has a goal input".into());
+        }
+        if (self.kind == ModelKind::Pose) != (self.pose_outputs > 0)
+            || self.pose_binary > self.pose_outputs
+        {
+            return Err("the pose estimator (kind pose) and only it has pose outputs, at least as many as its binary ones".into());
         }
         if self.residual && !self.kind.predicts_joints() {
             return Err("only a joint-predicting model (motion, single) can be residual".into());
@@ -283,6 +320,34 @@ pub struct Vtcn {
     config: VtcnConfig,
 }
 
+/// Zeroes every parameter and sets the output head's bias to `bias` ([`Vtcn::constant`]).
+struct Constant {
+    path: Vec<String>,
+    bias: Vec<f32>,
+}
+
+impl ModuleMapper for Constant {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.path.pop();
+    }
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let head_bias = self.path.len() >= 2
+            && self.path[self.path.len() - 2] == "pred_out"
+            && self.path[self.path.len() - 1] == "bias";
+        param.map(|t| {
+            let (dims, device) = (t.dims(), t.device());
+            if head_bias && D == 1 && dims.iter().product::<usize>() == self.bias.len() {
+                Tensor::from_data(TensorData::new(self.bias.clone(), dims), &device)
+            } else {
+                Tensor::zeros(dims, &device)
+            }
+        })
+    }
+}
+
 /// Everything the network outputs for a batch (training).
 pub struct VtcnOutput {
     /// Predicate logits `[B, facts]` (the low level: scaled joints `[B, 9]`).
@@ -326,6 +391,17 @@ impl Vtcn {
             seg_out: Conv2dConfig::new([c[0], SEG_CLASSES], [1, 1]).init(device),
             config: config.clone(),
         }
+    }
+
+    /// A network of shape `config` whose head answers `outputs` whatever it is shown
+    /// (before any activation: logits, scaled joints, pose entries): every weight zero and
+    /// the head's bias set. For tests of the processes that run a model, which must know
+    /// its answer.
+    pub fn constant(config: &VtcnConfig, outputs: Vec<f32>, device: &Device) -> Self {
+        Self::new(config, device).map(&mut Constant {
+            path: Vec::new(),
+            bias: outputs,
+        })
     }
 
     /// The shape this network was built with.

@@ -60,6 +60,20 @@ impl Predictor {
         p.into_data().try_to_vec::<f32>().unwrap_or_default()
     }
 
+    /// The pose estimator: encodes `frame` as [`Predictor::predict`] does and returns its
+    /// pose vector, the detections (the last `pose_binary` entries) as probabilities.
+    pub fn predict_pose(&mut self, frame: &FrameIn) -> Vec<f32> {
+        let mean = self.latent_of(frame, None);
+        let mut v = (self.model.predicate_logits(mean).into_data())
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let first_bit = v.len().saturating_sub(self.model.config().pose_binary);
+        for x in &mut v[first_bit..] {
+            *x = 1.0 / (1.0 + (-*x).exp());
+        }
+        v
+    }
+
     /// The low level: encodes `frame` as [`Predictor::predict`] does and returns the joints
     /// (7 arm rad, 2 fingers m) at the end of ground operator `operator` (its index in the
     /// model's operator table).

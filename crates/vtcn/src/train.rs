@@ -29,6 +29,9 @@ pub const LAMBDA_KL: f32 = 1e-6;
 /// The low level's joint term: the paper gives none; the predicates' weight, so that the
 /// auxiliary terms weigh the same against the main one in both networks.
 pub const LAMBDA_JOINTS: f32 = 10.0;
+/// The pose estimator's regression term (its entries are in units near [-1, 1], as the
+/// low level's scaled joints): the same weight.
+pub const LAMBDA_POSE: f32 = 10.0;
 
 /// What a training run does.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -83,6 +86,9 @@ pub struct Loss {
     /// The low level's joint MSE (scaled units; 0 for the high level).
     #[serde(default)]
     pub joints: f64,
+    /// The pose estimator's regression MSE (its detections are in `pred`).
+    #[serde(default)]
+    pub pose: f64,
 }
 
 impl Loss {
@@ -93,6 +99,7 @@ impl Loss {
         self.pred += o.pred * w;
         self.kl += o.kl * w;
         self.joints += o.joints * w;
+        self.pose += o.pose * w;
     }
 }
 
@@ -114,6 +121,24 @@ pub struct OperatorError {
     pub operator: String,
     pub samples: usize,
     pub arm_mean_abs_rad: f64,
+}
+
+/// The pose estimator's validation: each entry's mean absolute error in the vector's units
+/// (the entries' names say them: `_dm`, shares of a range), and the detections' accuracy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseMetrics {
+    /// Mean over the regressed entries of their mean absolute error.
+    pub regression_mean_abs: f64,
+    /// Share of right detections (logit >= 0 against the 0/1 target), all objects.
+    pub detection_accuracy: f64,
+    pub per_entry: Vec<EntryError>,
+}
+
+/// One pose entry's share of [`PoseMetrics`] (for a detection: its error rate).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EntryError {
+    pub entry: String,
+    pub mean_abs: f64,
 }
 
 /// One fact's validation figures (threshold 0.5).
@@ -143,15 +168,19 @@ pub struct Validation {
     /// The low level's figures (`None` for the high level).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub motion: Option<MotionMetrics>,
+    /// The pose estimator's figures (`None` for the V-TCNs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<PoseMetrics>,
 }
 
 impl Validation {
     /// Higher is better: the mean F1 of the high level, minus the arm's mean error of the
     /// low level. The best epoch is the one with the highest.
     pub fn score(&self) -> f64 {
-        match &self.motion {
-            Some(m) => -m.arm_mean_abs_rad,
-            None => self.mean_f1,
+        match (&self.motion, &self.pose) {
+            (Some(m), _) => -m.arm_mean_abs_rad,
+            (_, Some(p)) => -p.regression_mean_abs,
+            _ => self.mean_f1,
         }
     }
 
@@ -248,6 +277,9 @@ struct Batch {
     conditions: Option<Tensor<2>>,
     targets: Option<Tensor<2>>,
     target_raw: Vec<(usize, [f64; 9], [f64; 9])>,
+    /// The pose estimator's targets `[B, pose_outputs]` and the same as numbers.
+    pose: Option<Tensor<2>>,
+    pose_raw: Vec<f32>,
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -283,6 +315,8 @@ fn make_batch(
     let mut label_bits = Vec::with_capacity(b * f);
     let mut depth = Vec::with_capacity(b * t * t);
     let mut seg = vec![0f32; b * SEG_CLASSES * t * t];
+    let pose = arch.kind == ModelKind::Pose;
+    let mut pose_raw = Vec::new();
     for (n, &(e, i)) in items.iter().enumerate() {
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
@@ -297,6 +331,10 @@ fn make_batch(
         let v = cache.frame(first + i);
         labels.extend(v.labels.iter().map(|&l| l as f32));
         label_bits.extend_from_slice(v.labels);
+        if pose {
+            // Only samples with finite targets are given to it (`samples_of`).
+            pose_raw.extend(&v.pose);
+        }
         // Only samples with a target are given to the low level (`samples_of`).
         let (op, q) = v.target.unwrap_or((0, v.joints));
         let now = v.joints;
@@ -343,6 +381,11 @@ fn make_batch(
             .then(|| Tensor::from_data(TensorData::new(condition, [b, width]), device)),
         targets: motion.then(|| Tensor::from_data(TensorData::new(targets, [b, 9]), device)),
         target_raw,
+        pose: pose.then(|| {
+            let width = arch.pose_outputs;
+            Tensor::from_data(TensorData::new(pose_raw.clone(), [b, width]), device)
+        }),
+        pose_raw,
     }
 }
 
@@ -365,18 +408,33 @@ fn loss(
     let x = out.logits;
     let device = x.device();
     let zero = || Tensor::<1>::zeros([1], &device);
-    let (pred, joints) = match &batch.targets {
+    let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
-        Some(q) => (zero(), (x.clone() - q.clone()).square().mean()),
-        None => {
-            // Weighted binary cross-entropy on logits in the stable form: w y log(1 + e^-x)
-            // + (1 - y) log(1 + e^x), log(1 + e^±x) = log(1 + e^-|x|) + max(±x, 0).
-            let tail = softplus(x.clone().abs().neg(), 1.0);
-            let y = batch.labels.clone();
-            let bce = pos_weight.clone() * y.clone() * (tail.clone() + relu(x.clone().neg()))
-                + (y.neg() + 1.0) * (tail + relu(x.clone()));
-            (bce.mean(), zero())
+        (Some(q), _) => (zero(), (x.clone() - q.clone()).square().mean(), zero()),
+        // The pose estimator: MSE on the regressed entries, cross-entropy on the
+        // detections (the last `pose_binary`).
+        (_, Some(y)) => {
+            let [b, width] = x.dims();
+            let c = width - model.config().pose_binary;
+            let mse = (x.clone().slice([0..b, 0..c]) - y.clone().slice([0..b, 0..c]))
+                .square()
+                .mean();
+            let bce = if c < width {
+                bce(
+                    x.clone().slice([0..b, c..width]),
+                    y.clone().slice([0..b, c..width]),
+                    None,
+                )
+            } else {
+                zero()
+            };
+            (bce, zero(), mse)
         }
+        _ => (
+            bce(x.clone(), batch.labels.clone(), Some(pos_weight)),
+            zero(),
+            zero(),
+        ),
     };
     let depth = (sigmoid(out.depth_logits) - batch.depth.clone())
         .square()
@@ -393,6 +451,7 @@ fn loss(
         + seg.clone() * LAMBDA_SEG
         + pred.clone() * LAMBDA_PRED
         + joints.clone() * LAMBDA_JOINTS
+        + pose.clone() * LAMBDA_POSE
         + kl.clone() * LAMBDA_KL;
     let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let terms = Loss {
@@ -402,13 +461,27 @@ fn loss(
         pred: scalar(&pred),
         kl: scalar(&kl),
         joints: scalar(&joints),
+        pose: scalar(&pose),
     };
-    let out = if batch.targets.is_some() {
+    let out = if batch.targets.is_some() || batch.pose.is_some() {
         x
     } else {
         sigmoid(x)
     };
     (total, terms, out)
+}
+
+/// Binary cross-entropy of logits `x` against 0/1 targets `y`, positives weighted by
+/// `pos_weight` `[1, width]` if given, in the stable form: w y log(1 + e^-x) + (1 - y)
+/// log(1 + e^x), log(1 + e^±x) = log(1 + e^-|x|) + max(±x, 0).
+fn bce(x: Tensor<2>, y: Tensor<2>, pos_weight: Option<&Tensor<2>>) -> Tensor<1> {
+    let tail = softplus(x.clone().abs().neg(), 1.0);
+    let positive = y.clone() * (tail.clone() + relu(x.clone().neg()));
+    let positive = match pos_weight {
+        Some(w) => w.clone() * positive,
+        None => positive,
+    };
+    (positive + (y.neg() + 1.0) * (tail + relu(x))).mean()
 }
 
 /// All `(episode, frame)` samples of the given episodes; for the low level, those where
@@ -424,6 +497,12 @@ pub fn samples_of(cache: &Cache, episodes: &[usize], kind: ModelKind) -> Vec<(us
                 let v = cache.frame(cache.header.episodes[e].first + i);
                 v.target
                     .is_some_and(|(_, q)| q.iter().all(|x| x.is_finite()))
+            })
+            .collect(),
+        ModelKind::Pose => all
+            .filter(|&(e, i)| {
+                let v = cache.frame(cache.header.episodes[e].first + i);
+                !v.pose.is_empty() && v.pose.iter().all(|x| x.is_finite())
             })
             .collect(),
     }
@@ -491,6 +570,7 @@ pub fn validate(
     let latent = arch.latent;
     let motion = arch.kind.predicts_joints();
     let mut joint_err = MotionSums::new(cache.header.operators.len());
+    let mut pose_err = PoseSums::new(&arch);
     let (mut tp, mut fp, mut tn, mut fneg) = (
         vec![0usize; f],
         vec![0usize; f],
@@ -513,6 +593,10 @@ pub fn validate(
                 });
                 joint_err.add(*op, &said, q);
             }
+            continue;
+        }
+        if arch.kind == ModelKind::Pose {
+            pose_err.add(&p, &b.pose_raw);
             continue;
         }
         for n in 0..b.size {
@@ -563,6 +647,62 @@ pub fn validate(
         frames: samples.len(),
         per_fact,
         motion: motion.then(|| joint_err.metrics(&cache.header.operators)),
+        pose: (arch.kind == ModelKind::Pose).then(|| pose_err.metrics(&cache.header.pose)),
+    }
+}
+
+/// Sums of the pose estimator's absolute errors per entry (detections: wrong ones).
+struct PoseSums {
+    width: usize,
+    binary: usize,
+    per_entry: Vec<f64>,
+    samples: usize,
+}
+
+impl PoseSums {
+    fn new(arch: &VtcnConfig) -> Self {
+        Self {
+            width: arch.pose_outputs,
+            binary: arch.pose_binary,
+            per_entry: vec![0.0; arch.pose_outputs],
+            samples: 0,
+        }
+    }
+
+    /// A batch's outputs (detections as logits) and targets, row after row.
+    fn add(&mut self, said: &[f32], truth: &[f32]) {
+        let c = self.width - self.binary;
+        for (s, t) in said
+            .chunks_exact(self.width)
+            .zip(truth.chunks_exact(self.width))
+        {
+            for k in 0..self.width {
+                self.per_entry[k] += if k < c {
+                    (s[k] - t[k]).abs() as f64
+                } else {
+                    ((s[k] >= 0.0) != (t[k] >= 0.5)) as u8 as f64
+                };
+            }
+            self.samples += 1;
+        }
+    }
+
+    fn metrics(&self, names: &[String]) -> PoseMetrics {
+        let n = self.samples.max(1) as f64;
+        let c = self.width - self.binary;
+        let mean: Vec<f64> = self.per_entry.iter().map(|s| s / n).collect();
+        PoseMetrics {
+            regression_mean_abs: mean[..c].iter().sum::<f64>() / c.max(1) as f64,
+            detection_accuracy: 1.0 - mean[c..].iter().sum::<f64>() / self.binary.max(1) as f64,
+            per_entry: mean
+                .iter()
+                .enumerate()
+                .map(|(k, &m)| EntryError {
+                    entry: names.get(k).cloned().unwrap_or_else(|| format!("#{k}")),
+                    mean_abs: m,
+                })
+                .collect(),
+        }
     }
 }
 
@@ -665,6 +805,7 @@ pub fn train(
         ModelKind::Perception => (cache.header.facts.len(), arch.facts),
         ModelKind::Motion => (cache.header.operators.len(), arch.operators),
         ModelKind::Single => (cache.header.facts.len(), arch.goal_facts),
+        ModelKind::Pose => (cache.header.pose.len(), arch.pose_outputs),
     };
     if theirs != ours {
         return Err(VtcnError::FactTable {
@@ -909,7 +1050,23 @@ pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<(), VtcnError
         .map_err(|e| err(e.to_string()))?;
     type Line<'a> = (&'a str, RGBColor, &'a dyn Fn(&EpochRecord) -> f64);
     let motion = history.iter().any(|r| r.validation.motion.is_some());
-    let lines: Vec<Line> = if motion {
+    let pose = history.iter().any(|r| r.validation.pose.is_some());
+    let lines: Vec<Line> = if pose {
+        vec![
+            ("mean |error| of the poses", RGBColor(214, 39, 40), &|r| {
+                r.validation
+                    .pose
+                    .as_ref()
+                    .map_or(0.0, |p| p.regression_mean_abs)
+            }),
+            ("detection accuracy", RGBColor(44, 160, 44), &|r| {
+                r.validation
+                    .pose
+                    .as_ref()
+                    .map_or(0.0, |p| p.detection_accuracy)
+            }),
+        ]
+    } else if motion {
         vec![("arm mean |error|, rad", RGBColor(214, 39, 40), &|r| {
             r.validation
                 .motion

@@ -138,6 +138,7 @@ fn build_cache(files: &[PathBuf], dir: &Path) -> cache::CacheHeader {
         32,
         16,
         ("recorded", &cache::recorded_labels),
+        (&[], &cache::no_poses),
         |_, _| {},
     )
     .unwrap()
@@ -495,4 +496,81 @@ fn a_tiny_residual_single_model_learns_the_joints_from_the_goal_alone() {
         &[true, false],
     );
     assert!(q.iter().all(|v| v.is_finite()), "{q:?}");
+}
+
+/// The synthetic square's left edge as a share of the width, read off the frame.
+fn square_share(s: &dpdl_dataset::Sample<'_>) -> Option<f32> {
+    let f = s.frames.last()?;
+    let row = &f.rgb[(24 * W * 3) as usize..(25 * W * 3) as usize];
+    let x = row.chunks_exact(3).position(|p| p[0] == 250)?;
+    Some(x as f32 / W as f32)
+}
+
+#[test]
+fn a_tiny_pose_model_learns_where_the_square_is_and_whether_it_is_left() {
+    let (dir, files) = data("pose", 6);
+    let grouped: Vec<(PathBuf, usize)> = files.iter().map(|f| (f.clone(), 0)).collect();
+    let names = ["square.x".to_string(), "square.left".to_string()];
+    // The pose of every frame but each episode's first (left NaN: no truth there).
+    let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
+        let t = s.frames.last()?.header.header.sim_time_ns;
+        (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
+    };
+    cache::build(
+        &grouped,
+        dir.join("cache"),
+        32,
+        16,
+        ("recorded", &cache::recorded_labels),
+        (&names, &poser),
+        |_, _| {},
+    )
+    .unwrap();
+    let c = Cache::open(dir.join("cache")).unwrap();
+    assert_eq!(c.header.pose, names);
+    let first = c.frame(0);
+    assert!(first.pose.iter().all(|x| x.is_nan()), "no pose at t = 0");
+    let samples = train::samples_of(&c, &[0], dpdl_vtcn::ModelKind::Pose);
+    assert_eq!(
+        samples.len(),
+        FRAMES as usize - 1,
+        "the NaN frame is left out"
+    );
+    let pose = |epochs| TrainOptions {
+        architecture: VtcnConfig::tiny(0).pose(2, 1),
+        ..options(epochs)
+    };
+    let state = train::train(&c, &dir.join("run"), &pose(30), false, &mut |_| {}).unwrap();
+    let (p0, p1) = (state.history[0].train.pose, state.history[29].train.pose);
+    assert!(p0 > 0.0 && p1 < 0.5 * p0, "pose loss {p0} -> {p1}");
+    assert!(
+        state.history[29].train.pred > 0.0,
+        "the detection term counts"
+    );
+    let m = (state.history[29].validation.pose.as_ref()).expect("pose metrics");
+    let entries: Vec<&str> = m.per_entry.iter().map(|e| e.entry.as_str()).collect();
+    assert_eq!(entries, ["square.x", "square.left"]);
+    assert!(m.regression_mean_abs.is_finite() && (0.0..=1.0).contains(&m.detection_accuracy));
+    // A pose model over another entry count is refused.
+    let wrong = TrainOptions {
+        architecture: VtcnConfig::tiny(0).pose(3, 1),
+        ..options(1)
+    };
+    assert!(train::train(&c, &dir.join("wrong"), &wrong, false, &mut |_| {}).is_err());
+    // At run time: the regressed entry as it is, the detection as a probability.
+    let arch = state.options.architecture.clone();
+    let mut model = Vtcn::new(&arch, &dpdl_vtcn::device());
+    load_weights(&mut model, &dir.join("run").join("best.bpk")).unwrap();
+    let mut p = Predictor::new(model, dpdl_vtcn::device(), 0.2);
+    let (rgb, _, _) = image(0, 3);
+    let v = p.predict_pose(&FrameIn {
+        rgb: &rgb,
+        width: W as usize,
+        height: W as usize,
+        stride: 3 * W as usize,
+        joints: &[0.0; 9],
+        sim_time_ns: 0,
+    });
+    assert_eq!(v.len(), 2);
+    assert!(v[0].is_finite() && (0.0..=1.0).contains(&v[1]), "{v:?}");
 }

@@ -4,40 +4,10 @@
 //! judged from the world truth alone. The models are tiny networks whose head answers one fixed joint configuration
 //! whatever it sees (every weight zero, the output bias set), so the test knows the goal.
 
-use burn::module::{Module, ModuleMapper, Param};
-use burn::tensor::{Tensor, TensorData};
 use dpdl_test_support::{release_bin, root};
 use dpdl_vtcn::{Manifest, Vtcn, VtcnConfig, facts_hash, frame::JOINT_SCALE, save_weights};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-/// Zeroes every parameter and sets the output head's bias to `bias`.
-struct Constant {
-    path: Vec<String>,
-    bias: Vec<f32>,
-}
-
-impl ModuleMapper for Constant {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let head_bias = self
-            .path
-            .ends_with(&["pred_out".to_string(), "bias".to_string()]);
-        param.map(|t| {
-            let (dims, device) = (t.dims(), t.device());
-            if head_bias && D == 1 {
-                Tensor::from_data(TensorData::new(self.bias.clone(), dims), &device)
-            } else {
-                Tensor::zeros(dims, &device)
-            }
-        })
-    }
-}
 
 /// The domain's ground task (operators and facts in wire order).
 fn ground() -> dpdl_symbolic::GroundTask {
@@ -69,10 +39,7 @@ fn write_constant(
     ops: Vec<String>,
 ) {
     let bias = (0..9).map(|k| goal[k] as f32 * JOINT_SCALE[k]).collect();
-    let model = Vtcn::new(&config, &dpdl_vtcn::device()).map(&mut Constant {
-        path: Vec::new(),
-        bias,
-    });
+    let model = Vtcn::constant(&config, bias, &dpdl_vtcn::device());
     std::fs::create_dir_all(dir).unwrap();
     save_weights(&model, &dir.join("model.bpk")).unwrap();
     let manifest = Manifest {

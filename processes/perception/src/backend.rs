@@ -2,7 +2,8 @@
 //! truth) into predicate probabilities.
 
 use anyhow::{Context, Result, bail};
-use dpdl_kitchen::{FactTable, KitchenConfig, ObjectPermanence, Tracker};
+use dpdl_kitchen::pose_estimate::{EstimatedState, PoseLayout};
+use dpdl_kitchen::{FactTable, KitchenConfig, ObjectPermanence, Panda, Tracker};
 use dpdl_rt::PipelineConfig;
 use dpdl_symbolic::ArbiterSettings;
 use shm_types::MAX_PREDICATES;
@@ -19,6 +20,21 @@ pub enum BackendKind {
     Oracle,
     /// The learned high-level V-TCN: pixels and joints only.
     Vtcn,
+    /// The paper's *Pose estimation* baseline: a network estimates the poses (robot base,
+    /// drawer, objects) and detections from pixels and joints, and the ground-truth
+    /// predicate code reads them (`dpdl_kitchen::pose_estimate`).
+    Pose,
+}
+
+impl BackendKind {
+    /// Its shipped model, relative to the configuration file's directory (the oracle has
+    /// none).
+    pub fn shipped_model(self) -> &'static str {
+        match self {
+            BackendKind::Oracle | BackendKind::Vtcn => "../models/vtcn-perception",
+            BackendKind::Pose => "../models/pose",
+        }
+    }
 }
 
 /// What every backend sees of one camera frame: its header (sequence number, sim time,
@@ -71,6 +87,14 @@ impl Backend {
                 let vtcn = Vtcn::load(model, &names)
                     .with_context(|| format!("loading the V-TCN from {}", model.display()))?;
                 Backend::Learned(Box::new(vtcn))
+            }
+            BackendKind::Pose => {
+                // SAFETY: as above, no other thread exists yet.
+                unsafe { std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string()) };
+                let pose = PoseEstimation::load(model, scene, facts).with_context(|| {
+                    format!("loading the pose estimator from {}", model.display())
+                })?;
+                Backend::Learned(Box::new(pose))
             }
         })
     }
@@ -131,6 +155,76 @@ impl Learned for Vtcn {
             joints: &frame.joints.position,
             sim_time_ns: h.header.sim_time_ns,
         })
+    }
+}
+
+/// The paper's *Pose estimation* baseline: a network's pose estimate, read by the
+/// ground-truth predicate code (the oracle's, on estimated poses instead of the truth).
+pub struct PoseEstimation {
+    predictor: dpdl_vtcn::Predictor,
+    layout: PoseLayout,
+    panda: Panda,
+    facts: FactTable,
+    tracker: Tracker,
+}
+
+impl PoseEstimation {
+    /// Loads the pose model in `dir`, refused unless its outputs are the entries `scene`'s
+    /// pose layout has; the predicates are the domain's ground `facts` (wire order).
+    pub fn load(
+        dir: &Path,
+        scene: &KitchenConfig,
+        facts: &[(String, Vec<String>)],
+    ) -> anyhow::Result<Self> {
+        let device = dpdl_vtcn::device();
+        let (manifest, model) = dpdl_vtcn::load_model(dir, &device)?;
+        if manifest.architecture.kind != dpdl_vtcn::ModelKind::Pose {
+            bail!(
+                "{} holds a {} model, not a pose estimator (scripts/train pose makes one)",
+                dir.display(),
+                manifest.kind
+            );
+        }
+        let layout = PoseLayout::new(scene.clone());
+        manifest.check_facts(&layout.names(), dir)?;
+        let urdf = scene.urdf_path();
+        let panda = Panda::load(&urdf).with_context(|| format!("loading {}", urdf.display()))?;
+        Ok(Self {
+            predictor: dpdl_vtcn::Predictor::new(model, device, manifest.frame_spacing_s),
+            layout,
+            panda,
+            facts: FactTable::new(scene.clone(), facts)?,
+            tracker: Tracker::new(scene),
+        })
+    }
+}
+
+impl Learned for PoseEstimation {
+    fn name(&self) -> &'static str {
+        "pose"
+    }
+
+    fn predicates(&mut self, frame: &FrameInput) -> Vec<f32> {
+        let h = frame.header;
+        let v = self.predictor.predict_pose(&dpdl_vtcn::FrameIn {
+            rgb: frame.rgb,
+            width: h.width as usize,
+            height: h.height as usize,
+            stride: h.row_stride_bytes as usize,
+            joints: &frame.joints.position,
+            sim_time_ns: h.header.sim_time_ns,
+        });
+        let estimate = self.layout.decode(&v);
+        let state = EstimatedState::new(self.layout.scene(), &self.panda, &estimate, frame.joints);
+        // A detection stands for the whole frame's pixels: the tracker's threshold is met.
+        let frame_px = h.width as usize * h.height as usize;
+        let px: Vec<u32> = (estimate.detected.iter())
+            .map(|&d| if d { frame_px as u32 } else { 0 })
+            .collect();
+        let seen = self.tracker.see(h.header.sim_time_ns, &px, frame_px);
+        (self.facts.eval(&state.observation(Some(&seen))).into_iter())
+            .map(|v| if v { 1.0 } else { 0.0 })
+            .collect()
     }
 }
 

@@ -32,12 +32,14 @@ struct Cli {
     /// configuration's `scene`.
     #[arg(long)]
     scene: Option<PathBuf>,
-    /// Backend: oracle (ground truth from the sim's privileged world state) or vtcn (the
-    /// learned V-TCN: pixels and joints only).
+    /// Backend: oracle (ground truth from the sim's privileged world state), vtcn (the
+    /// learned V-TCN: pixels and joints only) or pose (the Pose estimation baseline: a
+    /// network's poses through the ground-truth predicate code).
     #[arg(long, value_enum, default_value_t = BackendKind::Oracle)]
     backend: BackendKind,
-    /// The V-TCN model directory (manifest.json + model.bpk); default: the shipped model,
-    /// `models/vtcn-perception` beside the configuration's directory.
+    /// The model directory (manifest.json + model.bpk); default: the backend's shipped
+    /// model beside the configuration's directory, `models/vtcn-perception` (vtcn) or
+    /// `models/pose` (pose).
     #[arg(long)]
     model: Option<PathBuf>,
     /// CPU threads of a learned backend (on 2 cores the sim and its renderer need the other).
@@ -50,8 +52,6 @@ struct Cli {
     no_permanence: bool,
 }
 
-/// The shipped V-TCN, relative to the configuration file's directory.
-const SHIPPED_MODEL: &str = "../models/vtcn-perception";
 /// Longest wait for input before checking for shutdown, ns.
 const WAIT_NS: u64 = 500_000_000;
 /// Frames held while waiting for their state (below the reader's borrow limit).
@@ -65,7 +65,8 @@ fn run(cli: &Cli) -> Result<()> {
     let config = cli.pipeline.load_with_scene(cli.scene.as_deref())?;
     let scene = KitchenConfig::load(config.scene_file())?;
     let (facts, hash) = ground_facts(&config)?;
-    let model = (cli.model.clone()).unwrap_or_else(|| config.resolve(Path::new(SHIPPED_MODEL)));
+    let model = (cli.model.clone())
+        .unwrap_or_else(|| config.resolve(Path::new(cli.backend.shipped_model())));
     let backend = Backend::open(cli.backend, &scene, &facts, &model, cli.threads)?;
     let needs_truth = backend.needs_truth();
     let perceiver = Perceiver::new(backend, &facts, hash, !cli.no_permanence);

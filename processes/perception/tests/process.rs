@@ -258,10 +258,17 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
 fn tiny_model(dir: &std::path::Path, facts: Vec<String>) {
     let config = dpdl_vtcn::VtcnConfig::tiny(facts.len());
     let model = dpdl_vtcn::Vtcn::new(&config, &dpdl_vtcn::device());
+    write_model(dir, &model, facts);
+}
+
+/// `model` as a model directory whose manifest lists `facts` (for a pose model: its
+/// entries).
+fn write_model(dir: &std::path::Path, model: &dpdl_vtcn::Vtcn, facts: Vec<String>) {
+    let config = model.config().clone();
     std::fs::create_dir_all(dir).unwrap();
-    dpdl_vtcn::save_weights(&model, &dir.join("model.bpk")).unwrap();
+    dpdl_vtcn::save_weights(model, &dir.join("model.bpk")).unwrap();
     let manifest = dpdl_vtcn::Manifest {
-        kind: "perception".into(),
+        kind: config.kind.name().into(),
         architecture: config,
         frame_spacing_s: 0.2,
         facts_hash: dpdl_vtcn::facts_hash(&facts),
@@ -384,5 +391,114 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains(&dpdl_vtcn::facts_hash(&other)), "{err}");
     assert!(err.contains(&dpdl_vtcn::facts_hash(&names)), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The pose backend in a real process: a pose model that always estimates the counter
+/// world (both objects where `CounterWorld` stands them, the drawer shut, the robot base
+/// where the scene's seed 0 put it, both objects detected) answers every frame with the
+/// ground-truth code's predicates of that world, from frames and joints alone. A model of
+/// another kind is refused.
+#[test]
+fn the_pose_backend_reads_its_estimate_with_the_ground_truth_code() {
+    use dpdl_kitchen::pose_estimate::PoseLayout;
+    let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
+    let world = CounterWorld::new(&scene);
+    let panda = Panda::load(scene.urdf_path()).unwrap();
+    let home = scene.robot.home;
+    let js = JointState {
+        position: home,
+        ..Default::default()
+    };
+    let mut wt = WorldTruth {
+        tcp_pose: pose(&world.tcp),
+        gripper_opening_m: home[7] + home[8],
+        object_count: 2,
+        attached_object: NO_OBJECT,
+        ..Default::default()
+    };
+    wt.object_pose[0] = pose(&world.state.objects[0]);
+    wt.object_pose[1] = pose(&world.state.objects[1]);
+    let layout = PoseLayout::new(scene.clone());
+    let mut outputs = layout.targets(&panda, &js, &wt, &[true, true]).unwrap();
+    // The detections are logits: sure of both.
+    let n = outputs.len();
+    outputs[n - layout.binary()..].fill(8.0);
+    let config = dpdl_vtcn::VtcnConfig::tiny(0).pose(layout.len(), layout.binary());
+    let dir = std::env::temp_dir().join(format!("dpdl-perception-pose-{}", std::process::id()));
+    let model = dpdl_vtcn::Vtcn::constant(&config, outputs, &dpdl_vtcn::device());
+    write_model(&dir.join("model"), &model, layout.names());
+
+    // What the ground-truth code says of that world, every object seen.
+    let g = put_away_sugar();
+    let names: Vec<String> = g.facts.iter().map(|f| f.to_string()).collect();
+    let table = dpdl_kitchen::FactTable::from_names(scene.clone(), &names).unwrap();
+    let seen = dpdl_kitchen::Sightings {
+        detected: vec![true, true],
+        tracked: vec![true, true],
+    };
+    let truth = dpdl_kitchen::wire::WireState::new(&js, &wt);
+    let want: Vec<f32> = (table.eval(&dpdl_kitchen::Observation {
+        sightings: Some(&seen),
+        ..truth.observation()
+    }))
+    .into_iter()
+    .map(|v| v as u8 as f32)
+    .collect();
+    assert!(want.contains(&1.0) && want.contains(&0.0));
+
+    let prefix = format!("dpdl-test-{}-pose", std::process::id());
+    let cfg = config_for(&prefix);
+    let sim = TestSim::new(&prefix);
+    let model_dir = dir.join("model");
+    let (mut child, _stderr, line) = start_perception(
+        &cfg,
+        &[
+            "--backend".as_ref(),
+            "pose".as_ref(),
+            "--model".as_ref(),
+            model_dir.as_os_str(),
+        ],
+    );
+    assert!(line.contains("backend pose"), "{line}");
+    for k in 0..3u64 {
+        let mut js = js;
+        js.header.trace.sim_tick = 4 * k;
+        let mut meta = ImageHeader::packed(64, 64, ImageEncoding::Rgb8);
+        meta.header.trace.sim_tick = 4 * k;
+        meta.header.sim_time_ns = k * 33_333_333;
+        let frame_seq = sim.rgb.publish_from_fn(&meta, |i| i as u8).unwrap();
+        sim.joints.publish(&js).unwrap();
+        let p = answer(&sim.pipeline, &sim.predicates, frame_seq, 20)
+            .unwrap_or_else(|| panic!("no predicates for frame {frame_seq}"));
+        assert_eq!(p.count as usize, names.len());
+        let got = p.probability[..names.len()].to_vec();
+        let differ: Vec<&String> = (names.iter().enumerate())
+            .filter(|(i, _)| got[*i] != want[*i])
+            .map(|(_, n)| n)
+            .collect();
+        assert!(
+            differ.is_empty(),
+            "frame {k}: the estimate's predicates differ on {differ:?}"
+        );
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+
+    // A V-TCN's directory is not a pose estimator's.
+    tiny_model(&dir.join("vtcn"), names);
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+        .args(["--backend", "pose", "--model"])
+        .arg(dir.join("vtcn"))
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--scene")
+        .arg(root().join("config/kitchen.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not a pose estimator"), "{err}");
+    let _ = std::fs::remove_file(&cfg);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -5,6 +5,7 @@ use crate::batch::{one_view, pool_spec, run_pool, scenes};
 use crate::cli::Common;
 use crate::episode::{GoalCheck, Spec};
 use crate::matrix::{self, Episode, Matrix, Report, Shard, System, Unavailable};
+use crate::names::Perception;
 use crate::{check, setup, write_json};
 use anyhow::{Context, Result, bail};
 use dpdl_motion::PolicyKind;
@@ -175,9 +176,14 @@ fn models_present(config: &dpdl_rt::PipelineConfig, s: System) -> Result<System,
         }
     };
     need(
-        s.perception.is_learned(),
+        s.perception == Perception::Vtcn,
         "../models/vtcn-perception",
         "scripts/train perception",
+    )?;
+    need(
+        s.perception == Perception::Pose,
+        "../models/pose",
+        "scripts/train pose",
     )?;
     need(
         s.motion == PolicyKind::Vtcn,

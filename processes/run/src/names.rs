@@ -13,6 +13,9 @@ pub enum Perception {
     Oracle,
     /// The high-level V-TCN: predicates from pixels and joints (`models/vtcn-perception`).
     Vtcn,
+    /// The Pose estimation baseline: a network's poses through the ground-truth predicate
+    /// code (`models/pose`).
+    Pose,
     /// No perception (and no arbiter): the single V-TCN's runs (`--motion single`).
     None,
 }
@@ -23,13 +26,14 @@ impl Perception {
         match self {
             Perception::Oracle => "oracle",
             Perception::Vtcn => "vtcn",
+            Perception::Pose => "pose",
             Perception::None => "none",
         }
     }
 
     /// Whether it is learned (its predicates flicker: the arbiter debounces them).
     pub fn is_learned(self) -> bool {
-        self == Perception::Vtcn
+        matches!(self, Perception::Vtcn | Perception::Pose)
     }
 }
 

@@ -23,6 +23,10 @@ pub enum Command {
     /// The paper's single V-TCN baseline: frames + joints + the task's goal -> the joints
     /// at the end of the step the demonstration was at (no operator input, no arbiter).
     Single(TrainArgs),
+    /// The paper's *Pose estimation* baseline: frames + joints -> the robot base's offset,
+    /// the drawer's opening, each object's centre, heading and detection
+    /// (`dpdl_kitchen::pose_estimate`), from the recorded world truth (`--labels truth`).
+    Pose(TrainArgs),
     /// A trained model's per-fact accuracy, precision, recall and F1 on the episodes of
     /// a data directory (e.g. scenes of evaluation seeds, labelled by the oracle).
     Evaluate {

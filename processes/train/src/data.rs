@@ -93,14 +93,25 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         files.extend(episodes(dir)?.into_iter().map(|f| (f, group)));
     }
     let dir = cache_dir(data, input_px);
+    // The pose estimator's targets come from the recorded truth, beside its labels.
+    let poses = match data.labels {
+        Labels::Truth => Some(PoseTargets::new(data)?),
+        Labels::Recorded => None,
+    };
+    let pose_names = poses.as_ref().map_or(Vec::new(), |p| p.layout.names());
     if let Ok(c) = Cache::open(&dir)
         && c.header.episodes.len() == files.len()
         && c.header.target_px == target_px
         && c.header.labels == data.labels.word()
+        && c.header.pose == pose_names
     {
         return Ok(c);
     }
     let truth = truth_table(data, &files)?;
+    let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
+    let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
+        poses.as_ref().and_then(|p| p.of(s, labels, &facts))
+    };
     // Episodes are read in order, frame after frame: the tracker's window (`obj-tracked`)
     // spans an episode's recorded frames, and each episode's sim time starting again at 0
     // resets it.
@@ -138,6 +149,7 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         input_px,
         target_px,
         (data.labels.word(), &labeler),
+        (&pose_names, &poser),
         |n, p| {
             bar.set_position(n as u64);
             bar.set_message(
@@ -158,6 +170,50 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         t0.elapsed().as_secs_f64()
     );
     Ok(Cache::open(&dir)?)
+}
+
+/// The kitchen layout of the pose estimator's vector, for the scene of `data`.
+pub fn pose_layout(data: &DataArgs) -> Result<dpdl_kitchen::pose_estimate::PoseLayout> {
+    let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
+        .with_context(|| format!("--scene {}", data.scene.display()))?;
+    Ok(dpdl_kitchen::pose_estimate::PoseLayout::new(scene))
+}
+
+/// What makes a frame's pose-estimation targets: the layout and the arm's kinematics.
+struct PoseTargets {
+    layout: dpdl_kitchen::pose_estimate::PoseLayout,
+    panda: dpdl_kitchen::Panda,
+}
+
+impl PoseTargets {
+    fn new(data: &DataArgs) -> Result<Self> {
+        let layout = pose_layout(data)?;
+        let urdf = layout.scene().urdf_path();
+        let panda = dpdl_kitchen::Panda::load(&urdf)
+            .with_context(|| format!("loading the robot {}", urdf.display()))?;
+        Ok(Self { layout, panda })
+    }
+
+    /// The targets of sample `s` (labels in the episode's fact order `facts`; the
+    /// detections are its `obj-detected` labels), `None` without the tick's truth.
+    fn of(
+        &self,
+        s: &dpdl_dataset::Sample<'_>,
+        labels: &[bool],
+        facts: &[String],
+    ) -> Option<Vec<f32>> {
+        let (js, wt) = s.truth?;
+        let detected: Vec<bool> = (self.layout.scene().objects.iter())
+            .map(|o| {
+                let name = format!("(obj-detected {})", o.name);
+                facts
+                    .iter()
+                    .position(|f| *f == name)
+                    .is_some_and(|i| labels.get(i) == Some(&true))
+            })
+            .collect();
+        self.layout.targets(&self.panda, js, wt, &detected)
+    }
 }
 
 /// `--labels truth`: the fact table that labels each frame from its recorded truth

@@ -51,6 +51,16 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
             architecture = architecture.single(facts);
             task_goals = goals_of(&a.config, &cache)?;
         }
+        ModelKind::Pose => {
+            if cache.header.pose.is_empty() {
+                return Err(Refused::new(
+                    "dpdl-train pose: the cache has no pose targets (they come from the recorded truth: --labels truth)",
+                )
+                .into());
+            }
+            let binary = pose_layout(&a.data)?.binary();
+            architecture = architecture.pose(cache.header.pose.len(), binary);
+        }
     }
     if a.residual {
         if !kind.predicts_joints() {
@@ -150,6 +160,7 @@ pub fn fine_tune_from(
                 ModelKind::Perception => m.check_facts(&cache.header.facts, dir),
                 ModelKind::Motion => m.check_operators(&cache.header.operators, dir),
                 ModelKind::Single => m.check_facts(&cache.header.facts, dir),
+                ModelKind::Pose => m.check_facts(&cache.header.pose, dir),
             }
             .map_err(|e| Refused::new(e.to_string()))?;
             if m.architecture != *architecture {
@@ -231,6 +242,8 @@ impl TrainProgress {
                 bar.set_position(step as u64);
                 let main = if loss.joints > 0.0 {
                     format!("joints {:.4}", loss.joints)
+                } else if loss.pose > 0.0 {
+                    format!("pose {:.4} detections {:.4}", loss.pose, loss.pred)
                 } else {
                     format!("pred {:.4}", loss.pred)
                 };
@@ -264,6 +277,20 @@ impl TrainProgress {
                         m.arm_mean_abs_rad,
                         r.samples_per_s,
                         ops.join(", ")
+                    )
+                } else if let Some(p) = &r.validation.pose {
+                    let entries: Vec<String> = (p.per_entry.iter())
+                        .map(|e| format!("{} {:.3}", e.entry, e.mean_abs))
+                        .collect();
+                    format!(
+                        "epoch {}: train loss {:.4}, validation loss {:.4}, pose mean |error| {:.4}, detections right {:.4}, {:.1} samples/s; per entry: {}",
+                        r.epoch,
+                        r.train.total,
+                        r.validation.loss.total,
+                        p.regression_mean_abs,
+                        p.detection_accuracy,
+                        r.samples_per_s,
+                        entries.join(", ")
                     )
                 } else {
                     format!(

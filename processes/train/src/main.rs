@@ -34,6 +34,7 @@ fn main() -> std::process::ExitCode {
         Command::Perception(a) => fit::train_model(a, ModelKind::Perception),
         Command::Motion(a) => fit::train_model(a, ModelKind::Motion),
         Command::Single(a) => fit::train_model(a, ModelKind::Single),
+        Command::Pose(a) => fit::train_model(a, ModelKind::Pose),
         Command::Evaluate {
             model,
             data,

@@ -44,16 +44,25 @@ pub fn ship(
     let (facts, operators) = match kind {
         ModelKind::Motion => (Vec::new(), cache.header.operators.clone()),
         ModelKind::Perception | ModelKind::Single => (cache.header.facts.clone(), Vec::new()),
+        // The pose estimator's `facts` are its output entries.
+        ModelKind::Pose => (cache.header.pose.clone(), Vec::new()),
     };
-    let metrics = match &best.validation.motion {
-        Some(m) => serde_json::json!({
+    let metrics = match (&best.validation.motion, &best.validation.pose) {
+        (_, Some(p)) => serde_json::json!({
+            "validation_regression_mean_abs": p.regression_mean_abs,
+            "validation_detection_accuracy": p.detection_accuracy,
+            "validation_per_entry": p.per_entry,
+            "validation_loss": best.validation.loss,
+            "validation_samples": best.validation.frames,
+        }),
+        (Some(m), _) => serde_json::json!({
             "validation_arm_mean_abs_rad": m.arm_mean_abs_rad,
             "validation_per_joint_abs": m.per_joint_abs,
             "validation_per_operator": m.per_operator,
             "validation_loss": best.validation.loss,
             "validation_samples": best.validation.frames,
         }),
-        None => serde_json::json!({
+        (None, None) => serde_json::json!({
             "validation_accuracy": best.validation.accuracy,
             "validation_mean_f1": best.validation.mean_f1,
             "validation_frame_accuracy": best.validation.frame_accuracy,
