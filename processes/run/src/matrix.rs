@@ -451,7 +451,7 @@ perception = "oracle"
 motion = "expert"
 [[columns]]
 name = "B"
-perception = "pose"
+perception = "posecnn"
 motion = "expert"
 [[rows]]
 label = "Pick"
@@ -533,7 +533,7 @@ columns = ["A"]
         let m = matrix();
         let unavailable = vec![Unavailable {
             column: "B".into(),
-            why: "no perception backend `pose` in this build".into(),
+            why: "no perception backend `posecnn` in this build".into(),
         }];
         Report {
             cells: cells(&m, &unavailable, &episodes),

@@ -90,7 +90,7 @@ fn a_matrix_run_in_two_shards_and_merged_gives_the_table_of_the_whole_run() {
     // Two rows of the Oracle over 2 scenes each; the column this build cannot run is
     // said, not counted.
     assert_eq!(ends(&w).len(), 4);
-    assert!(table(&whole_out).contains("n/a: Pose estimation: no perception backend `pose`"));
+    assert!(table(&whole_out).contains("n/a: PoseCNN: no perception backend `posecnn`"));
     let svg = std::fs::read_to_string(&figure).unwrap();
     assert!(svg.contains("<svg") && svg.contains("Pick Sugar"), "{svg}");
 
