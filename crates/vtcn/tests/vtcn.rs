@@ -131,6 +131,15 @@ fn data(name: &str, episodes: u64) -> (PathBuf, Vec<PathBuf>) {
 
 /// A 32 px cache of `files` (one group, their recorded labels) in `dir/cache`.
 fn build_cache(files: &[PathBuf], dir: &Path) -> cache::CacheHeader {
+    build_cache_with_poses(files, dir, (&[], &cache::no_poses))
+}
+
+/// The same with the pose targets `poses` makes.
+fn build_cache_with_poses(
+    files: &[PathBuf],
+    dir: &Path,
+    poses: (&[String], cache::PoseLabeler),
+) -> cache::CacheHeader {
     let grouped: Vec<(PathBuf, usize)> = files.iter().map(|f| (f.clone(), 0)).collect();
     cache::build(
         &grouped,
@@ -138,7 +147,7 @@ fn build_cache(files: &[PathBuf], dir: &Path) -> cache::CacheHeader {
         32,
         16,
         ("recorded", &cache::recorded_labels),
-        (&[], &cache::no_poses),
+        poses,
         |_, _| {},
     )
     .unwrap()
@@ -509,23 +518,13 @@ fn square_share(s: &dpdl_dataset::Sample<'_>) -> Option<f32> {
 #[test]
 fn a_tiny_pose_model_learns_where_the_square_is_and_whether_it_is_left() {
     let (dir, files) = data("pose", 6);
-    let grouped: Vec<(PathBuf, usize)> = files.iter().map(|f| (f.clone(), 0)).collect();
     let names = ["square.x".to_string(), "square.left".to_string()];
     // The pose of every frame but each episode's first (left NaN: no truth there).
     let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
         let t = s.frames.last()?.header.header.sim_time_ns;
         (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
     };
-    cache::build(
-        &grouped,
-        dir.join("cache"),
-        32,
-        16,
-        ("recorded", &cache::recorded_labels),
-        (&names, &poser),
-        |_, _| {},
-    )
-    .unwrap();
+    build_cache_with_poses(&files, &dir, (&names, &poser));
     let c = Cache::open(dir.join("cache")).unwrap();
     assert_eq!(c.header.pose, names);
     let first = c.frame(0);

@@ -50,6 +50,21 @@ pub struct FrameInput<'a> {
     pub joints: &'a JointState,
 }
 
+impl FrameInput<'_> {
+    /// The frame as a network's predictor takes it.
+    fn network_input(&self) -> dpdl_vtcn::FrameIn<'_> {
+        let h = self.header;
+        dpdl_vtcn::FrameIn {
+            rgb: self.rgb,
+            width: h.width as usize,
+            height: h.height as usize,
+            stride: h.row_stride_bytes as usize,
+            joints: &self.joints.position,
+            sim_time_ns: h.header.sim_time_ns,
+        }
+    }
+}
+
 /// A perception backend. The oracle alone takes the sim's privileged world truth; every
 /// other backend is a [`Learned`] one, whose input is the frame alone.
 pub enum Backend {
@@ -146,15 +161,7 @@ impl Learned for Vtcn {
     }
 
     fn predicates(&mut self, frame: &FrameInput) -> Vec<f32> {
-        let h = frame.header;
-        self.predictor.predict(&dpdl_vtcn::FrameIn {
-            rgb: frame.rgb,
-            width: h.width as usize,
-            height: h.height as usize,
-            stride: h.row_stride_bytes as usize,
-            joints: &frame.joints.position,
-            sim_time_ns: h.header.sim_time_ns,
-        })
+        self.predictor.predict(&frame.network_input())
     }
 }
 
@@ -206,14 +213,7 @@ impl Learned for PoseEstimation {
 
     fn predicates(&mut self, frame: &FrameInput) -> Vec<f32> {
         let h = frame.header;
-        let v = self.predictor.predict_pose(&dpdl_vtcn::FrameIn {
-            rgb: frame.rgb,
-            width: h.width as usize,
-            height: h.height as usize,
-            stride: h.row_stride_bytes as usize,
-            joints: &frame.joints.position,
-            sim_time_ns: h.header.sim_time_ns,
-        });
+        let v = self.predictor.predict_pose(&frame.network_input());
         let estimate = self.layout.decode(&v);
         let state = EstimatedState::new(self.layout.scene(), &self.panda, &estimate, frame.joints);
         // A detection stands for the whole frame's pixels: the tracker's threshold is met.

@@ -86,6 +86,43 @@ fn start_perception(
     (child, err, line)
 }
 
+/// [`start_perception`] with `--backend backend --model model`.
+fn start_with_model(
+    cfg: &std::path::Path,
+    backend: &str,
+    model: &std::path::Path,
+) -> (
+    std::process::Child,
+    std::io::BufReader<std::process::ChildStderr>,
+    String,
+) {
+    start_perception(
+        cfg,
+        &[
+            "--backend".as_ref(),
+            backend.as_ref(),
+            "--model".as_ref(),
+            model.as_os_str(),
+        ],
+    )
+}
+
+/// `dpdl-perception --backend backend --model model`, which must refuse to start (exit
+/// 1): its stderr.
+fn refused_at_start(cfg: &std::path::Path, backend: &str, model: &std::path::Path) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+        .args(["--backend", backend, "--model"])
+        .arg(model)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--scene")
+        .arg(root().join("config/kitchen.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// The predicate state answering frame `frame_seq`, waiting up to `limit_s`.
 fn answer(
     pipeline: &Pipeline,
@@ -312,16 +349,7 @@ fn vtcn_answers(
         seg: _,
         predicates,
     } = TestSim::new(&prefix);
-    let model = dir.join("model");
-    let (mut child, _stderr, line) = start_perception(
-        &cfg,
-        &[
-            "--backend".as_ref(),
-            "vtcn".as_ref(),
-            "--model".as_ref(),
-            model.as_os_str(),
-        ],
-    );
+    let (mut child, _stderr, line) = start_with_model(&cfg, "vtcn", &dir.join("model"));
     assert!(line.contains("backend vtcn"), "{line}");
     let mut answers = Vec::new();
     for k in 0..4u64 {
@@ -375,20 +403,8 @@ fn the_vtcn_backend_sees_pixels_and_joints_only() {
     let mut other = names.clone();
     other.swap(0, 1);
     tiny_model(&dir.join("other"), other.clone());
-    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
-        .args(["--backend", "vtcn", "--model"])
-        .arg(dir.join("other"))
-        .arg("--config")
-        .arg(config_for(&format!(
-            "dpdl-test-{}-vtcn-other",
-            std::process::id()
-        )))
-        .arg("--scene")
-        .arg(root().join("config/kitchen.toml"))
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let cfg = config_for(&format!("dpdl-test-{}-vtcn-other", std::process::id()));
+    let err = refused_at_start(&cfg, "vtcn", &dir.join("other"));
     assert!(err.contains(&dpdl_vtcn::facts_hash(&other)), "{err}");
     assert!(err.contains(&dpdl_vtcn::facts_hash(&names)), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -450,16 +466,7 @@ fn the_pose_backend_reads_its_estimate_with_the_ground_truth_code() {
     let prefix = format!("dpdl-test-{}-pose", std::process::id());
     let cfg = config_for(&prefix);
     let sim = TestSim::new(&prefix);
-    let model_dir = dir.join("model");
-    let (mut child, _stderr, line) = start_perception(
-        &cfg,
-        &[
-            "--backend".as_ref(),
-            "pose".as_ref(),
-            "--model".as_ref(),
-            model_dir.as_os_str(),
-        ],
-    );
+    let (mut child, _stderr, line) = start_with_model(&cfg, "pose", &dir.join("model"));
     assert!(line.contains("backend pose"), "{line}");
     for k in 0..3u64 {
         let mut js = js;
@@ -487,17 +494,7 @@ fn the_pose_backend_reads_its_estimate_with_the_ground_truth_code() {
 
     // A V-TCN's directory is not a pose estimator's.
     tiny_model(&dir.join("vtcn"), names);
-    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
-        .args(["--backend", "pose", "--model"])
-        .arg(dir.join("vtcn"))
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--scene")
-        .arg(root().join("config/kitchen.toml"))
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused_at_start(&cfg, "pose", &dir.join("vtcn"));
     assert!(err.contains("not a pose estimator"), "{err}");
     let _ = std::fs::remove_file(&cfg);
     let _ = std::fs::remove_dir_all(&dir);
