@@ -489,21 +489,9 @@ fn a_tiny_residual_single_model_learns_the_joints_from_the_goal_alone() {
     // Its manifest names the goal's fact table; a predictor answers for a goal.
     let arch = state.options.architecture.clone();
     assert_eq!(arch.fact_table_len(), facts().len());
-    let mut model = Vtcn::new(&arch, &dpdl_vtcn::device());
-    load_weights(&mut model, &dir.join("run").join("best.bpk")).unwrap();
-    let mut p = Predictor::new(model, dpdl_vtcn::device(), 0.2);
+    let mut p = best_predictor(&arch, &dir.join("run"));
     let (rgb, _, _) = image(0, 0);
-    let q = p.predict_for_goal(
-        &FrameIn {
-            rgb: &rgb,
-            width: W as usize,
-            height: W as usize,
-            stride: 3 * W as usize,
-            joints: &[0.0; 9],
-            sim_time_ns: 0,
-        },
-        &[true, false],
-    );
+    let q = p.predict_for_goal(&first_frame(&rgb), &[true, false]);
     assert!(q.iter().all(|v| v.is_finite()), "{q:?}");
 }
 
@@ -557,19 +545,28 @@ fn a_tiny_pose_model_learns_where_the_square_is_and_whether_it_is_left() {
     };
     assert!(train::train(&c, &dir.join("wrong"), &wrong, false, &mut |_| {}).is_err());
     // At run time: the regressed entry as it is, the detection as a probability.
-    let arch = state.options.architecture.clone();
-    let mut model = Vtcn::new(&arch, &dpdl_vtcn::device());
-    load_weights(&mut model, &dir.join("run").join("best.bpk")).unwrap();
-    let mut p = Predictor::new(model, dpdl_vtcn::device(), 0.2);
+    let mut p = best_predictor(&state.options.architecture, &dir.join("run"));
     let (rgb, _, _) = image(0, 3);
-    let v = p.predict_pose(&FrameIn {
-        rgb: &rgb,
+    let v = p.predict_pose(&first_frame(&rgb));
+    assert_eq!(v.len(), 2);
+    assert!(v[0].is_finite() && (0.0..=1.0).contains(&v[1]), "{v:?}");
+}
+
+/// A predictor over the best weights of the training run in `run`.
+fn best_predictor(arch: &VtcnConfig, run: &Path) -> Predictor {
+    let mut model = Vtcn::new(arch, &dpdl_vtcn::device());
+    load_weights(&mut model, &run.join("best.bpk")).unwrap();
+    Predictor::new(model, dpdl_vtcn::device(), 0.2)
+}
+
+/// A synthetic episode's frame `rgb` at time 0, the joints at zero.
+fn first_frame(rgb: &[u8]) -> FrameIn<'_> {
+    FrameIn {
+        rgb,
         width: W as usize,
         height: W as usize,
         stride: 3 * W as usize,
         joints: &[0.0; 9],
         sim_time_ns: 0,
-    });
-    assert_eq!(v.len(), 2);
-    assert!(v[0].is_finite() && (0.0..=1.0).contains(&v[1]), "{v:?}");
+    }
 }
