@@ -104,16 +104,24 @@ impl Tracker {
     /// The sightings of a frame taken at `sim_time_ns` whose `width` x `height` pixels
     /// show `visible_px` pixels of each object (scene order, as [`visible_pixels`] counts).
     pub fn see(&mut self, sim_time_ns: u64, visible_px: &[u32], frame_px: usize) -> Sightings {
+        let min_px = self.min_fraction * frame_px as f64;
+        let detected: Vec<bool> = (0..self.last_seen_ns.len())
+            .map(|k| (visible_px.get(k)).is_some_and(|&n| n > 0 && n as f64 >= min_px))
+            .collect();
+        self.see_detections(sim_time_ns, &detected)
+    }
+
+    /// The sightings of a frame taken at `sim_time_ns` in which each object (scene order)
+    /// was detected or not by other means (a pose estimator's detections); missing entries
+    /// are not detected.
+    pub fn see_detections(&mut self, sim_time_ns: u64, detected: &[bool]) -> Sightings {
         if self.last_frame_ns.is_some_and(|t| sim_time_ns < t) {
             self.reset();
         }
         self.last_frame_ns = Some(sim_time_ns);
-        let min_px = self.min_fraction * frame_px as f64;
         let mut s = Sightings::default();
         for (k, last) in self.last_seen_ns.iter_mut().enumerate() {
-            let detected = visible_px
-                .get(k)
-                .is_some_and(|&n| n > 0 && n as f64 >= min_px);
+            let detected = detected.get(k) == Some(&true);
             if detected {
                 *last = Some(sim_time_ns);
             }

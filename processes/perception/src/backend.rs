@@ -216,12 +216,7 @@ impl Learned for PoseEstimation {
         let v = self.predictor.predict_pose(&frame.network_input());
         let estimate = self.layout.decode(&v);
         let state = EstimatedState::new(self.layout.scene(), &self.panda, &estimate, frame.joints);
-        // A detection stands for the whole frame's pixels: the tracker's threshold is met.
-        let frame_px = h.width as usize * h.height as usize;
-        let px: Vec<u32> = (estimate.detected.iter())
-            .map(|&d| if d { frame_px as u32 } else { 0 })
-            .collect();
-        let seen = self.tracker.see(h.header.sim_time_ns, &px, frame_px);
+        let seen = (self.tracker).see_detections(h.header.sim_time_ns, &estimate.detected);
         (self.facts.eval(&state.observation(Some(&seen))).into_iter())
             .map(|v| if v { 1.0 } else { 0.0 })
             .collect()

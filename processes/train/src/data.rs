@@ -94,11 +94,10 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
     }
     let dir = cache_dir(data, input_px);
     // The pose estimator's targets come from the recorded truth, beside its labels.
-    let poses = match data.labels {
-        Labels::Truth => Some(PoseTargets::new(data)?),
-        Labels::Recorded => None,
+    let pose_names = match data.labels {
+        Labels::Truth => pose_layout(data)?.names(),
+        Labels::Recorded => Vec::new(),
     };
-    let pose_names = poses.as_ref().map_or(Vec::new(), |p| p.layout.names());
     if let Ok(c) = Cache::open(&dir)
         && c.header.episodes.len() == files.len()
         && c.header.target_px == target_px
@@ -108,10 +107,13 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         return Ok(c);
     }
     let truth = truth_table(data, &files)?;
-    let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
+    let poses = (truth.as_ref())
+        .map(|(_, facts)| PoseTargets::new(data, facts))
+        .transpose()?;
     let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
-        poses.as_ref().and_then(|p| p.of(s, labels, &facts))
+        poses.as_ref().and_then(|p| p.of(s, labels))
     };
+    let truth = truth.map(|(table, _)| table);
     // Episodes are read in order, frame after frame: the tracker's window (`obj-tracked`)
     // spans an episode's recorded frames, and each episode's sim time starting again at 0
     // resets it.
@@ -179,57 +181,63 @@ pub fn pose_layout(data: &DataArgs) -> Result<dpdl_kitchen::pose_estimate::PoseL
     Ok(dpdl_kitchen::pose_estimate::PoseLayout::new(scene))
 }
 
-/// What makes a frame's pose-estimation targets: the layout and the arm's kinematics.
+/// What makes a frame's pose-estimation targets: the layout, the arm's kinematics and
+/// where each object's `obj-detected` label is in the episodes' fact order.
 struct PoseTargets {
     layout: dpdl_kitchen::pose_estimate::PoseLayout,
     panda: dpdl_kitchen::Panda,
+    detected_label: Vec<Option<usize>>,
 }
 
 impl PoseTargets {
-    fn new(data: &DataArgs) -> Result<Self> {
+    /// For episodes whose facts are `facts` (wire order).
+    fn new(data: &DataArgs, facts: &[String]) -> Result<Self> {
         let layout = pose_layout(data)?;
         let urdf = layout.scene().urdf_path();
         let panda = dpdl_kitchen::Panda::load(&urdf)
             .with_context(|| format!("loading the robot {}", urdf.display()))?;
-        Ok(Self { layout, panda })
-    }
-
-    /// The targets of sample `s` (labels in the episode's fact order `facts`; the
-    /// detections are its `obj-detected` labels), `None` without the tick's truth.
-    fn of(
-        &self,
-        s: &dpdl_dataset::Sample<'_>,
-        labels: &[bool],
-        facts: &[String],
-    ) -> Option<Vec<f32>> {
-        let (js, wt) = s.truth?;
-        let detected: Vec<bool> = (self.layout.scene().objects.iter())
+        let detected_label = (layout.scene().objects.iter())
             .map(|o| {
                 let name = format!("(obj-detected {})", o.name);
-                facts
-                    .iter()
-                    .position(|f| *f == name)
-                    .is_some_and(|i| labels.get(i) == Some(&true))
+                facts.iter().position(|f| *f == name)
             })
+            .collect();
+        Ok(Self {
+            layout,
+            panda,
+            detected_label,
+        })
+    }
+
+    /// The targets of sample `s` (the detections are its `obj-detected` `labels`), `None`
+    /// without the tick's truth.
+    fn of(&self, s: &dpdl_dataset::Sample<'_>, labels: &[bool]) -> Option<Vec<f32>> {
+        let (js, wt) = s.truth?;
+        let detected: Vec<bool> = (self.detected_label.iter())
+            .map(|i| i.is_some_and(|i| labels.get(i) == Some(&true)))
             .collect();
         self.layout.targets(&self.panda, js, wt, &detected)
     }
 }
 
-/// `--labels truth`: the fact table that labels each frame from its recorded truth
-/// (`None`: the recorded labels are used).
-pub fn truth_table(data: &DataArgs, files: &[(PathBuf, usize)]) -> Result<Option<FactTable>> {
+/// `--labels truth`: the fact table that labels each frame from its recorded truth, and
+/// the episodes' fact names it was made from (`None`: the recorded labels are used).
+pub fn truth_table(
+    data: &DataArgs,
+    files: &[(PathBuf, usize)],
+) -> Result<Option<(FactTable, Vec<String>)>> {
     Ok(match data.labels {
         Labels::Truth => {
             let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
                 .with_context(|| format!("--scene {}", data.scene.display()))?;
             let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
-            Some(FactTable::from_names(scene, &facts).with_context(|| {
+            let table = FactTable::from_names(scene, &facts).with_context(|| {
                 format!(
                     "labelling the facts of {} from the truth",
                     files[0].0.display()
                 )
-            })?)
+            })?;
+            Some((table, facts))
         }
         Labels::Recorded => None,
     })
