@@ -134,6 +134,8 @@ def check(uri):
                 p = json.loads(payload)
                 out["predicates"] = {"facts": len(p["facts"]), "true": p["true"]}
         # Unsubscribed, no more images: what is already on its way is read for 1 s first.
+        # Time messages are counted here too: the server sends them on its control queue,
+        # apart from the data, so the first image may overtake the first one.
         ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [1]}))
         images_after = 0
         for settling in (True, False):
@@ -143,7 +145,9 @@ def check(uri):
                     msg = ws.recv(timeout=max(0.05, end - time.monotonic()))
                 except TimeoutError:
                     break
-                if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA and not settling:
+                if isinstance(msg, bytes) and msg[0] == TIME:
+                    out["time_messages"] += 1
+                elif isinstance(msg, bytes) and msg[0] == MESSAGE_DATA and not settling:
                     images_after += struct.unpack_from("<I", msg, 1)[0] == 1
         out["images_after_unsubscribe"] = images_after
     print(json.dumps(out))
