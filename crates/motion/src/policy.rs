@@ -28,6 +28,10 @@ pub struct CameraFrame<'a> {
     pub stride: usize,
     /// The frame's sim time, ns since the episode's reset.
     pub sim_time_ns: u64,
+    /// The joint positions of the frame's own tick (wire order), which a learned policy
+    /// was trained to see beside it; in real time the newest joint state is a few ticks
+    /// later than the newest frame (the render's latency).
+    pub joints: &'a [f64; 9],
 }
 
 /// What a policy sees at one control tick.

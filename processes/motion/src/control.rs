@@ -116,6 +116,8 @@ impl Motion<'_> {
             (None, _) => PolicyInput::with_truth(&obs),
             (Some(_), frame) => PolicyInput::learned(
                 &js.position,
+                // A frame whose tick's state is already gone (never, at 0.5 s of states)
+                // goes with the newest joints.
                 frame.as_ref().map(|f| {
                     let h = f.header();
                     CameraFrame {
@@ -124,6 +126,9 @@ impl Motion<'_> {
                         height: h.height as usize,
                         stride: (h.row_stride_bytes as usize).max(3 * h.width as usize),
                         sim_time_ns: h.header.sim_time_ns,
+                        joints: (self.inputs)
+                            .joints_at(h.header.trace.sim_tick)
+                            .unwrap_or(&js.position),
                     }
                 }),
             ),

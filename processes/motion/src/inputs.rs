@@ -12,6 +12,7 @@ use dpdl_rt::{
 use shm_types::{
     ImageEncoding, JointState, OperatorCommand, OperatorStatus, PredicateState, WorldTruth, topic,
 };
+use std::collections::VecDeque;
 
 /// The services motion reads, opened where the graph says (`[roles.motion] reads`).
 pub struct Ports {
@@ -37,6 +38,10 @@ impl Ports {
     }
 }
 
+/// Joint states kept for pairing frames with their tick's joints: 0.53 s at 120 Hz, far
+/// beyond a frame's render latency.
+const RECENT_JOINT_STATES: usize = 64;
+
 /// A decision as motion tells one from the next (status, operator, plan epoch,
 /// disturbance): a new one is acted on between ticks.
 pub type DecisionKey = (u32, u32, u64, u64);
@@ -46,6 +51,9 @@ pub struct Inputs<'a> {
     pub ports: &'a Ports,
     operators: &'a OperatorTable,
     pub joints: Option<JointState>,
+    /// The latest joint states, oldest first (`RECENT_JOINT_STATES` of them): a frame is
+    /// shown to a learned policy beside the joints of its own tick.
+    recent: VecDeque<JointState>,
     pub truth: Option<WorldTruth>,
     pub operator: Option<OperatorCommand>,
     /// The newest RGB frame of the camera's, still in shared memory (learned policies
@@ -74,6 +82,7 @@ impl<'a> Inputs<'a> {
             ports,
             operators,
             joints: None,
+            recent: VecDeque::with_capacity(RECENT_JOINT_STATES),
             truth: None,
             operator: None,
             frame: None,
@@ -89,7 +98,15 @@ impl<'a> Inputs<'a> {
     pub fn drain(&mut self) -> Result<()> {
         let p = self.ports;
         let mut joints = None;
-        if p.joint_states.drain(|j| joints = Some(*j))? > 0 {
+        let recent = &mut self.recent;
+        let arrived = p.joint_states.drain(|j| {
+            if recent.len() == RECENT_JOINT_STATES {
+                recent.pop_front();
+            }
+            recent.push_back(*j);
+            joints = Some(*j);
+        })?;
+        if arrived > 0 {
             self.joints = joints;
             self.watchdog.fed(Stream::JointState, monotonic_ns());
         }
@@ -118,6 +135,13 @@ impl<'a> Inputs<'a> {
             self.watchdog.fed(Stream::Predicates, monotonic_ns());
         }
         Ok(())
+    }
+
+    /// The joint positions of sim tick `tick`, while it is among the latest states.
+    pub fn joints_at(&self, tick: u64) -> Option<&[f64; 9]> {
+        (self.recent.iter().rev())
+            .find(|j| j.header.trace.sim_tick == tick)
+            .map(|j| &j.position)
     }
 
     /// Keeps the newest RGB frame of the camera's size; others are refused and counted.

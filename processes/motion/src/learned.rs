@@ -38,6 +38,34 @@ pub struct VtcnPolicy {
     spacing_ns: u64,
     /// Wall time of each query (encoder pass and head), said when the process stops.
     inference: dpdl_rt::LatencyHistogram,
+    /// `--query-log`: one JSON line per query.
+    log: Option<QueryLog>,
+}
+
+/// Every query of the network, one JSON line each (`--query-log FILE`): the frame's sim
+/// time, the condition (operator or task), the joints it was shown and what it answered,
+/// before and after the clamp onto the limits. What a run's policy was asked and said,
+/// to set beside the training data or the expert's goals.
+pub struct QueryLog {
+    out: std::io::LineWriter<std::fs::File>,
+}
+
+impl QueryLog {
+    pub fn create(path: &Path) -> Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("creating the query log {}", path.display()))?;
+        Ok(Self {
+            out: std::io::LineWriter::new(file),
+        })
+    }
+
+    fn write(&mut self, query: serde_json::Value) {
+        use std::io::Write;
+        // A full disk must not stop the arm: the log is for reading afterwards.
+        if let Err(e) = writeln!(self.out, "{query}") {
+            eprintln!("dpdl-motion: query log: {e}");
+        }
+    }
 }
 
 impl VtcnPolicy {
@@ -102,7 +130,14 @@ impl VtcnPolicy {
             last_query_ns: None,
             spacing_ns,
             inference: dpdl_rt::LatencyHistogram::new(),
+            log: None,
         }
+    }
+
+    /// Logs every query into `log`.
+    pub fn with_log(mut self, log: Option<QueryLog>) -> Self {
+        self.log = log;
+        self
     }
 
     /// `q` with the values just beyond a limit put on it.
@@ -163,23 +198,34 @@ impl Policy for VtcnPolicy {
             width: cam.width,
             height: cam.height,
             stride: cam.stride,
-            joints: input.joints,
+            joints: cam.joints,
             sim_time_ns: t,
         };
         let t0 = std::time::Instant::now();
-        let q = match &self.condition {
+        let (q, index) = match &self.condition {
             Condition::Operator(operators) => {
                 let name = op.to_string();
                 let index = (operators.iter().position(|o| *o == name))
                     .ok_or(PolicyError::UnknownToModel(name))?;
-                self.predictor.predict_target(&frame, index)
+                (self.predictor.predict_target(&frame, index), Some(index))
             }
-            Condition::Goal(goal) => self.predictor.predict_for_goal(&frame, goal),
+            Condition::Goal(goal) => (self.predictor.predict_for_goal(&frame, goal), None),
         };
         self.inference.record_ns(t0.elapsed().as_nanos() as u64);
         self.last_query_ns = Some(t);
+        let goal = self.clamped(q);
+        if let Some(log) = self.log.as_mut() {
+            log.write(serde_json::json!({
+                "sim_time_ns": t,
+                "operator": op.to_string(),
+                "operator_index": index,
+                "joints": frame.joints,
+                "predicted": q,
+                "goal": goal,
+            }));
+        }
         Ok(Some(vec![Waypoint {
-            joints: self.clamped(q),
+            joints: goal,
             what: "the learned goal",
         }]))
     }

@@ -60,6 +60,10 @@ struct Cli {
     /// CPU threads of a learned policy (on 2 cores the sim and its renderer need the other).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// A learned policy: write every query of the network (the frame's sim time, the
+    /// operator, the joints shown, the answer) to FILE, one JSON object a line.
+    #[arg(long, value_name = "FILE")]
+    query_log: Option<std::path::PathBuf>,
     /// Lockstep: longest wait for the decision answering a frame before holding, s
     /// (keep it below the sim's own lockstep timeout).
     #[arg(long, default_value_t = 2.0)]
@@ -97,21 +101,30 @@ fn run(cli: &Cli) -> Result<()> {
     let model_dir = |shipped: &str| {
         (cli.model.clone()).unwrap_or_else(|| config.resolve(std::path::Path::new(shipped)))
     };
+    let query_log = match &cli.query_log {
+        Some(path) if learned => Some(learned::QueryLog::create(path)?),
+        Some(_) => {
+            let why = "--query-log: only a learned policy (vtcn, single) is queried";
+            return Err(dpdl_rt::Refused::new(why).into());
+        }
+        None => None,
+    };
     let controller = Controller::new(Executor::new(
         match policy {
             PolicyKind::Expert => Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
             PolicyKind::Vtcn => {
                 let names: Vec<String> = ground.ops.iter().map(|o| o.to_string()).collect();
                 let dir = model_dir(SHIPPED_MODEL);
-                Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?)
+                Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?.with_log(query_log))
             }
             PolicyKind::Single => {
                 let facts: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
                 let dir = model_dir(SHIPPED_SINGLE);
                 let goal = ground.goal_bits();
-                Box::new(learned::VtcnPolicy::open_single(
-                    &dir, &facts, goal, limits,
-                )?)
+                Box::new(
+                    learned::VtcnPolicy::open_single(&dir, &facts, goal, limits)?
+                        .with_log(query_log),
+                )
             }
         },
         limits,

@@ -40,6 +40,10 @@ struct Cli {
     /// world truth each (waits at most 30 s).
     #[arg(long, default_value_t = 1)]
     wait_subscribers: usize,
+    /// Publish each camera frame this long after its tick's joint state and truth, s (its
+    /// headers unchanged), as the live renderer's latency does; 0: right after them.
+    #[arg(long, default_value_t = 0.0)]
+    frame_latency_s: f64,
     /// Publish every world truth with its header alone (object, handle and hand poses,
     /// drawer and gripper openings zeroed, nothing attached): what a backend that claims not
     /// to read the truth is checked against.
@@ -61,7 +65,10 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let ep = Episode::open(&cli.file)?;
 
-    let events = schedule(&ep);
+    if !(0.0..=10.0).contains(&cli.frame_latency_s) {
+        bail!("--frame-latency-s must be between 0 and 10 s");
+    }
+    let events = schedule(&ep, (cli.frame_latency_s * 1e9).round() as u64);
     let Some(t0) = events.first().map(|e| e.0) else {
         bail!(
             "{}: nothing to replay (no joint states, truths or frames)",

@@ -12,8 +12,9 @@ pub enum Event<'a> {
 
 /// Everything to publish as (sim time, order within a tick, event), in the order the sim
 /// published it: a tick's joint state and truth first, then its frame's RGB, depth and
-/// segmentation.
-pub fn schedule(ep: &Episode) -> Vec<(u64, u8, Event<'_>)> {
+/// segmentation. With `frame_latency_ns` each frame's images go out that much later than
+/// its tick's state (their headers unchanged), as a live renderer's do.
+pub fn schedule(ep: &Episode, frame_latency_ns: u64) -> Vec<(u64, u8, Event<'_>)> {
     // (sim time, order within a tick, event): state first, then the frame's images.
     let mut events: Vec<(u64, u8, Event)> = Vec::new();
     for j in &ep.joint_states {
@@ -23,7 +24,7 @@ pub fn schedule(ep: &Episode) -> Vec<(u64, u8, Event<'_>)> {
         events.push((t.header.sim_time_ns, 1, Event::Truth(t)));
     }
     for f in &ep.frames {
-        let t = f.header.header.sim_time_ns;
+        let t = f.header.header.sim_time_ns + frame_latency_ns;
         events.push((t, 2, Event::Image(ImageKind::Rgb, f.header, &f.rgb)));
         let with = |encoding| {
             let mut h = ImageHeader::packed(f.header.width, f.header.height, encoding);
