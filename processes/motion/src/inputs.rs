@@ -98,12 +98,15 @@ impl<'a> Inputs<'a> {
     pub fn drain(&mut self) -> Result<()> {
         let p = self.ports;
         let mut joints = None;
-        let recent = &mut self.recent;
+        // Only a policy that sees frames needs the states behind the newest.
+        let mut recent = p.camera.is_some().then_some(&mut self.recent);
         let arrived = p.joint_states.drain(|j| {
-            if recent.len() == RECENT_JOINT_STATES {
-                recent.pop_front();
+            if let Some(r) = recent.as_deref_mut() {
+                if r.len() == RECENT_JOINT_STATES {
+                    r.pop_front();
+                }
+                r.push_back(*j);
             }
-            recent.push_back(*j);
             joints = Some(*j);
         })?;
         if arrived > 0 {

@@ -9,7 +9,7 @@
 
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
-use dpdl_test_support::{release_bin as bin, root};
+use dpdl_test_support::{printed, release_bin as bin, root};
 use dpdl_vtcn::{FrameIn, Predictor};
 use shm_types::topic;
 use std::collections::BTreeMap;
@@ -24,8 +24,7 @@ fn run(name: &str, args: &[&str]) -> Option<i32> {
         .args(args)
         .output()
         .unwrap();
-    print!("{}", String::from_utf8_lossy(&out.stdout));
-    eprint!("{}", String::from_utf8_lossy(&out.stderr));
+    printed(&out);
     out.status.code()
 }
 
