@@ -51,9 +51,9 @@ pub struct Inputs<'a> {
     pub ports: &'a Ports,
     operators: &'a OperatorTable,
     pub joints: Option<JointState>,
-    /// The latest joint states, oldest first (`RECENT_JOINT_STATES` of them): a frame is
-    /// shown to a learned policy beside the joints of its own tick.
-    recent: VecDeque<JointState>,
+    /// The latest joint positions by sim tick, oldest first (`RECENT_JOINT_STATES` of
+    /// them): a frame is shown to a learned policy beside the joints of its own tick.
+    recent: VecDeque<(u64, [f64; 9])>,
     pub truth: Option<WorldTruth>,
     pub operator: Option<OperatorCommand>,
     /// The newest RGB frame of the camera's, still in shared memory (learned policies
@@ -105,7 +105,7 @@ impl<'a> Inputs<'a> {
                 if r.len() == RECENT_JOINT_STATES {
                     r.pop_front();
                 }
-                r.push_back(*j);
+                r.push_back((j.header.trace.sim_tick, j.position));
             }
             joints = Some(*j);
         })?;
@@ -143,8 +143,8 @@ impl<'a> Inputs<'a> {
     /// The joint positions of sim tick `tick`, while it is among the latest states.
     pub fn joints_at(&self, tick: u64) -> Option<&[f64; 9]> {
         (self.recent.iter().rev())
-            .find(|j| j.header.trace.sim_tick == tick)
-            .map(|j| &j.position)
+            .find(|(k, _)| *k == tick)
+            .map(|(_, q)| q)
     }
 
     /// Keeps the newest RGB frame of the camera's size; others are refused and counted.
