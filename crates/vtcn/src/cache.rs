@@ -45,6 +45,24 @@ pub fn recorded_labels(s: &dpdl_dataset::Sample<'_>) -> Option<Vec<bool>> {
 /// `pose` order); `None` leaves them NaN (no truth for that tick).
 pub type PoseLabeler<'l> = &'l dyn Fn(&dpdl_dataset::Sample<'_>, &[bool]) -> Option<Vec<f32>>;
 
+/// The low level's targets of one episode's labelled samples (in order, one each): the
+/// joint configuration each frame's operator should end at; `None` leaves the frame out of
+/// the low level's training (its operator field says none).
+pub type Targeter<'l> = &'l dyn Fn(&[dpdl_dataset::Sample<'_>]) -> Vec<Option<[f64; 9]>>;
+
+/// The joints the recording reached when each frame's operator ended (a demonstration's:
+/// where the expert took the arm).
+pub fn reached_targets(samples: &[dpdl_dataset::Sample<'_>]) -> Vec<Option<[f64; 9]>> {
+    samples.iter().map(|s| s.target_joints).collect()
+}
+
+/// The header's word for [`reached_targets`].
+pub const REACHED: &str = "reached";
+
+fn reached() -> String {
+    REACHED.to_string()
+}
+
 /// No pose targets: a cache for the V-TCNs alone.
 pub fn no_poses(_: &dpdl_dataset::Sample<'_>, _: &[bool]) -> Option<Vec<f32>> {
     None
@@ -87,6 +105,9 @@ pub struct CacheHeader {
     /// order; empty: none recorded.
     #[serde(default)]
     pub pose: Vec<String>,
+    /// Where the low level's targets came from (the builder's word: [`REACHED`], `expert`).
+    #[serde(default = "reached")]
+    pub targets: String,
     /// Episodes in record order.
     pub episodes: Vec<CacheEpisode>,
 }
@@ -223,8 +244,10 @@ impl Cache {
 /// Builds a cache at `out` from episode files: every frame that `labeler` labels becomes
 /// a record (`labels_from` names the labeler in the header). Each file comes with its
 /// group ([`CacheEpisode::group`]). `poses` names the pose targets and makes them (empty
-/// names and [`no_poses`]: none). Returns the header. Episodes whose fact table differs
-/// from the first one's are refused.
+/// names and [`no_poses`]: none). `targeter` makes the low level's targets
+/// ([`reached_targets`]: the recording's). Returns the header. Episodes whose fact table
+/// differs from the first one's are refused.
+#[allow(clippy::too_many_arguments)]
 pub fn build(
     episodes: &[(PathBuf, usize)],
     out: impl AsRef<Path>,
@@ -232,6 +255,7 @@ pub fn build(
     target_px: usize,
     (labels_from, labeler): (&str, Labeler),
     (pose_names, poser): (&[String], PoseLabeler),
+    (targets_from, targeter): (&str, Targeter),
     mut progress: impl FnMut(usize, &Path),
 ) -> Result<CacheHeader, VtcnError> {
     let out = out.as_ref();
@@ -247,6 +271,7 @@ pub fn build(
         labels: labels_from.to_string(),
         unlabelled: 0,
         pose: pose_names.to_vec(),
+        targets: targets_from.to_string(),
         episodes: Vec::new(),
     };
     let mut first = 0usize;
@@ -270,12 +295,29 @@ pub fn build(
             });
         }
         let mut labelled = Vec::new();
+        let mut samples = Vec::new();
         for s in ep.samples(1) {
             match labeler(&s) {
-                Some(labels) => labelled.push((s, labels)),
+                Some(labels) => {
+                    labelled.push(labels);
+                    samples.push(s);
+                }
                 None => header.unlabelled += 1,
             }
         }
+        let targets = targeter(&samples);
+        if targets.len() != samples.len() {
+            return Err(VtcnError::Model(format!(
+                "{}: the low-level targeter gave {} targets for {} frames",
+                path.display(),
+                targets.len(),
+                samples.len()
+            )));
+        }
+        for (s, t) in samples.iter_mut().zip(targets) {
+            s.target_joints = t;
+        }
+        let labelled: Vec<_> = samples.into_iter().zip(labelled).collect();
         // The record at each operator's end: the last one at or before it.
         let times: Vec<u64> = (labelled.iter())
             .map(|(s, _)| s.frames[s.frames.len() - 1].header.header.sim_time_ns)

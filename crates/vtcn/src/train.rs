@@ -69,6 +69,16 @@ pub struct TrainOptions {
     /// the scene's drawer state from it instead of from the image.
     #[serde(default)]
     pub joint_noise_rad: f64,
+    /// The low level's (and the single V-TCN's) training frames where the arm has
+    /// arrived are left out: a frame whose arm is within this distance of its operator's
+    /// end (the largest of the 7 arm joints' differences, rad) and has covered more than
+    /// half of the distance its operator started at. Every frame of an operator pairs
+    /// with its end configuration, so the frames of the arm arriving and resting (the
+    /// dwell) teach "where the arm is, is where it should be", and in closed loop the
+    /// answer converged onto the arm's own pose short of the object. 0 keeps every frame;
+    /// validation always keeps every frame.
+    #[serde(default)]
+    pub arrived_rad: f64,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -508,6 +518,43 @@ pub fn samples_of(cache: &Cache, episodes: &[usize], kind: ModelKind) -> Vec<(us
     }
 }
 
+/// `samples` less those whose arm has arrived at its operator's end (see
+/// [`TrainOptions::arrived_rad`]; `arrived_rad <= 0` keeps all). An operator's run is its
+/// episode's frames with the same end record; its start distance is that of its first
+/// frame in `samples`.
+pub fn leave_out_arrived(
+    cache: &Cache,
+    samples: &[(usize, usize)],
+    arrived_rad: f64,
+) -> Vec<(usize, usize)> {
+    if arrived_rad <= 0.0 {
+        return samples.to_vec();
+    }
+    let remaining = |e: usize, i: usize| {
+        let v = cache.frame(cache.header.episodes[e].first + i);
+        let d = v.target.map_or(0.0, |(_, q)| {
+            (0..7)
+                .map(|k| (q[k] - v.joints[k]).abs())
+                .fold(0.0, f64::max)
+        });
+        (v.target_record, d)
+    };
+    let mut start: BTreeMap<(usize, usize), f64> = BTreeMap::new();
+    for &(e, i) in samples {
+        let (run, d) = remaining(e, i);
+        start.entry((e, run)).or_insert(d);
+    }
+    samples
+        .iter()
+        .copied()
+        .filter(|&(e, i)| {
+            let (run, d) = remaining(e, i);
+            let d0 = start.get(&(e, run)).copied().unwrap_or(d);
+            !(d < arrived_rad && d < 0.5 * d0)
+        })
+        .collect()
+}
+
 /// Each fact's weight on its positives: `sqrt(negatives / positives)` over `samples`,
 /// clamped to `[1, max]`.
 pub fn positive_weights(cache: &Cache, samples: &[(usize, usize)], max: f64) -> Vec<f32> {
@@ -889,7 +936,10 @@ pub fn train(
             ..saved
         };
     }
-    let train_samples = samples_of(cache, &train_eps, arch.kind);
+    let mut train_samples = samples_of(cache, &train_eps, arch.kind);
+    if arch.kind.predicts_joints() {
+        train_samples = leave_out_arrived(cache, &train_samples, options.arrived_rad);
+    }
     let val_samples = samples_of(cache, &val_eps, arch.kind);
     let pos_weight = positive_weights(cache, &train_samples, options.pos_weight_max);
     let weights = Tensor::<2>::from_data(

@@ -148,6 +148,7 @@ fn build_cache_with_poses(
         16,
         ("recorded", &cache::recorded_labels),
         poses,
+        (cache::REACHED, &cache::reached_targets),
         |_, _| {},
     )
     .unwrap()
@@ -165,6 +166,7 @@ fn options(epochs: usize) -> TrainOptions {
         init: None,
         joint_dropout: 0.0,
         joint_noise_rad: 0.0,
+        arrived_rad: 0.0,
         task_goals: BTreeMap::new(),
     }
 }
@@ -447,6 +449,43 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
         train::train(&c, &dir.join("wrong"), &wrong, false, &mut |_| {}).expect_err("refused");
     assert!(err.to_string().contains("5"), "{err}");
     train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
+}
+
+#[test]
+fn the_frames_where_the_arm_has_arrived_are_left_out_of_the_low_levels_training() {
+    let (dir, files) = data("arrived", 1);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let all = train::samples_of(&c, &[0], dpdl_vtcn::ModelKind::Motion);
+    assert_eq!(all.len(), FRAMES as usize);
+    assert_eq!(
+        train::leave_out_arrived(&c, &all, 0.0),
+        all,
+        "0 keeps every frame"
+    );
+    // Episode 0: joint 0 is (k % 5) * 0.25 rad at frame k; (reach square) runs for frames
+    // 0-7 and ends at frame 8's 0.75 rad, so its distances left are 0.75, 0.5, 0.25, 0,
+    // 0.25, 0.75, 0.5, 0.25; (retreat) runs for 8-15 and ends at frame 15's 0 rad: 0.75,
+    // 1, 0, 0.25, 0.5, 0.75, 1, 0. Both start 0.75 away, so within 0.3 rad is left out.
+    let kept: Vec<usize> = train::leave_out_arrived(&c, &all, 0.3)
+        .into_iter()
+        .map(|(_, i)| i)
+        .collect();
+    assert_eq!(kept, [0, 1, 5, 6, 8, 9, 12, 13, 14]);
+    // A frame is kept while the arm has covered less than half of its operator's move,
+    // however near the end that is: with 0.8 rad only those past 0.375 rad go.
+    let kept: Vec<usize> = train::leave_out_arrived(&c, &all, 0.8)
+        .into_iter()
+        .map(|(_, i)| i)
+        .collect();
+    assert_eq!(kept, [0, 1, 5, 6, 8, 9, 12, 13, 14]);
+    let kept: Vec<usize> = train::leave_out_arrived(&c, &all[2..], 0.8)
+        .into_iter()
+        .map(|(_, i)| i)
+        .collect();
+    // Without frames 0 and 1 the first run starts at frame 2, 0.25 rad away: only its
+    // frame 3 (0 rad) is past half of it.
+    assert_eq!(kept, [2, 4, 5, 6, 7, 8, 9, 12, 13, 14]);
 }
 
 #[test]

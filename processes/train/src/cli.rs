@@ -72,18 +72,44 @@ impl Labels {
     }
 }
 
+/// Where the low level's target (the joints an operator ends at) comes from.
+#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Targets {
+    /// The joints the recording reached when the frame's operator ended: right for the
+    /// expert's demonstrations.
+    Reached,
+    /// The expert's plan for the frame's operator from the recorded world truth, made at
+    /// the operator's first frame and again when its target thing moved, as the expert
+    /// does in closed loop: right whichever policy drove the arm (DAgger-style data from
+    /// closed-loop runs of a learned policy, whose arm went elsewhere).
+    Expert,
+}
+
+impl Targets {
+    pub fn word(self) -> &'static str {
+        match self {
+            Targets::Reached => dpdl_vtcn::cache::REACHED,
+            Targets::Expert => "expert",
+        }
+    }
+}
+
 /// The episodes a command reads.
 #[derive(clap::Args)]
 pub struct DataArgs {
     /// Directory of MCAP episodes (scripts/collect's output); repeat to train on several.
     /// The episodes index.json flags as failed are left out of a directory recorded with
-    /// the oracle perception (the expert stuck in one situation), and kept from one
-    /// recorded with a learned perception (its failures are what it must learn).
+    /// the oracle perception and the expert (the expert stuck in one situation), and kept
+    /// from one recorded with a learned perception or policy (its failures are what it
+    /// must learn).
     #[arg(long, required = true)]
     pub data: Vec<PathBuf>,
     /// Where the labels come from.
     #[arg(long, value_enum, default_value = "truth")]
     pub labels: Labels,
+    /// Where the low level's targets come from (`motion`, `single`).
+    #[arg(long, value_enum, default_value = "reached")]
+    pub targets: Targets,
     /// The kitchen scene whose predicate definitions make the truth labels.
     #[arg(long, default_value = "config/kitchen.toml")]
     pub scene: PathBuf,
@@ -135,6 +161,10 @@ pub struct TrainArgs {
     /// (the start pose must not identify the scene).
     #[arg(long, default_value_t = 0.0)]
     pub joint_noise_rad: f64,
+    /// `motion`, `single`: leave out the training frames where the arm has arrived, within
+    /// this many rad of its operator's end (and past half its move); 0 keeps them all.
+    #[arg(long, default_value_t = 0.0)]
+    pub arrived_rad: f64,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

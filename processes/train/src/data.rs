@@ -29,7 +29,11 @@ pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
         Labels::Truth => "",
         Labels::Recorded => "-recorded",
     };
-    data.data[0].join(format!("cache-{input_px}px{others}{labels}"))
+    let targets = match data.targets {
+        Targets::Reached => "",
+        Targets::Expert => "-expert",
+    };
+    data.data[0].join(format!("cache-{input_px}px{others}{labels}{targets}"))
 }
 
 /// The episode files of a data directory, sorted, less the failed episodes of an oracle
@@ -45,8 +49,10 @@ pub fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
     if let Ok(text) = std::fs::read_to_string(&index) {
         let v: serde_json::Value =
             serde_json::from_str(&text).with_context(|| format!("reading {}", index.display()))?;
-        // Collections older than the `perception` key were all made with the oracle.
+        // Collections older than the `perception` and `motion` keys were all made with the
+        // oracle and the expert.
         let perception = v["perception"].as_str().unwrap_or("oracle");
+        let motion = v["motion"].as_str().unwrap_or("expert");
         let failed: Vec<String> = v["episodes"]
             .as_array()
             .map(|a| {
@@ -56,9 +62,9 @@ pub fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
                     .collect()
             })
             .unwrap_or_default();
-        if perception != "oracle" {
+        if perception != "oracle" || motion != "expert" {
             eprintln!(
-                "dpdl-train: keeping the {} failed episode(s) of {} (recorded with the {perception} perception)",
+                "dpdl-train: keeping the {} failed episode(s) of {} (recorded with the {perception} perception and the {motion} policy)",
                 failed.len(),
                 data.display()
             );
@@ -103,6 +109,7 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         && c.header.target_px == target_px
         && c.header.labels == data.labels.word()
         && c.header.pose == pose_names
+        && c.header.targets == data.targets.word()
     {
         return Ok(c);
     }
@@ -137,6 +144,14 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         }
         _ => Some(s.labels.clone()),
     };
+    let expert = match data.targets {
+        Targets::Reached => None,
+        Targets::Expert => Some(ExpertTargets::new(data)?),
+    };
+    let targeter = |samples: &[dpdl_dataset::Sample<'_>]| match &expert {
+        Some(e) => e.of(samples),
+        None => cache::reached_targets(samples),
+    };
     let bar = ProgressBar::new(files.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -152,6 +167,7 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         target_px,
         (data.labels.word(), &labeler),
         (&pose_names, &poser),
+        (data.targets.word(), &targeter),
         |n, p| {
             bar.set_position(n as u64);
             bar.set_message(
@@ -172,6 +188,69 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
         t0.elapsed().as_secs_f64()
     );
     Ok(Cache::open(&dir)?)
+}
+
+/// `--targets expert`: each frame's target is the last waypoint of the expert's plan for
+/// its operator, planned as `dpdl_motion::Expert` plans in closed loop (on the operator's
+/// first frame, again when the thing it goes to has moved) from the recorded truth of the
+/// frame's tick. A frame without its tick's truth keeps the plan made before it; one whose
+/// operator the expert cannot plan from there (e.g. no IK solution) gets none.
+struct ExpertTargets {
+    scene: dpdl_kitchen::KitchenConfig,
+    panda: dpdl_kitchen::Panda,
+}
+
+impl ExpertTargets {
+    fn new(data: &DataArgs) -> Result<Self> {
+        let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
+            .with_context(|| format!("--scene {}", data.scene.display()))?;
+        let urdf = scene.urdf_path();
+        let panda = dpdl_kitchen::Panda::load(&urdf)
+            .with_context(|| format!("loading the robot {}", urdf.display()))?;
+        Ok(Self { scene, panda })
+    }
+
+    fn of(&self, samples: &[dpdl_dataset::Sample<'_>]) -> Vec<Option<[f64; 9]>> {
+        use dpdl_motion::{Expert, OperatorKey, Policy, PolicyInput};
+        let mut expert = Expert::new(dpdl_kitchen::ExpertPolicy::new(
+            self.scene.clone(),
+            self.panda.clone(),
+        ));
+        // The operator run being planned: its ground name and when it ended.
+        let mut run: Option<(&str, Option<u64>)> = None;
+        let mut goal: Option<[f64; 9]> = None;
+        samples
+            .iter()
+            .map(|s| {
+                let Some(op) = s.operator else {
+                    run = None;
+                    return None;
+                };
+                let this = Some((op, s.target_time_ns));
+                let started = run != this;
+                if started {
+                    goal = None;
+                }
+                let Some((js, wt)) = s.truth else {
+                    return goal;
+                };
+                let mut words = op.trim_matches(['(', ')']).split_whitespace();
+                let key = OperatorKey {
+                    name: words.next().unwrap_or_default().to_string(),
+                    args: words.map(str::to_string).collect(),
+                };
+                let state = dpdl_kitchen::wire::WireState::new(js, wt);
+                let obs = state.observation();
+                match expert.plan(&key, started, &PolicyInput::with_truth(&obs)) {
+                    Ok(Some(waypoints)) => goal = waypoints.last().map(|w| w.joints),
+                    Ok(None) => {}
+                    Err(_) => goal = None,
+                }
+                run = this;
+                goal
+            })
+            .collect()
+    }
 }
 
 /// The kitchen layout of the pose estimator's vector, for the scene of `data`.

@@ -80,6 +80,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         init: init.as_ref().map(|(copy, _)| copy.clone()),
         joint_dropout: a.joint_dropout,
         joint_noise_rad: a.joint_noise_rad,
+        arrived_rad: a.arrived_rad,
         task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -128,8 +129,9 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(0.0..1.0).contains(&a.validation)
         || !(0.0..=1.0).contains(&a.joint_dropout)
         || !(0.0..=1.0).contains(&a.joint_noise_rad)
+        || !(0.0..=std::f64::consts::PI).contains(&a.arrived_rad)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1]")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi]")
         .into());
     }
     let probe = VtcnConfig::shipped(1);
