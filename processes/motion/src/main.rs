@@ -101,13 +101,16 @@ fn run(cli: &Cli) -> Result<()> {
     let model_dir = |shipped: &str| {
         (cli.model.clone()).unwrap_or_else(|| config.resolve(std::path::Path::new(shipped)))
     };
-    let query_log = match &cli.query_log {
-        Some(path) if learned => Some(learned::QueryLog::create(path)?),
-        Some(_) => {
-            let why = "--query-log: only a learned policy (vtcn, single) is queried";
-            return Err(dpdl_rt::Refused::new(why).into());
-        }
-        None => None,
+    if cli.query_log.is_some() && !learned {
+        let why = "--query-log: only a learned policy (vtcn, single) is queried";
+        return Err(dpdl_rt::Refused::new(why).into());
+    }
+    // Created once the model is open, so that a refused model leaves no empty log.
+    let query_log = || {
+        cli.query_log
+            .as_deref()
+            .map(learned::QueryLog::create)
+            .transpose()
     };
     let controller = Controller::new(Executor::new(
         match policy {
@@ -115,7 +118,7 @@ fn run(cli: &Cli) -> Result<()> {
             PolicyKind::Vtcn => {
                 let names: Vec<String> = ground.ops.iter().map(|o| o.to_string()).collect();
                 let dir = model_dir(SHIPPED_MODEL);
-                Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?.with_log(query_log))
+                Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?.with_log(query_log()?))
             }
             PolicyKind::Single => {
                 let facts: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
@@ -123,7 +126,7 @@ fn run(cli: &Cli) -> Result<()> {
                 let goal = ground.goal_bits();
                 Box::new(
                     learned::VtcnPolicy::open_single(&dir, &facts, goal, limits)?
-                        .with_log(query_log),
+                        .with_log(query_log()?),
                 )
             }
         },

@@ -59,3 +59,35 @@ fn it_waits_for_a_sim_and_stops_cleanly_on_sigterm() {
     let (alive, dead) = dpdl_rt::Pipeline::nodes_of(&prefix).unwrap();
     assert!(alive.is_empty() && dead.is_empty());
 }
+
+#[test]
+fn a_query_log_is_refused_for_the_expert_and_not_left_behind_by_a_model_that_fails_to_open() {
+    let log = std::env::temp_dir().join(format!("dpdl-motion-query-log-{}", std::process::id()));
+    let _ = std::fs::remove_file(&log);
+    let log_arg = log.to_str().unwrap();
+    let out = motion()
+        .args(["--policy", "expert", "--query-log", log_arg])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("only a learned policy"), "{err}");
+    assert!(
+        !log.exists(),
+        "the expert's refusal wrote {}",
+        log.display()
+    );
+    let out = motion()
+        .args(["--policy", "vtcn", "--model", "/nonexistent/model"])
+        .args(["--query-log", log_arg])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/nonexistent/model"), "{err}");
+    assert!(
+        !log.exists(),
+        "a model that did not open left {}",
+        log.display()
+    );
+}
