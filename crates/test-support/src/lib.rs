@@ -61,6 +61,45 @@ pub fn printed(out: &std::process::Output) -> String {
     text
 }
 
+/// Runs the release binary `name` from the repository root to its end; its output is
+/// printed ([`printed`]), its exit code returned.
+pub fn run_release(name: &str, args: &[&str]) -> Option<i32> {
+    let out = std::process::Command::new(release_bin(name))
+        .current_dir(root())
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+    printed(&out);
+    out.status.code()
+}
+
+/// Records `episodes` expert demonstrations of `task` into `out` with `dpdl-run collect`
+/// (no dwell, from the training range's first seed), and asserts that it succeeded.
+pub fn collect_demonstrations(out: &Path, episodes: usize, task: &str) {
+    let out = out.to_str().expect("a UTF-8 path");
+    let episodes = episodes.to_string();
+    let collect = [
+        "collect",
+        "--episodes",
+        &episodes,
+        "--tasks",
+        task,
+        "--dwell-max-s",
+        "0",
+        "--first-seed",
+        "1000000",
+        "--timeout",
+        "120",
+        "--out",
+        out,
+    ];
+    assert_eq!(
+        run_release("dpdl-run", &collect),
+        Some(0),
+        "collecting into {out}"
+    );
+}
+
 /// The keys of `config/pipeline.toml` that hold paths relative to its directory: made
 /// absolute, so that a copy written elsewhere still finds the domain, tasks and scene.
 const PATH_KEYS: [&str; 3] = ["arbiter.domain", "arbiter.tasks_dir", "scene"];

@@ -530,28 +530,28 @@ pub fn leave_out_arrived(
     if arrived_rad <= 0.0 {
         return samples.to_vec();
     }
-    let remaining = |e: usize, i: usize| {
-        let v = cache.frame(cache.header.episodes[e].first + i);
-        let d = v.target.map_or(0.0, |(_, q)| {
-            (0..7)
-                .map(|k| (q[k] - v.joints[k]).abs())
-                .fold(0.0, f64::max)
-        });
-        (v.target_record, d)
-    };
+    // Each sample's operator run (its end record) and the arm's distance left to its end.
+    let left: Vec<(usize, f64)> = samples
+        .iter()
+        .map(|&(e, i)| {
+            let v = cache.frame(cache.header.episodes[e].first + i);
+            let d = v.target.map_or(0.0, |(_, q)| {
+                (0..7)
+                    .map(|k| (q[k] - v.joints[k]).abs())
+                    .fold(0.0, f64::max)
+            });
+            (v.target_record, d)
+        })
+        .collect();
     let mut start: BTreeMap<(usize, usize), f64> = BTreeMap::new();
-    for &(e, i) in samples {
-        let (run, d) = remaining(e, i);
+    for (&(e, _), &(run, d)) in samples.iter().zip(&left) {
         start.entry((e, run)).or_insert(d);
     }
     samples
         .iter()
-        .copied()
-        .filter(|&(e, i)| {
-            let (run, d) = remaining(e, i);
-            let d0 = start.get(&(e, run)).copied().unwrap_or(d);
-            !(d < arrived_rad && d < 0.5 * d0)
-        })
+        .zip(&left)
+        .filter(|&(&(e, _), &(run, d))| !(d < arrived_rad && d < 0.5 * start[&(e, run)]))
+        .map(|(&s, _)| s)
         .collect()
 }
 

@@ -9,24 +9,13 @@
 
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
-use dpdl_test_support::{printed, release_bin as bin, root};
+use dpdl_test_support::{collect_demonstrations, release_bin as bin, root, run_release as run};
 use dpdl_vtcn::{FrameIn, Predictor};
 use shm_types::topic;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// Runs a project binary to its end; its output is printed, its exit code returned.
-fn run(name: &str, args: &[&str]) -> Option<i32> {
-    let out = Command::new(bin(name))
-        .current_dir(root())
-        .args(args)
-        .output()
-        .unwrap();
-    printed(&out);
-    out.status.code()
-}
 
 /// A role's process, its output in `log`; stopped (SIGTERM) when dropped, so a failing
 /// assertion leaves nothing running.
@@ -85,22 +74,7 @@ fn a_trained_policy_in_a_real_motion_process_sees_a_replayed_episode_as_in_train
     let (data, model) = (dir.join("data"), dir.join("model"));
 
     // Two demonstrations of the training range, and a tiny model trained on them.
-    let collect = [
-        "collect",
-        "--episodes",
-        "2",
-        "--tasks",
-        "open-drawer",
-        "--dwell-max-s",
-        "0",
-        "--first-seed",
-        "1000000",
-        "--timeout",
-        "120",
-        "--out",
-        path(&data),
-    ];
-    assert_eq!(run("dpdl-run", &collect), Some(0), "collecting");
+    collect_demonstrations(&data, 2, "open-drawer");
     let train = [
         "motion",
         "--quick",

@@ -5,21 +5,10 @@
 //! it goes to moves), a fingers-only operator keeps the arm where its first frame has it,
 //! and the arm, when the operator ended, had gone most of the way to it.
 
-use dpdl_test_support::{printed, release_bin as bin, root};
+use dpdl_test_support::{collect_demonstrations, run_release as run};
 use dpdl_vtcn::cache::Cache;
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::Command;
-
-fn run(name: &str, args: &[&str]) -> Option<i32> {
-    let out = Command::new(bin(name))
-        .current_dir(root())
-        .args(args)
-        .output()
-        .unwrap();
-    printed(&out);
-    out.status.code()
-}
 
 fn path(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -30,22 +19,7 @@ fn the_experts_targets_of_its_own_demonstration_follow_its_operators() {
     let dir = std::env::temp_dir().join(format!("dpdl-train-targets-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("data");
-    let collect = [
-        "collect",
-        "--episodes",
-        "1",
-        "--tasks",
-        "open-drawer",
-        "--dwell-max-s",
-        "0",
-        "--first-seed",
-        "1000000",
-        "--timeout",
-        "120",
-        "--out",
-        path(&data),
-    ];
-    assert_eq!(run("dpdl-run", &collect), Some(0), "collecting");
+    collect_demonstrations(&data, 1, "open-drawer");
     for targets in ["expert", "reached"] {
         let cache = [
             "cache",
