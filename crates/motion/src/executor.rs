@@ -31,6 +31,20 @@ impl std::fmt::Display for OperatorKey {
     }
 }
 
+impl OperatorKey {
+    /// The key a ground operator's name spells (`(cage-obj sugar_box)`, as [`Display`]
+    /// writes it); `None` for an empty one.
+    ///
+    /// [`Display`]: std::fmt::Display
+    pub fn parse(ground: &str) -> Option<Self> {
+        let mut words = ground.trim_matches(['(', ')']).split_whitespace();
+        Some(Self {
+            name: words.next()?.to_string(),
+            args: words.map(str::to_string).collect(),
+        })
+    }
+}
+
 /// What the executor is doing.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Status {

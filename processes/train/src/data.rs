@@ -202,11 +202,8 @@ struct ExpertTargets {
 
 impl ExpertTargets {
     fn new(data: &DataArgs) -> Result<Self> {
-        let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
-            .with_context(|| format!("--scene {}", data.scene.display()))?;
-        let urdf = scene.urdf_path();
-        let panda = dpdl_kitchen::Panda::load(&urdf)
-            .with_context(|| format!("loading the robot {}", urdf.display()))?;
+        let scene = scene(data)?;
+        let panda = robot(&scene)?;
         Ok(Self { scene, panda })
     }
 
@@ -234,11 +231,7 @@ impl ExpertTargets {
                 let Some((js, wt)) = s.truth else {
                     return goal;
                 };
-                let mut words = op.trim_matches(['(', ')']).split_whitespace();
-                let key = OperatorKey {
-                    name: words.next().unwrap_or_default().to_string(),
-                    args: words.map(str::to_string).collect(),
-                };
+                let key = OperatorKey::parse(op)?;
                 let state = dpdl_kitchen::wire::WireState::new(js, wt);
                 let obs = state.observation();
                 match expert.plan(&key, started, &PolicyInput::with_truth(&obs)) {
@@ -253,10 +246,22 @@ impl ExpertTargets {
     }
 }
 
+/// The kitchen scene of `--scene`.
+fn scene(data: &DataArgs) -> Result<dpdl_kitchen::KitchenConfig> {
+    dpdl_kitchen::KitchenConfig::load(&data.scene)
+        .with_context(|| format!("--scene {}", data.scene.display()))
+}
+
+/// The robot of `scene`.
+fn robot(scene: &dpdl_kitchen::KitchenConfig) -> Result<dpdl_kitchen::Panda> {
+    let urdf = scene.urdf_path();
+    dpdl_kitchen::Panda::load(&urdf)
+        .with_context(|| format!("loading the robot {}", urdf.display()))
+}
+
 /// The kitchen layout of the pose estimator's vector, for the scene of `data`.
 pub fn pose_layout(data: &DataArgs) -> Result<dpdl_kitchen::pose_estimate::PoseLayout> {
-    let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
-        .with_context(|| format!("--scene {}", data.scene.display()))?;
+    let scene = scene(data)?;
     Ok(dpdl_kitchen::pose_estimate::PoseLayout::new(scene))
 }
 
@@ -272,9 +277,7 @@ impl PoseTargets {
     /// For episodes whose facts are `facts` (wire order).
     fn new(data: &DataArgs, facts: &[String]) -> Result<Self> {
         let layout = pose_layout(data)?;
-        let urdf = layout.scene().urdf_path();
-        let panda = dpdl_kitchen::Panda::load(&urdf)
-            .with_context(|| format!("loading the robot {}", urdf.display()))?;
+        let panda = robot(layout.scene())?;
         let detected_label = (layout.scene().objects.iter())
             .map(|o| {
                 let name = format!("(obj-detected {})", o.name);
@@ -307,8 +310,7 @@ pub fn truth_table(
 ) -> Result<Option<(FactTable, Vec<String>)>> {
     Ok(match data.labels {
         Labels::Truth => {
-            let scene = dpdl_kitchen::KitchenConfig::load(&data.scene)
-                .with_context(|| format!("--scene {}", data.scene.display()))?;
+            let scene = scene(data)?;
             let facts = dpdl_dataset::Episode::open(&files[0].0)?.facts;
             let table = FactTable::from_names(scene, &facts).with_context(|| {
                 format!(
