@@ -29,7 +29,7 @@ use burn::nn::conv::{
     Conv1d, Conv1dConfig, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
 };
 use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
-use burn::tensor::activation::{leaky_relu, relu};
+use burn::tensor::activation::{leaky_relu, relu, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
@@ -116,6 +116,14 @@ pub struct VtcnConfig {
     pub pose_outputs: usize,
     #[serde(default)]
     pub pose_binary: usize,
+    /// Spatial-softmax keypoints (Levine et al. 2016) beside the frame's encoding: a 3x3
+    /// convolution of the second convolution's map (the image alone, at a quarter of the
+    /// input) to this many channels, each softmaxed over the map, and its expected x and y
+    /// appended to the encoding. Why: five strided convolutions end in a 3x3 map, which
+    /// keeps where a thing is only coarsely, and the low level must put the hand within
+    /// about 3 cm of an object (README, "Keypoints"). 0: none (every model before them).
+    #[serde(default)]
+    pub keypoints: usize,
 }
 
 impl VtcnConfig {
@@ -135,6 +143,7 @@ impl VtcnConfig {
             residual: false,
             pose_outputs: 0,
             pose_binary: 0,
+            keypoints: 0,
         }
     }
 
@@ -154,6 +163,7 @@ impl VtcnConfig {
             residual: false,
             pose_outputs: 0,
             pose_binary: 0,
+            keypoints: 0,
         }
     }
 
@@ -219,9 +229,9 @@ impl VtcnConfig {
         self.input_px >> 5
     }
 
-    /// Floats in one frame's encoding.
+    /// Floats in one frame's encoding: the last map, then each keypoint's x and y.
     pub fn encoding_len(&self) -> usize {
-        self.conv_channels[4] * self.final_px() * self.final_px()
+        self.conv_channels[4] * self.final_px() * self.final_px() + 2 * self.keypoints
     }
 
     /// Side of the depth and segmentation targets (half the input).
@@ -316,6 +326,8 @@ pub struct Vtcn {
     dec3: ConvTranspose2d,
     depth_out: Conv2d,
     seg_out: Conv2d,
+    /// The keypoints' convolution (`VtcnConfig::keypoints`; none when 0).
+    keypoints: Option<Conv2d>,
     #[module(skip)]
     config: VtcnConfig,
 }
@@ -389,6 +401,12 @@ impl Vtcn {
             dec3: deconv(c[1], c[0], device),
             depth_out: Conv2dConfig::new([c[0], 1], [1, 1]).init(device),
             seg_out: Conv2dConfig::new([c[0], SEG_CLASSES], [1, 1]).init(device),
+            keypoints: (config.keypoints > 0).then(|| {
+                Conv2dConfig::new([c[1], config.keypoints], [3, 3])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .with_initializer(he())
+                    .init(device)
+            }),
             config: config.clone(),
         }
     }
@@ -440,13 +458,44 @@ impl Vtcn {
         };
         let x = act(self.conv1.forward(Self::with_coords(rgb)));
         let x = act(self.conv2.forward(Self::with_coords(x)));
+        let points = self
+            .keypoints
+            .as_ref()
+            .map(|k| Self::spatial_softmax(k.forward(x.clone())));
         let x = act(self.conv3.forward(x));
         let [n, c, h, w] = x.dims();
         let j = act(self.joints.forward(joints).reshape([n, c, 1, 1])).expand([n, c, h, w]);
         let x = Tensor::cat(vec![x, j], 1);
         let x = act(self.conv4.forward(x));
         let x = act(self.conv5.forward(x));
-        x.reshape([n, self.config.encoding_len()])
+        let [_, c, h, w] = x.dims();
+        let x = x.reshape([n, c * h * w]);
+        match points {
+            Some(p) => Tensor::cat(vec![x, p], 1),
+            None => x,
+        }
+    }
+
+    /// Each channel of `x` `[N, K, H, W]` softmaxed over the map, and the expected position
+    /// under it: `[N, 2K]`, every keypoint's x then y in [-1, 1] (CoordConv's coordinates).
+    fn spatial_softmax(x: Tensor<4>) -> Tensor<2> {
+        let [n, k, h, w] = x.dims();
+        let weights = softmax(x.reshape([n, k, h * w]), 2);
+        let mut xs = Vec::with_capacity(h * w);
+        let mut ys = Vec::with_capacity(h * w);
+        for y in 0..h {
+            for xx in 0..w {
+                xs.push(2.0 * (xx as f32 + 0.5) / w as f32 - 1.0);
+                ys.push(2.0 * (y as f32 + 0.5) / h as f32 - 1.0);
+            }
+        }
+        let device = weights.device();
+        let grid = |v: Vec<f32>| {
+            Tensor::<3>::from_data(TensorData::new(v, [1, 1, h * w]), &device).expand([n, k, h * w])
+        };
+        let ex = (weights.clone() * grid(xs)).sum_dim(2).reshape([n, k]);
+        let ey = (weights * grid(ys)).sum_dim(2).reshape([n, k]);
+        Tensor::cat(vec![ex, ey], 1)
     }
 
     /// The temporal head: encodings `[B, history, E]`, oldest first, and the condition
@@ -510,6 +559,31 @@ impl Vtcn {
             log_var,
             depth_logits,
             seg_logits,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_keypoint_lies_where_its_channel_peaks() {
+        let device = crate::device();
+        // Two channels of an 8x4 map (H = 8, W = 4): the first peaks at row 2, column 3;
+        // the second is flat, so its keypoint is the map's centre.
+        let mut data = vec![0.0f32; 2 * 8 * 4];
+        data[2 * 4 + 3] = 50.0;
+        let x = Tensor::<4>::from_data(TensorData::new(data, [1, 2, 8, 4]), &device);
+        let p: Vec<f32> = Vtcn::spatial_softmax(x).into_data().try_to_vec().unwrap();
+        let want = [
+            2.0 * 3.5 / 4.0 - 1.0, // first x: column 3 of 4
+            0.0,                   // second x
+            2.0 * 2.5 / 8.0 - 1.0, // first y: row 2 of 8
+            0.0,                   // second y
+        ];
+        for (got, want) in p.iter().zip(want) {
+            assert!((got - want).abs() < 1e-4, "{p:?}");
         }
     }
 }

@@ -305,8 +305,16 @@ fn a_tiny_model_learns_the_facts_and_resumes_where_it_stopped() {
 
 #[test]
 fn saved_weights_give_identical_predictions() {
+    for keypoints in [0, 4] {
+        saved_weights_predict_alike(VtcnConfig {
+            keypoints,
+            ..VtcnConfig::tiny(2)
+        });
+    }
+}
+
+fn saved_weights_predict_alike(config: VtcnConfig) {
     let device = dpdl_vtcn::device();
-    let config = VtcnConfig::tiny(2);
     let model = Vtcn::new(&config, &device);
     let dir = tmp("weights");
     let path = dir.join("m.bpk");
@@ -562,8 +570,13 @@ fn a_tiny_pose_model_learns_where_the_square_is_and_whether_it_is_left() {
         FRAMES as usize - 1,
         "the NaN frame is left out"
     );
+    // With keypoints (the square's place is what they are for; every other tiny model
+    // here has none).
     let pose = |epochs| TrainOptions {
-        architecture: VtcnConfig::tiny(0).pose(2, 1),
+        architecture: VtcnConfig {
+            keypoints: 4,
+            ..VtcnConfig::tiny(0).pose(2, 1)
+        },
         ..options(epochs)
     };
     let state = train::train(&c, &dir.join("run"), &pose(30), false, &mut |_| {}).unwrap();

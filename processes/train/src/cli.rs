@@ -169,6 +169,10 @@ pub struct TrainArgs {
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]
     pub residual: bool,
+    /// Spatial-softmax keypoints beside each frame's encoding (their x and y from a map at
+    /// a quarter of the input); 0: none, the paper's network.
+    #[arg(long, default_value_t = 0)]
+    pub keypoints: usize,
     /// Fine-tune: start from this model directory's weights (same architecture and fact
     /// table) instead of random ones. Its provenance goes into the new manifest.
     #[arg(long, value_name = "MODEL_DIR")]

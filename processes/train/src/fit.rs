@@ -68,6 +68,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         }
         architecture.residual = true;
     }
+    architecture.keypoints = a.keypoints;
     let init = fine_tune_from(a, &cache, &architecture)?;
     let options = TrainOptions {
         architecture,
