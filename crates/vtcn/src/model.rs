@@ -283,6 +283,12 @@ fn he() -> Initializer {
     }
 }
 
+/// The centre of cell `i` of `n` along one side of a map, in [-1, 1] (CoordConv's and
+/// the keypoints' coordinates).
+fn centre(i: usize, n: usize) -> f32 {
+    2.0 * (i as f32 + 0.5) / n as f32 - 1.0
+}
+
 fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
     Conv2dConfig::new([c_in, c_out], [3, 3])
         .with_stride([2, 2])
@@ -433,12 +439,12 @@ impl Vtcn {
         let mut data = Vec::with_capacity(2 * h * w);
         for y in 0..h {
             for _ in 0..w {
-                data.push(2.0 * (y as f32 + 0.5) / h as f32 - 1.0);
+                data.push(centre(y, h));
             }
         }
         for _ in 0..h {
             for xx in 0..w {
-                data.push(2.0 * (xx as f32 + 0.5) / w as f32 - 1.0);
+                data.push(centre(xx, w));
             }
         }
         let coords = Tensor::<4>::from_data(TensorData::new(data, [1, 2, h, w]), &x.device())
@@ -485,8 +491,8 @@ impl Vtcn {
         let mut ys = Vec::with_capacity(h * w);
         for y in 0..h {
             for xx in 0..w {
-                xs.push(2.0 * (xx as f32 + 0.5) / w as f32 - 1.0);
-                ys.push(2.0 * (y as f32 + 0.5) / h as f32 - 1.0);
+                xs.push(centre(xx, w));
+                ys.push(centre(y, h));
             }
         }
         let device = weights.device();
