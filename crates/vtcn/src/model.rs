@@ -486,22 +486,20 @@ impl Vtcn {
     /// under it: `[N, 2K]`, every keypoint's x then y in [-1, 1] (CoordConv's coordinates).
     fn spatial_softmax(x: Tensor<4>) -> Tensor<2> {
         let [n, k, h, w] = x.dims();
-        let weights = softmax(x.reshape([n, k, h * w]), 2);
-        let mut xs = Vec::with_capacity(h * w);
-        let mut ys = Vec::with_capacity(h * w);
+        let weights = softmax(x.reshape([n * k, h * w]), 1);
+        // Each cell's (x, y), one row per cell: the expectation is one product.
+        let mut cells = Vec::with_capacity(2 * h * w);
         for y in 0..h {
             for xx in 0..w {
-                xs.push(centre(xx, w));
-                ys.push(centre(y, h));
+                cells.extend([centre(xx, w), centre(y, h)]);
             }
         }
-        let device = weights.device();
-        let grid = |v: Vec<f32>| {
-            Tensor::<3>::from_data(TensorData::new(v, [1, 1, h * w]), &device).expand([n, k, h * w])
-        };
-        let ex = (weights.clone() * grid(xs)).sum_dim(2).reshape([n, k]);
-        let ey = (weights * grid(ys)).sum_dim(2).reshape([n, k]);
-        Tensor::cat(vec![ex, ey], 1)
+        let cells = Tensor::<2>::from_data(TensorData::new(cells, [h * w, 2]), &weights.device());
+        weights
+            .matmul(cells)
+            .reshape([n, k, 2])
+            .swap_dims(1, 2)
+            .reshape([n, 2 * k])
     }
 
     /// The temporal head: encodings `[B, history, E]`, oldest first, and the condition
