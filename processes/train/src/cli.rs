@@ -80,8 +80,9 @@ pub enum Targets {
     Reached,
     /// The expert's plan for the frame's operator from the recorded world truth, made at
     /// the operator's first frame and again when its target thing moved, as the expert
-    /// does in closed loop: right whichever policy drove the arm (DAgger-style data from
-    /// closed-loop runs of a learned policy, whose arm went elsewhere).
+    /// does in closed loop, from where the expert's own plans would have left the arm:
+    /// right whichever policy drove the arm (DAgger-style data from closed-loop runs of a
+    /// learned policy, whose arm went elsewhere).
     Expert,
 }
 
@@ -89,7 +90,9 @@ impl Targets {
     pub fn word(self) -> &'static str {
         match self {
             Targets::Reached => dpdl_vtcn::cache::REACHED,
-            Targets::Expert => "expert",
+            // Planned from the expert's own arm (the word of the targets planned from the
+            // recorded arm, until 2026-12-22, was "expert": their caches are rebuilt).
+            Targets::Expert => "expert-chained",
         }
     }
 }

@@ -6,6 +6,7 @@ use dpdl_kitchen::FactTable;
 use dpdl_rt::Refused;
 use dpdl_vtcn::cache::{self, Cache};
 use dpdl_vtcn::train::{self};
+use glam::DAffine3;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -31,7 +32,7 @@ pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
     };
     let targets = match data.targets {
         Targets::Reached => "",
-        Targets::Expert => "-expert",
+        Targets::Expert => "-expert-chained",
     };
     data.data[0].join(format!("cache-{input_px}px{others}{labels}{targets}"))
 }
@@ -193,8 +194,15 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
 /// `--targets expert`: each frame's target is the last waypoint of the expert's plan for
 /// its operator, planned as `dpdl_motion::Expert` plans in closed loop (on the operator's
 /// first frame, again when the thing it goes to has moved) from the recorded truth of the
-/// frame's tick. A frame without its tick's truth keeps the plan made before it; one whose
-/// operator the expert cannot plan from there (e.g. no IK solution) gets none.
+/// frame's tick, **with the arm where the expert's own plans would have left it**: the
+/// episode's first recorded joints, then the end of each operator's plan in turn, and the
+/// recorded arm while the hand holds something (the object moves with the real hand, and
+/// the plans of lift, place, carry and lower keep it where it is held). Planning
+/// from the recorded arm instead (a learned policy's, gone elsewhere) picks the IK branch
+/// and the grasp side nearest that arm, which no demonstration shows (the round of
+/// 2026-12-21 so labelled did 0 of 30 on the probe). A frame without its tick's truth
+/// keeps the plan made before it; one whose operator the expert cannot plan from there
+/// (e.g. no IK solution) gets none.
 struct ExpertTargets {
     scene: dpdl_kitchen::KitchenConfig,
     panda: dpdl_kitchen::Panda,
@@ -216,6 +224,9 @@ impl ExpertTargets {
         // The operator run being planned: its ground name and when it ended.
         let mut run: Option<(&str, Option<u64>)> = None;
         let mut goal: Option<[f64; 9]> = None;
+        // Where the expert's arm would be: set at the first recorded joints, then at each
+        // operator's planned end when the next operator starts.
+        let mut expert_arm: Option<[f64; 9]> = None;
         samples
             .iter()
             .map(|s| {
@@ -226,6 +237,9 @@ impl ExpertTargets {
                 let this = Some((op, s.target_time_ns));
                 let started = run != this;
                 if started {
+                    if goal.is_some() {
+                        expert_arm = goal;
+                    }
                     goal = None;
                 }
                 let Some((js, wt)) = s.truth else {
@@ -233,7 +247,19 @@ impl ExpertTargets {
                 };
                 let key = OperatorKey::parse(op)?;
                 let state = dpdl_kitchen::wire::WireState::new(js, wt);
-                let obs = state.observation();
+                let mut obs = state.observation();
+                if obs.attached.is_some() {
+                    // What the hand holds is where the recorded hand is: plan from there.
+                    expert_arm = Some(obs.joints);
+                } else {
+                    let arm = *expert_arm.get_or_insert(obs.joints);
+                    // The base (which the scene randomizes) from the recorded hand and
+                    // joints; the expert's hand from its arm.
+                    let local = self.panda.tcp_pose(DAffine3::IDENTITY, &obs.joints);
+                    obs.tcp = self.panda.tcp_pose(obs.tcp * local.inverse(), &arm);
+                    obs.joints = arm;
+                    obs.joint_velocities = [0.0; 9];
+                }
                 match expert.plan(&key, started, &PolicyInput::with_truth(&obs)) {
                     Ok(Some(waypoints)) => goal = waypoints.last().map(|w| w.joints),
                     Ok(None) => {}

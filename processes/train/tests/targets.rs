@@ -1,9 +1,10 @@
 //! `dpdl-train cache --targets expert` on a real demonstration (the sim, oracle, arbiter and
 //! expert of `dpdl-run collect`): each frame's low-level target is the expert's plan for its
-//! operator from the frame's recorded truth, planned as the expert plans in closed loop.
-//! On the expert's own demonstration that plan holds still through each operator (nothing
-//! it goes to moves), a fingers-only operator keeps the arm where its first frame has it,
-//! and the arm, when the operator ended, had gone most of the way to it.
+//! operator from the frame's recorded truth, planned as the expert plans in closed loop,
+//! from where the expert's own plans would have left the arm. On the expert's own
+//! demonstration that plan holds still through each operator (nothing it goes to moves),
+//! a fingers-only operator keeps the arm where the plan before it ended, and the arm, when
+//! the operator ended, had gone most of the way to it.
 
 use dpdl_test_support::{collect_demonstrations, run_release as run};
 use dpdl_vtcn::cache::Cache;
@@ -32,9 +33,9 @@ fn the_experts_targets_of_its_own_demonstration_follow_its_operators() {
         ];
         assert_eq!(run("dpdl-train", &cache), Some(0), "--targets {targets}");
     }
-    let expert = Cache::open(data.join("cache-32px-expert")).unwrap();
+    let expert = Cache::open(data.join("cache-32px-expert-chained")).unwrap();
     let reached = Cache::open(data.join("cache-32px")).unwrap();
-    assert_eq!(expert.header.targets, "expert");
+    assert_eq!(expert.header.targets, "expert-chained");
     assert_eq!(reached.header.targets, "reached");
     let frames = expert.header.frames();
     assert_eq!(frames, reached.header.frames());
@@ -56,6 +57,8 @@ fn the_experts_targets_of_its_own_demonstration_follow_its_operators() {
     }
     let operators = &expert.header.operators;
     let mut names = Vec::new();
+    // The target of the operator run before (the runs are in the episode's order).
+    let mut previous: Option<[f64; 9]> = None;
     for ((_, op), frames) in &runs {
         let name = operators[*op].as_str();
         names.push(name);
@@ -70,12 +73,12 @@ fn the_experts_targets_of_its_own_demonstration_follow_its_operators() {
             );
         }
         if name == "(grasp-handle)" {
-            assert_eq!(
-                target[..7],
-                first.joints[..7],
-                "shutting the fingers keeps the arm"
-            );
+            // Planned from where the expert's plan for the operator before left the arm
+            // (the recorded arm stops a little short of it).
+            let before = previous.expect("an operator before grasp-handle");
+            assert_eq!(target[..7], before[..7], "shutting the fingers keeps the arm");
         }
+        previous = Some(target);
         // Where the demonstration's arm was when the operator ended: on its way to the
         // plan's end, most of the way there (the arbiter switches as soon as the effect
         // holds, often before the arm arrives: 0.15 rad short for approach-drawer, 0.22
