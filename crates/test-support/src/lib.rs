@@ -195,6 +195,69 @@ impl TestConfig {
     }
 }
 
+/// A started child process that gets SIGTERM and is reaped when dropped, so that a failing
+/// assertion leaves no process running and none of its shared memory behind (the
+/// project's processes remove their iceoryx2 services on SIGTERM; a killed one leaves
+/// them stale). It derefs to the [`std::process::Child`] for its id, pipes and `try_wait`.
+pub struct Running(Option<std::process::Child>);
+
+impl Running {
+    /// Starts `command`; panics (the test fails) when it cannot be started.
+    pub fn spawn(command: &mut std::process::Command) -> Self {
+        let child = command
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {:?}: {e}", command.get_program()));
+        Self(Some(child))
+    }
+
+    /// Sends SIGTERM (unless it has ended by itself) and waits for the process to end: how
+    /// it ended. Dropping it afterwards does nothing.
+    pub fn terminate(&mut self) -> std::process::ExitStatus {
+        let child = self.0.as_mut().expect("a running child");
+        sigterm(child);
+        child.wait().expect("waiting for a child")
+    }
+
+    /// Sends SIGTERM (unless it has ended by itself) and collects the rest of its piped
+    /// output and how it ended.
+    pub fn terminate_with_output(mut self) -> std::process::Output {
+        let mut child = self.0.take().expect("a running child");
+        sigterm(&mut child);
+        child.wait_with_output().expect("waiting for a child")
+    }
+}
+
+/// SIGTERM to `child` unless it has already ended (and been reaped: its pid may be
+/// another process's by now).
+fn sigterm(child: &mut std::process::Child) {
+    if child.try_wait().ok().flatten().is_none() {
+        // SAFETY: kill(2) on our own child, not yet reaped, so its pid is still ours.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    }
+}
+
+impl std::ops::Deref for Running {
+    type Target = std::process::Child;
+    fn deref(&self) -> &Self::Target {
+        self.0.as_ref().expect("a running child")
+    }
+}
+
+impl std::ops::DerefMut for Running {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        self.0.as_mut().expect("a running child")
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.0 {
+            sigterm(child);
+            let _ = child.wait();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

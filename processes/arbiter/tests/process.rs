@@ -3,7 +3,7 @@
 
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_symbolic::{GroundTask, Limits, SearchKind, TaskWorld, crisp, plan};
-use dpdl_test_support::{TestConfig, root};
+use dpdl_test_support::{Running, TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{OperatorCommand, OperatorStatus, PredicateState, topic};
 use std::io::{BufRead, BufReader};
@@ -34,7 +34,7 @@ fn config(prefix: &str) -> PathBuf {
 /// A running `dpdl-arbiter` with this test as its perception: its stderr lines, a
 /// predicate writer and an operator reader on its prefix.
 struct Harness {
-    child: std::process::Child,
+    child: Running,
     stderr: mpsc::Receiver<String>,
     cfg: PathBuf,
     trace: PathBuf,
@@ -50,14 +50,14 @@ impl Harness {
     fn start(prefix: &str) -> Self {
         let cfg = config(prefix);
         let trace = std::env::temp_dir().join(format!("{prefix}.jsonl"));
-        let mut child = Command::new(arbiter_bin())
-            .args(["--config"])
-            .arg(&cfg)
-            .args(["--task", "put-away-sugar", "--trace"])
-            .arg(&trace)
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = Running::spawn(
+            Command::new(arbiter_bin())
+                .args(["--config"])
+                .arg(&cfg)
+                .args(["--task", "put-away-sugar", "--trace"])
+                .arg(&trace)
+                .stderr(Stdio::piped()),
+        );
         let (tx, stderr) = mpsc::channel();
         let pipe = child.stderr.take().unwrap();
         std::thread::spawn(move || {
@@ -221,8 +221,7 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
     let seen = h.answered_frames();
     assert!(!seen.contains(&1001) && !seen.contains(&1002), "{seen:?}");
 
-    unsafe { libc::kill(h.child.id() as i32, libc::SIGTERM) };
-    let status = h.child.wait().unwrap();
+    let status = h.child.terminate();
     assert!(status.success(), "SIGTERM ends the arbiter cleanly");
     // The stderr reader ends at the child's exit.
     let rest: Vec<String> = h.stderr.iter().collect();

@@ -5,7 +5,7 @@
 
 use dpdl_rt::Pipeline;
 use dpdl_test_support::release_bin as bin;
-use dpdl_test_support::{printed, root};
+use dpdl_test_support::{Running, printed, root};
 use shm_types::topic;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -29,7 +29,7 @@ struct HostB {
     port: u16,
     link: String,
     mode: String,
-    perception: Child,
+    perception: Running,
     bridge: Option<Child>,
     logs: PathBuf,
 }
@@ -40,12 +40,12 @@ impl HostB {
         let logs = std::env::temp_dir().join(&prefix);
         std::fs::create_dir_all(&logs).unwrap();
         let log = |f: &str| std::fs::File::create(logs.join(f)).unwrap();
-        let perception = Command::new(bin("dpdl-perception"))
-            .current_dir(root())
-            .args(["--prefix", &prefix, "--mode", mode, "--backend", "oracle"])
-            .stderr(log("perception.log"))
-            .spawn()
-            .unwrap();
+        let perception = Running::spawn(
+            Command::new(bin("dpdl-perception"))
+                .current_dir(root())
+                .args(["--prefix", &prefix, "--mode", mode, "--backend", "oracle"])
+                .stderr(log("perception.log")),
+        );
         let mut b = Self {
             link: format!("{prefix}-link"),
             prefix,
@@ -116,9 +116,7 @@ impl Drop for HostB {
         if self.bridge.is_some() {
             self.kill_bridge();
         }
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(self.perception.id() as i32, libc::SIGTERM) };
-        let _ = self.perception.wait();
+        self.perception.terminate();
         let _ = std::fs::remove_dir_all(&self.logs);
     }
 }

@@ -2,9 +2,9 @@
 //! and each disturbance changes the sim's world truth as asked (a real `dpdl-sim`).
 
 use dpdl_rt::{Pipeline, StreamKind};
-use dpdl_test_support::root;
+use dpdl_test_support::{Running, release_bin, root};
 use shm_types::topic;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 fn disturb(prefix: &str, args: &[&str]) -> Output {
@@ -72,16 +72,6 @@ fn bad_requests_are_refused_and_nothing_is_sent() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no sim is running"));
 }
 
-struct Sim(Child);
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let _ = self.0.wait();
-    }
-}
-
 /// The truth once a disturbance with an id of at least `id_at_least` is applied, after
 /// 150 ms more to settle (disturbance ids are the sender's CLOCK_MONOTONIC time, so each is
 /// larger than the one before).
@@ -119,13 +109,13 @@ fn ok(prefix: &str, args: &[&str]) -> String {
 #[test]
 fn each_disturbance_changes_the_world_truth_as_asked() {
     let prefix = format!("dpdl-test-{}-disturb", std::process::id());
-    let _sim = Sim(Command::new(root().join("target/release/dpdl-sim"))
-        .current_dir(root())
-        .args(["--prefix", &prefix, "--mode", "realtime", "--seed", "2"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("dpdl-sim is built by `cargo test --workspace --release`"));
+    let _sim = Running::spawn(
+        Command::new(release_bin("dpdl-sim"))
+            .current_dir(root())
+            .args(["--prefix", &prefix, "--mode", "realtime", "--seed", "2"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
     let watcher = Pipeline::new(&prefix, "test").unwrap();
     let truths = watcher
         .reader(topic::WORLD_TRUTH, StreamKind::State)

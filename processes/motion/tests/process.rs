@@ -2,7 +2,7 @@
 //! with no sim it sends nothing and stops cleanly on SIGTERM, leaving nothing of its pipeline behind. (Driving the arm is
 //! tested with the whole pipeline in processes/run/tests.)
 
-use dpdl_test_support::root;
+use dpdl_test_support::{Running, root};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -29,12 +29,12 @@ fn unknown_policy_mode_and_prefix_are_refused_input() {
 #[test]
 fn it_waits_for_a_sim_and_stops_cleanly_on_sigterm() {
     let prefix = format!("dpdl-test-{}-motion", std::process::id());
-    let child = motion()
-        .args(["--prefix", &prefix])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = Running::spawn(
+        motion()
+            .args(["--prefix", &prefix])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
     let end = Instant::now() + Duration::from_secs(10);
     while Instant::now() < end && dpdl_rt::Pipeline::nodes_of(&prefix).unwrap().0.is_empty() {
         std::thread::sleep(Duration::from_millis(20));
@@ -43,9 +43,7 @@ fn it_waits_for_a_sim_and_stops_cleanly_on_sigterm() {
         dpdl_rt::Pipeline::nodes_of(&prefix).unwrap().0,
         [format!("{prefix}/motion")]
     );
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let out = child.wait_with_output().unwrap();
+    let out = child.terminate_with_output();
     assert!(
         out.status.success(),
         "{}",

@@ -9,52 +9,40 @@
 
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
-use dpdl_test_support::{collect_demonstrations, release_bin as bin, root, run_release as run};
+use dpdl_test_support::{
+    Running, collect_demonstrations, release_bin as bin, root, run_release as run,
+};
 use dpdl_vtcn::{FrameIn, Predictor};
 use shm_types::topic;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// A role's process, its output in `log`; stopped (SIGTERM) when dropped, so a failing
 /// assertion leaves nothing running.
 struct Role {
-    child: Child,
+    child: Running,
     log: PathBuf,
 }
 
 impl Role {
     fn spawn(name: &str, args: &[&str], log: PathBuf) -> Self {
-        let child = Command::new(bin(name))
-            .current_dir(root())
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .unwrap();
+        let child = Running::spawn(
+            Command::new(bin(name))
+                .current_dir(root())
+                .args(args)
+                .stdout(Stdio::null())
+                .stderr(std::fs::File::create(&log).unwrap()),
+        );
         Self { child, log }
-    }
-
-    fn terminate(&mut self) -> std::process::ExitStatus {
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        self.child.wait().unwrap()
     }
 
     /// Stops it and asks that it stopped cleanly.
     fn stop(mut self) {
-        let status = self.terminate();
+        let status = self.child.terminate();
         let said = std::fs::read_to_string(&self.log).unwrap_or_default();
         assert!(status.success(), "{}: {status}\n{said}", self.log.display());
-    }
-}
-
-impl Drop for Role {
-    fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            self.terminate();
-        }
     }
 }
 

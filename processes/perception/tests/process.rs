@@ -4,7 +4,7 @@
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::{ImageWriter, Pipeline, Reader, StreamKind, Writer};
 use dpdl_symbolic::{GroundTask, TaskWorld};
-use dpdl_test_support::{TestConfig, root};
+use dpdl_test_support::{Running, TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
     ImageEncoding, ImageHeader, JointState, NO_OBJECT, PredicateState, WorldTruth, topic,
@@ -67,19 +67,19 @@ fn start_perception(
     cfg: &std::path::Path,
     args: &[&std::ffi::OsStr],
 ) -> (
-    std::process::Child,
+    Running,
     std::io::BufReader<std::process::ChildStderr>,
     String,
 ) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
-        .args(args)
-        .arg("--config")
-        .arg(cfg)
-        .arg("--scene")
-        .arg(root().join("config/kitchen.toml"))
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = Running::spawn(
+        Command::new(env!("CARGO_BIN_EXE_dpdl-perception"))
+            .args(args)
+            .arg("--config")
+            .arg(cfg)
+            .arg("--scene")
+            .arg(root().join("config/kitchen.toml"))
+            .stderr(Stdio::piped()),
+    );
     let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
     let mut line = String::new();
     std::io::BufRead::read_line(&mut err, &mut line).unwrap();
@@ -92,7 +92,7 @@ fn start_with_model(
     backend: &str,
     model: &std::path::Path,
 ) -> (
-    std::process::Child,
+    Running,
     std::io::BufReader<std::process::ChildStderr>,
     String,
 ) {
@@ -285,8 +285,7 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
         "gone from the frame, seen 0.2 s ago"
     );
 
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+    assert!(child.terminate().success(), "SIGTERM ends it cleanly");
     let _ = std::fs::remove_file(&cfg);
 }
 
@@ -381,8 +380,7 @@ fn vtcn_answers(
         assert!(probs.iter().all(|x| (0.0..=1.0).contains(x)), "{probs:?}");
         answers.push(probs);
     }
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+    assert!(child.terminate().success(), "SIGTERM ends it cleanly");
     let _ = std::fs::remove_file(&cfg);
     answers
 }
@@ -489,8 +487,7 @@ fn the_pose_backend_reads_its_estimate_with_the_ground_truth_code() {
             "frame {k}: the estimate's predicates differ on {differ:?}"
         );
     }
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    assert!(child.wait().unwrap().success(), "SIGTERM ends it cleanly");
+    assert!(child.terminate().success(), "SIGTERM ends it cleanly");
 
     // A V-TCN's directory is not a pose estimator's.
     tiny_model(&dir.join("vtcn"), names);

@@ -6,28 +6,28 @@
 use dpdl_dataset::Episode;
 use dpdl_rt::Pipeline;
 use dpdl_test_support::release_bin as bin;
-use dpdl_test_support::root;
+use dpdl_test_support::{Running, root};
 use shm_types::topic;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn tmp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("dpdl-replay-test-{}-{name}", std::process::id()))
 }
 
-fn spawn(name: &str, args: &[&str]) -> Child {
-    Command::new(bin(name))
-        .current_dir(root())
-        .args(args)
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
+fn spawn(name: &str, args: &[&str]) -> Running {
+    Running::spawn(
+        Command::new(bin(name))
+            .current_dir(root())
+            .args(args)
+            .stderr(Stdio::null()),
+    )
 }
 
 /// A recorder of the pick-sugar task's topics on prefix `p`, into `out`.
-fn record_into(p: &str, out: &std::path::Path) -> Child {
+fn record_into(p: &str, out: &std::path::Path) -> Running {
     spawn(
         "dpdl-record",
         &[
@@ -52,10 +52,8 @@ fn replay_file(live: &std::path::Path, args: &[&str]) {
     assert!(status.success());
 }
 
-fn stop(mut c: Child) {
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-    assert!(c.wait().unwrap().success());
+fn stop(mut c: Running) {
+    assert!(c.terminate().success());
 }
 
 /// Records a live lockstep pick-sugar episode (oracle perception) into `live`, under its

@@ -4,7 +4,7 @@
 
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_test_support::release_bin as bin;
-use dpdl_test_support::{TestConfig, printed, python, root};
+use dpdl_test_support::{Running, TestConfig, printed, python, root};
 use shm_types::{OperatorStatus, topic};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -298,10 +298,11 @@ fn succeeded_cleanly(
     (text, r)
 }
 
-/// Roles started by hand, so that one of them can be stopped and started again.
+/// Roles started by hand, so that one of them can be stopped and started again (each
+/// gets SIGTERM when dropped).
 struct Roles {
     prefix: String,
-    children: Vec<(&'static str, Child)>,
+    children: Vec<(&'static str, Running)>,
 }
 
 impl Roles {
@@ -311,38 +312,26 @@ impl Roles {
 
     fn start(&mut self, role: &'static str, program: &str, extra: &[&str]) {
         let log = std::fs::File::create(self.log_path(role)).unwrap();
-        let child = Command::new(bin(program))
-            .current_dir(root())
-            .args(["--prefix", &self.prefix])
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap();
+        let child = Running::spawn(
+            Command::new(bin(program))
+                .current_dir(root())
+                .args(["--prefix", &self.prefix])
+                .args(extra)
+                .stdin(Stdio::null())
+                .stdout(log.try_clone().unwrap())
+                .stderr(log),
+        );
         self.children.push((role, child));
     }
 
     fn stop(&mut self, role: &str) {
         let i = self.children.iter().position(|(r, _)| *r == role).unwrap();
         let (_, mut c) = self.children.remove(i);
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-        assert!(c.wait().unwrap().success(), "{role} stopped cleanly");
+        assert!(c.terminate().success(), "{role} stopped cleanly");
     }
 
     fn log(&self, role: &str) -> String {
         std::fs::read_to_string(self.log_path(role)).unwrap()
-    }
-}
-
-impl Drop for Roles {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.children {
-            // SAFETY: kill(2) on our own child.
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-            let _ = c.wait();
-        }
     }
 }
 

@@ -76,7 +76,11 @@ fn the_experts_targets_of_its_own_demonstration_follow_its_operators() {
             // Planned from where the expert's plan for the operator before left the arm
             // (the recorded arm stops a little short of it).
             let before = previous.expect("an operator before grasp-handle");
-            assert_eq!(target[..7], before[..7], "shutting the fingers keeps the arm");
+            assert_eq!(
+                target[..7],
+                before[..7],
+                "shutting the fingers keeps the arm"
+            );
         }
         previous = Some(target);
         // Where the demonstration's arm was when the operator ended: on its way to the
