@@ -135,12 +135,6 @@ impl ExpertPolicy {
         &self.scene
     }
 
-    /// The robot's base pose, recovered from the TCP pose and the joints (the world truth
-    /// carries the TCP, not the base, which the scene randomizes).
-    pub fn base_from_tcp(&self, tcp: &DAffine3, joints: &[f64; 9]) -> DAffine3 {
-        *tcp * self.panda.tcp_pose(DAffine3::IDENTITY, joints).inverse()
-    }
-
     fn object(&self, op: &str, arg: Option<&&str>) -> Result<usize, PolicyError> {
         let name = arg.copied().unwrap_or("");
         self.scene
@@ -467,7 +461,7 @@ impl ExpertPolicy {
         obs: &Observation,
         goals: Vec<Goal>,
     ) -> Result<Vec<Waypoint>, PolicyError> {
-        let base = self.base_from_tcp(&obs.tcp, &obs.joints);
+        let base = self.panda.base_from_tcp(&obs.tcp, &obs.joints);
         let opts = IkOptions {
             max_iterations: 400,
             ..Default::default()

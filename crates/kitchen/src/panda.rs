@@ -314,6 +314,13 @@ impl Panda {
         self.link_poses(base, q)[self.tcp]
     }
 
+    /// The base's world pose, recovered from the TCP's world pose at joints `q` (the world
+    /// truth carries the TCP, not the base, which the scene randomizes): tcp = base *
+    /// tcp_in_base, so base = tcp * tcp_in_base^-1.
+    pub fn base_from_tcp(&self, tcp: &DAffine3, q: &[f64; 9]) -> DAffine3 {
+        *tcp * self.tcp_pose(DAffine3::IDENTITY, q).inverse()
+    }
+
     /// Index of the TCP link in [`Panda::links`].
     pub fn tcp_link(&self) -> usize {
         self.tcp

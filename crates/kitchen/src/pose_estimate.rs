@@ -125,9 +125,8 @@ impl PoseLayout {
         if objects.len() < self.scene.objects.len() {
             return None;
         }
-        // tcp_world = base * tcp_in_base, so base = tcp_world * tcp_in_base^-1.
         let tcp = pose_from_parts(wt.tcp_pose.position_m, wt.tcp_pose.orientation_xyzw);
-        let base = tcp * panda.tcp_pose(DAffine3::IDENTITY, &js.position).inverse();
+        let base = panda.base_from_tcp(&tcp, &js.position);
         let offset = base.translation - self.nominal_base();
         let mut v = vec![
             offset.x / self.offset_unit_m(),

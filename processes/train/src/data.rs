@@ -6,7 +6,6 @@ use dpdl_kitchen::FactTable;
 use dpdl_rt::Refused;
 use dpdl_vtcn::cache::{self, Cache};
 use dpdl_vtcn::train::{self};
-use glam::DAffine3;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -31,8 +30,8 @@ pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
         Labels::Recorded => "-recorded",
     };
     let targets = match data.targets {
-        Targets::Reached => "",
-        Targets::Expert => "-expert-chained",
+        Targets::Reached => String::new(),
+        Targets::Expert => format!("-{}", data.targets.word()),
     };
     data.data[0].join(format!("cache-{input_px}px{others}{labels}{targets}"))
 }
@@ -253,10 +252,9 @@ impl ExpertTargets {
                     expert_arm = Some(obs.joints);
                 } else {
                     let arm = *expert_arm.get_or_insert(obs.joints);
-                    // The base (which the scene randomizes) from the recorded hand and
-                    // joints; the expert's hand from its arm.
-                    let local = self.panda.tcp_pose(DAffine3::IDENTITY, &obs.joints);
-                    obs.tcp = self.panda.tcp_pose(obs.tcp * local.inverse(), &arm);
+                    // The expert's hand from its arm on the recorded base.
+                    let base = self.panda.base_from_tcp(&obs.tcp, &obs.joints);
+                    obs.tcp = self.panda.tcp_pose(base, &arm);
                     obs.joints = arm;
                     obs.joint_velocities = [0.0; 9];
                 }
