@@ -153,6 +153,13 @@ pub struct TrainArgs {
     /// Input size, px (a multiple of 32).
     #[arg(long)]
     pub input_px: Option<usize>,
+    /// Channels of the frame encoder's five strided convolutions, comma-separated
+    /// (default: the shipped 32,32,64,64,64; the tiny 8,8,16,16,16 with --quick).
+    #[arg(long, value_delimiter = ',')]
+    pub channels: Option<Vec<usize>>,
+    /// Size of the Gaussian latent (default: the shipped 64; 16 with --quick).
+    #[arg(long)]
+    pub latent: Option<usize>,
     /// Cap of the weight on a fact's positive frames (1: unweighted).
     #[arg(long, default_value_t = 8.0)]
     pub pos_weight_max: f64,

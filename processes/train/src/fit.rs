@@ -43,6 +43,15 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         VtcnConfig::shipped(facts)
     };
     architecture.input_px = input_px;
+    if let Some(c) = &a.channels {
+        architecture.conv_channels = c
+            .as_slice()
+            .try_into()
+            .map_err(|_| Refused::new("--channels takes five widths"))?;
+    }
+    if let Some(latent) = a.latent {
+        architecture.latent = latent;
+    }
     let mut task_goals = train::TaskGoals::new();
     match kind {
         ModelKind::Perception => {}
@@ -144,6 +153,16 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
     });
     if input_px < 32 || !input_px.is_multiple_of(32) {
         return Err(Refused::new(format!("--input-px {input_px} must be a multiple of 32")).into());
+    }
+    if a.channels
+        .as_ref()
+        .is_some_and(|c| c.len() != 5 || c.contains(&0))
+        || a.latent == Some(0)
+    {
+        return Err(Refused::new(
+            "--channels takes five widths and --latent one size, each at least 1",
+        )
+        .into());
     }
     Ok(input_px)
 }

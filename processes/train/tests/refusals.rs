@@ -31,6 +31,15 @@ fn impossible_numbers_and_an_empty_data_directory_are_refused() {
             vec!["--input-px", "100"],
             "--input-px 100 must be a multiple of 32",
         ),
+        (
+            vec!["--channels", "8,0,16,16,16"],
+            "--channels takes five widths and --latent one size, each at least 1",
+        ),
+        (
+            vec!["--channels", "8,8,16,16"],
+            "--channels takes five widths",
+        ),
+        (vec!["--latent", "0"], "--latent one size, each at least 1"),
         (vec![], "has no .mcap episodes"),
     ] {
         let mut args = vec!["perception", "--data", data, "--out", model, "--quick"];
