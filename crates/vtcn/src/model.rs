@@ -267,9 +267,6 @@ impl VtcnConfig {
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
         }
-        if self.latent == 0 || self.dense == 0 {
-            return Err("the latent and the dense layer need at least 1 unit each".into());
-        }
         Ok(())
     }
 }
