@@ -3,6 +3,7 @@
 //! predicates. Pure: no IPC, no physics.
 
 pub mod expert;
+pub mod grip_gap;
 pub mod panda;
 pub mod permanence;
 pub mod pose_estimate;
@@ -12,6 +13,7 @@ pub mod sightings;
 pub mod wire;
 
 pub use expert::{ExpertPolicy, PolicyError, Waypoint};
+pub use grip_gap::GripGap;
 pub use panda::{IkOptions, JointKind, LinkShape, Panda};
 pub use permanence::ObjectPermanence;
 pub use predicates::{

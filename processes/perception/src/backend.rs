@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use dpdl_kitchen::pose_estimate::{EstimatedState, PoseLayout};
-use dpdl_kitchen::{FactTable, KitchenConfig, ObjectPermanence, Panda, Tracker};
+use dpdl_kitchen::{FactTable, GripGap, KitchenConfig, ObjectPermanence, Panda, Tracker};
 use dpdl_rt::PipelineConfig;
 use dpdl_symbolic::ArbiterSettings;
 use shm_types::MAX_PREDICATES;
@@ -277,28 +277,43 @@ fn fact_name(predicate: &str, args: &[String]) -> String {
     name + ")"
 }
 
+/// What is applied to a backend's beliefs before they are published (never to the
+/// oracle's).
+#[derive(Debug, Clone, Copy)]
+pub struct Filters {
+    /// Keep an object the backend stops seeing where it was last seen.
+    pub permanence: bool,
+    /// Clear an object's cage and hold when the fingers are too close to have it between
+    /// them.
+    pub gap_rule: bool,
+}
+
 /// Perception's step: a frame in, the `PredicateState` that answers it out (the backend,
-/// then object permanence for a learned one, then the wire encoding).
+/// then, for a learned one, the fingers' gap rule and object permanence, then the wire
+/// encoding).
 pub struct Perceiver {
     backend: Backend,
+    gap_rule: Option<GripGap>,
     permanence: Option<ObjectPermanence>,
     hash: u64,
 }
 
 impl Perceiver {
-    /// Over `backend`, for the ground facts `facts` of the table `hash`; `permanence`
-    /// keeps an object a learned backend stops seeing where it was last seen (never for
-    /// the oracle).
+    /// Over `backend`, for the ground facts `facts` of the table `hash` in `scene`;
+    /// `filters` for a learned backend (the oracle's predicates pass as they are).
     pub fn new(
         backend: Backend,
+        scene: &KitchenConfig,
         facts: &[(String, Vec<String>)],
         hash: u64,
-        permanence: bool,
+        filters: Filters,
     ) -> Self {
-        let permanence =
-            (permanence && !backend.needs_truth()).then(|| ObjectPermanence::new(facts));
+        let learned = !backend.needs_truth();
+        let gap_rule = (filters.gap_rule && learned).then(|| GripGap::new(scene, facts));
+        let permanence = (filters.permanence && learned).then(|| ObjectPermanence::new(facts));
         Self {
             backend,
+            gap_rule,
             permanence,
             hash,
         }
@@ -313,10 +328,21 @@ impl Perceiver {
         self.permanence.as_ref().map_or(0, |k| k.objects())
     }
 
+    /// The fingers' gap below which no object is read as caged or held, m (`None`: no
+    /// such rule).
+    pub fn gap_rule_below_m(&self) -> Option<f64> {
+        self.gap_rule.as_ref().map(GripGap::empty_below_m)
+    }
+
     /// The answer to `frame` (`truth`: the oracle's privileged input).
     pub fn answer(&mut self, frame: &FrameInput, truth: Option<&Privileged>) -> PredicateState {
         let started = std::time::Instant::now();
         let mut probs = self.backend.predicates(frame, truth);
+        // Before permanence, which remembers an object while it is held.
+        if let Some(rule) = &self.gap_rule {
+            let q = &frame.joints.position;
+            rule.apply(q[7] + q[8], &mut probs);
+        }
         if let Some(k) = self.permanence.as_mut() {
             k.apply(frame.header.header.sim_time_ns, &mut probs);
         }
@@ -366,8 +392,13 @@ mod tests {
             ("cage-obj".to_string(), vec!["sugar_box".to_string()]),
         ];
         let backend = Backend::Learned(Box::new(Constant(0.8, facts.len())));
-        let mut perceiver = Perceiver::new(backend, &facts, 0xfeed, false);
+        let off = Filters {
+            permanence: false,
+            gap_rule: false,
+        };
+        let mut perceiver = Perceiver::new(backend, &scene(), &facts, 0xfeed, off);
         assert_eq!(perceiver.permanent_objects(), 0);
+        assert_eq!(perceiver.gap_rule_below_m(), None);
         let mut header = ImageHeader::default();
         header.header.seq = 5;
         header.header.trace.sim_tick = 150;
@@ -381,6 +412,44 @@ mod tests {
         assert_eq!(msg.checked(0xfeed, 2).unwrap(), &[0.8, 0.8]);
         assert_eq!(msg.header.trace.sim_tick, 150);
         assert_eq!(msg.header.trace.frame_seq, 5, "it answers frame 5");
+    }
+
+    fn scene() -> KitchenConfig {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        KitchenConfig::load(dir.join("../../config/kitchen.toml")).expect("the kitchen loads")
+    }
+
+    #[test]
+    fn shut_fingers_clear_a_learned_backends_cage_and_hold_of_an_object() {
+        let facts: Vec<(String, Vec<String>)> = [
+            ("arm-free", vec![]),
+            ("arm-around", vec!["sugar_box"]),
+            ("attached", vec!["sugar_box"]),
+            ("attached", vec!["drawer_handle"]),
+        ]
+        .into_iter()
+        .map(|(p, a)| (p.to_string(), a.into_iter().map(String::from).collect()))
+        .collect();
+        let on = Filters {
+            permanence: false,
+            gap_rule: true,
+        };
+        let backend = Backend::Learned(Box::new(Constant(0.2, facts.len())));
+        let mut perceiver = Perceiver::new(backend, &scene(), &facts, 0xfeed, on);
+        assert!(perceiver.gap_rule_below_m().is_some());
+        let header = ImageHeader::default();
+        let mut joints = JointState::default();
+        for (gap_m, expected) in [(0.0, [0.8, 0.0, 0.0, 0.2]), (0.039, [0.2; 4])] {
+            joints.position[7] = gap_m / 2.0;
+            joints.position[8] = gap_m / 2.0;
+            let frame = FrameInput {
+                header: &header,
+                rgb: &[],
+                joints: &joints,
+            };
+            let msg = perceiver.answer(&frame, None);
+            assert_eq!(msg.checked(0xfeed, 4).unwrap(), &expected, "gap {gap_m} m");
+        }
     }
 
     #[test]

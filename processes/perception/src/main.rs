@@ -13,7 +13,7 @@ mod pairing;
 mod serve;
 
 use anyhow::{Context, Result};
-use backend::{Backend, BackendKind, Perceiver, ground_facts};
+use backend::{Backend, BackendKind, Filters, Perceiver, ground_facts};
 use clap::Parser;
 use dpdl_kitchen::KitchenConfig;
 use dpdl_rt::{
@@ -50,6 +50,11 @@ struct Cli {
     /// oracle's predicates are never filtered.
     #[arg(long)]
     no_permanence: bool,
+    /// Publish a learned backend's cage and hold beliefs as they are, without clearing an
+    /// object's when the fingers are too close to have it between them
+    /// (`dpdl_kitchen::grip_gap`): for A/B runs.
+    #[arg(long)]
+    no_gap_rule: bool,
 }
 
 /// Longest wait for input before checking for shutdown, ns.
@@ -69,7 +74,11 @@ fn run(cli: &Cli) -> Result<()> {
         .unwrap_or_else(|| config.resolve(Path::new(cli.backend.shipped_model())));
     let backend = Backend::open(cli.backend, &scene, &facts, &model, cli.threads)?;
     let needs_truth = backend.needs_truth();
-    let perceiver = Perceiver::new(backend, &facts, hash, !cli.no_permanence);
+    let filters = Filters {
+        permanence: !cli.no_permanence,
+        gap_rule: !cli.no_gap_rule,
+    };
+    let perceiver = Perceiver::new(backend, &scene, &facts, hash, filters);
 
     // Realtime: SCHED_FIFO, so that each message wakes this process ahead of the rest; not
     // for a learned backend, whose milliseconds of compute on FIFO would starve the sim and
@@ -97,6 +106,9 @@ fn run(cli: &Cli) -> Result<()> {
     let kept = match perceiver.permanent_objects() {
         0 => String::new(),
         n => format!(" (object permanence for {n} objects)"),
+    } + &match perceiver.gap_rule_below_m() {
+        Some(gap) => format!(" (no object caged or held below a {:.1} mm gap)", gap * 1e3),
+        None => String::new(),
     };
     let waits = if anticipate.is_some() {
         "rate-aware"
