@@ -1,8 +1,8 @@
 //! The fingers' gap bounds what a learned perception may read about the objects.
 //!
 //! After the can is teleported out of the closing fingers (the paper's reactivity test) the
-//! fingers shut on nothing, and the V-TCN, never shown shut fingers over an empty counter,
-//! keeps reading the can as caged, or the sugar box as held: the arbiter then waits in
+//! fingers shut on nothing, and the V-TCN, which has seen few such frames, can keep
+//! reading the can as caged, or the sugar box as held: the arbiter then waits in
 //! `grasp-obj` for good, or cycles `grasp-obj` / `release-obj` (probe seeds 2,000,000+,
 //! README, "The learned perception"). But the joint state says what no frame has to: the
 //! ground-truth `arm-around ?o` needs the object's half-extent across the fingers within
