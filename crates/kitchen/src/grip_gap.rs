@@ -3,8 +3,8 @@
 //! After the can is teleported out of the closing fingers (the paper's reactivity test) the
 //! fingers shut on nothing, and the V-TCN, which has seen few such frames, can keep
 //! reading the can as caged, or the sugar box as held: the arbiter then waits in
-//! `grasp-obj` for good, or cycles `grasp-obj` / `release-obj` (probe seeds 2,000,000+,
-//! README, "The learned perception"). But the joint state says what no frame has to: the
+//! `grasp-obj` for good, or cycles `grasp-obj` / `release-obj` (a fine-tuned model's
+//! failures on probe seeds 2,000,000+, README, "The learned perception"). But the joint state says what no frame has to: the
 //! ground-truth `arm-around ?o` needs the object's half-extent across the fingers within
 //! half the gap plus `around_slack_m` (`KitchenConfig::holds`), and a held object keeps the
 //! fingers at least that far apart. So below `2 * (smallest half side - around_slack_m)`
