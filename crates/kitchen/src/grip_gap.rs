@@ -12,7 +12,7 @@
 //! is as likely as the handle's not being held. It reads the joint state only: no world
 //! truth. The handle is thin enough to be caged by shut fingers and is left alone.
 
-use crate::KitchenConfig;
+use crate::{Fact, KitchenConfig, Thing};
 
 /// One object's facts, as indices into the wire order, and its gap bound.
 #[derive(Debug, Clone)]
@@ -36,26 +36,26 @@ impl GripGap {
     /// For the kitchen `scene` and ground facts `facts` in wire order (predicate name,
     /// arguments).
     pub fn new(scene: &KitchenConfig, facts: &[(String, Vec<String>)]) -> Self {
-        let find = |pred: &str, args: &[&str]| {
-            facts.iter().position(|(p, a)| {
-                p == pred && a.iter().map(String::as_str).eq(args.iter().copied())
-            })
-        };
+        // Resolved by the kitchen's own names (`KitchenConfig::fact`), as the oracle does.
+        let resolved: Vec<Option<Fact>> = (facts.iter())
+            .map(|(p, a)| scene.fact(p, &a.iter().map(String::as_str).collect::<Vec<_>>()))
+            .collect();
+        let find = |f: Fact| resolved.iter().position(|r| *r == Some(f));
         let slack = scene.predicates.around_slack_m;
-        let objects = (scene.objects.iter())
-            .map(|o| {
+        let objects = (scene.objects.iter().enumerate())
+            .map(|(i, o)| {
                 let half = o.size_m.iter().copied().fold(f64::INFINITY, f64::min) / 2.0;
                 ObjectGap {
                     min_gap_m: 2.0 * (half - slack),
-                    around: find("arm-around", &[&o.name]),
-                    attached: find("attached", &[&o.name]),
+                    around: find(Fact::ArmAround(Thing::Object(i))),
+                    attached: find(Fact::Attached(Thing::Object(i))),
                 }
             })
             .collect();
         Self {
             objects,
-            arm_free: find("arm-free", &[]),
-            handle_attached: find("attached", &["drawer_handle"]),
+            arm_free: find(Fact::ArmFree),
+            handle_attached: find(Fact::Attached(Thing::Handle)),
         }
     }
 
