@@ -347,14 +347,33 @@ impl ExpertPolicy {
                 let i = self.object(op, args.first())?;
                 let top = self.scene.top_m(i, obs);
                 let o = obs.objects[i].translation;
-                vec![Goal {
-                    tcp: Some(at(
-                        self.grasp_rotation(i, obs),
-                        DVec3::new(o.x, o.y, top - GRASP_BELOW_TOP_M),
-                    )),
+                let around = |r| Goal {
+                    tcp: Some(at(r, DVec3::new(o.x, o.y, top - GRASP_BELOW_TOP_M))),
                     fingers_m: FINGERS_OPEN_M,
                     what: "around the object",
-                }]
+                };
+                // Straight down from anywhere in the approach region (where the arbiter
+                // enters the cage, often before approach-obj's move has ended).
+                let off_m = (obs.tcp.translation - o).truncate().length();
+                if off_m <= self.scene.predicates.approach_lateral_m {
+                    vec![around(self.grasp_rotation(i, obs))]
+                } else {
+                    // The hand is not over the object (it was moved while being caged, or a
+                    // learned belief entered the cage early): over it first and then down,
+                    // as approach-obj does; a straight line there sweeps the open fingers
+                    // low across the counter into the object's side.
+                    let above = DVec3::new(o.x, o.y, top + APPROACH_ABOVE_TOP_M);
+                    let [near, far] = self.grasp_rotations(i, obs);
+                    let via = |r| {
+                        let mut goals =
+                            self.transit(obs, at(r, above), FINGERS_OPEN_M, "above the object");
+                        goals.push(around(r));
+                        goals
+                    };
+                    return self
+                        .solve(op, obs, via(near))
+                        .or_else(|e| self.solve(op, obs, via(far)).map_err(|_| e));
+                }
             }
             "lift-obj" => {
                 let i = self.object(op, args.first())?;

@@ -1,0 +1,73 @@
+//! The expert's cage of an object: straight down from where approach-obj leaves the hand,
+//! over the object first when the object has moved away from under it.
+
+use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda};
+use glam::{DAffine3, DVec3};
+use std::path::PathBuf;
+
+fn config() -> KitchenConfig {
+    KitchenConfig::load(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/kitchen.toml"))
+        .unwrap()
+}
+
+/// A scene with the potted meat can on the counter, and its index.
+fn can_on_counter(c: &KitchenConfig) -> (dpdl_kitchen::SceneState, usize) {
+    let can = c
+        .objects
+        .iter()
+        .position(|o| o.name == "potted_meat_can")
+        .unwrap();
+    let s = (0..100)
+        .map(|seed| c.sample(seed))
+        .find(|s| !s.in_drawer[can])
+        .expect("a scene with the can on the counter");
+    (s, can)
+}
+
+#[test]
+fn the_cage_descends_onto_a_moved_object_from_above_it() {
+    let c = config();
+    let panda = Panda::load(c.urdf_path()).unwrap();
+    let expert = ExpertPolicy::new(c.clone(), panda.clone());
+    let (s, can) = can_on_counter(&c);
+    let tcp_at = |q: &[f64; 9]| panda.tcp_pose(s.base, q);
+
+    // The hand where approach-obj leaves it: the cage is one waypoint, straight down.
+    let start = Observation::at_start(&s, &panda);
+    let approach = expert
+        .waypoints("approach-obj", &["potted_meat_can"], &start)
+        .unwrap();
+    let above = approach.last().unwrap().joints;
+    let at_approach = Observation {
+        tcp: tcp_at(&above),
+        joints: above,
+        ..Observation::at_start(&s, &panda)
+    };
+    let cage = expert
+        .waypoints("cage-obj", &["potted_meat_can"], &at_approach)
+        .unwrap();
+    assert_eq!(cage.len(), 1, "{:?}", cage.iter().map(|w| w.what).collect::<Vec<_>>());
+
+    // The can teleported 15 cm along the counter while the hand was going down: the cage
+    // goes up and over it, and only its last waypoint is low.
+    let mut moved = s.objects.clone();
+    moved[can] = DAffine3::from_translation(DVec3::new(0.0, 0.15, 0.0)) * moved[can];
+    let teleported = Observation {
+        objects: &moved,
+        ..at_approach
+    };
+    let cage = expert
+        .waypoints("cage-obj", &["potted_meat_can"], &teleported)
+        .unwrap();
+    assert!(cage.len() >= 2);
+    let top_z = moved[can].translation.z + c.objects[can].size_m[2] / 2.0;
+    let (last, before) = cage.split_last().unwrap();
+    for w in before {
+        let z = tcp_at(&w.joints).translation.z;
+        assert!(z > top_z + 0.05, "`{}` at z {z:.3} m, the can's top at {top_z:.3} m", w.what);
+    }
+    let end = tcp_at(&last.joints).translation;
+    let o = moved[can].translation;
+    assert!((end - o).truncate().length() < 0.005, "{end} around {o}");
+    assert!(end.z < top_z, "{end}");
+}
