@@ -182,8 +182,8 @@ impl TestConfig {
     }
 
     /// Writes the configuration, with `prefix` as its prefix, to the temporary directory
-    /// as `<prefix>.toml`, and returns its path.
-    pub fn write(self, prefix: &str) -> PathBuf {
+    /// as `<prefix>.toml`; the file is removed when the returned guard is dropped.
+    pub fn write(self, prefix: &str) -> ConfigFile {
         let this = self.set("prefix", prefix);
         let path = std::env::temp_dir().join(format!("{prefix}.toml"));
         std::fs::write(
@@ -191,7 +191,47 @@ impl TestConfig {
             toml::to_string(&this.table).expect("a TOML table serializes"),
         )
         .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
-        path
+        ConfigFile(path)
+    }
+}
+
+/// A configuration file a test wrote, removed when dropped (a failing assertion too leaves
+/// none behind). Keep it alive as long as a process started on it may still read it: a
+/// temporary dropped at the end of the statement that spawns the process removes the file
+/// before the process has opened it.
+#[must_use = "the file is removed when the guard is dropped"]
+#[derive(Debug)]
+pub struct ConfigFile(PathBuf);
+
+impl ConfigFile {
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for ConfigFile {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for ConfigFile {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for ConfigFile {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for ConfigFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
     }
 }
 

@@ -3,7 +3,7 @@
 
 use dpdl_rt::{Pipeline, StreamKind};
 use dpdl_symbolic::{GroundTask, Limits, SearchKind, TaskWorld, crisp, plan};
-use dpdl_test_support::{Running, TestConfig, root};
+use dpdl_test_support::{ConfigFile, Running, TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{OperatorCommand, OperatorStatus, PredicateState, topic};
 use std::io::{BufRead, BufReader};
@@ -25,7 +25,7 @@ fn ground(task: &str) -> GroundTask {
 }
 
 /// A pipeline config for this test: its own prefix, absolute paths.
-fn config(prefix: &str) -> PathBuf {
+fn config(prefix: &str) -> ConfigFile {
     TestConfig::shipped()
         .set("arbiter.heartbeat_hz", 50.0)
         .write(prefix)
@@ -36,7 +36,8 @@ fn config(prefix: &str) -> PathBuf {
 struct Harness {
     child: Running,
     stderr: mpsc::Receiver<String>,
-    cfg: PathBuf,
+    /// The configuration the arbiter reads, removed with the harness.
+    _cfg: ConfigFile,
     trace: PathBuf,
     t: GroundTask,
     predicates: dpdl_rt::Writer<PredicateState>,
@@ -76,7 +77,7 @@ impl Harness {
         Self {
             child,
             stderr,
-            cfg,
+            _cfg: cfg,
             trace,
             t: ground("put-away-sugar"),
             predicates,
@@ -244,7 +245,6 @@ fn the_arbiter_drives_a_symbolic_world_to_the_goal_over_shared_memory() {
     assert_eq!(lines[0]["chosen"], "(approach-drawer)");
     assert!(lines[0]["unmet_above"].as_array().unwrap().len() == expected.ops.len() - 1);
     let _ = std::fs::remove_file(&h.trace);
-    let _ = std::fs::remove_file(&h.cfg);
 }
 
 #[test]

@@ -4,12 +4,11 @@
 use dpdl_kitchen::{KitchenConfig, Panda};
 use dpdl_rt::{ImageWriter, Pipeline, Reader, StreamKind, Writer};
 use dpdl_symbolic::{GroundTask, TaskWorld};
-use dpdl_test_support::{Running, TestConfig, root};
+use dpdl_test_support::{ConfigFile, Running, TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{
     ImageEncoding, ImageHeader, JointState, NO_OBJECT, PredicateState, WorldTruth, topic,
 };
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -17,7 +16,7 @@ use dpdl_kitchen::wire::pose;
 
 /// A pipeline configuration for `prefix` with a 64x64 camera (the frames these tests
 /// publish).
-fn config_for(prefix: &str) -> PathBuf {
+fn config_for(prefix: &str) -> ConfigFile {
     TestConfig::shipped()
         .set("camera.width", 64)
         .set("camera.height", 64)
@@ -286,7 +285,6 @@ fn the_oracle_answers_every_frame_with_its_ticks_ground_truth() {
     );
 
     assert!(child.terminate().success(), "SIGTERM ends it cleanly");
-    let _ = std::fs::remove_file(&cfg);
 }
 
 /// A V-TCN model directory for the domain's facts (untrained, tiny: what matters here is
@@ -381,7 +379,6 @@ fn vtcn_answers(
         answers.push(probs);
     }
     assert!(child.terminate().success(), "SIGTERM ends it cleanly");
-    let _ = std::fs::remove_file(&cfg);
     answers
 }
 
@@ -493,6 +490,5 @@ fn the_pose_backend_reads_its_estimate_with_the_ground_truth_code() {
     tiny_model(&dir.join("vtcn"), names);
     let err = refused_at_start(&cfg, "pose", &dir.join("vtcn"));
     assert!(err.contains("not a pose estimator"), "{err}");
-    let _ = std::fs::remove_file(&cfg);
     let _ = std::fs::remove_dir_all(&dir);
 }

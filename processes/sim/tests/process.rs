@@ -1,28 +1,26 @@
 //! `dpdl-sim` as a real process, against a test process that plays motion over iceoryx2.
 
 use dpdl_rt::{Pipeline, StreamKind};
-use dpdl_test_support::{TestConfig, root};
+use dpdl_test_support::{ConfigFile, TestConfig, root};
 use iceoryx2::prelude::*;
 use shm_types::{Disturbance, DisturbanceKind, Header, JointCommand, Pose, WorldTruth, topic};
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn config(prefix: &str) -> PathBuf {
-    TestConfig::shipped().write(prefix)
-}
-
-fn sim(prefix: &str, args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_dpdl-sim"))
+/// A started `dpdl-sim` and the configuration file it reads (removed when dropped).
+fn sim(prefix: &str, args: &[&str]) -> (Child, ConfigFile) {
+    let config = TestConfig::shipped().write(prefix);
+    let child = Command::new(env!("CARGO_BIN_EXE_dpdl-sim"))
         .arg("--config")
-        .arg(config(prefix))
+        .arg(&config)
         .arg("--scene")
         .arg(root().join("config/kitchen.toml"))
         .args(args)
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap()
+        .unwrap();
+    (child, config)
 }
 
 fn finish(mut child: Child) -> (bool, String) {
@@ -95,7 +93,7 @@ fn lockstep_episode(
     let commands = pipeline.writer(topic::JOINT_COMMAND).unwrap();
     let waitset = pipeline.waitset().unwrap();
     let _g = waitset.attach_notification(&states).unwrap();
-    let child = sim(
+    let (child, _config) = sim(
         &prefix,
         &[
             "--mode",
@@ -176,7 +174,7 @@ fn lockstep_episodes_are_a_pure_function_of_the_seed() {
 #[test]
 fn lockstep_names_the_tick_nobody_answered() {
     let prefix = format!("dpdl-test-{}-noanswer", std::process::id());
-    let (ok, err) = finish(sim(
+    let (child, _config) = sim(
         &prefix,
         &[
             "--mode",
@@ -186,7 +184,8 @@ fn lockstep_names_the_tick_nobody_answered() {
             "--ticks",
             "5",
         ],
-    ));
+    );
+    let (ok, err) = finish(child);
     assert!(!ok);
     assert!(err.contains("no joint command answered tick 0"), "{err}");
 }
@@ -230,7 +229,7 @@ fn realtime_applies_joint_commands_and_stamps_disturbances() {
         .unwrap();
     let commands = pipeline.writer(topic::JOINT_COMMAND).unwrap();
     let disturb = pipeline.writer(topic::DISTURBANCE).unwrap();
-    let child = sim(
+    let (child, _config) = sim(
         &prefix,
         &["--mode", "realtime", "--seed", "1", "--ticks", "360"],
     );
