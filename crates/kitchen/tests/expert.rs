@@ -46,7 +46,12 @@ fn the_cage_descends_onto_a_moved_object_from_above_it() {
     let cage = expert
         .waypoints("cage-obj", &["potted_meat_can"], &at_approach)
         .unwrap();
-    assert_eq!(cage.len(), 1, "{:?}", cage.iter().map(|w| w.what).collect::<Vec<_>>());
+    assert_eq!(
+        cage.len(),
+        1,
+        "{:?}",
+        cage.iter().map(|w| w.what).collect::<Vec<_>>()
+    );
 
     // The can teleported 15 cm along the counter while the hand was going down: the cage
     // goes up and over it, and only its last waypoint is low.
@@ -64,7 +69,11 @@ fn the_cage_descends_onto_a_moved_object_from_above_it() {
     let (last, before) = cage.split_last().unwrap();
     for w in before {
         let z = tcp_at(&w.joints).translation.z;
-        assert!(z > top_z + 0.05, "`{}` at z {z:.3} m, the can's top at {top_z:.3} m", w.what);
+        assert!(
+            z > top_z + 0.05,
+            "`{}` at z {z:.3} m, the can's top at {top_z:.3} m",
+            w.what
+        );
     }
     let end = tcp_at(&last.joints).translation;
     let o = moved[can].translation;
