@@ -25,6 +25,9 @@ pub const FINGERS_CLOSED_M: f64 = 0.0;
 /// Pre-grasp height of the TCP above an object's top, m (inside the approach region,
 /// 0.03..0.15 m in `[predicates]`).
 const APPROACH_ABOVE_TOP_M: f64 = 0.08;
+/// A retried approach (`retry_waypoints`) rests this much lower or higher, m (inside
+/// `approach_height_min_m..approach_height_max_m` of the shipped scene, 0.03..0.15).
+const RETRY_HEIGHT_STEP_M: f64 = 0.025;
 /// How far below an object's top the pads close, m: deep enough to hold, shallow enough
 /// that the hand's body stays above the object.
 const GRASP_BELOW_TOP_M: f64 = 0.02;
@@ -470,6 +473,70 @@ impl ExpertPolicy {
             close = -close;
         }
         top_down(close)
+    }
+
+    /// Another way to the end of operator `op` (arguments `args`), for when the arm has
+    /// rested at the end of its plan and the arbiter still asks for it: its effect holds in
+    /// the world but was not perceived (a learned perception can misread one resting pose
+    /// for good, as it sees the same frames on and on). `attempt` counts from 1; `None`:
+    /// the operator has no other way (all but approach-obj).
+    ///
+    /// approach-obj's other ways, from where its plan left the hand (over the object): on
+    /// every odd attempt the wrist turns half a turn in place (its last joint alone, where
+    /// its range allows: the fingers are symmetric), then the hand moves straight up or
+    /// down to one of three heights inside the approach region. Never a transit: from the
+    /// pre-grasp height a joint-space move to the other wrist solution dips the hand into
+    /// the object (it tipped the sugar box over in put-away-sugar seed 9).
+    pub fn retry_waypoints(
+        &self,
+        op: &str,
+        args: &[&str],
+        obs: &Observation,
+        attempt: u32,
+    ) -> Result<Option<Vec<Waypoint>>, PolicyError> {
+        if op != "approach-obj" {
+            return Ok(None);
+        }
+        let i = self.object(op, args.first())?;
+        let top = self.scene.top_m(i, obs);
+        let o = obs.objects[i].translation;
+        let heights_m = [
+            APPROACH_ABOVE_TOP_M,
+            APPROACH_ABOVE_TOP_M - RETRY_HEIGHT_STEP_M,
+            APPROACH_ABOVE_TOP_M + RETRY_HEIGHT_STEP_M,
+        ];
+        let above = DVec3::new(o.x, o.y, top + heights_m[(attempt as usize / 2) % 3]);
+        let mut out = Vec::new();
+        let mut from = obs.clone();
+        if attempt % 2 == 1 {
+            let (lower, upper) = self.panda.position_limits();
+            let q = obs.joints[6];
+            let turned = [q - std::f64::consts::PI, q + std::f64::consts::PI]
+                .into_iter()
+                .find(|t| (lower[6]..=upper[6]).contains(t));
+            if let Some(t) = turned {
+                from.joints[6] = t;
+                from.tcp = DAffine3::from_mat3_translation(
+                    obs.tcp.matrix3 * DMat3::from_rotation_z(std::f64::consts::PI),
+                    obs.tcp.translation,
+                );
+                out.push(Waypoint {
+                    joints: from.joints,
+                    what: "the wrist turned half a turn",
+                });
+            }
+        }
+        let end = DAffine3::from_mat3_translation(from.tcp.matrix3, above);
+        out.extend(self.solve(
+            op,
+            &from,
+            vec![Goal {
+                tcp: Some(end),
+                fingers_m: FINGERS_OPEN_M,
+                what: "above the object, again",
+            }],
+        )?);
+        Ok(Some(out))
     }
 
     /// Joints for each goal, by IK seeded with the previous solution (the current joints

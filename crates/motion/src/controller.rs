@@ -78,10 +78,12 @@ impl Controller {
             )));
         }
         self.last_sim_ns = t.sim_time_ns;
+        let mut asked = false;
         let (op, why) = match (t.hold, t.operator) {
             (Some(reason), _) => (None, format!("watchdog: holding the arm: {reason}")),
             (None, Err(refused)) => (None, format!("holding: {refused}")),
             (None, Ok(Ask::Run(op))) => {
+                asked = true;
                 let what = format!("executing {op}");
                 (Some(op), what)
             }
@@ -104,6 +106,9 @@ impl Controller {
                 self.executor.step(t.time_s, op.as_ref(), &t.policy)?
             }
         };
+        if asked {
+            said.extend(self.executor.retry_resting(t.time_s, &t.policy));
+        }
         Ok(TickOutput { command, said })
     }
 }

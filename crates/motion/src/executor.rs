@@ -88,6 +88,10 @@ struct Active {
     /// Waypoint names, and when each ends (s after `t0_s`).
     names: Vec<(&'static str, f64)>,
     failed: bool,
+    /// Since when the arm has rested at the plan's end (s, the step clock).
+    reached_since_s: Option<f64>,
+    /// Other ways to the same end asked of the policy so far ([`Policy::retry`]).
+    retries: u32,
 }
 
 /// The executor.
@@ -99,6 +103,8 @@ pub struct Executor {
     /// The last command (position, velocity); `None` before the first tick.
     last: Option<([f64; 9], [f64; 9])>,
     active: Option<Active>,
+    /// Ask the policy for another way after resting this long at a plan's end, s.
+    retry_resting_s: Option<f64>,
 }
 
 impl Executor {
@@ -111,7 +117,16 @@ impl Executor {
             t0_s: 0.0,
             last: None,
             active: None,
+            retry_resting_s: None,
         }
+    }
+
+    /// Asks the policy for another way to the operator's end ([`Policy::retry`]) once the
+    /// arm has rested `after_s` at the end of its plan and the operator is still asked for
+    /// (see [`Executor::retry_resting`]).
+    pub fn with_retry_resting(mut self, after_s: f64) -> Self {
+        self.retry_resting_s = Some(after_s);
+        self
     }
 
     /// Forgets the trajectory and the operator: the next tick holds the arm where the
@@ -213,6 +228,8 @@ impl Executor {
                         key: op.clone(),
                         names,
                         failed,
+                        reached_since_s: None,
+                        retries: 0,
                     });
                 }
             }
@@ -221,12 +238,15 @@ impl Executor {
         let (position, velocity) = self.trajectory.sample(t);
         self.last = Some((position, velocity));
         result?;
-        let status = match &self.active {
+        let status = match &mut self.active {
             None => Status::Holding,
             Some(a) if a.failed => Status::Holding,
             Some(a) => match a.names.iter().find(|(_, end)| t < *end) {
                 Some((what, _)) => Status::Moving(what.to_string()),
-                None => Status::Reached,
+                None => {
+                    a.reached_since_s.get_or_insert(now_s);
+                    Status::Reached
+                }
             },
         };
         Ok(Command {
@@ -234,5 +254,44 @@ impl Executor {
             velocity,
             status,
         })
+    }
+
+    /// Called after a tick of an operator the arbiter still asks for (not one it lets
+    /// finish): when the arm has rested at the end of the operator's plan for the time
+    /// set by [`Executor::with_retry_resting`], asks the policy for another way to the
+    /// same end and follows it from the next tick. An operator's effect that is never
+    /// perceived at one resting pose may be at another; a resting arm shows a perception
+    /// the same frames for good. Returns what to say, if anything happened.
+    pub fn retry_resting(&mut self, now_s: f64, input: &PolicyInput) -> Option<String> {
+        let after_s = self.retry_resting_s?;
+        let from = self.last?;
+        let a = self.active.as_mut().filter(|a| !a.failed)?;
+        if now_s - a.reached_since_s? < after_s {
+            return None;
+        }
+        // Rest again before the next attempt, whatever this one gives.
+        a.reached_since_s = None;
+        a.retries += 1;
+        let (key, attempt) = (a.key.clone(), a.retries);
+        let planned = match self.policy.retry(&key, attempt, input) {
+            Ok(None) => return None,
+            Ok(Some(wps)) => wps,
+            Err(e) => return Some(format!("{key}: rested {after_s} s, no other way: {e}")),
+        };
+        let joints: Vec<[f64; 9]> = planned.iter().map(|w| w.joints).collect();
+        if let Err(e) = self.replan(now_s, from, &joints) {
+            return Some(format!("{key}: rested {after_s} s, other way refused: {e}"));
+        }
+        let names = planned
+            .iter()
+            .map(|w| w.what)
+            .zip(self.trajectory.waypoint_ends_s())
+            .collect();
+        if let Some(a) = self.active.as_mut() {
+            a.names = names;
+        }
+        Some(format!(
+            "{key}: rested {after_s} s at its end and still asked for: another way (attempt {attempt})"
+        ))
     }
 }

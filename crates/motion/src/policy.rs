@@ -88,6 +88,18 @@ pub trait Policy {
     fn retries_refused(&self) -> bool {
         false
     }
+
+    /// Another way to the end of `op`, asked when the arm has rested at the end of its plan
+    /// for a while and the arbiter still asks for `op` (its effect was not perceived);
+    /// `attempt` counts from 1. `None` (the default): keep resting.
+    fn retry(
+        &mut self,
+        _op: &OperatorKey,
+        _attempt: u32,
+        _input: &PolicyInput,
+    ) -> Result<Option<Vec<Waypoint>>, PolicyError> {
+        Ok(None)
+    }
 }
 
 /// The expert (the paper's demonstrator): waypoints from the privileged state, planned
@@ -157,5 +169,20 @@ impl Policy for Expert {
         self.anchor = now;
         let args: Vec<&str> = op.args.iter().map(String::as_str).collect();
         self.policy.waypoints(&op.name, &args, obs).map(Some)
+    }
+
+    fn retry(
+        &mut self,
+        op: &OperatorKey,
+        attempt: u32,
+        input: &PolicyInput,
+    ) -> Result<Option<Vec<Waypoint>>, PolicyError> {
+        let obs = input.truth.ok_or(PolicyError::NoTruth)?;
+        let args: Vec<&str> = op.args.iter().map(String::as_str).collect();
+        let planned = self.policy.retry_waypoints(&op.name, &args, obs, attempt)?;
+        if planned.is_some() {
+            self.anchor = self.anchor(op, obs);
+        }
+        Ok(planned)
     }
 }

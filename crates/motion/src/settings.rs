@@ -78,6 +78,10 @@ pub struct MotionSettings {
     pub watchdog_predicates_s: f64,
     /// ... or the last joint state, s.
     pub watchdog_joint_state_s: f64,
+    /// After the arm has rested this long at the end of an operator the arbiter still asks
+    /// for, the policy is asked for another way to the same end (the expert: approach-obj's
+    /// pre-grasp pose with the wrist turned or at another height), s; 0: never.
+    pub retry_resting_s: f64,
 }
 
 impl dpdl_toml::Section for MotionSettings {
@@ -118,6 +122,15 @@ impl dpdl_toml::Section for MotionSettings {
                 return Err((key, format!("expected a limit above 0 s, got {s}")));
             }
         }
+        if !(self.retry_resting_s.is_finite() && self.retry_resting_s >= 0.0) {
+            return Err((
+                "retry_resting_s",
+                format!(
+                    "expected 0 (never) or a time above 0 s, got {}",
+                    self.retry_resting_s
+                ),
+            ));
+        }
         Ok(())
     }
 }
@@ -139,6 +152,11 @@ impl MotionSettings {
             velocity,
             acceleration,
         }
+    }
+
+    /// The rest after which the policy is asked for another way, s (`None`: never).
+    pub fn retry_resting(&self) -> Option<f64> {
+        (self.retry_resting_s > 0.0).then_some(self.retry_resting_s)
     }
 
     /// The stream watchdog with the configured ages.
@@ -164,6 +182,7 @@ finger_acceleration_m_s2 = 1.0
 watchdog_operator_s = 0.5
 watchdog_predicates_s = 0.5
 watchdog_joint_state_s = 0.1
+retry_resting_s = 2.0
 "#;
 
     fn err(text: &str) -> String {
@@ -203,6 +222,8 @@ watchdog_joint_state_s = 0.1
             "watchdog_joint_state_s = -1.0",
         ));
         assert!(e.contains("key `motion.watchdog_joint_state_s`"), "{e}");
+        let e = err(&MOTION.replace("retry_resting_s = 2.0", "retry_resting_s = nan"));
+        assert!(e.contains("key `motion.retry_resting_s`"), "{e}");
         let e = err(&MOTION.replace("policy = \"expert\"\n", ""));
         assert!(
             e.contains("key `motion.policy`") && e.contains("missing"),

@@ -358,3 +358,88 @@ fn the_controller_holds_says_why_once_and_starts_over_on_a_reset() {
     );
     assert_eq!(reset.command.position, home);
 }
+
+#[test]
+fn an_approach_rested_at_and_still_asked_for_is_tried_another_way() {
+    use dpdl_motion::{Ask, Controller, TickInput};
+    let (scene, _) = setup();
+    let objects = scene.sample(0).objects;
+    let sugar = scene
+        .objects
+        .iter()
+        .position(|o| o.name == "sugar_box")
+        .unwrap();
+    let approach = op("approach-obj", &["sugar_box"]);
+    // 40 s of ticks with the arm following every command exactly; what the arbiter asks
+    // at tick k is `ask(k)`. Returns what was said and where the arm came to rest.
+    let run = |c: &mut Controller, ask: &dyn Fn(u64) -> Ask| {
+        let mut joints = scene.robot.home;
+        let (mut said, mut rests) = (Vec::new(), Vec::new());
+        // The hand's lowest height after the first rest, m.
+        let mut low_z = f64::INFINITY;
+        let mut still = 1; // not a rest: the arm has not moved yet
+        for k in 0..120 * 40 {
+            let obs = observe(&scene, &objects, joints);
+            let out = c
+                .tick(TickInput {
+                    time_s: k as f64 / 120.0,
+                    sim_time_ns: k * 8_333_333,
+                    policy: PolicyInput::with_truth(&obs),
+                    operator: Ok(ask(k)),
+                    hold: None,
+                })
+                .unwrap();
+            said.extend(out.said);
+            let moving = out.command.velocity.iter().any(|v| v.abs() > 1e-9);
+            still = if moving { 0 } else { still + 1 };
+            if still == 1 {
+                rests.push(obs.tcp);
+            }
+            if !rests.is_empty() {
+                low_z = low_z.min(obs.tcp.translation.z);
+            }
+            joints = out.command.position;
+        }
+        (said, rests, low_z)
+    };
+    let asked = |_| Ask::Run(approach.clone());
+    let retrying = || Controller::new(setup().1.with_retry_resting(2.0));
+    let (said, rests, low_z) = run(&mut retrying(), &asked);
+    assert!(rests.len() >= 3, "{said:?}");
+    assert!(
+        said.iter().any(|l| l.contains("another way (attempt 1)")),
+        "{said:?}"
+    );
+    // Every rest is over the box, inside its approach region; the first retry turns the
+    // wrist half a turn.
+    let box_ = objects[sugar].translation;
+    let top = box_.z + scene.objects[sugar].size_m[2] / 2.0;
+    let th = &scene.predicates;
+    for tcp in &rests {
+        let p = tcp.translation;
+        assert!(
+            (p - box_).truncate().length() < th.approach_lateral_m,
+            "{p}"
+        );
+        let above = p.z - top;
+        assert!(
+            (th.approach_height_min_m..=th.approach_height_max_m).contains(&above),
+            "{above}"
+        );
+    }
+    // Never lower than the approach region on the way (a joint-space move between the two
+    // wrist solutions dipped the hand into the box).
+    assert!(low_z - top >= th.approach_height_min_m, "{}", low_z - top);
+    let side = |t: &DAffine3| t.matrix3 * DVec3::X;
+    assert!(side(&rests[0]).dot(side(&rests[1])) < -0.99, "{rests:?}");
+    // Without the setting, or with the goal reached on the way (the arm finishing the
+    // movement), it rests for good at the first pose.
+    let (said, rests, _) = run(&mut Controller::new(setup().1), &asked);
+    assert_eq!(rests.len(), 1, "{said:?}");
+    let finishing = |k| match k {
+        0..60 => Ask::Run(approach.clone()),
+        _ => Ask::Finish,
+    };
+    let (said, rests, _) = run(&mut retrying(), &finishing);
+    assert_eq!(rests.len(), 1, "{said:?}");
+}

@@ -112,7 +112,7 @@ fn run(cli: &Cli) -> Result<()> {
             .map(learned::QueryLog::create)
             .transpose()
     };
-    let controller = Controller::new(Executor::new(
+    let executor = Executor::new(
         match policy {
             PolicyKind::Expert => Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
             PolicyKind::Vtcn => {
@@ -131,7 +131,11 @@ fn run(cli: &Cli) -> Result<()> {
             }
         },
         limits,
-    ));
+    );
+    let controller = Controller::new(match m.retry_resting() {
+        Some(after_s) => executor.with_retry_resting(after_s),
+        None => executor,
+    });
     // No arbiter: the whole task is one pseudo-operator.
     let whole_task = (!policy.takes_operators()).then(|| dpdl_motion::OperatorKey {
         name: "task".into(),
