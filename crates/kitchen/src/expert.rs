@@ -253,7 +253,32 @@ impl ExpertPolicy {
             "open-gripper" | "release-handle" | "release-obj" => {
                 keep(FINGERS_OPEN_M, "fingers open")
             }
-            "grasp-handle" | "grasp-obj" => keep(FINGERS_CLOSED_M, "fingers shut"),
+            "grasp-handle" => keep(FINGERS_CLOSED_M, "fingers shut"),
+            "grasp-obj" => {
+                self.object(op, args.first())?;
+                // Around it by the world's own `arm-around` (what the oracle perception
+                // reads before the arbiter chooses grasp-obj): shut the fingers there.
+                let th = &self.scene.predicates;
+                if self.scene.evaluate("arm-around", args, obs, th) == Some(true) {
+                    keep(FINGERS_CLOSED_M, "fingers shut")
+                } else {
+                    // The hand is not around the object (a learned perception read it caged
+                    // from the pre-grasp pose, or the object was moved while the fingers
+                    // shut): cage it first, as the operator's end is the object between the
+                    // shut fingers, not shut fingers wherever the hand is.
+                    let mut out = self.waypoints("cage-obj", args, obs)?;
+                    if let Some(last) = out.last() {
+                        let mut shut = last.joints;
+                        shut[7] = FINGERS_CLOSED_M;
+                        shut[8] = FINGERS_CLOSED_M;
+                        out.push(Waypoint {
+                            joints: shut,
+                            what: "fingers shut",
+                        });
+                    }
+                    return Ok(out);
+                }
+            }
             "approach-drawer" => self.transit(
                 obs,
                 at(across_bar(), handle + DVec3::Z * HANDLE_APPROACH_M),

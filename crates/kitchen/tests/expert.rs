@@ -80,3 +80,48 @@ fn the_cage_descends_onto_a_moved_object_from_above_it() {
     assert!((end - o).truncate().length() < 0.005, "{end} around {o}");
     assert!(end.z < top_z, "{end}");
 }
+
+#[test]
+fn grasp_obj_shuts_the_fingers_around_the_object_even_from_above_it() {
+    let c = config();
+    let panda = Panda::load(c.urdf_path()).unwrap();
+    let expert = ExpertPolicy::new(c.clone(), panda.clone());
+    let (s, _) = can_on_counter(&c);
+    let start = Observation::at_start(&s, &panda);
+    let observe_at = |q: [f64; 9]| Observation {
+        tcp: panda.tcp_pose(s.base, &q),
+        joints: q,
+        ..Observation::at_start(&s, &panda)
+    };
+    let end = |op: &str, obs: &Observation| {
+        let wps = expert.waypoints(op, &["potted_meat_can"], obs).unwrap();
+        wps.last().unwrap().joints
+    };
+    // Where the cage leaves the hand, grasp-obj only shuts the fingers.
+    let above = end("approach-obj", &start);
+    let around = end("cage-obj", &observe_at(above));
+    let grasp = expert
+        .waypoints("grasp-obj", &["potted_meat_can"], &observe_at(around))
+        .unwrap();
+    assert_eq!(grasp.len(), 1);
+    assert_eq!(grasp[0].joints[..7], around[..7]);
+    assert_eq!(grasp[0].joints[7], 0.0);
+    // From the pre-grasp pose (a perception read the can caged there) it goes down around
+    // the can first: it ends where the cage does, with the fingers shut.
+    let grasp = expert
+        .waypoints("grasp-obj", &["potted_meat_can"], &observe_at(above))
+        .unwrap();
+    assert!(grasp.len() >= 2);
+    let last = grasp.last().unwrap().joints;
+    let (a, b) = (
+        panda.tcp_pose(s.base, &last),
+        panda.tcp_pose(s.base, &around),
+    );
+    assert!(a.translation.distance(b.translation) < 0.005, "{a:?} {b:?}");
+    assert_eq!(last[7], 0.0);
+    assert!(
+        grasp[0].joints[7] > 0.03,
+        "open on the way down: {:?}",
+        grasp[0]
+    );
+}

@@ -124,7 +124,7 @@ impl Expert {
     fn anchor(&self, op: &OperatorKey, obs: &Observation) -> Option<DAffine3> {
         let scene = self.policy.scene();
         match op.name.as_str() {
-            "approach-obj" | "approach-obj-in-drawer" | "cage-obj" => {
+            "approach-obj" | "approach-obj-in-drawer" | "cage-obj" | "grasp-obj" => {
                 let i = scene
                     .objects
                     .iter()
