@@ -115,6 +115,13 @@ pub struct ExpertPolicy {
     panda: Panda,
 }
 
+/// `q` (wire order) with each finger at `fingers_m`.
+fn with_fingers(mut q: [f64; 9], fingers_m: f64) -> [f64; 9] {
+    q[7] = fingers_m;
+    q[8] = fingers_m;
+    q
+}
+
 /// Top-down tool orientation whose fingers close along the horizontal axis `close`.
 fn top_down(close: DVec3) -> DMat3 {
     let y = close.normalize();
@@ -268,11 +275,8 @@ impl ExpertPolicy {
                     // shut fingers, not shut fingers wherever the hand is.
                     let mut out = self.waypoints("cage-obj", args, obs)?;
                     if let Some(last) = out.last() {
-                        let mut shut = last.joints;
-                        shut[7] = FINGERS_CLOSED_M;
-                        shut[8] = FINGERS_CLOSED_M;
                         out.push(Waypoint {
-                            joints: shut,
+                            joints: with_fingers(last.joints, FINGERS_CLOSED_M),
                             what: "fingers shut",
                         });
                     }
@@ -348,11 +352,8 @@ impl ExpertPolicy {
                     goals.extend(g);
                 }
                 let mut out = self.solve(op, obs, goals)?;
-                let mut home = self.scene.robot.home;
-                home[7] = FINGERS_OPEN_M;
-                home[8] = FINGERS_OPEN_M;
                 out.push(Waypoint {
-                    joints: home,
+                    joints: with_fingers(self.scene.robot.home, FINGERS_OPEN_M),
                     what: "driving posture",
                 });
                 return Ok(out);
@@ -620,8 +621,7 @@ impl ExpertPolicy {
                         at_m: tcp.translation.to_array(),
                     })?;
             }
-            q[7] = g.fingers_m;
-            q[8] = g.fingers_m;
+            q = with_fingers(q, g.fingers_m);
             seed = q;
             out.push(Waypoint {
                 joints: q,
