@@ -153,11 +153,32 @@ fn start(role: &'static str, argv: &[String], log: &Path, append: bool) -> Resul
         .truncate(!append)
         .open(log)
         .with_context(|| format!("opening {}", log.display()))?;
-    let child = std::process::Command::new(&argv[0])
+    let mut command = std::process::Command::new(&argv[0]);
+    command
         .args(&argv[1..])
         .stdin(Stdio::null())
         .stdout(file.try_clone()?)
-        .stderr(file)
+        .stderr(file);
+    let supervisor = std::process::id() as libc::pid_t;
+    // A role outlives a supervisor that dies without stopping it (SIGKILL, a panic on a
+    // closed stdout): the kernel sends it SIGTERM then, and it shuts down as on a clean
+    // stop. The signal follows the spawning thread, and every role is stopped before the
+    // thread that ran its episode ends.
+    // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid, raise).
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The supervisor died before the call above: act on it now.
+            if libc::getppid() != supervisor {
+                libc::raise(libc::SIGTERM);
+            }
+            Ok(())
+        });
+    }
+    let child = command
         .spawn()
         .with_context(|| format!("starting the {role} role: {}", argv.join(" ")))?;
     Ok(Running {

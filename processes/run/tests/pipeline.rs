@@ -597,3 +597,29 @@ fn a_soak_runs_episodes_back_to_back_with_the_same_processes_and_leaves_nothing(
         "left: {alive:?} {dead:?}"
     );
 }
+
+#[test]
+fn the_supervisor_killed_mid_episode_takes_its_roles_with_it() {
+    let prefix = format!("dpdl-test-{}-run-killed", std::process::id());
+    let result = std::env::temp_dir().join(format!("{prefix}.json"));
+    let mut run = realtime_run_once_moving(&prefix, &result);
+    let sim = pid_of("dpdl-sim", &prefix);
+    // SAFETY: kill(2) on this test's own child.
+    unsafe { libc::kill(run.id() as i32, libc::SIGKILL) };
+    let _ = run.wait();
+    // The roles get SIGTERM from the kernel and stop as on a clean shutdown.
+    let end = Instant::now() + Duration::from_secs(20);
+    // Running, not a zombie its new parent has yet to reap.
+    let alive = || {
+        std::fs::read_to_string(format!("/proc/{sim}/stat")).is_ok_and(|stat| {
+            stat.rsplit_once(") ")
+                .is_some_and(|(_, s)| !s.starts_with('Z'))
+        })
+    };
+    while Instant::now() < end && (alive() || !Pipeline::nodes_of(&prefix).unwrap().0.is_empty()) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!alive(), "the sim outlived its supervisor");
+    let (alive_nodes, _) = Pipeline::nodes_of(&prefix).unwrap();
+    assert!(alive_nodes.is_empty(), "left running: {alive_nodes:?}");
+}
