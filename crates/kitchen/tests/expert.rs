@@ -24,6 +24,15 @@ fn can_on_counter(c: &KitchenConfig) -> (dpdl_kitchen::SceneState, usize) {
     (s, can)
 }
 
+/// The scene `s` at its start, with the arm at joints `q`.
+fn observe_at<'a>(s: &'a dpdl_kitchen::SceneState, panda: &Panda, q: [f64; 9]) -> Observation<'a> {
+    Observation {
+        tcp: panda.tcp_pose(s.base, &q),
+        joints: q,
+        ..Observation::at_start(s, panda)
+    }
+}
+
 #[test]
 fn the_cage_descends_onto_a_moved_object_from_above_it() {
     let c = config();
@@ -37,12 +46,7 @@ fn the_cage_descends_onto_a_moved_object_from_above_it() {
     let approach = expert
         .waypoints("approach-obj", &["potted_meat_can"], &start)
         .unwrap();
-    let above = approach.last().unwrap().joints;
-    let at_approach = Observation {
-        tcp: tcp_at(&above),
-        joints: above,
-        ..Observation::at_start(&s, &panda)
-    };
+    let at_approach = observe_at(&s, &panda, approach.last().unwrap().joints);
     let cage = expert
         .waypoints("cage-obj", &["potted_meat_can"], &at_approach)
         .unwrap();
@@ -88,11 +92,7 @@ fn grasp_obj_shuts_the_fingers_around_the_object_even_from_above_it() {
     let expert = ExpertPolicy::new(c.clone(), panda.clone());
     let (s, _) = can_on_counter(&c);
     let start = Observation::at_start(&s, &panda);
-    let observe_at = |q: [f64; 9]| Observation {
-        tcp: panda.tcp_pose(s.base, &q),
-        joints: q,
-        ..Observation::at_start(&s, &panda)
-    };
+    let observe_at = |q| observe_at(&s, &panda, q);
     let end = |op: &str, obs: &Observation| {
         let wps = expert.waypoints(op, &["potted_meat_can"], obs).unwrap();
         wps.last().unwrap().joints

@@ -10,7 +10,7 @@
 
 use crate::policy::{Policy, PolicyInput};
 use crate::trajectory::{JointLimits, TargetError, Trajectory};
-use dpdl_kitchen::PolicyError;
+use dpdl_kitchen::{PolicyError, Waypoint};
 
 /// An operator to run: name and arguments, as in the domain.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -32,6 +32,11 @@ impl std::fmt::Display for OperatorKey {
 }
 
 impl OperatorKey {
+    /// The arguments as string slices (what the expert's waypoints take).
+    pub fn arg_strs(&self) -> Vec<&str> {
+        self.args.iter().map(String::as_str).collect()
+    }
+
     /// The key a ground operator's name spells (`(cage-obj sugar_box)`, as [`Display`]
     /// writes it); `None` for an empty one.
     ///
@@ -158,6 +163,23 @@ impl Executor {
         Ok(())
     }
 
+    /// A trajectory through `wps` from `from`, and each waypoint's name with its end time
+    /// (for the status line).
+    fn follow(
+        &mut self,
+        now_s: f64,
+        from: ([f64; 9], [f64; 9]),
+        wps: &[Waypoint],
+    ) -> Result<Vec<(&'static str, f64)>, TargetError> {
+        let joints: Vec<[f64; 9]> = wps.iter().map(|w| w.joints).collect();
+        self.replan(now_s, from, &joints)?;
+        Ok(wps
+            .iter()
+            .map(|w| w.what)
+            .zip(self.trajectory.waypoint_ends_s())
+            .collect())
+    }
+
     /// One control tick at `now_s` (any monotonic clock, s): the operator to run (`None`:
     /// hold) and what the policy sees. An error means the operator cannot be run; the
     /// returned command of the next ticks holds the arm until the operator changes.
@@ -201,19 +223,11 @@ impl Executor {
                 };
                 if let Some(planned) = plan.map_err(ExecError::from).transpose() {
                     let planned = planned.and_then(|wps| {
-                        let joints: Vec<[f64; 9]> = wps.iter().map(|w| w.joints).collect();
-                        self.replan(now_s, from, &joints)
+                        self.follow(now_s, from, &wps)
                             .map_err(|source| ExecError::Target {
                                 op: op.to_string(),
                                 source,
-                            })?;
-                        // Each waypoint's end time, for the status line.
-                        let names = wps
-                            .iter()
-                            .map(|w| w.what)
-                            .zip(self.trajectory.waypoint_ends_s())
-                            .collect();
-                        Ok(names)
+                            })
                     });
                     let (names, failed) = match planned {
                         Ok(n) => (n, false),
@@ -278,15 +292,10 @@ impl Executor {
             Ok(Some(wps)) => wps,
             Err(e) => return Some(format!("{key}: rested {after_s} s, no other way: {e}")),
         };
-        let joints: Vec<[f64; 9]> = planned.iter().map(|w| w.joints).collect();
-        if let Err(e) = self.replan(now_s, from, &joints) {
-            return Some(format!("{key}: rested {after_s} s, other way refused: {e}"));
-        }
-        let names = planned
-            .iter()
-            .map(|w| w.what)
-            .zip(self.trajectory.waypoint_ends_s())
-            .collect();
+        let names = match self.follow(now_s, from, &planned) {
+            Ok(names) => names,
+            Err(e) => return Some(format!("{key}: rested {after_s} s, other way refused: {e}")),
+        };
         if let Some(a) = self.active.as_mut() {
             a.names = names;
         }

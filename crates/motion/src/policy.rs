@@ -167,7 +167,7 @@ impl Policy for Expert {
             return Ok(None);
         }
         self.anchor = now;
-        let args: Vec<&str> = op.args.iter().map(String::as_str).collect();
+        let args = op.arg_strs();
         self.policy.waypoints(&op.name, &args, obs).map(Some)
     }
 
@@ -178,7 +178,7 @@ impl Policy for Expert {
         input: &PolicyInput,
     ) -> Result<Option<Vec<Waypoint>>, PolicyError> {
         let obs = input.truth.ok_or(PolicyError::NoTruth)?;
-        let args: Vec<&str> = op.args.iter().map(String::as_str).collect();
+        let args = op.arg_strs();
         let planned = self.policy.retry_waypoints(&op.name, &args, obs, attempt)?;
         if planned.is_some() {
             self.anchor = self.anchor(op, obs);
