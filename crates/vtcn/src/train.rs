@@ -131,6 +131,9 @@ pub struct OperatorError {
     pub operator: String,
     pub samples: usize,
     pub arm_mean_abs_rad: f64,
+    /// Mean absolute error of each arm joint, rad (empty in metrics written before it).
+    #[serde(default)]
+    pub per_joint_abs_rad: Vec<f64>,
 }
 
 /// The pose estimator's validation: each entry's mean absolute error in the vector's units
@@ -757,8 +760,8 @@ impl PoseSums {
 struct MotionSums {
     per_joint: [f64; 9],
     samples: usize,
-    /// Per ground operator: (samples, sum of the arm's mean absolute error).
-    per_operator: Vec<(usize, f64)>,
+    /// Per ground operator: (samples, sum of each arm joint's absolute error).
+    per_operator: Vec<(usize, [f64; 7])>,
 }
 
 impl MotionSums {
@@ -766,7 +769,7 @@ impl MotionSums {
         Self {
             per_joint: [0.0; 9],
             samples: 0,
-            per_operator: vec![(0, 0.0); operators],
+            per_operator: vec![(0, [0.0; 7]); operators],
         }
     }
 
@@ -778,7 +781,9 @@ impl MotionSums {
         self.samples += 1;
         if let Some(o) = self.per_operator.get_mut(op) {
             o.0 += 1;
-            o.1 += abs[..7].iter().sum::<f64>() / 7.0;
+            for (sum, a) in o.1.iter_mut().zip(abs) {
+                *sum += a;
+            }
         }
     }
 
@@ -787,7 +792,7 @@ impl MotionSums {
     fn metrics(&self, operators: &[String]) -> MotionMetrics {
         let n = self.samples.max(1) as f64;
         let per_joint_abs: Vec<f64> = self.per_joint.iter().map(|s| s / n).collect();
-        let mut schemas: Vec<(String, usize, f64)> = Vec::new();
+        let mut schemas: Vec<(String, usize, [f64; 7])> = Vec::new();
         for (name, &(count, sum)) in operators.iter().zip(&self.per_operator) {
             if count == 0 {
                 continue;
@@ -801,7 +806,9 @@ impl MotionSums {
             match schemas.iter_mut().find(|s| s.0 == schema) {
                 Some(s) => {
                     s.1 += count;
-                    s.2 += sum;
+                    for (total, add) in s.2.iter_mut().zip(sum) {
+                        *total += add;
+                    }
                 }
                 None => schemas.push((schema, count, sum)),
             }
@@ -811,10 +818,15 @@ impl MotionSums {
             per_joint_abs,
             per_operator: schemas
                 .into_iter()
-                .map(|(operator, samples, sum)| OperatorError {
-                    operator,
-                    samples,
-                    arm_mean_abs_rad: sum / samples.max(1) as f64,
+                .map(|(operator, samples, sum)| {
+                    let per_joint_abs_rad: Vec<f64> =
+                        sum.iter().map(|s| s / samples.max(1) as f64).collect();
+                    OperatorError {
+                        operator,
+                        samples,
+                        arm_mean_abs_rad: per_joint_abs_rad.iter().sum::<f64>() / 7.0,
+                        per_joint_abs_rad,
+                    }
                 })
                 .collect(),
         }

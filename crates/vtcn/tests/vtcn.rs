@@ -469,6 +469,17 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
     let names: Vec<&str> = m.per_operator.iter().map(|o| o.operator.as_str()).collect();
     assert_eq!(names, ["reach", "retreat"]);
     assert!(m.arm_mean_abs_rad.is_finite());
+    // Each operator's arm error is the mean of its seven joints' errors, and the operators'
+    // errors weighted by their samples make the overall figure.
+    let mut weighted = 0.0;
+    for o in &m.per_operator {
+        assert_eq!(o.per_joint_abs_rad.len(), 7, "{}", o.operator);
+        let mean = o.per_joint_abs_rad.iter().sum::<f64>() / 7.0;
+        assert!((mean - o.arm_mean_abs_rad).abs() < 1e-12, "{}", o.operator);
+        weighted += o.arm_mean_abs_rad * o.samples as f64;
+    }
+    let samples: usize = m.per_operator.iter().map(|o| o.samples).sum();
+    assert!((weighted / samples as f64 - m.arm_mean_abs_rad).abs() < 1e-9);
     // The high level's network is refused for a low-level cache's operators, and the
     // other way round: a motion model over another operator count.
     let wrong = TrainOptions {

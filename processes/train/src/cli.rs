@@ -27,8 +27,10 @@ pub enum Command {
     /// the drawer's opening, each object's centre, heading and detection
     /// (`dpdl_kitchen::pose_estimate`), from the recorded world truth (`--labels truth`).
     Pose(TrainArgs),
-    /// A trained model's per-fact accuracy, precision, recall and F1 on the episodes of
-    /// a data directory (e.g. scenes of evaluation seeds, labelled by the oracle).
+    /// A trained model's figures on the episodes of a data directory (e.g. scenes of
+    /// evaluation seeds): a perception's per-fact accuracy, precision, recall and F1; a low
+    /// level's joint error per joint and per operator and joint; a pose estimator's
+    /// per-entry error.
     Evaluate {
         /// The model directory.
         #[arg(long, default_value = "models/vtcn-perception")]

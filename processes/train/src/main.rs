@@ -70,35 +70,56 @@ fn evaluate(
         .with_context(|| format!("loading {}", model.display()))?;
     let px = manifest.architecture.input_px;
     let cache = open_cache(data, px, manifest.architecture.target_px())?;
-    manifest.check_facts(&cache.header.facts, model)?;
+    let kind = manifest.architecture.kind;
+    match kind {
+        ModelKind::Perception => manifest.check_facts(&cache.header.facts, model)?,
+        ModelKind::Motion => manifest.check_operators(&cache.header.operators, model)?,
+        ModelKind::Pose => manifest.check_facts(&cache.header.pose, model)?,
+        ModelKind::Single => anyhow::bail!(
+            "{}: evaluate reads perception, motion and pose models; a single V-TCN needs its tasks' goals (its training's validation says its error)",
+            model.display()
+        ),
+    }
     let all: Vec<usize> = (0..cache.header.episodes.len()).collect();
-    let samples: Vec<(usize, usize)> = all
-        .iter()
-        .flat_map(|&e| (0..cache.header.episodes[e].len).map(move |i| (e, i)))
-        .collect();
+    let samples = train::samples_of(&cache, &all, kind);
     let ones = vec![1.0; cache.header.facts.len()];
     let v = train::validate(&net, &cache, &samples, 32, &ones, &Default::default());
     let mut seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     seeds.sort();
     println!(
-        "{}: {} frames of {} episodes (seeds {}..={}): mean accuracy {:.4}, mean F1 {:.4}, frames with every fact right {:.3}",
+        "{}: {} frames of {} episodes (seeds {}..={})",
         model.display(),
         v.frames,
         cache.header.episodes.len(),
         seeds.first().unwrap_or(&0),
         seeds.last().unwrap_or(&0),
-        v.accuracy,
-        v.mean_f1,
-        v.frame_accuracy
     );
-    println!(
-        "| fact | accuracy | precision | recall | F1 | frames true |\n|---|---|---|---|---|---|"
-    );
-    for m in &v.per_fact {
+    if kind == ModelKind::Perception {
         println!(
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
-            m.fact, m.accuracy, m.precision, m.recall, m.f1, m.positives
+            "mean accuracy {:.4}, mean F1 {:.4}, frames with every fact right {:.3}",
+            v.accuracy, v.mean_f1, v.frame_accuracy
         );
+        println!(
+            "| fact | accuracy | precision | recall | F1 | frames true |\n|---|---|---|---|---|---|"
+        );
+        for m in &v.per_fact {
+            println!(
+                "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {} |",
+                m.fact, m.accuracy, m.precision, m.recall, m.f1, m.positives
+            );
+        }
+    }
+    if let Some(m) = &v.motion {
+        print_motion(m);
+    }
+    if let Some(m) = &v.pose {
+        println!(
+            "regressed entries' mean |error| {:.3}, detections right {:.3}",
+            m.regression_mean_abs, m.detection_accuracy
+        );
+        for e in &m.per_entry {
+            println!("  {}: {:.3}", e.entry, e.mean_abs);
+        }
     }
     if let Some(path) = json {
         let out = serde_json::json!({
@@ -109,4 +130,29 @@ fn evaluate(
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// The low level's error: per joint, then per operator and arm joint (rad).
+fn print_motion(m: &train::MotionMetrics) {
+    let joints: Vec<String> = m.per_joint_abs.iter().map(|e| format!("{e:.3}")).collect();
+    println!(
+        "arm mean |error| {:.4} rad; per joint (7 rad, 2 fingers m): {}",
+        m.arm_mean_abs_rad,
+        joints.join(", ")
+    );
+    println!("| operator | samples | arm mean, rad | joints 1-7, rad |\n|---|---|---|---|");
+    for o in &m.per_operator {
+        let j: Vec<String> = o
+            .per_joint_abs_rad
+            .iter()
+            .map(|e| format!("{e:.3}"))
+            .collect();
+        println!(
+            "| {} | {} | {:.3} | {} |",
+            o.operator,
+            o.samples,
+            o.arm_mean_abs_rad,
+            j.join(", ")
+        );
+    }
 }
