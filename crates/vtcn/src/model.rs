@@ -33,7 +33,7 @@ use burn::tensor::activation::{leaky_relu, relu, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::frame::SEG_CLASSES;
+use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 
 /// What a V-TCN predicts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -73,6 +73,8 @@ impl ModelKind {
 
 /// Joints the low level predicts (7 arm, 2 fingers).
 pub const JOINTS: usize = 9;
+/// Index of the last arm joint (the wrist's turn about the hand's axis) in the joints.
+pub const WRIST: usize = 6;
 
 /// The network's shape. Stored in every model's manifest: a model is loaded by building
 /// this architecture and filling in its weights.
@@ -124,6 +126,14 @@ pub struct VtcnConfig {
     /// about 3 cm of an object (README, "Keypoints"). 0: none (every model before them).
     #[serde(default)]
     pub keypoints: usize,
+    /// A joint-predicting model answers the last arm joint as `(cos 2q7, sin 2q7)`, and
+    /// the answer is the one of `q7`, `q7 ± π` nearest the newest frame's. Why: the fingers
+    /// are symmetric, so the wrist turned half a turn is the same grasp, and the expert
+    /// takes whichever is nearer the hand: a jump of π in the target at one heading of the
+    /// object, which a regression of `q7` itself averages into a grasp off by up to a
+    /// quarter turn (README, "The wrist modulo a half turn"). false: every model before it.
+    #[serde(default)]
+    pub wrist_symmetric: bool,
 }
 
 impl VtcnConfig {
@@ -144,6 +154,7 @@ impl VtcnConfig {
             pose_outputs: 0,
             pose_binary: 0,
             keypoints: 0,
+            wrist_symmetric: false,
         }
     }
 
@@ -164,6 +175,7 @@ impl VtcnConfig {
             pose_outputs: 0,
             pose_binary: 0,
             keypoints: 0,
+            wrist_symmetric: false,
         }
     }
 
@@ -206,9 +218,50 @@ impl VtcnConfig {
     pub fn outputs(&self) -> usize {
         match self.kind {
             ModelKind::Perception => self.facts,
-            ModelKind::Motion | ModelKind::Single => JOINTS,
+            ModelKind::Motion | ModelKind::Single => JOINTS + self.wrist_symmetric as usize,
             ModelKind::Pose => self.pose_outputs,
         }
+    }
+
+    /// A joint-predicting model's head values for the target joints `q` (rad, fingers m),
+    /// given the newest frame's joints `now`: the network's units (`JOINT_SCALE`), offsets
+    /// from `now` when residual, the wrist as `(cos 2q7, sin 2q7)` when `wrist_symmetric`.
+    pub fn joint_head_targets(&self, q: &[f64; JOINTS], now: &[f64; JOINTS]) -> Vec<f32> {
+        let base = |k: usize| if self.residual { now[k] } else { 0.0 };
+        let scaled = |k: usize| (q[k] - base(k)) as f32 * JOINT_SCALE[k];
+        if self.wrist_symmetric {
+            let (s, c) = (2.0 * q[WRIST]).sin_cos();
+            let mut out: Vec<f32> = (0..WRIST).map(scaled).collect();
+            out.extend([c as f32, s as f32]);
+            out.extend((WRIST + 1..JOINTS).map(scaled));
+            out
+        } else {
+            (0..JOINTS).map(scaled).collect()
+        }
+    }
+
+    /// The joints a joint-predicting model's head values `out` answer, given the newest
+    /// frame's joints `now` (the inverse of [`Self::joint_head_targets`]; with
+    /// `wrist_symmetric` the wrist is the one of the two half-turn solutions nearest
+    /// `now`'s). A missing value is NaN, which the motion executor refuses.
+    pub fn joints_from_head(&self, out: &[f32], now: &[f64; JOINTS]) -> [f64; JOINTS] {
+        let at = |i: usize| out.get(i).map_or(f64::NAN, |v| *v as f64);
+        let joint = |k: usize, i: usize| {
+            let base = if self.residual { now[k] } else { 0.0 };
+            base + at(i) / JOINT_SCALE[k] as f64
+        };
+        if !self.wrist_symmetric {
+            return std::array::from_fn(|k| joint(k, k));
+        }
+        std::array::from_fn(|k| match k {
+            k if k < WRIST => joint(k, k),
+            WRIST => {
+                let half = 0.5 * at(WRIST + 1).atan2(at(WRIST));
+                let turns = ((now[WRIST] - half) / std::f64::consts::PI).round();
+                half + turns * std::f64::consts::PI
+            }
+            k => joint(k, k + 1),
+        })
     }
 
     /// Width of the conditioning input beside the time slices: the operator one-hot, or
@@ -263,6 +316,11 @@ impl VtcnConfig {
         }
         if self.residual && !self.kind.predicts_joints() {
             return Err("only a joint-predicting model (motion, single) can be residual".into());
+        }
+        if self.wrist_symmetric && (!self.kind.predicts_joints() || self.residual) {
+            return Err(
+                "only an absolute joint-predicting model (motion, single, not residual) can answer the wrist modulo a half turn".into(),
+            );
         }
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
@@ -428,6 +486,47 @@ impl Vtcn {
         })
     }
 
+    /// This absolute joint-predicting network with its head answering the wrist modulo a
+    /// half turn ([`VtcnConfig::wrist_symmetric`]): every weight kept, the wrist's output
+    /// replaced by the `(cos 2q7, sin 2q7)` pair starting at zero, to fine-tune a model
+    /// trained before the pair existed. `None` for any other network.
+    pub fn with_symmetric_wrist(self) -> Option<Self> {
+        let c = &self.config;
+        if c.wrist_symmetric || c.residual || !c.kind.predicts_joints() {
+            return None;
+        }
+        let config = VtcnConfig {
+            wrist_symmetric: true,
+            ..c.clone()
+        };
+        let widen = |t: Tensor<2>| {
+            let [rows, _] = t.dims();
+            let pair = Tensor::<2>::zeros([rows, 2], &t.device());
+            Tensor::cat(
+                vec![
+                    t.clone().slice([0..rows, 0..WRIST]),
+                    pair,
+                    t.slice([0..rows, WRIST + 1..JOINTS]),
+                ],
+                1,
+            )
+        };
+        let weight = widen(self.pred_out.weight.val());
+        let bias = self
+            .pred_out
+            .bias
+            .as_ref()
+            .map(|b| Param::from_tensor(widen(b.val().unsqueeze::<2>()).squeeze::<1>()));
+        Some(Self {
+            pred_out: Linear {
+                weight: Param::from_tensor(weight),
+                bias,
+            },
+            config,
+            ..self
+        })
+    }
+
     /// The shape this network was built with.
     pub fn config(&self) -> &VtcnConfig {
         &self.config
@@ -570,6 +669,56 @@ impl Vtcn {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn the_wrist_modulo_a_half_turn_goes_there_and_back() {
+        let arch = VtcnConfig {
+            wrist_symmetric: true,
+            ..VtcnConfig::tiny(0).motion(3)
+        };
+        assert_eq!(arch.validate(), Ok(()));
+        assert_eq!(arch.outputs(), JOINTS + 1);
+        let q = [0.1, -0.2, 0.3, -1.5, 0.05, 1.6, 2.4, 0.04, 0.035];
+        let mut turned = q;
+        turned[WRIST] -= PI;
+        let head = arch.joint_head_targets(&q, &[0.0; JOINTS]);
+        assert_eq!(head.len(), JOINTS + 1);
+        // Half a turn apart, the same grasp: the same head values.
+        let other = arch.joint_head_targets(&turned, &[0.0; JOINTS]);
+        for (a, b) in head.iter().zip(&other) {
+            assert!((a - b).abs() < 1e-6, "{head:?} {other:?}");
+        }
+        // Decoded as the one of the two nearest the newest frame's wrist.
+        for (now_wrist, want) in [(2.0, q[WRIST]), (-0.5, turned[WRIST])] {
+            let mut now = [0.0; JOINTS];
+            now[WRIST] = now_wrist;
+            let back = arch.joints_from_head(&head, &now);
+            for k in 0..JOINTS {
+                let want = if k == WRIST { want } else { q[k] };
+                assert!((back[k] - want).abs() < 1e-5, "joint {k}: {back:?}");
+            }
+        }
+        // A missing value is NaN (refused downstream), not a guess.
+        assert!(arch.joints_from_head(&head[..5], &[0.0; JOINTS])[WRIST].is_nan());
+        // Not with a residual head, and not for the high level.
+        let residual = VtcnConfig {
+            residual: true,
+            ..arch.clone()
+        };
+        assert!(residual.validate().is_err());
+        let perception = VtcnConfig {
+            wrist_symmetric: true,
+            ..VtcnConfig::tiny(4)
+        };
+        assert!(perception.validate().is_err());
+        // Without it, the head is the scaled joints themselves.
+        let plain = VtcnConfig::tiny(0).motion(3);
+        let head = plain.joint_head_targets(&q, &[0.0; JOINTS]);
+        assert_eq!(head.len(), JOINTS);
+        assert_eq!(head[WRIST], q[WRIST] as f32);
+        assert!((plain.joints_from_head(&head, &[0.0; JOINTS])[7] - q[7]).abs() < 1e-6);
+    }
 
     #[test]
     fn a_keypoint_lies_where_its_channel_peaks() {

@@ -3,7 +3,7 @@
 //! (the paper's 5 Hz history from a 30 Hz camera), so a prediction costs one encoder pass
 //! plus the head, not `history` encoder passes.
 
-use crate::frame::{JOINT_SCALE, joints_input, resample_rgb};
+use crate::frame::{joints_input, resample_rgb};
 use crate::{Vtcn, VtcnConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -101,12 +101,7 @@ impl Predictor {
         let mean = self.latent_of(frame, Some(c));
         let q = self.model.predicate_logits(mean);
         let q = q.into_data().try_to_vec::<f32>().unwrap_or_default();
-        let residual = self.model.config().residual;
-        std::array::from_fn(|k| {
-            let base = if residual { frame.joints[k] } else { 0.0 };
-            q.get(k)
-                .map_or(f64::NAN, |v| base + *v as f64 / JOINT_SCALE[k] as f64)
-        })
+        self.model.config().joints_from_head(&q, frame.joints)
     }
 
     /// Encodes and keeps `frame`, then the latent mean of the history ending there.

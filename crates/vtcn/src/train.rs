@@ -9,6 +9,7 @@
 use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 use crate::manifest::{load_weights, save_weights};
+use crate::model::WRIST;
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -377,8 +378,7 @@ fn make_batch(
                     }
                 }
             }
-            let base = |k: usize| if arch.residual { now[k] } else { 0.0 };
-            targets.extend((0..9).map(|k| (q[k] - base(k)) as f32 * JOINT_SCALE[k]));
+            targets.extend(arch.joint_head_targets(&q, &now));
             target_raw.push((op, q, now));
         }
     }
@@ -392,7 +392,8 @@ fn make_batch(
         size: b,
         conditions: motion
             .then(|| Tensor::from_data(TensorData::new(condition, [b, width]), device)),
-        targets: motion.then(|| Tensor::from_data(TensorData::new(targets, [b, 9]), device)),
+        targets: motion
+            .then(|| Tensor::from_data(TensorData::new(targets, [b, arch.outputs()]), device)),
         target_raw,
         pose: pose.then(|| {
             let width = arch.pose_outputs;
@@ -636,11 +637,9 @@ pub fn validate(
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
         if motion {
+            let width = arch.outputs();
             for (n, (op, q, now)) in b.target_raw.iter().enumerate() {
-                let said: [f64; 9] = std::array::from_fn(|k| {
-                    let base = if arch.residual { now[k] } else { 0.0 };
-                    base + p[n * 9 + k] as f64 / JOINT_SCALE[k] as f64
-                });
+                let said = arch.joints_from_head(&p[n * width..(n + 1) * width], now);
                 joint_err.add(*op, &said, q);
             }
             continue;
@@ -756,6 +755,12 @@ impl PoseSums {
     }
 }
 
+/// The distance of an angle difference (rad) to the nearest whole number of half turns.
+fn off_half_turns(diff_rad: f64) -> f64 {
+    let pi = std::f64::consts::PI;
+    (diff_rad - pi * (diff_rad / pi).round()).abs()
+}
+
 /// Sums of the low level's absolute joint errors, overall and per operator.
 struct MotionSums {
     per_joint: [f64; 9],
@@ -774,7 +779,9 @@ impl MotionSums {
     }
 
     fn add(&mut self, op: usize, said: &[f64; 9], truth: &[f64; 9]) {
-        let abs: [f64; 9] = std::array::from_fn(|k| (said[k] - truth[k]).abs());
+        let mut abs: [f64; 9] = std::array::from_fn(|k| (said[k] - truth[k]).abs());
+        // The fingers are symmetric: the wrist half a turn off is the same grasp.
+        abs[WRIST] = off_half_turns(abs[WRIST]);
         for (sum, a) in self.per_joint.iter_mut().zip(abs) {
             *sum += a;
         }

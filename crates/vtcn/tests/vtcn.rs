@@ -493,6 +493,66 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
 }
 
 #[test]
+fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let net = Vtcn::new(&arch, &device);
+    let wide = Vtcn::new(&arch, &device)
+        .with_symmetric_wrist()
+        .expect("an absolute low level widens");
+    assert!(wide.config().wrist_symmetric);
+    assert!(wide.with_symmetric_wrist().is_none(), "only once");
+    // The same weights: load the plain network's into a copy of it, then widen.
+    let dir = tmp("widen");
+    let path = dir.join("m.bpk");
+    save_weights(&net, &path).unwrap();
+    let mut copy = Vtcn::new(&arch, &device);
+    load_weights(&mut copy, &path).unwrap();
+    let wide = copy.with_symmetric_wrist().unwrap();
+    let (rgb, _, _) = image(0, 3);
+    let mut joints = [0.3; 9];
+    joints[6] = 0.2;
+    let frame = |k: u64| FrameIn {
+        rgb: &rgb,
+        width: W as usize,
+        height: W as usize,
+        stride: 3 * W as usize,
+        joints: &joints,
+        sim_time_ns: k * 200_000_000,
+    };
+    let mut a = Predictor::new(net, device.clone(), 0.2);
+    let mut b = Predictor::new(wide, device, 0.2);
+    for k in 0..4 {
+        let (qa, qb) = (
+            a.predict_target(&frame(k), 1),
+            b.predict_target(&frame(k), 1),
+        );
+        for j in (0..9).filter(|&j| j != 6) {
+            assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
+        }
+        // The new pair starts at zero: the wrist's answer is 0, of the turns nearest 0.2.
+        assert!(qb[6].abs() < 1e-6, "{qb:?}");
+    }
+    // And it trains: the joint loss falls as the plain one's does.
+    let (dir, files) = data("motion-wrist", 6);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let options = TrainOptions {
+        architecture: VtcnConfig {
+            wrist_symmetric: true,
+            ..arch
+        },
+        ..options(30)
+    };
+    let state = train::train(&c, &dir.join("run"), &options, false, &mut |_| {}).unwrap();
+    let (j0, j1) = (
+        state.history[0].train.joints,
+        state.history[29].train.joints,
+    );
+    assert!(j0 > 0.0 && j1 < 0.5 * j0, "joint loss {j0} -> {j1}");
+}
+
+#[test]
 fn the_frames_where_the_arm_has_arrived_are_left_out_of_the_low_levels_training() {
     let (dir, files) = data("arrived", 1);
     build_cache(&files, &dir);

@@ -10,6 +10,7 @@
 use anyhow::{Context, Result};
 use dpdl_kitchen::{PolicyError, Waypoint};
 use dpdl_motion::{JointLimits, OperatorKey, Policy, PolicyInput};
+use dpdl_vtcn::model::WRIST;
 use dpdl_vtcn::{FrameIn, ModelKind, Predictor};
 use std::path::Path;
 
@@ -140,19 +141,35 @@ impl VtcnPolicy {
         self
     }
 
-    /// `q` with the values just beyond a limit put on it.
-    fn clamped(&self, mut q: [f64; 9]) -> [f64; 9] {
-        for (k, v) in q.iter_mut().enumerate() {
-            let slack = if k < 7 { CLAMP_ARM_RAD } else { CLAMP_FINGER_M };
-            let (lo, hi) = (self.limits.lower[k], self.limits.upper[k]);
-            if (lo - slack..lo).contains(v) {
-                *v = lo;
-            } else if (hi..=hi + slack).contains(v) && *v > hi {
-                *v = hi;
-            }
-        }
-        q
+    /// `q` onto the joint limits ([`onto_limits`]).
+    fn clamped(&self, q: [f64; 9]) -> [f64; 9] {
+        onto_limits(q, &self.limits, self.predictor.config().wrist_symmetric)
     }
+}
+
+/// `q` with the values just beyond a limit put on it; a wrist answered modulo a half turn
+/// (`wrist_symmetric`) beyond its limit turned half a turn back inside, the same grasp.
+/// Values further out stay, for the executor to refuse.
+fn onto_limits(mut q: [f64; 9], limits: &JointLimits, wrist_symmetric: bool) -> [f64; 9] {
+    if wrist_symmetric {
+        let (lo, hi) = (limits.lower[WRIST], limits.upper[WRIST]);
+        let pi = std::f64::consts::PI;
+        if q[WRIST] > hi && q[WRIST] - pi >= lo {
+            q[WRIST] -= pi;
+        } else if q[WRIST] < lo && q[WRIST] + pi <= hi {
+            q[WRIST] += pi;
+        }
+    }
+    for (k, v) in q.iter_mut().enumerate() {
+        let slack = if k < 7 { CLAMP_ARM_RAD } else { CLAMP_FINGER_M };
+        let (lo, hi) = (limits.lower[k], limits.upper[k]);
+        if (lo - slack..lo).contains(v) {
+            *v = lo;
+        } else if (hi..=hi + slack).contains(v) && *v > hi {
+            *v = hi;
+        }
+    }
+    q
 }
 
 impl Policy for VtcnPolicy {
@@ -239,5 +256,40 @@ impl Drop for VtcnPolicy {
                 self.inference.summary()
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> JointLimits {
+        JointLimits {
+            lower: [-2.9, -1.7, -2.9, -3.0, -2.9, -0.01, -2.9, 0.0, 0.0],
+            upper: [2.9, 1.7, 2.9, -0.07, 2.9, 3.7, 2.9, 0.04, 0.04],
+            velocity: [1.0; 9],
+            acceleration: [1.0; 9],
+        }
+    }
+
+    #[test]
+    fn a_symmetric_wrist_beyond_its_limit_turns_half_a_turn_back_inside() {
+        let mut q = [0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 3.0, 0.04, 0.04];
+        let pi = std::f64::consts::PI;
+        assert!((onto_limits(q, &limits(), true)[WRIST] - (3.0 - pi)).abs() < 1e-12);
+        q[WRIST] = -3.2;
+        assert!((onto_limits(q, &limits(), true)[WRIST] - (-3.2 + pi)).abs() < 1e-12);
+        // A plain model's wrist is its answer: put on the limit within the slack, else
+        // left for the executor to refuse.
+        q[WRIST] = 2.9 + CLAMP_ARM_RAD / 2.0;
+        assert_eq!(onto_limits(q, &limits(), false)[WRIST], 2.9);
+        q[WRIST] = 3.2;
+        assert_eq!(onto_limits(q, &limits(), false)[WRIST], 3.2);
+        // Inside, nothing moves; a finger just beyond its limit goes onto it.
+        q[WRIST] = 1.0;
+        q[7] = 0.0405;
+        let out = onto_limits(q, &limits(), true);
+        assert_eq!(out[WRIST], 1.0);
+        assert_eq!(out[7], 0.04);
     }
 }

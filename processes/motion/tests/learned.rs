@@ -5,7 +5,7 @@
 //! whatever it sees (every weight zero, the output bias set), so the test knows the goal.
 
 use dpdl_test_support::{release_bin, root};
-use dpdl_vtcn::{Manifest, Vtcn, VtcnConfig, facts_hash, frame::JOINT_SCALE, save_weights};
+use dpdl_vtcn::{Manifest, Vtcn, VtcnConfig, facts_hash, save_weights};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -38,7 +38,7 @@ fn write_constant(
     facts: Vec<String>,
     ops: Vec<String>,
 ) {
-    let bias = (0..9).map(|k| goal[k] as f32 * JOINT_SCALE[k]).collect();
+    let bias = config.joint_head_targets(&goal, &[0.0; 9]);
     let model = Vtcn::constant(&config, bias, &dpdl_vtcn::device());
     std::fs::create_dir_all(dir).unwrap();
     save_weights(&model, &dir.join("model.bpk")).unwrap();
@@ -136,6 +136,32 @@ fn the_learned_policys_goal_is_where_the_arm_goes() {
         assert!(
             (last[k] - goal[k]).abs() < 0.01,
             "joint {k}: {last:?} vs {goal:?}"
+        );
+    }
+}
+
+#[test]
+fn a_wrist_symmetric_models_goal_has_the_half_turn_of_the_wrist_nearest_the_arm() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("dpdl-vtcn-motion-wrist-{}", std::process::id()));
+    let ops: Vec<String> = ground().ops.iter().map(|o| o.to_string()).collect();
+    let config = VtcnConfig {
+        wrist_symmetric: true,
+        ..VtcnConfig::tiny(0).motion(ops.len())
+    };
+    // The model answers a wrist 2 rad past the start's; half a turn back is nearer.
+    let mut goal = home();
+    goal[0] = 0.4;
+    goal[6] += 2.0;
+    write_constant(&dir.join("wrist"), config, goal, vec![], ops);
+    let (_, last, log) = run_with(&dir.join("wrist"), "wrist");
+    assert!(log.contains("policy vtcn"), "{log}");
+    let mut want = goal;
+    want[6] -= std::f64::consts::PI;
+    for k in 0..9 {
+        assert!(
+            (last[k] - want[k]).abs() < 0.01,
+            "joint {k}: {last:?} vs {want:?}"
         );
     }
 }

@@ -185,6 +185,11 @@ pub struct TrainArgs {
     /// a quarter of the input); 0: none, the paper's network.
     #[arg(long, default_value_t = 0)]
     pub keypoints: usize,
+    /// `motion`, `single` (absolute): answer the wrist modulo a half turn, as
+    /// `(cos 2q7, sin 2q7)` (the fingers are symmetric). With `--init` of a model without
+    /// it, its weights are kept and the wrist's output starts anew.
+    #[arg(long)]
+    pub wrist_symmetric: bool,
     /// Fine-tune: start from this model directory's weights (same architecture and fact
     /// table) instead of random ones. Its provenance goes into the new manifest.
     #[arg(long, value_name = "MODEL_DIR")]

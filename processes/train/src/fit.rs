@@ -78,6 +78,15 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         architecture.residual = true;
     }
     architecture.keypoints = a.keypoints;
+    if a.wrist_symmetric {
+        if !kind.predicts_joints() || a.residual {
+            return Err(Refused::new(
+                "--wrist-symmetric: only for motion and single, and not with --residual",
+            )
+            .into());
+        }
+        architecture.wrist_symmetric = true;
+    }
     let init = fine_tune_from(a, &cache, &architecture)?;
     let options = TrainOptions {
         architecture,
@@ -185,7 +194,14 @@ pub fn fine_tune_from(
                 ModelKind::Pose => m.check_facts(&cache.header.pose, dir),
             }
             .map_err(|e| Refused::new(e.to_string()))?;
-            if m.architecture != *architecture {
+            // A model trained before the wrist's half-turn pair: its weights, the pair new.
+            let widened = architecture.wrist_symmetric
+                && m.architecture
+                    == VtcnConfig {
+                        wrist_symmetric: false,
+                        ..architecture.clone()
+                    };
+            if m.architecture != *architecture && !widened {
                 return Err(Refused::new(format!(
                     "--init {}: its architecture {:?} is not the one trained here {:?}",
                     dir.display(),
@@ -197,7 +213,16 @@ pub fn fine_tune_from(
             std::fs::create_dir_all(&a.out)
                 .with_context(|| format!("creating {}", a.out.display()))?;
             let copy = a.out.join("init.bpk");
-            if !(a.resume && copy.exists()) {
+            if widened && !(a.resume && copy.exists()) {
+                let device = dpdl_vtcn::device();
+                let (_, net) = dpdl_vtcn::load_model(dir, &device)
+                    .with_context(|| format!("loading --init {}", dir.display()))?;
+                let net = net
+                    .with_symmetric_wrist()
+                    .context("widening the wrist's output")?;
+                dpdl_vtcn::save_weights(&net, &copy)
+                    .with_context(|| format!("writing {}", copy.display()))?;
+            } else if !(a.resume && copy.exists()) {
                 std::fs::copy(dir.join("model.bpk"), &copy).with_context(|| {
                     format!(
                         "copying {} to {}",
