@@ -126,12 +126,15 @@ pub struct VtcnConfig {
     /// about 3 cm of an object (README, "Keypoints"). 0: none (every model before them).
     #[serde(default)]
     pub keypoints: usize,
-    /// A joint-predicting model answers the last arm joint as `(cos 2q7, sin 2q7)`, and
-    /// the answer is the one of `q7`, `q7 ± π` nearest the newest frame's. Why: the fingers
-    /// are symmetric, so the wrist turned half a turn is the same grasp, and the expert
-    /// takes whichever is nearer the hand: a jump of π in the target at one heading of the
-    /// object, which a regression of `q7` itself averages into a grasp off by up to a
-    /// quarter turn (README, "The wrist modulo a half turn"). false: every model before it.
+    /// A joint-predicting model answers the last arm joint twice: as `q7` itself and as
+    /// `(cos 2q7, sin 2q7)`; the answer is the angle of the pair at the half turn nearest
+    /// the plain `q7`. Why: the fingers are symmetric, so the wrist turned half a turn is
+    /// the same grasp, and the expert takes whichever is nearer the hand: a jump of π in
+    /// the target at one heading of the object, which a regression of `q7` alone averages
+    /// into a grasp off by up to a quarter turn. The plain `q7` keeps the half turn the
+    /// demonstrations took (the one nearest the arm's own wrist led the arm where no
+    /// demonstration went; README, "The wrist modulo a half turn"). false: every model
+    /// before it.
     #[serde(default)]
     pub wrist_symmetric: bool,
 }
@@ -218,32 +221,31 @@ impl VtcnConfig {
     pub fn outputs(&self) -> usize {
         match self.kind {
             ModelKind::Perception => self.facts,
-            ModelKind::Motion | ModelKind::Single => JOINTS + self.wrist_symmetric as usize,
+            ModelKind::Motion | ModelKind::Single => JOINTS + 2 * self.wrist_symmetric as usize,
             ModelKind::Pose => self.pose_outputs,
         }
     }
 
     /// A joint-predicting model's head values for the target joints `q` (rad, fingers m),
     /// given the newest frame's joints `now`: the network's units (`JOINT_SCALE`), offsets
-    /// from `now` when residual, the wrist as `(cos 2q7, sin 2q7)` when `wrist_symmetric`.
+    /// from `now` when residual, and with `wrist_symmetric` the wrist's `(cos 2q7,
+    /// sin 2q7)` after the arm's seven.
     pub fn joint_head_targets(&self, q: &[f64; JOINTS], now: &[f64; JOINTS]) -> Vec<f32> {
         let base = |k: usize| if self.residual { now[k] } else { 0.0 };
         let scaled = |k: usize| (q[k] - base(k)) as f32 * JOINT_SCALE[k];
+        let mut out: Vec<f32> = (0..=WRIST).map(scaled).collect();
         if self.wrist_symmetric {
             let (s, c) = (2.0 * q[WRIST]).sin_cos();
-            let mut out: Vec<f32> = (0..WRIST).map(scaled).collect();
             out.extend([c as f32, s as f32]);
-            out.extend((WRIST + 1..JOINTS).map(scaled));
-            out
-        } else {
-            (0..JOINTS).map(scaled).collect()
         }
+        out.extend((WRIST + 1..JOINTS).map(scaled));
+        out
     }
 
     /// The joints a joint-predicting model's head values `out` answer, given the newest
     /// frame's joints `now` (the inverse of [`Self::joint_head_targets`]; with
-    /// `wrist_symmetric` the wrist is the one of the two half-turn solutions nearest
-    /// `now`'s). A missing value is NaN, which the motion executor refuses.
+    /// `wrist_symmetric` the wrist is the pair's angle at the half turn nearest the plain
+    /// answer). A missing value is NaN, which the motion executor refuses.
     pub fn joints_from_head(&self, out: &[f32], now: &[f64; JOINTS]) -> [f64; JOINTS] {
         let at = |i: usize| out.get(i).map_or(f64::NAN, |v| *v as f64);
         let joint = |k: usize, i: usize| {
@@ -254,13 +256,13 @@ impl VtcnConfig {
             return std::array::from_fn(|k| joint(k, k));
         }
         std::array::from_fn(|k| match k {
-            k if k < WRIST => joint(k, k),
             WRIST => {
-                let half = 0.5 * at(WRIST + 1).atan2(at(WRIST));
-                let turns = ((now[WRIST] - half) / std::f64::consts::PI).round();
+                let half = 0.5 * at(WRIST + 2).atan2(at(WRIST + 1));
+                let turns = ((joint(WRIST, WRIST) - half) / std::f64::consts::PI).round();
                 half + turns * std::f64::consts::PI
             }
-            k => joint(k, k + 1),
+            k if k < WRIST => joint(k, k),
+            k => joint(k, k + 2),
         })
     }
 
@@ -487,9 +489,9 @@ impl Vtcn {
     }
 
     /// This absolute joint-predicting network with its head answering the wrist modulo a
-    /// half turn ([`VtcnConfig::wrist_symmetric`]): every weight kept, the wrist's output
-    /// replaced by the `(cos 2q7, sin 2q7)` pair starting at zero, to fine-tune a model
-    /// trained before the pair existed. `None` for any other network.
+    /// half turn as well ([`VtcnConfig::wrist_symmetric`]): every weight kept, the
+    /// `(cos 2q7, sin 2q7)` pair added after the arm's joints starting at zero, to
+    /// fine-tune a model trained before the pair existed. `None` for any other network.
     pub fn with_symmetric_wrist(self) -> Option<Self> {
         let c = &self.config;
         if c.wrist_symmetric || c.residual || !c.kind.predicts_joints() {
@@ -504,7 +506,7 @@ impl Vtcn {
             let pair = Tensor::<2>::zeros([rows, 2], &t.device());
             Tensor::cat(
                 vec![
-                    t.clone().slice([0..rows, 0..WRIST]),
+                    t.clone().slice([0..rows, 0..WRIST + 1]),
                     pair,
                     t.slice([0..rows, WRIST + 1..JOINTS]),
                 ],
@@ -678,27 +680,32 @@ mod tests {
             ..VtcnConfig::tiny(0).motion(3)
         };
         assert_eq!(arch.validate(), Ok(()));
-        assert_eq!(arch.outputs(), JOINTS + 1);
+        assert_eq!(arch.outputs(), JOINTS + 2);
         let q = [0.1, -0.2, 0.3, -1.5, 0.05, 1.6, 2.4, 0.04, 0.035];
         let mut turned = q;
         turned[WRIST] -= PI;
         let head = arch.joint_head_targets(&q, &[0.0; JOINTS]);
-        assert_eq!(head.len(), JOINTS + 1);
-        // Half a turn apart, the same grasp: the same head values.
+        assert_eq!(head.len(), JOINTS + 2);
+        // Half a turn apart, the same grasp: the same pair.
         let other = arch.joint_head_targets(&turned, &[0.0; JOINTS]);
-        for (a, b) in head.iter().zip(&other) {
-            assert!((a - b).abs() < 1e-6, "{head:?} {other:?}");
+        assert!((head[WRIST + 1] - other[WRIST + 1]).abs() < 1e-6);
+        assert!((head[WRIST + 2] - other[WRIST + 2]).abs() < 1e-6);
+        // Decoded back whatever the arm's wrist is now.
+        let mut now = [0.0; JOINTS];
+        now[WRIST] = -0.5;
+        let back = arch.joints_from_head(&head, &now);
+        for k in 0..JOINTS {
+            assert!((back[k] - q[k]).abs() < 1e-5, "joint {k}: {back:?}");
         }
-        // Decoded as the one of the two nearest the newest frame's wrist.
-        for (now_wrist, want) in [(2.0, q[WRIST]), (-0.5, turned[WRIST])] {
-            let mut now = [0.0; JOINTS];
-            now[WRIST] = now_wrist;
-            let back = arch.joints_from_head(&head, &now);
-            for k in 0..JOINTS {
-                let want = if k == WRIST { want } else { q[k] };
-                assert!((back[k] - want).abs() < 1e-5, "joint {k}: {back:?}");
-            }
-        }
+        // The pair's angle, at the half turn nearest the plain answer: a plain answer that
+        // averaged the two grasps (a quarter turn off) still gives one of them exactly.
+        let mut head = head;
+        head[WRIST] = (q[WRIST] - 1.2) as f32;
+        let w = arch.joints_from_head(&head, &now)[WRIST];
+        assert!((w - q[WRIST]).abs() < 1e-5, "{w}");
+        head[WRIST] = (q[WRIST] - 2.0) as f32;
+        let w = arch.joints_from_head(&head, &now)[WRIST];
+        assert!((w - turned[WRIST]).abs() < 1e-5, "{w}");
         // A missing value is NaN (refused downstream), not a guess.
         assert!(arch.joints_from_head(&head[..5], &[0.0; JOINTS])[WRIST].is_nan());
         // Not with a residual head, and not for the high level.

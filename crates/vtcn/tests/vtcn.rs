@@ -530,8 +530,13 @@ fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns
         for j in (0..9).filter(|&j| j != 6) {
             assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
         }
-        // The new pair starts at zero: the wrist's answer is 0, of the turns nearest 0.2.
-        assert!(qb[6].abs() < 1e-6, "{qb:?}");
+        // The new pair starts at zero (angle 0): the wrist's answer is the whole number of
+        // half turns nearest the plain answer.
+        let turns = (qa[6] / std::f64::consts::PI).round();
+        assert!(
+            (qb[6] - turns * std::f64::consts::PI).abs() < 1e-5,
+            "{qa:?} {qb:?}"
+        );
     }
     // And it trains: the joint loss falls as the plain one's does.
     let (dir, files) = data("motion-wrist", 6);

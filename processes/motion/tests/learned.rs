@@ -38,7 +38,18 @@ fn write_constant(
     facts: Vec<String>,
     ops: Vec<String>,
 ) {
-    let bias = config.joint_head_targets(&goal, &[0.0; 9]);
+    let head = config.joint_head_targets(&goal, &[0.0; 9]);
+    write_head(dir, config, head, facts, ops);
+}
+
+/// A model in `dir` whose head always answers `bias` (the network's units).
+fn write_head(
+    dir: &Path,
+    config: VtcnConfig,
+    bias: Vec<f32>,
+    facts: Vec<String>,
+    ops: Vec<String>,
+) {
     let model = Vtcn::constant(&config, bias, &dpdl_vtcn::device());
     std::fs::create_dir_all(dir).unwrap();
     save_weights(&model, &dir.join("model.bpk")).unwrap();
@@ -141,7 +152,7 @@ fn the_learned_policys_goal_is_where_the_arm_goes() {
 }
 
 #[test]
-fn a_wrist_symmetric_models_goal_has_the_half_turn_of_the_wrist_nearest_the_arm() {
+fn a_wrist_symmetric_models_wrist_is_its_pairs_angle_at_the_half_turn_of_its_plain_answer() {
     let dir: PathBuf =
         std::env::temp_dir().join(format!("dpdl-vtcn-motion-wrist-{}", std::process::id()));
     let ops: Vec<String> = ground().ops.iter().map(|o| o.to_string()).collect();
@@ -149,11 +160,16 @@ fn a_wrist_symmetric_models_goal_has_the_half_turn_of_the_wrist_nearest_the_arm(
         wrist_symmetric: true,
         ..VtcnConfig::tiny(0).motion(ops.len())
     };
-    // The model answers a wrist 2 rad past the start's; half a turn back is nearer.
+    // The model's pair says a wrist 1.4 rad past the start's (the nearer of its two half
+    // turns to the arm), and its plain answer is half a turn back from there and a little
+    // off: the arm goes to the pair's angle at the plain answer's half turn, where the
+    // demonstrations went, not the one nearest the arm.
     let mut goal = home();
     goal[0] = 0.4;
-    goal[6] += 2.0;
-    write_constant(&dir.join("wrist"), config, goal, vec![], ops);
+    goal[6] += 1.4;
+    let mut head = config.joint_head_targets(&goal, &[0.0; 9]);
+    head[6] = (goal[6] - std::f64::consts::PI + 0.3) as f32;
+    write_head(&dir.join("wrist"), config, head, vec![], ops);
     let (_, last, log) = run_with(&dir.join("wrist"), "wrist");
     assert!(log.contains("policy vtcn"), "{log}");
     let mut want = goal;
