@@ -338,21 +338,10 @@ fn saved_weights_give_identical_predictions() {
 fn saved_weights_predict_alike(config: VtcnConfig) {
     let device = dpdl_vtcn::device();
     let model = Vtcn::new(&config, &device);
-    let dir = tmp("weights");
-    let path = dir.join("m.bpk");
-    save_weights(&model, &path).unwrap();
-    let mut again = Vtcn::new(&config, &device);
-    load_weights(&mut again, &path).unwrap();
+    let again = reloaded(&model, "weights");
     let (rgb, _, _) = image(0, 3);
     let joints = [0.3; 9];
-    let frame = |k: u64| FrameIn {
-        rgb: &rgb,
-        width: W as usize,
-        height: W as usize,
-        stride: 3 * W as usize,
-        joints: &joints,
-        sim_time_ns: k * 33_333_333,
-    };
+    let frame = |k: u64| frame_at(&rgb, &joints, k * 33_333_333);
     let mut a = Predictor::new(model, device.clone(), 0.2);
     let mut b = Predictor::new(again, device, 0.2);
     for k in 0..8 {
@@ -503,23 +492,11 @@ fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns
     assert!(wide.config().wrist_symmetric);
     assert!(wide.with_symmetric_wrist().is_none(), "only once");
     // The same weights: load the plain network's into a copy of it, then widen.
-    let dir = tmp("widen");
-    let path = dir.join("m.bpk");
-    save_weights(&net, &path).unwrap();
-    let mut copy = Vtcn::new(&arch, &device);
-    load_weights(&mut copy, &path).unwrap();
-    let wide = copy.with_symmetric_wrist().unwrap();
+    let wide = reloaded(&net, "widen").with_symmetric_wrist().unwrap();
     let (rgb, _, _) = image(0, 3);
     let mut joints = [0.3; 9];
     joints[6] = 0.2;
-    let frame = |k: u64| FrameIn {
-        rgb: &rgb,
-        width: W as usize,
-        height: W as usize,
-        stride: 3 * W as usize,
-        joints: &joints,
-        sim_time_ns: k * 200_000_000,
-    };
+    let frame = |k: u64| frame_at(&rgb, &joints, k * 200_000_000);
     let mut a = Predictor::new(net, device.clone(), 0.2);
     let mut b = Predictor::new(wide, device, 0.2);
     for k in 0..4 {
@@ -711,12 +688,26 @@ fn best_predictor(arch: &VtcnConfig, run: &Path) -> Predictor {
 
 /// A synthetic episode's frame `rgb` at time 0, the joints at zero.
 fn first_frame(rgb: &[u8]) -> FrameIn<'_> {
+    frame_at(rgb, &[0.0; 9], 0)
+}
+
+/// A synthetic frame `rgb` (W x W) with `joints`, at `sim_time_ns`.
+fn frame_at<'a>(rgb: &'a [u8], joints: &'a [f64; 9], sim_time_ns: u64) -> FrameIn<'a> {
     FrameIn {
         rgb,
         width: W as usize,
         height: W as usize,
         stride: 3 * W as usize,
-        joints: &[0.0; 9],
-        sim_time_ns: 0,
+        joints,
+        sim_time_ns,
     }
+}
+
+/// `model`'s weights saved and loaded into a fresh network of its shape.
+fn reloaded(model: &Vtcn, name: &str) -> Vtcn {
+    let path = tmp(name).join("m.bpk");
+    save_weights(model, &path).unwrap();
+    let mut again = Vtcn::new(model.config(), &dpdl_vtcn::device());
+    load_weights(&mut again, &path).unwrap();
+    again
 }
