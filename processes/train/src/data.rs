@@ -11,6 +11,21 @@ use std::path::{Path, PathBuf};
 
 use crate::cli::*;
 
+/// Whether the model of manifest `m` (in `dir`) was trained on this cache's tables: its
+/// facts, its operators (the low level) or its pose entries.
+pub fn check_tables(
+    m: &dpdl_vtcn::Manifest,
+    cache: &Cache,
+    dir: &Path,
+) -> Result<(), dpdl_vtcn::VtcnError> {
+    use dpdl_vtcn::ModelKind;
+    match m.architecture.kind {
+        ModelKind::Perception | ModelKind::Single => m.check_facts(&cache.header.facts, dir),
+        ModelKind::Motion => m.check_operators(&cache.header.operators, dir),
+        ModelKind::Pose => m.check_facts(&cache.header.pose, dir),
+    }
+}
+
 /// The cache of one data directory is in it; the cache of several is in the first, named
 /// after the others; recorded labels are a cache of their own.
 pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {

@@ -187,13 +187,7 @@ pub fn fine_tune_from(
     Ok(match &a.init {
         Some(dir) => {
             let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
-            match architecture.kind {
-                ModelKind::Perception => m.check_facts(&cache.header.facts, dir),
-                ModelKind::Motion => m.check_operators(&cache.header.operators, dir),
-                ModelKind::Single => m.check_facts(&cache.header.facts, dir),
-                ModelKind::Pose => m.check_facts(&cache.header.pose, dir),
-            }
-            .map_err(|e| Refused::new(e.to_string()))?;
+            check_tables(&m, cache, dir).map_err(|e| Refused::new(e.to_string()))?;
             // A model trained before the wrist's half-turn pair: its weights, the pair new.
             let widened = architecture.wrist_symmetric
                 && m.architecture

@@ -71,15 +71,13 @@ fn evaluate(
     let px = manifest.architecture.input_px;
     let cache = open_cache(data, px, manifest.architecture.target_px())?;
     let kind = manifest.architecture.kind;
-    match kind {
-        ModelKind::Perception => manifest.check_facts(&cache.header.facts, model)?,
-        ModelKind::Motion => manifest.check_operators(&cache.header.operators, model)?,
-        ModelKind::Pose => manifest.check_facts(&cache.header.pose, model)?,
-        ModelKind::Single => anyhow::bail!(
+    if kind == ModelKind::Single {
+        anyhow::bail!(
             "{}: evaluate reads perception, motion and pose models; a single V-TCN needs its tasks' goals (its training's validation says its error)",
             model.display()
-        ),
+        );
     }
+    data::check_tables(&manifest, &cache, model)?;
     let all: Vec<usize> = (0..cache.header.episodes.len()).collect();
     let samples = train::samples_of(&cache, &all, kind);
     let ones = vec![1.0; cache.header.facts.len()];
