@@ -18,8 +18,11 @@ use std::path::Path;
 /// regression noise around targets that lie on it, e.g. open fingers: measured 2 mm past
 /// the open 40 mm); one further out is
 /// passed on and the executor refuses it (the arm holds). rad for the arm, m for fingers.
+/// The fingers' slack is half their travel: a hand answered past open is the open hand
+/// (2026-12-24 a goal 5.6 mm past it, then within a 5 mm slack, was refused at every
+/// re-ask and held the arm for 36 s), while an answer of another scale is still refused.
 const CLAMP_ARM_RAD: f64 = 0.05;
-const CLAMP_FINGER_M: f64 = 0.005;
+const CLAMP_FINGER_M: f64 = 0.02;
 
 /// What the network is told beside the frames.
 enum Condition {
@@ -291,5 +294,17 @@ mod tests {
         let out = onto_limits(q, &limits(), true);
         assert_eq!(out[WRIST], 1.0);
         assert_eq!(out[7], 0.04);
+    }
+
+    #[test]
+    fn a_hand_answered_past_open_or_closed_is_the_open_or_closed_hand_within_half_its_travel() {
+        let mut q = [0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 1.0, 0.0456, -0.003];
+        let out = onto_limits(q, &limits(), false);
+        assert_eq!((out[7], out[8]), (0.04, 0.0));
+        // Further out than half the travel: left for the executor to refuse.
+        q[7] = 0.065;
+        q[8] = -0.025;
+        let out = onto_limits(q, &limits(), false);
+        assert_eq!((out[7], out[8]), (0.065, -0.025));
     }
 }
