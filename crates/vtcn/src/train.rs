@@ -80,6 +80,13 @@ pub struct TrainOptions {
     /// validation always keeps every frame.
     #[serde(default)]
     pub arrived_rad: f64,
+    /// The low level's (and the single V-TCN's) joint loss per sample weighted by its
+    /// ground operator's share of the training samples to the power `-operator_balance`
+    /// (mean weight 1): 0 weighs every frame alike, 1 every operator alike. Data added
+    /// for one skill (a pick-only collection) otherwise takes the others' share of the
+    /// loss: on 2026-12-24 the drawer's moves got worse as the reaches got better.
+    #[serde(default)]
+    pub operator_balance: f64,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -294,6 +301,9 @@ struct Batch {
     /// The pose estimator's targets `[B, pose_outputs]` and the same as numbers.
     pose: Option<Tensor<2>>,
     pose_raw: Vec<f32>,
+    /// Each sample's weight in the joint loss `[B, 1]` ([`TrainOptions::operator_balance`];
+    /// none: all alike).
+    joint_weights: Option<Tensor<2>>,
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -305,12 +315,14 @@ struct JointAugment {
     offset_rad: [f32; 7],
 }
 
-/// The samples `items` as tensors, each's joints altered by `augment[n]` if given.
+/// The samples `items` as tensors, each's joints altered by `augment[n]` if given, each's
+/// joint loss weighted by `operator_weights[its operator]` if given.
 fn make_batch(
     cache: &Cache,
     items: &[(usize, usize)],
     arch: &VtcnConfig,
     augment: &[JointAugment],
+    operator_weights: Option<&[f32]>,
     goals: &TaskGoals,
     device: &Device,
 ) -> Batch {
@@ -382,6 +394,13 @@ fn make_batch(
             target_raw.push((op, q, now));
         }
     }
+    let joint_weights = operator_weights.filter(|_| motion).map(|w| {
+        let per_sample: Vec<f32> = target_raw
+            .iter()
+            .map(|&(op, _, _)| w.get(op).copied().unwrap_or(1.0))
+            .collect();
+        Tensor::from_data(TensorData::new(per_sample, [b, 1]), device)
+    });
     Batch {
         rgb: Tensor::from_data(TensorData::new(rgb, [b * history, 3, s, s]), device),
         joints: Tensor::from_data(TensorData::new(joints, [b * history, 9]), device),
@@ -400,6 +419,7 @@ fn make_batch(
             Tensor::from_data(TensorData::new(pose_raw.clone(), [b, width]), device)
         }),
         pose_raw,
+        joint_weights,
     }
 }
 
@@ -424,7 +444,14 @@ fn loss(
     let zero = || Tensor::<1>::zeros([1], &device);
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
-        (Some(q), _) => (zero(), (x.clone() - q.clone()).square().mean(), zero()),
+        (Some(q), _) => {
+            let squared = (x.clone() - q.clone()).square();
+            let squared = match &batch.joint_weights {
+                Some(w) => squared * w.clone(),
+                None => squared,
+            };
+            (zero(), squared.mean(), zero())
+        }
         // The pose estimator: MSE on the regressed entries, cross-entropy on the
         // detections (the last `pose_binary`).
         (_, Some(y)) => {
@@ -520,6 +547,37 @@ pub fn samples_of(cache: &Cache, episodes: &[usize], kind: ModelKind) -> Vec<(us
             })
             .collect(),
     }
+}
+
+/// Each ground operator's weight in the joint loss (indexed as the cache's operator
+/// table): its count among `samples` to the power `-balance`, scaled so that the weights'
+/// mean over `samples` is 1 (see [`TrainOptions::operator_balance`]).
+pub fn operator_weights(cache: &Cache, samples: &[(usize, usize)], balance: f64) -> Vec<f32> {
+    let mut count = vec![0usize; cache.header.operators.len()];
+    for &(e, i) in samples {
+        let v = cache.frame(cache.header.episodes[e].first + i);
+        if let Some(c) = v.target.and_then(|(op, _)| count.get_mut(op)) {
+            *c += 1;
+        }
+    }
+    let raw: Vec<f64> = count
+        .iter()
+        .map(|&n| {
+            if n == 0 {
+                0.0
+            } else {
+                (n as f64).powf(-balance)
+            }
+        })
+        .collect();
+    let total: f64 = count.iter().zip(&raw).map(|(&n, &w)| n as f64 * w).sum();
+    let seen: usize = count.iter().sum();
+    let scale = if total > 0.0 {
+        seen as f64 / total
+    } else {
+        1.0
+    };
+    raw.iter().map(|&w| (w * scale) as f32).collect()
 }
 
 /// `samples` less those whose arm has arrived at its operator's end (see
@@ -631,7 +689,7 @@ pub fn validate(
     let mut all_right = 0usize;
     let mut sum = Loss::default();
     for chunk in samples.chunks(batch.max(1)) {
-        let b = make_batch(cache, chunk, &arch, &[], goals, &device);
+        let b = make_batch(cache, chunk, &arch, &[], None, goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
         let (_, terms, probs) = loss(model, &b, noise, &weights);
         sum.add(&terms, b.size as f64);
@@ -960,6 +1018,8 @@ pub fn train(
         train_samples = leave_out_arrived(cache, &train_samples, options.arrived_rad);
     }
     let val_samples = samples_of(cache, &val_eps, arch.kind);
+    let operator_weights = (arch.kind.predicts_joints() && options.operator_balance > 0.0)
+        .then(|| operator_weights(cache, &train_samples, options.operator_balance));
     let pos_weight = positive_weights(cache, &train_samples, options.pos_weight_max);
     let weights = Tensor::<2>::from_data(
         TensorData::new(pos_weight.clone(), [1, pos_weight.len()]),
@@ -993,7 +1053,15 @@ pub fn train(
                     }),
                 })
                 .collect();
-            let b = make_batch(cache, chunk, arch, &augment, &options.task_goals, &device);
+            let b = make_batch(
+                cache,
+                chunk,
+                arch,
+                &augment,
+                operator_weights.as_deref(),
+                &options.task_goals,
+                &device,
+            );
             let noise = Tensor::<2>::random(
                 [b.size, arch.latent],
                 Distribution::Normal(0.0, 1.0),

@@ -167,6 +167,7 @@ fn options(epochs: usize) -> TrainOptions {
         joint_dropout: 0.0,
         joint_noise_rad: 0.0,
         arrived_rad: 0.0,
+        operator_balance: 0.0,
         task_goals: BTreeMap::new(),
     }
 }
@@ -569,6 +570,37 @@ fn the_frames_where_the_arm_has_arrived_are_left_out_of_the_low_levels_training(
     // Without frames 0 and 1 the first run starts at frame 2, 0.25 rad away: only its
     // frame 3 (0 rad) is past half of it.
     assert_eq!(kept, [2, 4, 5, 6, 7, 8, 9, 12, 13, 14]);
+}
+
+#[test]
+fn operator_balance_weighs_the_operators_alike_at_one_and_the_frames_alike_at_zero() {
+    let (dir, files) = data("balance", 1);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    // Without frames 0 and 1, (reach square) has 6 samples and (retreat) 8.
+    let samples = &train::samples_of(&c, &[0], dpdl_vtcn::ModelKind::Motion)[2..];
+    let op_of = |&(e, i): &(usize, usize)| {
+        c.frame(c.header.episodes[e].first + i)
+            .target
+            .expect("a motion sample has a target")
+            .0
+    };
+    let per_operator = |w: &[f32]| {
+        let mut sum = BTreeMap::new();
+        for s in samples {
+            *sum.entry(op_of(s)).or_insert(0.0) += w[op_of(s)] as f64;
+        }
+        sum.into_values().collect::<Vec<f64>>()
+    };
+    let alike = train::operator_weights(&c, samples, 0.0);
+    assert_eq!(per_operator(&alike), [6.0, 8.0], "{alike:?}");
+    // At 1 each operator weighs half of the 14 samples, so the mean weight stays 1.
+    let balanced = train::operator_weights(&c, samples, 1.0);
+    let sums = per_operator(&balanced);
+    assert_eq!(sums.len(), 2);
+    for s in sums {
+        assert!((s - 7.0).abs() < 1e-5, "{balanced:?}");
+    }
 }
 
 #[test]

@@ -177,6 +177,10 @@ pub struct TrainArgs {
     /// this many rad of its operator's end (and past half its move); 0 keeps them all.
     #[arg(long, default_value_t = 0.0)]
     pub arrived_rad: f64,
+    /// `motion`, `single`: weigh each sample's joint loss by its operator's share of the
+    /// training samples to the power -B (0: every frame alike, 1: every operator alike).
+    #[arg(long, default_value_t = 0.0)]
+    pub operator_balance: f64,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

@@ -100,6 +100,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         joint_dropout: a.joint_dropout,
         joint_noise_rad: a.joint_noise_rad,
         arrived_rad: a.arrived_rad,
+        operator_balance: a.operator_balance,
         task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -149,8 +150,9 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(0.0..=1.0).contains(&a.joint_dropout)
         || !(0.0..=1.0).contains(&a.joint_noise_rad)
         || !(0.0..=std::f64::consts::PI).contains(&a.arrived_rad)
+        || !(0.0..=1.0).contains(&a.operator_balance)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi]")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1]")
         .into());
     }
     let probe = VtcnConfig::shipped(1);
