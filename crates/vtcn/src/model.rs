@@ -137,6 +137,17 @@ pub struct VtcnConfig {
     /// before it.
     #[serde(default)]
     pub wrist_symmetric: bool,
+    /// A joint-predicting model's head answers each joint twice: a target `a` and a gate
+    /// `g`, and the answer is `(1 - s) a + s q_now` with `s = sigmoid(g)` and `q_now` the
+    /// newest frame's joints. Why: the operators that keep the arm where it is while the
+    /// fingers close or open (grasp, release) or move it a little (cage) must hold the
+    /// hand within a centimetre, and an absolute answer carries the whole pose through the
+    /// latent (its error, 0.03 rad a joint, is 2-3 cm at the hand, enough to knock the
+    /// handle out of the fingers); a residual answer is worse on the long moves
+    /// (README). The gate is learned per sample: the network picks which it needs.
+    /// false: every model before it.
+    #[serde(default)]
+    pub hold_gate: bool,
 }
 
 impl VtcnConfig {
@@ -158,6 +169,7 @@ impl VtcnConfig {
             pose_binary: 0,
             keypoints: 0,
             wrist_symmetric: false,
+            hold_gate: false,
         }
     }
 
@@ -179,6 +191,7 @@ impl VtcnConfig {
             pose_binary: 0,
             keypoints: 0,
             wrist_symmetric: false,
+            hold_gate: false,
         }
     }
 
@@ -221,9 +234,18 @@ impl VtcnConfig {
     pub fn outputs(&self) -> usize {
         match self.kind {
             ModelKind::Perception => self.facts,
-            ModelKind::Motion | ModelKind::Single => JOINTS + 2 * self.wrist_symmetric as usize,
+            ModelKind::Motion | ModelKind::Single if self.hold_gate => 2 * JOINTS,
+            ModelKind::Motion | ModelKind::Single => self.joint_targets(),
             ModelKind::Pose => self.pose_outputs,
         }
+    }
+
+    /// Width of a joint-predicting model's training target (what
+    /// [`Self::joint_head_targets`] gives): the joints, and the wrist's pair if
+    /// `wrist_symmetric`; with `hold_gate` the answer after the gate, compared with the
+    /// joints.
+    pub fn joint_targets(&self) -> usize {
+        JOINTS + 2 * self.wrist_symmetric as usize
     }
 
     /// A joint-predicting model's head values for the target joints `q` (rad, fingers m),
@@ -248,6 +270,12 @@ impl VtcnConfig {
     /// answer). A missing value is NaN, which the motion executor refuses.
     pub fn joints_from_head(&self, out: &[f32], now: &[f64; JOINTS]) -> [f64; JOINTS] {
         let at = |i: usize| out.get(i).map_or(f64::NAN, |v| *v as f64);
+        if self.hold_gate {
+            return std::array::from_fn(|k| {
+                let s = 1.0 / (1.0 + (-at(JOINTS + k)).exp());
+                (1.0 - s) * at(k) / JOINT_SCALE[k] as f64 + s * now[k]
+            });
+        }
         let joint = |k: usize, i: usize| {
             let base = if self.residual { now[k] } else { 0.0 };
             base + at(i) / JOINT_SCALE[k] as f64
@@ -324,11 +352,32 @@ impl VtcnConfig {
                 "only an absolute joint-predicting model (motion, single, not residual) can answer the wrist modulo a half turn".into(),
             );
         }
+        if self.hold_gate && (!self.kind.predicts_joints() || self.residual || self.wrist_symmetric)
+        {
+            return Err(
+                "only an absolute joint-predicting model (motion, single, not residual, not wrist_symmetric) can have a hold gate".into(),
+            );
+        }
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
         }
         Ok(())
     }
+}
+
+/// A widened network's gate bias ([`Vtcn::with_hold_gate`]): the answer starts 12 % of
+/// the way to the newest joints (sigmoid(-2)), near the absolute model it came from, and
+/// the gate's gradient (sigmoid' = 0.10) is not yet vanishing.
+pub const HOLD_GATE_INIT: f32 = -2.0;
+
+/// A hold-gated head's answer in the network's units (the tensor form of
+/// [`VtcnConfig::joints_from_head`]): `head` `[B, 2 * JOINTS]` (targets, then gates) and
+/// the newest frame's joints `now` `[B, JOINTS]`, both scaled by `JOINT_SCALE`.
+pub fn hold_gated(head: Tensor<2>, now: Tensor<2>) -> Tensor<2> {
+    let [b, _] = head.dims();
+    let a = head.clone().slice([0..b, 0..JOINTS]);
+    let s = burn::tensor::activation::sigmoid(head.slice([0..b, JOINTS..2 * JOINTS]));
+    a * (s.clone().neg() + 1.0) + now * s
 }
 
 /// He (Kaiming) initialization for layers followed by a (leaky) ReLU, zero biases. burn's
@@ -519,6 +568,39 @@ impl Vtcn {
             .bias
             .as_ref()
             .map(|b| Param::from_tensor(widen(b.val().unsqueeze::<2>()).squeeze::<1>()));
+        Some(Self {
+            pred_out: Linear {
+                weight: Param::from_tensor(weight),
+                bias,
+            },
+            config,
+            ..self
+        })
+    }
+
+    /// This absolute joint-predicting network with a hold gate ([`VtcnConfig::hold_gate`]):
+    /// every weight kept, each joint's gate added after the joints with zero weights and
+    /// the bias [`HOLD_GATE_INIT`], to fine-tune a model trained without it. `None` for
+    /// any other network.
+    pub fn with_hold_gate(self) -> Option<Self> {
+        let c = &self.config;
+        if c.hold_gate || c.residual || c.wrist_symmetric || !c.kind.predicts_joints() {
+            return None;
+        }
+        let config = VtcnConfig {
+            hold_gate: true,
+            ..c.clone()
+        };
+        let weight = self.pred_out.weight.val();
+        let [rows, _] = weight.dims();
+        let device = weight.device();
+        let weight = Tensor::cat(vec![weight, Tensor::zeros([rows, JOINTS], &device)], 1);
+        let bias = self.pred_out.bias.as_ref().map(|b| {
+            Param::from_tensor(Tensor::cat(
+                vec![b.val(), Tensor::full([JOINTS], HOLD_GATE_INIT, &device)],
+                0,
+            ))
+        });
         Some(Self {
             pred_out: Linear {
                 weight: Param::from_tensor(weight),
@@ -725,6 +807,52 @@ mod tests {
         assert_eq!(head.len(), JOINTS);
         assert_eq!(head[WRIST], q[WRIST] as f32);
         assert!((plain.joints_from_head(&head, &[0.0; JOINTS])[7] - q[7]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_hold_gate_answers_its_target_when_shut_and_the_joints_now_when_open() {
+        let gated = VtcnConfig {
+            hold_gate: true,
+            ..VtcnConfig::tiny(0).motion(3)
+        };
+        assert_eq!(gated.validate(), Ok(()));
+        assert_eq!(
+            (gated.outputs(), gated.joint_targets()),
+            (2 * JOINTS, JOINTS)
+        );
+        let q = [0.1, -0.2, 0.3, -1.5, 0.05, 1.6, 2.4, 0.04, 0.035];
+        let now = [0.5, 0.0, -0.3, -2.0, 0.0, 1.0, 0.5, 0.0, 0.0];
+        let target = gated.joint_head_targets(&q, &now);
+        for (gate, want) in [(-30.0, q), (30.0, now)] {
+            let mut head = target.clone();
+            head.extend([gate; JOINTS]);
+            let got = gated.joints_from_head(&head, &now);
+            for k in 0..JOINTS {
+                assert!((got[k] - want[k]).abs() < 1e-6, "gate {gate}: {got:?}");
+            }
+        }
+        // Halfway: the mean of the two.
+        let mut head = target;
+        head.extend([0.0; JOINTS]);
+        let got = gated.joints_from_head(&head, &now);
+        assert!((got[3] - (-1.75)).abs() < 1e-6, "{got:?}");
+        // Only on an absolute joint-predicting head.
+        for other in [
+            VtcnConfig {
+                residual: true,
+                ..gated.clone()
+            },
+            VtcnConfig {
+                wrist_symmetric: true,
+                ..gated.clone()
+            },
+            VtcnConfig {
+                hold_gate: true,
+                ..VtcnConfig::tiny(4)
+            },
+        ] {
+            assert!(other.validate().is_err(), "{other:?}");
+        }
     }
 
     #[test]

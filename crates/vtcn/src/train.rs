@@ -9,7 +9,7 @@
 use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 use crate::manifest::{load_weights, save_weights};
-use crate::model::WRIST;
+use crate::model::{WRIST, hold_gated};
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -301,6 +301,9 @@ struct Batch {
     /// The pose estimator's targets `[B, pose_outputs]` and the same as numbers.
     pose: Option<Tensor<2>>,
     pose_raw: Vec<f32>,
+    /// The joint-predicting kinds': each sample's newest frame's joints as recorded (not
+    /// augmented), scaled `[B, 9]`, for a hold-gated head ([`VtcnConfig::hold_gate`]).
+    now: Option<Tensor<2>>,
     /// Each sample's weight in the joint loss `[B, 1]` ([`TrainOptions::operator_balance`];
     /// none: all alike).
     joint_weights: Option<Tensor<2>>,
@@ -411,8 +414,16 @@ fn make_batch(
         size: b,
         conditions: motion
             .then(|| Tensor::from_data(TensorData::new(condition, [b, width]), device)),
-        targets: motion
-            .then(|| Tensor::from_data(TensorData::new(targets, [b, arch.outputs()]), device)),
+        targets: motion.then(|| {
+            Tensor::from_data(TensorData::new(targets, [b, arch.joint_targets()]), device)
+        }),
+        now: motion.then(|| {
+            let now: Vec<f32> = target_raw
+                .iter()
+                .flat_map(|(_, _, now)| (0..9).map(|k| now[k] as f32 * JOINT_SCALE[k]))
+                .collect();
+            Tensor::from_data(TensorData::new(now, [b, 9]), device)
+        }),
         target_raw,
         pose: pose.then(|| {
             let width = arch.pose_outputs;
@@ -445,7 +456,11 @@ fn loss(
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
         (Some(q), _) => {
-            let squared = (x.clone() - q.clone()).square();
+            let answer = match &batch.now {
+                Some(now) if model.config().hold_gate => hold_gated(x.clone(), now.clone()),
+                _ => x.clone(),
+            };
+            let squared = (answer - q.clone()).square();
             let squared = match &batch.joint_weights {
                 Some(w) => squared * w.clone(),
                 None => squared,

@@ -3,8 +3,10 @@
 //! across a grey image and one fact says whether it is in the left half, another whether
 //! the first joint is above 0.5 rad. A tiny network learns both in seconds.
 
+use burn::tensor::{Tensor, TensorData};
 use dpdl_dataset::{Camera, Episode, EpisodeInfo, EpisodeWriter, ImageKind};
 use dpdl_vtcn::cache::{self, Cache};
+use dpdl_vtcn::frame::JOINT_SCALE;
 use dpdl_vtcn::train::{self, Event, TrainOptions};
 use dpdl_vtcn::{
     FrameIn, Manifest, Predictor, Vtcn, VtcnConfig, facts_hash, load_weights, save_weights,
@@ -517,14 +519,23 @@ fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns
         );
     }
     // And it trains: the joint loss falls as the plain one's does.
-    let (dir, files) = data("motion-wrist", 6);
-    build_cache(&files, &dir);
-    let c = Cache::open(dir.join("cache")).unwrap();
-    let options = TrainOptions {
-        architecture: VtcnConfig {
+    assert_the_joint_loss_halves(
+        "motion-wrist",
+        VtcnConfig {
             wrist_symmetric: true,
             ..arch
         },
+    );
+}
+
+/// A tiny low level of shape `architecture` trained 30 epochs on 6 synthetic episodes:
+/// its joint loss falls to under half of the first epoch's.
+fn assert_the_joint_loss_halves(name: &str, architecture: VtcnConfig) {
+    let (dir, files) = data(name, 6);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let options = TrainOptions {
+        architecture,
         ..options(30)
     };
     let state = train::train(&c, &dir.join("run"), &options, false, &mut |_| {}).unwrap();
@@ -533,6 +544,60 @@ fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns
         state.history[29].train.joints,
     );
     assert!(j0 > 0.0 && j1 < 0.5 * j0, "joint loss {j0} -> {j1}");
+}
+
+#[test]
+fn a_low_level_given_a_hold_gate_starts_near_its_answers_and_learns_to_hold() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let net = Vtcn::new(&arch, &device);
+    let gated = reloaded(&net, "gate")
+        .with_hold_gate()
+        .expect("an absolute low level");
+    assert!(gated.config().hold_gate);
+    assert_eq!(gated.config().outputs(), 18);
+    assert!(gated.clone().with_hold_gate().is_none(), "only once");
+    let (rgb, _, _) = image(0, 3);
+    let joints = [0.3, -0.2, 0.1, -1.5, 0.0, 1.6, 0.7, 0.04, 0.04];
+    let frame = |k: u64| frame_at(&rgb, &joints, k * 200_000_000);
+    let mut a = Predictor::new(net, device.clone(), 0.2);
+    let mut b = Predictor::new(gated, device, 0.2);
+    // The gates start at sigmoid(HOLD_GATE_INIT) of the way to the frame's joints.
+    let s = 1.0 / (1.0 + (-dpdl_vtcn::model::HOLD_GATE_INIT as f64).exp());
+    for k in 0..4 {
+        let (qa, qb) = (
+            a.predict_target(&frame(k), 1),
+            b.predict_target(&frame(k), 1),
+        );
+        for j in 0..9 {
+            let want = (1.0 - s) * qa[j] + s * joints[j];
+            assert!((qb[j] - want).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
+        }
+    }
+    // The tensor form the training's loss uses is the answer the predictor decodes.
+    let head: Vec<f32> = (0..18).map(|i| (i as f32 - 9.0) * 0.3).collect();
+    let now_scaled: Vec<f32> = (0..9).map(|k| joints[k] as f32 * JOINT_SCALE[k]).collect();
+    let t = dpdl_vtcn::model::hold_gated(
+        Tensor::from_data(TensorData::new(head.clone(), [1, 18]), &dpdl_vtcn::device()),
+        Tensor::from_data(TensorData::new(now_scaled, [1, 9]), &dpdl_vtcn::device()),
+    );
+    let t: Vec<f32> = t.into_data().try_to_vec().unwrap();
+    let q = arch_gated().joints_from_head(&head, &joints);
+    for k in 0..9 {
+        assert!(
+            (t[k] as f64 / JOINT_SCALE[k] as f64 - q[k]).abs() < 1e-5,
+            "{t:?} {q:?}"
+        );
+    }
+    // And it trains, the gates with the rest.
+    assert_the_joint_loss_halves("motion-gate", arch_gated());
+}
+
+fn arch_gated() -> VtcnConfig {
+    VtcnConfig {
+        hold_gate: true,
+        ..VtcnConfig::tiny(0).motion(operators().len())
+    }
 }
 
 #[test]

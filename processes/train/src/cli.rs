@@ -194,6 +194,11 @@ pub struct TrainArgs {
     /// it, its weights are kept and the wrist's output starts anew.
     #[arg(long)]
     pub wrist_symmetric: bool,
+    /// `motion`, `single`: the head answers each joint with a target and a gate, the
+    /// answer `(1 - s) target + s joints_now` (the hold gate; not with --residual or
+    /// --wrist-symmetric). With --init of a model without it, the gates are added.
+    #[arg(long)]
+    pub hold_gate: bool,
     /// Fine-tune: start from this model directory's weights (same architecture and fact
     /// table) instead of random ones. Its provenance goes into the new manifest.
     #[arg(long, value_name = "MODEL_DIR")]

@@ -87,6 +87,15 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         }
         architecture.wrist_symmetric = true;
     }
+    if a.hold_gate {
+        if !kind.predicts_joints() || a.residual || a.wrist_symmetric {
+            return Err(Refused::new(
+                "--hold-gate: only for motion and single, and not with --residual or --wrist-symmetric",
+            )
+            .into());
+        }
+        architecture.hold_gate = true;
+    }
     let init = fine_tune_from(a, &cache, &architecture)?;
     let options = TrainOptions {
         architecture,
@@ -190,13 +199,20 @@ pub fn fine_tune_from(
         Some(dir) => {
             let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
             check_tables(&m, cache, dir).map_err(|e| Refused::new(e.to_string()))?;
-            // A model trained before the wrist's half-turn pair: its weights, the pair new.
-            let widened = architecture.wrist_symmetric
+            // A model trained before the wrist's half-turn pair or the hold gate: its
+            // weights, the new outputs added.
+            let widened = (architecture.wrist_symmetric
                 && m.architecture
                     == VtcnConfig {
                         wrist_symmetric: false,
                         ..architecture.clone()
-                    };
+                    })
+                || (architecture.hold_gate
+                    && m.architecture
+                        == VtcnConfig {
+                            hold_gate: false,
+                            ..architecture.clone()
+                        });
             if m.architecture != *architecture && !widened {
                 return Err(Refused::new(format!(
                     "--init {}: its architecture {:?} is not the one trained here {:?}",
@@ -213,9 +229,12 @@ pub fn fine_tune_from(
                 let device = dpdl_vtcn::device();
                 let (_, net) = dpdl_vtcn::load_model(dir, &device)
                     .with_context(|| format!("loading --init {}", dir.display()))?;
-                let net = net
-                    .with_symmetric_wrist()
-                    .context("widening the wrist's output")?;
+                let net = if architecture.hold_gate {
+                    net.with_hold_gate().context("adding the hold gate")?
+                } else {
+                    net.with_symmetric_wrist()
+                        .context("widening the wrist's output")?
+                };
                 dpdl_vtcn::save_weights(&net, &copy)
                     .with_context(|| format!("writing {}", copy.display()))?;
             } else if !(a.resume && copy.exists()) {
