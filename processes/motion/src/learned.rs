@@ -44,6 +44,60 @@ pub struct VtcnPolicy {
     inference: dpdl_rt::LatencyHistogram,
     /// `--query-log`: one JSON line per query.
     log: Option<QueryLog>,
+    /// `--temporal-ensemble`: the operator's answers so far, averaged.
+    ensemble: Option<Ensemble>,
+}
+
+/// Temporal ensembling (Zhao et al. 2023, ACT): the goal is the weighted mean of the
+/// running operator's answers so far, the i-th (from the oldest) weighted `exp(-decay i)`,
+/// so older answers weigh more and one answer cannot swing the goal. Why: in closed loop
+/// the network's answer moves with the arm it sees (0.3 rad on a joint between queries
+/// 1.2 s apart while caging the handle, 2026-12-24), and the arm chasing each new answer
+/// never settles; the operator's first answers, made before the arm moved, are also the
+/// ones the demonstrations taught best.
+#[derive(Debug, Clone)]
+pub struct Ensemble {
+    decay: f64,
+    sum: [f64; 9],
+    weight: f64,
+    answers: u32,
+}
+
+impl Ensemble {
+    /// `decay` per answer (0: all alike); refused unless finite and non-negative.
+    pub fn new(decay: f64) -> Result<Self> {
+        if !(decay.is_finite() && decay >= 0.0) {
+            anyhow::bail!("--temporal-ensemble {decay}: the decay must be a finite number >= 0");
+        }
+        Ok(Self {
+            decay,
+            sum: [0.0; 9],
+            weight: 0.0,
+            answers: 0,
+        })
+    }
+
+    /// Forgets the answers (a new operator run).
+    pub fn reset(&mut self) {
+        self.sum = [0.0; 9];
+        self.weight = 0.0;
+        self.answers = 0;
+    }
+
+    /// Adds `q` and returns the mean so far. A non-finite answer is passed through, not
+    /// added (the executor refuses it and the mean stays that of the finite ones).
+    pub fn add(&mut self, q: [f64; 9]) -> [f64; 9] {
+        if q.iter().any(|x| !x.is_finite()) {
+            return q;
+        }
+        let w = (-self.decay * self.answers as f64).exp();
+        for (s, x) in self.sum.iter_mut().zip(q) {
+            *s += w * x;
+        }
+        self.weight += w;
+        self.answers += 1;
+        self.sum.map(|s| s / self.weight)
+    }
 }
 
 /// Every query of the network, one JSON line each (`--query-log FILE`): the frame's sim
@@ -135,7 +189,14 @@ impl VtcnPolicy {
             spacing_ns,
             inference: dpdl_rt::LatencyHistogram::new(),
             log: None,
+            ensemble: None,
         }
+    }
+
+    /// Averages each operator's answers ([`Ensemble`]) if given.
+    pub fn with_ensemble(mut self, ensemble: Option<Ensemble>) -> Self {
+        self.ensemble = ensemble;
+        self
     }
 
     /// Logs every query into `log`.
@@ -233,7 +294,16 @@ impl Policy for VtcnPolicy {
         };
         self.inference.record_ns(t0.elapsed().as_nanos() as u64);
         self.last_query_ns = Some(t);
-        let goal = self.clamped(q);
+        let answer = match self.ensemble.as_mut() {
+            Some(e) => {
+                if started {
+                    e.reset();
+                }
+                e.add(q)
+            }
+            None => q,
+        };
+        let goal = self.clamped(answer);
         if let Some(log) = self.log.as_mut() {
             log.write(serde_json::json!({
                 "sim_time_ns": t,
@@ -241,6 +311,7 @@ impl Policy for VtcnPolicy {
                 "operator_index": index,
                 "joints": frame.joints,
                 "predicted": q,
+                "ensembled": self.ensemble.is_some().then_some(answer),
                 "goal": goal,
             }));
         }
@@ -294,6 +365,24 @@ mod tests {
         let out = onto_limits(q, &limits(), true);
         assert_eq!(out[WRIST], 1.0);
         assert_eq!(out[7], 0.04);
+    }
+
+    #[test]
+    fn a_temporal_ensemble_weighs_older_answers_more_and_forgets_them_at_reset() {
+        let mut e = Ensemble::new(0.0).unwrap();
+        assert_eq!(e.add([1.0; 9]), [1.0; 9]);
+        assert_eq!(e.add([3.0; 9]), [2.0; 9]);
+        // A non-finite answer passes through and leaves the mean alone.
+        assert!(e.add([f64::NAN; 9])[0].is_nan());
+        assert_eq!(e.add([5.0; 9]), [3.0; 9]);
+        e.reset();
+        assert_eq!(e.add([7.0; 9]), [7.0; 9]);
+        // With a decay the second answer weighs exp(-1) of the first.
+        let mut e = Ensemble::new(1.0).unwrap();
+        e.add([0.0; 9]);
+        let w = (-1.0f64).exp();
+        assert!((e.add([1.0; 9])[3] - w / (1.0 + w)).abs() < 1e-12);
+        assert!(Ensemble::new(-0.1).is_err() && Ensemble::new(f64::NAN).is_err());
     }
 
     #[test]

@@ -64,6 +64,11 @@ struct Cli {
     /// operator, the joints shown, the answer) to FILE, one JSON object a line.
     #[arg(long, value_name = "FILE")]
     query_log: Option<std::path::PathBuf>,
+    /// A learned policy: the goal is the mean of the running operator's answers so far,
+    /// the i-th from the oldest weighted exp(-DECAY i) (temporal ensembling, Zhao et al.
+    /// 2023; 0: all alike). Off: each answer is the goal.
+    #[arg(long, value_name = "DECAY")]
+    temporal_ensemble: Option<f64>,
     /// Lockstep: longest wait for the decision answering a frame before holding, s
     /// (keep it below the sim's own lockstep timeout).
     #[arg(long, default_value_t = 2.0)]
@@ -105,6 +110,15 @@ fn run(cli: &Cli) -> Result<()> {
         let why = "--query-log: only a learned policy (vtcn, single) is queried";
         return Err(dpdl_rt::Refused::new(why).into());
     }
+    if cli.temporal_ensemble.is_some() && !learned {
+        let why = "--temporal-ensemble: only a learned policy (vtcn, single) is queried";
+        return Err(dpdl_rt::Refused::new(why).into());
+    }
+    let ensemble = cli
+        .temporal_ensemble
+        .map(learned::Ensemble::new)
+        .transpose()
+        .map_err(|e| dpdl_rt::Refused::new(e.to_string()))?;
     // Created once the model is open, so that a refused model leaves no empty log.
     let query_log = || {
         cli.query_log
@@ -118,7 +132,11 @@ fn run(cli: &Cli) -> Result<()> {
             PolicyKind::Vtcn => {
                 let names: Vec<String> = ground.ops.iter().map(|o| o.to_string()).collect();
                 let dir = model_dir(SHIPPED_MODEL);
-                Box::new(learned::VtcnPolicy::open(&dir, &names, limits)?.with_log(query_log()?))
+                Box::new(
+                    learned::VtcnPolicy::open(&dir, &names, limits)?
+                        .with_log(query_log()?)
+                        .with_ensemble(ensemble.clone()),
+                )
             }
             PolicyKind::Single => {
                 let facts: Vec<String> = ground.facts.iter().map(|f| f.to_string()).collect();
@@ -126,7 +144,8 @@ fn run(cli: &Cli) -> Result<()> {
                 let goal = ground.goal_bits();
                 Box::new(
                     learned::VtcnPolicy::open_single(&dir, &facts, goal, limits)?
-                        .with_log(query_log()?),
+                        .with_log(query_log()?)
+                        .with_ensemble(ensemble.clone()),
                 )
             }
         },
