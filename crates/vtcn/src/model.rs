@@ -543,7 +543,7 @@ impl Vtcn {
     /// fine-tune a model trained before the pair existed. `None` for any other network.
     pub fn with_symmetric_wrist(self) -> Option<Self> {
         let c = &self.config;
-        if c.wrist_symmetric || c.residual || !c.kind.predicts_joints() {
+        if c.wrist_symmetric || c.residual || c.hold_gate || !c.kind.predicts_joints() {
             return None;
         }
         let config = VtcnConfig {
@@ -563,19 +563,9 @@ impl Vtcn {
             )
         };
         let weight = widen(self.pred_out.weight.val());
-        let bias = self
-            .pred_out
-            .bias
-            .as_ref()
-            .map(|b| Param::from_tensor(widen(b.val().unsqueeze::<2>()).squeeze::<1>()));
-        Some(Self {
-            pred_out: Linear {
-                weight: Param::from_tensor(weight),
-                bias,
-            },
-            config,
-            ..self
-        })
+        let bias =
+            (self.pred_out.bias.as_ref()).map(|b| widen(b.val().unsqueeze::<2>()).squeeze::<1>());
+        Some(self.with_head(config, weight, bias))
     }
 
     /// This absolute joint-predicting network with a hold gate ([`VtcnConfig::hold_gate`]):
@@ -595,20 +585,25 @@ impl Vtcn {
         let [rows, _] = weight.dims();
         let device = weight.device();
         let weight = Tensor::cat(vec![weight, Tensor::zeros([rows, JOINTS], &device)], 1);
-        let bias = self.pred_out.bias.as_ref().map(|b| {
-            Param::from_tensor(Tensor::cat(
+        let bias = (self.pred_out.bias.as_ref()).map(|b| {
+            Tensor::cat(
                 vec![b.val(), Tensor::full([JOINTS], HOLD_GATE_INIT, &device)],
                 0,
-            ))
+            )
         });
-        Some(Self {
+        Some(self.with_head(config, weight, bias))
+    }
+
+    /// This network as `config`, its output layer's weights `[in, out]` and bias replaced.
+    fn with_head(self, config: VtcnConfig, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Self {
+        Self {
             pred_out: Linear {
                 weight: Param::from_tensor(weight),
-                bias,
+                bias: bias.map(Param::from_tensor),
             },
             config,
             ..self
-        })
+        }
     }
 
     /// The shape this network was built with.
