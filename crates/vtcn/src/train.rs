@@ -84,7 +84,7 @@ pub struct TrainOptions {
     /// ground operator's share of the training samples to the power `-operator_balance`
     /// (mean weight 1): 0 weighs every frame alike, 1 every operator alike. Data added
     /// for one skill (a pick-only collection) otherwise takes the others' share of the
-    /// loss: on 2026-12-24 the drawer's moves got worse as the reaches got better.
+    /// loss, and a long move's many frames outweigh a short grasp's few.
     #[serde(default)]
     pub operator_balance: f64,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
