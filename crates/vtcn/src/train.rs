@@ -301,8 +301,8 @@ struct Batch {
     /// The pose estimator's targets `[B, pose_outputs]` and the same as numbers.
     pose: Option<Tensor<2>>,
     pose_raw: Vec<f32>,
-    /// The joint-predicting kinds': each sample's newest frame's joints as recorded (not
-    /// augmented), scaled `[B, 9]`, for a hold-gated head ([`VtcnConfig::hold_gate`]).
+    /// A hold-gated head's ([`VtcnConfig::hold_gate`]): each sample's newest frame's
+    /// joints as recorded (not augmented), scaled `[B, 9]`.
     now: Option<Tensor<2>>,
     /// Each sample's weight in the joint loss `[B, 1]` ([`TrainOptions::operator_balance`];
     /// none: all alike).
@@ -417,7 +417,7 @@ fn make_batch(
         targets: motion.then(|| {
             Tensor::from_data(TensorData::new(targets, [b, arch.joint_targets()]), device)
         }),
-        now: motion.then(|| {
+        now: (motion && arch.hold_gate).then(|| {
             let now: Vec<f32> = target_raw
                 .iter()
                 .flat_map(|(_, _, now)| (0..9).map(|k| now[k] as f32 * JOINT_SCALE[k]))
@@ -457,8 +457,8 @@ fn loss(
         // The low level: the joints at the operator's end.
         (Some(q), _) => {
             let answer = match &batch.now {
-                Some(now) if model.config().hold_gate => hold_gated(x.clone(), now.clone()),
-                _ => x.clone(),
+                Some(now) => hold_gated(x.clone(), now.clone()),
+                None => x.clone(),
             };
             let squared = (answer - q.clone()).square();
             let squared = match &batch.joint_weights {
