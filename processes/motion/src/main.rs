@@ -66,7 +66,8 @@ struct Cli {
     query_log: Option<std::path::PathBuf>,
     /// A learned policy: the goal is the mean of the running operator's answers so far,
     /// the i-th from the oldest weighted exp(-DECAY i) (temporal ensembling, Zhao et al.
-    /// 2023; 0: all alike). Off: each answer is the goal.
+    /// 2023; 0: all alike). Off: each answer is the goal. For `single` the running operator
+    /// is the whole episode.
     #[arg(long, value_name = "DECAY")]
     temporal_ensemble: Option<f64>,
     /// Lockstep: longest wait for the decision answering a frame before holding, s
