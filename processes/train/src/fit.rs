@@ -71,31 +71,18 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
             architecture = architecture.pose(cache.header.pose.len(), binary);
         }
     }
-    if a.residual {
-        if !kind.predicts_joints() {
-            return Err(Refused::new("--residual: only for motion and single").into());
-        }
-        architecture.residual = true;
-    }
+    architecture.residual = a.residual;
     architecture.keypoints = a.keypoints;
-    if a.wrist_symmetric {
-        if !kind.predicts_joints() || a.residual {
-            return Err(Refused::new(
-                "--wrist-symmetric: only for motion and single, and not with --residual",
-            )
-            .into());
-        }
-        architecture.wrist_symmetric = true;
-    }
-    if a.hold_gate {
-        if !kind.predicts_joints() || a.residual || a.wrist_symmetric {
-            return Err(Refused::new(
-                "--hold-gate: only for motion and single, and not with --residual or --wrist-symmetric",
-            )
-            .into());
-        }
-        architecture.hold_gate = true;
-    }
+    architecture.wrist_symmetric = a.wrist_symmetric;
+    architecture.hold_gate = a.hold_gate;
+    // The head's flags combine as the network allows (one rule, VtcnConfig::validate),
+    // refused before any weights are read or written.
+    architecture.validate().map_err(|e| {
+        Refused::new(format!(
+            "{}: --residual, --wrist-symmetric and --hold-gate: {e}",
+            kind.name()
+        ))
+    })?;
     let init = fine_tune_from(a, &cache, &architecture)?;
     let options = TrainOptions {
         architecture,
