@@ -5,7 +5,9 @@
 //! failure shows here first and deterministically.
 
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda};
-use dpdl_motion::{Executor, Expert, JointLimits, OperatorKey, PolicyInput};
+use dpdl_motion::{
+    Detours, Executor, Expert, JointLimits, OperatorKey, Policy, PolicyInput, Status,
+};
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, GroundTask, Limits, SearchKind, Task, Thresholds, plan,
 };
@@ -20,9 +22,23 @@ pub struct Outcome {
     pub ops: Vec<String>,
     pub sim_s: f64,
     pub error: Option<String>,
+    /// Detours ([`Detours`]) whose miss the arm reached and left for the operator's end
+    /// while the operator still ran.
+    pub detours_passed: usize,
 }
 
 pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
+    episode_with(task_name, seed, max_sim_s, None)
+}
+
+/// An episode of the expert, with `detour_rad` detours ([`Detours`], every approach) if
+/// given.
+pub fn episode_with(
+    task_name: &str,
+    seed: u64,
+    max_sim_s: f64,
+    detour_rad: Option<f64>,
+) -> Outcome {
     let scene = KitchenConfig::load(root().join("config/kitchen.toml")).unwrap();
     let domain = Domain::load(root().join("config/domain/kitchen.pddl")).unwrap();
     let task = Task::load(
@@ -68,10 +84,14 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
         acceleration: ACCELERATION,
     };
     let mut world = World::new(&scene, &scene.sample(seed), 240.0).unwrap();
-    let mut exec = Executor::new(
-        Box::new(Expert::new(ExpertPolicy::new(scene.clone(), panda))),
-        limits,
-    );
+    let expert = Expert::new(ExpertPolicy::new(scene.clone(), panda));
+    let policy: Box<dyn Policy + Send> = match detour_rad {
+        None => Box::new(expert),
+        Some(rad) => Box::new(Detours::new(expert, rad, 1.0, limits, seed).unwrap()),
+    };
+    let mut exec = Executor::new(policy, limits);
+    let mut detours_passed = 0;
+    let mut detouring: Option<OperatorKey> = None;
     let mut ops: Vec<String> = Vec::new();
     let mut op: Option<OperatorKey> = None;
     let mut error = None;
@@ -116,6 +136,7 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
                         ops,
                         sim_s: tick as f64 / 120.0,
                         error: error.or(refused.map(|r| format!("the sim refused {r}"))),
+                        detours_passed,
                     };
                 }
                 Decision::NoPlan => {
@@ -140,6 +161,13 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
             &PolicyInput::with_truth(&obs),
         ) {
             Ok(c) => {
+                let on_detour = matches!(&c.status, Status::Moving(w) if w.starts_with("a detour"));
+                if on_detour {
+                    detouring = op.clone();
+                } else if let Some(d) = detouring.take() {
+                    detours_passed +=
+                        (Some(&d) == op.as_ref() && matches!(c.status, Status::Moving(_))) as usize;
+                }
                 if std::env::var("DPDL_DEBUG").is_ok() && tick % 15 == 0 {
                     println!(
                         "v {:.3?} t {:.2} {:?} cmd {:?} drawer {:.3} tcp {:.3?} obj0 {:.3?}",
@@ -173,6 +201,7 @@ pub fn episode(task_name: &str, seed: u64, max_sim_s: f64) -> Outcome {
         ops,
         sim_s: max_sim_s,
         error,
+        detours_passed,
     }
 }
 
@@ -205,6 +234,44 @@ fn the_expert_opens_the_drawer() {
 #[test]
 fn the_expert_puts_the_sugar_box_away() {
     assert_eq!(report("put-away-sugar", 0..2), 2);
+}
+
+/// The expert with a detour on every approach (`scripts/collect`'s `--detour-rad`) still
+/// does its tasks, and its arm reaches the misses and goes on from them to the approaches'
+/// ends (the frames a learned low level learns a correction from). Measured 2026-12-24 over
+/// 10 seeds each at 0.1 rad: 20 of 20 succeeded, 12 passed a detour. Over many seeds:
+/// `DPDL_DETOUR_SEEDS=20 DPDL_DETOUR_RAD=0.1 cargo test --release -p dpdl-motion --test
+/// episode detour -- --nocapture`.
+#[test]
+fn the_detoured_expert_misses_then_corrects_and_still_succeeds() {
+    let env = |k: &str| std::env::var(k).ok().and_then(|s| s.parse::<f64>().ok());
+    let n = env("DPDL_DETOUR_SEEDS").unwrap_or(2.0) as u64;
+    let rad = env("DPDL_DETOUR_RAD").unwrap_or(0.1);
+    let (mut ok, mut passed, mut all) = (0, 0, 0);
+    for task in ["pick-sugar", "open-drawer"] {
+        for seed in 0..n {
+            let o = episode_with(task, seed, 60.0, Some(rad));
+            println!(
+                "{task} seed {seed}: {} in {:.1} s sim, {} detours passed; {}{}",
+                if o.success { "success" } else { "FAILED" },
+                o.sim_s,
+                o.detours_passed,
+                o.ops.join(" "),
+                o.error.map(|e| format!("; error: {e}")).unwrap_or_default()
+            );
+            ok += o.success as usize;
+            passed += (o.detours_passed > 0) as usize;
+            all += 1;
+        }
+    }
+    println!("{ok} of {all} succeeded, {passed} passed a detour");
+    assert_eq!(ok, all, "the detoured expert does its tasks");
+    // Not every one: a scene with the drawer open already has nothing to approach, and an
+    // approach may end on the way to its miss (the way crossed the approach region).
+    assert!(
+        passed * 2 >= all,
+        "at least half the episodes correct a miss"
+    );
 }
 
 /// Every task over many seeds: `DPDL_EPISODE_SEEDS=20 cargo test --release -p dpdl-motion

@@ -32,7 +32,7 @@ use anyhow::Result;
 use clap::Parser;
 use dpdl_codec::OperatorTable;
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Panda};
-use dpdl_motion::{Controller, Executor, Expert, MotionSettings, PolicyKind};
+use dpdl_motion::{Controller, Detours, Executor, Expert, MotionSettings, PolicyKind};
 use dpdl_rt::{Mode, Pipeline, PipelineArgs};
 use dpdl_symbolic::ArbiterSettings;
 use inputs::{Inputs, Ports};
@@ -70,6 +70,18 @@ struct Cli {
     /// is the whole episode.
     #[arg(long, value_name = "DECAY")]
     temporal_ensemble: Option<f64>,
+    /// The expert, collecting: on a share of the approaches (to an object, to the handle) go
+    /// first to the approach's end offset by up to this much on each arm joint, then to it (DART-style demonstrations of a miss and its correction; see
+    /// `dpdl_motion::detour`). Never for evaluation.
+    #[arg(long, value_name = "RAD")]
+    detour_rad: Option<f64>,
+    /// With --detour-rad: the share of those operators that detour.
+    #[arg(long, default_value_t = 0.5, requires = "detour_rad")]
+    detour_share: f64,
+    /// With --detour-rad: the detours' seed (`scripts/collect --role` can pass `{seed}`, the
+    /// scene's).
+    #[arg(long, default_value_t = 0, requires = "detour_rad")]
+    detour_seed: u64,
     /// Lockstep: longest wait for the decision answering a frame before holding, s
     /// (keep it below the sim's own lockstep timeout).
     #[arg(long, default_value_t = 2.0)]
@@ -115,6 +127,10 @@ fn run(cli: &Cli) -> Result<()> {
         let why = "--temporal-ensemble: only a learned policy (vtcn, single) is queried";
         return Err(dpdl_rt::Refused::new(why).into());
     }
+    if cli.detour_rad.is_some() && policy != PolicyKind::Expert {
+        let why = "--detour-rad: only the expert's demonstrations detour";
+        return Err(dpdl_rt::Refused::new(why).into());
+    }
     let ensemble = cli
         .temporal_ensemble
         .map(learned::Ensemble::new)
@@ -129,7 +145,16 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let executor = Executor::new(
         match policy {
-            PolicyKind::Expert => Box::new(Expert::new(ExpertPolicy::new(scene, panda))),
+            PolicyKind::Expert => {
+                let expert = Expert::new(ExpertPolicy::new(scene, panda));
+                match cli.detour_rad {
+                    None => Box::new(expert),
+                    Some(rad) => Box::new(
+                        Detours::new(expert, rad, cli.detour_share, limits, cli.detour_seed)
+                            .map_err(|e| dpdl_rt::Refused::new(format!("--detour-rad: {e}")))?,
+                    ),
+                }
+            }
             PolicyKind::Vtcn => {
                 let names: Vec<String> = ground.ops.iter().map(|o| o.to_string()).collect();
                 let dir = model_dir(SHIPPED_MODEL);
