@@ -27,6 +27,9 @@ use rand_chacha::ChaCha8Rng;
 pub const DETOUR_OPERATORS: &[&str] =
     &["approach-obj", "approach-obj-in-drawer", "approach-drawer"];
 
+/// What the executor's status says while the arm goes to a miss.
+pub const DETOUR_WHAT: &str = "a detour (missing the end on purpose)";
+
 /// How far short of the end a miss stops: a uniform share of the way there (from, to).
 const SHORT_OF_END: (f64, f64) = (0.1, 0.5);
 
@@ -121,7 +124,7 @@ impl<P: Policy> Policy for Detours<P> {
                 };
                 let miss = Waypoint {
                     joints: self.miss(from, &last.joints),
-                    what: "a detour (missing the end on purpose)",
+                    what: DETOUR_WHAT,
                 };
                 wps.insert(wps.len() - 1, miss);
             }

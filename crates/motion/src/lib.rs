@@ -17,7 +17,7 @@ pub mod trajectory;
 pub mod watchdog;
 
 pub use controller::{Ask, Controller, TickInput, TickOutput};
-pub use detour::{DETOUR_OPERATORS, DetourError, Detours};
+pub use detour::{DETOUR_OPERATORS, DETOUR_WHAT, DetourError, Detours};
 pub use executor::{Command, ExecError, Executor, OperatorKey, Status};
 pub use policy::{CameraFrame, Expert, Policy, PolicyInput};
 pub use settings::{MotionSettings, PolicyKind};

@@ -6,7 +6,7 @@
 
 use dpdl_kitchen::{ExpertPolicy, KitchenConfig, Observation, Panda};
 use dpdl_motion::{
-    Detours, Executor, Expert, JointLimits, OperatorKey, Policy, PolicyInput, Status,
+    DETOUR_WHAT, Detours, Executor, Expert, JointLimits, OperatorKey, Policy, PolicyInput, Status,
 };
 use dpdl_symbolic::{
     Arbiter, Decision, Domain, GroundTask, Limits, SearchKind, Task, Thresholds, plan,
@@ -161,7 +161,7 @@ pub fn episode_with(
             &PolicyInput::with_truth(&obs),
         ) {
             Ok(c) => {
-                let on_detour = matches!(&c.status, Status::Moving(w) if w.starts_with("a detour"));
+                let on_detour = matches!(&c.status, Status::Moving(w) if w == DETOUR_WHAT);
                 if on_detour {
                     detouring = op.clone();
                 } else if let Some(d) = detouring.take() {

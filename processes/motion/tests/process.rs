@@ -92,24 +92,24 @@ fn a_query_log_is_refused_for_the_expert_and_not_left_behind_by_a_model_that_fai
 
 #[test]
 fn detours_are_refused_for_a_learned_policy_and_outside_their_range() {
-    let out = motion()
-        .args(["--policy", "vtcn", "--detour-rad", "0.1"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("--detour-rad: only the expert's demonstrations detour"),
-        "{err}"
-    );
-    let out = motion()
-        .args(["--policy", "expert", "--detour-rad", "0.9"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("detour amplitude 0.9 rad is not within 0..=0.5"),
-        "{err}"
-    );
+    for (policy, rad, says) in [
+        (
+            "vtcn",
+            "0.1",
+            "--detour-rad: only the expert's demonstrations detour",
+        ),
+        (
+            "expert",
+            "0.9",
+            "detour amplitude 0.9 rad is not within 0..=0.5",
+        ),
+    ] {
+        let out = motion()
+            .args(["--policy", policy, "--detour-rad", rad])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{err}");
+    }
 }
