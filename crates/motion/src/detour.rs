@@ -6,12 +6,11 @@
 //! the expert's own paths; in closed loop its small errors put the arm where no
 //! demonstration went, and what it answers there is untrained. With [`Detours`] the
 //! collected demonstrations visit such places on purpose: on a chosen share of the
-//! operators that move the arm to a place (the approaches), the wrapped
-//! policy's plan gets one more waypoint before its last: 10 to 50 % of the way short of
-//! it, each arm joint then offset by up to `amplitude_rad` (uniform, seeded). The operator still ends where
-//! the expert's plan does, so every frame of the detour is labelled (by the joints
-//! reached at the operator's end) with where the arm should have gone: the correction.
-//! Collection only; never for evaluation.
+//! approaches, the wrapped policy's plan gets one more waypoint before its last, 10 to 50 %
+//! of the way short of it, each arm joint then offset by up to `amplitude_rad` (uniform,
+//! seeded). The operator still ends where the expert's plan does, so every frame of the
+//! detour is labelled (by the joints reached at the operator's end) with where the arm
+//! should have gone: the correction. Collection only; never for evaluation.
 
 use crate::executor::OperatorKey;
 use crate::policy::{Policy, PolicyInput};
