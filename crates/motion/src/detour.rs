@@ -93,6 +93,7 @@ impl<P: Policy> Detours<P> {
                 self.rng.random_range(-1.0..=1.0) * self.amplitude_rad - short * (end[i] - from[i]);
             let lower = self.limits.lower[i] + LIMIT_MARGIN_RAD;
             let upper = self.limits.upper[i] - LIMIT_MARGIN_RAD;
+            // An end already within the margin of a limit bounds the miss itself.
             *qi = (*qi + offset).clamp(lower.min(*qi), upper.max(*qi));
         }
         q

@@ -70,12 +70,13 @@ struct Cli {
     /// is the whole episode.
     #[arg(long, value_name = "DECAY")]
     temporal_ensemble: Option<f64>,
-    /// The expert, collecting: on a share of the approaches (to an object, to the handle) go
-    /// first to the approach's end offset by up to this much on each arm joint, then to it (DART-style demonstrations of a miss and its correction; see
-    /// `dpdl_motion::detour`). Never for evaluation.
+    /// The expert, collecting: on a share of the approaches (to an object, to the handle)
+    /// stop first 10 to 50 % of the way short of the approach's end, each arm joint offset
+    /// by up to this much, then go on to the end (DART-style demonstrations of a miss and
+    /// its correction; see `dpdl_motion::detour`). Never for evaluation.
     #[arg(long, value_name = "RAD")]
     detour_rad: Option<f64>,
-    /// With --detour-rad: the share of those operators that detour.
+    /// With --detour-rad: the share of the approaches that detour.
     #[arg(long, default_value_t = 0.5, requires = "detour_rad")]
     detour_share: f64,
     /// With --detour-rad: the detours' seed (`scripts/collect --role` can pass `{seed}`, the
