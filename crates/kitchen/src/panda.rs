@@ -314,6 +314,25 @@ impl Panda {
         self.link_poses(base, q)[self.tcp]
     }
 
+    /// The joints from the base to the tool centre point, base first: composing each's
+    /// `origin` then its motion gives [`Panda::tcp_pose`] (a learned policy's hand loss
+    /// puts the same chain into tensors).
+    pub fn path_to_tcp(&self) -> Vec<&JointInfo> {
+        let mut path = Vec::new();
+        let mut link = self.tcp;
+        while let Some(j) = self.joints.iter().find(|j| j.child == link) {
+            path.push(j);
+            link = j.parent;
+        }
+        path.reverse();
+        path
+    }
+
+    /// The tool centre point's position in the robot's base frame, m.
+    pub fn tcp_position_in_base(&self, q: &[f64; 9]) -> [f64; 3] {
+        self.tcp_pose(DAffine3::IDENTITY, q).translation.to_array()
+    }
+
     /// The base's world pose, recovered from the TCP's world pose at joints `q` (the world
     /// truth carries the TCP, not the base, which the scene randomizes): tcp = base *
     /// tcp_in_base, so base = tcp * tcp_in_base^-1.

@@ -30,6 +30,25 @@ fn forward_kinematics_from_the_urdf_matches_the_pandas_known_home_pose() {
     assert!((t - DVec3::new(0.3069, 0.0, 0.4869)).length() < 1e-3, "{t}");
     let z = tcp.matrix3 * DVec3::Z;
     assert!((z - DVec3::NEG_Z).length() < 1e-6, "tool axis {z}");
+    // The path to the TCP composes to the same pose (the learned policy's hand loss
+    // reads it): revolute arm joints 1 to 7 and fixed links, no finger.
+    let path = p.path_to_tcp();
+    let q = [0.3, -0.9, 0.2, -2.1, 0.4, 1.7, -0.6, 0.02, 0.03];
+    let composed = path.iter().fold(DAffine3::IDENTITY, |t, j| {
+        let v = j.wire_index.map_or(0.0, |i| q[i]);
+        let motion = match j.kind {
+            dpdl_kitchen::JointKind::Revolute => {
+                DAffine3::from_quat(glam::DQuat::from_axis_angle(j.axis, v))
+            }
+            dpdl_kitchen::JointKind::Prismatic => DAffine3::from_translation(j.axis * v),
+            dpdl_kitchen::JointKind::Fixed => DAffine3::IDENTITY,
+        };
+        t * j.origin * motion
+    });
+    let want = p.tcp_pose(DAffine3::IDENTITY, &q).translation;
+    assert!((composed.translation - want).length() < 1e-9);
+    let moving: Vec<usize> = path.iter().filter_map(|j| j.wire_index).collect();
+    assert_eq!(moving, [0, 1, 2, 3, 4, 5, 6]);
     // Moving the base moves the TCP with it.
     let base = DAffine3::from_translation(DVec3::new(0.0, 0.0, 0.75));
     assert!((p.tcp_pose(base, &HOME).translation.z - (0.4869 + 0.75)).abs() < 1e-3);

@@ -14,6 +14,7 @@
 
 pub mod cache;
 pub mod frame;
+pub mod kinematics;
 mod manifest;
 pub mod model;
 mod predictor;

@@ -8,6 +8,7 @@
 
 use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
+use crate::kinematics::ArmChain;
 use crate::manifest::{load_weights, save_weights};
 use crate::model::{WRIST, hold_gated};
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
@@ -87,10 +88,28 @@ pub struct TrainOptions {
     /// loss, and a long move's many frames outweigh a short grasp's few.
     #[serde(default)]
     pub operator_balance: f64,
+    /// The low level's hand loss: beside the joints' squared error, the squared distance
+    /// between where the answer and where the target put the hand, through the arm's
+    /// kinematics. Why: the joints' error weighs every joint alike, but the hand moves
+    /// most with the shoulder's (the arm's lever), and a move to an object must end within
+    /// about 3 cm of it; measured (README, "The hand's error"), the shipped model's moves
+    /// to an object end 10 cm (median) from the demonstration's. None: no such term.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_loss: Option<HandLoss>,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub task_goals: TaskGoals,
+}
+
+/// The hand loss's weight and the chain it goes through ([`TrainOptions::hand_loss`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandLoss {
+    /// The term's weight in the total loss, per m² of mean squared distance (the joints'
+    /// term weighs [`LAMBDA_JOINTS`] per scaled rad²).
+    pub weight_per_m2: f64,
+    /// Base to tool centre point, reading the answer's arm joints (rad).
+    pub chain: ArmChain,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -107,6 +126,10 @@ pub struct Loss {
     /// The pose estimator's regression MSE (its detections are in `pred`).
     #[serde(default)]
     pub pose: f64,
+    /// The low level's hand loss: the mean squared distance between the hands of the
+    /// answer and of the target, m² ([`TrainOptions::hand_loss`]; 0 without it).
+    #[serde(default)]
+    pub hand: f64,
 }
 
 impl Loss {
@@ -118,6 +141,7 @@ impl Loss {
         self.kl += o.kl * w;
         self.joints += o.joints * w;
         self.pose += o.pose * w;
+        self.hand += o.hand * w;
     }
 }
 
@@ -131,6 +155,40 @@ pub struct MotionMetrics {
     pub per_joint_abs: Vec<f64>,
     /// The arm's mean absolute error per operator (the action schema, arguments merged).
     pub per_operator: Vec<OperatorError>,
+    /// How far the answer puts the hand from where the demonstration's puts it (only
+    /// when the validation was given the arm's kinematics, [`HandPosition`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand: Option<HandError>,
+}
+
+/// Where a joint vector puts the hand: the tool centre point's position in the robot's
+/// base frame, m (dpdl-kitchen's `Panda::tcp_pose`; this crate has no kinematics). Why a
+/// hand error beside the joints': a move to an object must end within centimetres of
+/// it, and a joint error says that only through the arm's redundancy.
+pub type HandPosition<'a> = &'a (dyn Fn(&[f64; 9]) -> [f64; 3] + Sync);
+
+/// The distance between the hand where the answer puts it and where the demonstration's
+/// target puts it, m, over a set of samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandError {
+    pub mean_m: f64,
+    pub p50_m: f64,
+    pub p90_m: f64,
+}
+
+impl HandError {
+    fn of(mut distances_m: Vec<f64>) -> Option<Self> {
+        if distances_m.is_empty() {
+            return None;
+        }
+        distances_m.sort_by(f64::total_cmp);
+        let at = |q: f64| distances_m[((distances_m.len() - 1) as f64 * q).round() as usize];
+        Some(Self {
+            mean_m: distances_m.iter().sum::<f64>() / distances_m.len() as f64,
+            p50_m: at(0.5),
+            p90_m: at(0.9),
+        })
+    }
 }
 
 /// One operator's share of [`MotionMetrics`].
@@ -142,6 +200,9 @@ pub struct OperatorError {
     /// Mean absolute error of each arm joint, rad (empty in metrics written before it).
     #[serde(default)]
     pub per_joint_abs_rad: Vec<f64>,
+    /// The hand's error (see [`MotionMetrics::hand`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand: Option<HandError>,
 }
 
 /// The pose estimator's validation: each entry's mean absolute error in the vector's units
@@ -443,6 +504,7 @@ fn loss(
     batch: &Batch,
     noise: Tensor<2>,
     pos_weight: &Tensor<2>,
+    hand_loss: Option<&HandLoss>,
 ) -> (Tensor<1>, Loss, Tensor<2>) {
     let out = model.forward(
         batch.rgb.clone(),
@@ -453,6 +515,7 @@ fn loss(
     let x = out.logits;
     let device = x.device();
     let zero = || Tensor::<1>::zeros([1], &device);
+    let mut hand = zero();
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
         (Some(q), _) => {
@@ -460,11 +523,24 @@ fn loss(
                 Some(now) => hold_gated(x.clone(), now.clone()),
                 None => x.clone(),
             };
-            let squared = (answer - q.clone()).square();
-            let squared = match &batch.joint_weights {
-                Some(w) => squared * w.clone(),
-                None => squared,
+            let weighed = |t: Tensor<2>| match &batch.joint_weights {
+                Some(w) => t * w.clone(),
+                None => t,
             };
+            if let Some(h) = hand_loss {
+                // An absolute answer's arm joints are in rad (their scale is 1; `train`
+                // refuses a residual head with a hand loss).
+                let [b, _] = answer.dims();
+                let said = h
+                    .chain
+                    .positions(answer.clone().slice([0..b, 0..h.chain.joints_read()]));
+                let truth: Vec<f32> = (batch.target_raw.iter())
+                    .flat_map(|(_, q, _)| h.chain.position(q).map(|v| v as f32))
+                    .collect();
+                let truth = Tensor::<2>::from_data(TensorData::new(truth, [b, 3]), &device);
+                hand = weighed((said - truth).square().sum_dim(1)).mean();
+            }
+            let squared = weighed((answer - q.clone()).square());
             (zero(), squared.mean(), zero())
         }
         // The pose estimator: MSE on the regressed entries, cross-entropy on the
@@ -508,6 +584,7 @@ fn loss(
         + pred.clone() * LAMBDA_PRED
         + joints.clone() * LAMBDA_JOINTS
         + pose.clone() * LAMBDA_POSE
+        + hand.clone() * hand_loss.map_or(0.0, |h| h.weight_per_m2 as f32)
         + kl.clone() * LAMBDA_KL;
     let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let terms = Loss {
@@ -518,6 +595,7 @@ fn loss(
         kl: scalar(&kl),
         joints: scalar(&joints),
         pose: scalar(&pose),
+        hand: scalar(&hand),
     };
     let out = if batch.targets.is_some() || batch.pose.is_some() {
         x
@@ -683,6 +761,7 @@ pub fn validate(
     batch: usize,
     pos_weight: &[f32],
     goals: &TaskGoals,
+    hand: Option<HandPosition>,
 ) -> Validation {
     let device = crate::device();
     let weights = Tensor::<2>::from_data(
@@ -693,7 +772,7 @@ pub fn validate(
     let arch = model.config().clone();
     let latent = arch.latent;
     let motion = arch.kind.predicts_joints();
-    let mut joint_err = MotionSums::new(cache.header.operators.len());
+    let mut joint_err = MotionSums::new(cache.header.operators.len(), hand);
     let mut pose_err = PoseSums::new(&arch);
     let (mut tp, mut fp, mut tn, mut fneg) = (
         vec![0usize; f],
@@ -706,7 +785,7 @@ pub fn validate(
     for chunk in samples.chunks(batch.max(1)) {
         let b = make_batch(cache, chunk, &arch, &[], None, goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
-        let (_, terms, probs) = loss(model, &b, noise, &weights);
+        let (_, terms, probs) = loss(model, &b, noise, &weights, None);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
         if motion {
@@ -834,20 +913,26 @@ fn off_half_turns(diff_rad: f64) -> f64 {
     (diff_rad - pi * (diff_rad / pi).round()).abs()
 }
 
-/// Sums of the low level's absolute joint errors, overall and per operator.
-struct MotionSums {
+/// Sums of the low level's absolute joint errors, overall and per operator, and the
+/// hand's errors when the kinematics are known.
+struct MotionSums<'a> {
     per_joint: [f64; 9],
     samples: usize,
     /// Per ground operator: (samples, sum of each arm joint's absolute error).
     per_operator: Vec<(usize, [f64; 7])>,
+    hand: Option<HandPosition<'a>>,
+    /// Per ground operator: each sample's hand error, m (empty without `hand`).
+    hand_m: Vec<Vec<f64>>,
 }
 
-impl MotionSums {
-    fn new(operators: usize) -> Self {
+impl<'a> MotionSums<'a> {
+    fn new(operators: usize, hand: Option<HandPosition<'a>>) -> Self {
         Self {
             per_joint: [0.0; 9],
             samples: 0,
             per_operator: vec![(0, [0.0; 7]); operators],
+            hand,
+            hand_m: vec![Vec::new(); operators],
         }
     }
 
@@ -865,6 +950,10 @@ impl MotionSums {
                 *sum += a;
             }
         }
+        if let (Some(hand), Some(d)) = (self.hand, self.hand_m.get_mut(op)) {
+            let (a, b) = (hand(said), hand(truth));
+            d.push((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt());
+        }
     }
 
     /// The figures, operators grouped by their action schema (`approach-obj` for
@@ -872,8 +961,10 @@ impl MotionSums {
     fn metrics(&self, operators: &[String]) -> MotionMetrics {
         let n = self.samples.max(1) as f64;
         let per_joint_abs: Vec<f64> = self.per_joint.iter().map(|s| s / n).collect();
-        let mut schemas: Vec<(String, usize, [f64; 7])> = Vec::new();
-        for (name, &(count, sum)) in operators.iter().zip(&self.per_operator) {
+        let mut schemas: Vec<(String, usize, [f64; 7], Vec<f64>)> = Vec::new();
+        for ((name, &(count, sum)), hand_m) in
+            operators.iter().zip(&self.per_operator).zip(&self.hand_m)
+        {
             if count == 0 {
                 continue;
             }
@@ -889,16 +980,18 @@ impl MotionSums {
                     for (total, add) in s.2.iter_mut().zip(sum) {
                         *total += add;
                     }
+                    s.3.extend(hand_m);
                 }
-                None => schemas.push((schema, count, sum)),
+                None => schemas.push((schema, count, sum, hand_m.clone())),
             }
         }
         MotionMetrics {
+            hand: HandError::of(self.hand_m.concat()),
             arm_mean_abs_rad: per_joint_abs[..7].iter().sum::<f64>() / 7.0,
             per_joint_abs,
             per_operator: schemas
                 .into_iter()
-                .map(|(operator, samples, sum)| {
+                .map(|(operator, samples, sum, hand_m)| {
                     let per_joint_abs_rad: Vec<f64> =
                         sum.iter().map(|s| s / samples.max(1) as f64).collect();
                     OperatorError {
@@ -906,6 +999,7 @@ impl MotionSums {
                         samples,
                         arm_mean_abs_rad: per_joint_abs_rad.iter().sum::<f64>() / 7.0,
                         per_joint_abs_rad,
+                        hand: HandError::of(hand_m),
                     }
                 })
                 .collect(),
@@ -940,6 +1034,14 @@ pub fn train(
 ) -> Result<TrainState, VtcnError> {
     let arch = &options.architecture;
     arch.validate().map_err(VtcnError::Model)?;
+    if let Some(h) = &options.hand_loss {
+        // The first 7 columns of every absolute joint head are the arm's joints.
+        if !arch.kind.predicts_joints() || arch.residual || h.chain.joints_read() > 7 {
+            return Err(VtcnError::Model(
+                "a hand loss needs an absolute joint-predicting model (motion, single, not residual) and a chain of its arm joints".into(),
+            ));
+        }
+    }
     let (theirs, ours) = match arch.kind {
         ModelKind::Perception => (cache.header.facts.len(), arch.facts),
         ModelKind::Motion => (cache.header.operators.len(), arch.operators),
@@ -1082,7 +1184,7 @@ pub fn train(
                 Distribution::Normal(0.0, 1.0),
                 &device,
             );
-            let (total, terms, _) = loss(&model, &b, noise, &weights);
+            let (total, terms, _) = loss(&model, &b, noise, &weights, options.hand_loss.as_ref());
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(options.lr, model, grads);
             sum.add(&terms, b.size as f64);
@@ -1102,6 +1204,7 @@ pub fn train(
             options.batch.max(1) * 2,
             &pos_weight,
             &options.task_goals,
+            None,
         );
         let mut train = Loss::default();
         train.add(&sum, 1.0 / train_samples.len().max(1) as f64);

@@ -7,7 +7,8 @@ use burn::tensor::{Tensor, TensorData};
 use dpdl_dataset::{Camera, Episode, EpisodeInfo, EpisodeWriter, ImageKind};
 use dpdl_vtcn::cache::{self, Cache};
 use dpdl_vtcn::frame::JOINT_SCALE;
-use dpdl_vtcn::train::{self, Event, TrainOptions};
+use dpdl_vtcn::kinematics::{ArmChain, ChainStep};
+use dpdl_vtcn::train::{self, Event, HandLoss, TrainOptions};
 use dpdl_vtcn::{
     FrameIn, Manifest, Predictor, Vtcn, VtcnConfig, facts_hash, load_weights, save_weights,
 };
@@ -170,6 +171,7 @@ fn options(epochs: usize) -> TrainOptions {
         joint_noise_rad: 0.0,
         arrived_rad: 0.0,
         operator_balance: 0.0,
+        hand_loss: None,
         task_goals: BTreeMap::new(),
     }
 }
@@ -472,6 +474,36 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
     }
     let samples: usize = m.per_operator.iter().map(|o| o.samples).sum();
     assert!((weighted / samples as f64 - m.arm_mean_abs_rad).abs() < 1e-9);
+    assert!(m.hand.is_none(), "training's validation has no kinematics");
+    // Given kinematics, the hand's error is the distance between the hands of the answer
+    // and of the target: with a hand that stands at the first joint's angle (m) on x,
+    // it is that joint's error, overall and per operator.
+    let mut model = Vtcn::new(&motion(1).architecture, &dpdl_vtcn::device());
+    load_weights(&mut model, &out.join("best.bpk")).unwrap();
+    let all: Vec<usize> = (0..c.header.episodes.len()).collect();
+    let samples = train::samples_of(&c, &all, dpdl_vtcn::ModelKind::Motion);
+    let hand = |q: &[f64; 9]| [q[0], 0.0, 0.0];
+    let v = train::validate(
+        &model,
+        &c,
+        &samples,
+        8,
+        &[],
+        &Default::default(),
+        Some(&hand),
+    );
+    let m = v.motion.expect("motion metrics");
+    let h = m.hand.as_ref().expect("the hand's error");
+    assert!((h.mean_m - m.per_joint_abs[0]).abs() < 1e-9, "{h:?} {m:?}");
+    assert!(h.p50_m <= h.p90_m && h.mean_m > 0.0, "{h:?}");
+    for o in &m.per_operator {
+        let h = o.hand.as_ref().expect("each operator's hand error");
+        assert!(
+            (h.mean_m - o.per_joint_abs_rad[0]).abs() < 1e-9,
+            "{}",
+            o.operator
+        );
+    }
     // The high level's network is refused for a low-level cache's operators, and the
     // other way round: a motion model over another operator count.
     let wrong = TrainOptions {
@@ -482,6 +514,76 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
         train::train(&c, &dir.join("wrong"), &wrong, false, &mut |_| {}).expect_err("refused");
     assert!(err.to_string().contains("5"), "{err}");
     train::plot_curves(&state.history, &dir.join("curves.svg")).unwrap();
+}
+
+/// A planar arm of two links (1 m, 0.5 m) turned by the first two joints about z.
+fn planar_arm() -> ArmChain {
+    let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let step = |translation_m, revolute| ChainStep {
+        rotation: identity,
+        translation_m,
+        revolute,
+    };
+    ArmChain {
+        steps: vec![
+            step([0.0; 3], Some((0, [0.0, 0.0, 1.0]))),
+            step([1.0, 0.0, 0.0], Some((1, [0.0, 0.0, 1.0]))),
+            step([0.5, 0.0, 0.0], None),
+        ],
+    }
+}
+
+#[test]
+fn a_low_level_with_a_hand_loss_learns_where_the_hand_goes_and_a_residual_one_is_refused() {
+    let (dir, files) = data("hand-loss", 6);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let with_hand = |architecture: VtcnConfig, epochs| TrainOptions {
+        architecture,
+        hand_loss: Some(HandLoss {
+            weight_per_m2: 5.0,
+            chain: planar_arm(),
+        }),
+        ..options(epochs)
+    };
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let state = train::train(
+        &c,
+        &dir.join("run"),
+        &with_hand(arch.clone(), 30),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    let (h0, h1) = (state.history[0].train.hand, state.history[29].train.hand);
+    assert!(h0 > 0.0 && h1 < 0.5 * h0, "hand loss {h0} -> {h1}");
+    // The total counts it at its weight.
+    let t = &state.history[29].train;
+    assert!(t.total > 5.0 * t.hand, "{t:?}");
+    let residual = VtcnConfig {
+        residual: true,
+        ..arch.clone()
+    };
+    let err = train::train(
+        &c,
+        &dir.join("residual"),
+        &with_hand(residual, 1),
+        false,
+        &mut |_| {},
+    )
+    .expect_err("refused");
+    assert!(err.to_string().contains("hand loss"), "{err}");
+    // A chain that reads past the arm's seven joints is refused too.
+    let mut long = planar_arm();
+    long.steps[1].revolute = Some((7, [0.0, 0.0, 1.0]));
+    let fingers = TrainOptions {
+        hand_loss: Some(HandLoss {
+            weight_per_m2: 5.0,
+            chain: long,
+        }),
+        ..with_hand(arch, 1)
+    };
+    assert!(train::train(&c, &dir.join("fingers"), &fingers, false, &mut |_| {}).is_err());
 }
 
 #[test]

@@ -181,6 +181,12 @@ pub struct TrainArgs {
     /// training samples to the power -B (0: every frame alike, 1: every operator alike).
     #[arg(long, default_value_t = 0.0)]
     pub operator_balance: f64,
+    /// `motion`, `single` (absolute): weight, per m², of a hand loss beside the joints':
+    /// the mean squared distance between where the answer and where the target put the
+    /// tool centre point, through the scene's robot (0: none; the joints' term weighs 10
+    /// per rad²).
+    #[arg(long, default_value_t = 0.0)]
+    pub hand_loss: f64,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

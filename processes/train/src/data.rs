@@ -291,6 +291,35 @@ fn scene(data: &DataArgs) -> Result<dpdl_kitchen::KitchenConfig> {
         .with_context(|| format!("--scene {}", data.scene.display()))
 }
 
+/// The robot of `--scene`.
+pub fn robot_of(data: &DataArgs) -> Result<dpdl_kitchen::Panda> {
+    robot(&scene(data)?)
+}
+
+/// The chain from `panda`'s base to its TCP as the hand loss reads it
+/// ([`dpdl_vtcn::kinematics::ArmChain`]).
+pub fn arm_chain(panda: &dpdl_kitchen::Panda) -> Result<dpdl_vtcn::kinematics::ArmChain> {
+    let mut steps = Vec::new();
+    for j in panda.path_to_tcp() {
+        let revolute = match (j.kind, j.wire_index) {
+            (dpdl_kitchen::JointKind::Fixed, _) => None,
+            (dpdl_kitchen::JointKind::Revolute, Some(i)) => Some((i, j.axis.to_array())),
+            _ => anyhow::bail!(
+                "the joint {} on the way to the TCP is neither a moving revolute nor fixed",
+                j.name
+            ),
+        };
+        let m = j.origin.matrix3;
+        steps.push(dpdl_vtcn::kinematics::ChainStep {
+            // glam's columns, as rows.
+            rotation: std::array::from_fn(|r| [m.x_axis[r], m.y_axis[r], m.z_axis[r]]),
+            translation_m: j.origin.translation.to_array(),
+            revolute,
+        });
+    }
+    Ok(dpdl_vtcn::kinematics::ArmChain { steps })
+}
+
 /// The robot of `scene`.
 fn robot(scene: &dpdl_kitchen::KitchenConfig) -> Result<dpdl_kitchen::Panda> {
     let urdf = scene.urdf_path();
@@ -394,4 +423,27 @@ pub fn data_summary(
         "dirs": a.data.data,
         "labels": cache.header.labels,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_hand_losss_chain_puts_the_hand_where_the_robot_model_does() {
+        let scene = dpdl_kitchen::KitchenConfig::load(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/kitchen.toml"),
+        )
+        .unwrap();
+        let panda = super::robot(&scene).unwrap();
+        let chain = super::arm_chain(&panda).unwrap();
+        assert_eq!(chain.joints_read(), 7);
+        for q in [
+            [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04, 0.04],
+            [0.3, -0.9, 0.2, -2.1, 0.4, 1.7, -0.6, 0.02, 0.03],
+        ] {
+            let (got, want) = (chain.position(&q), panda.tcp_position_in_base(&q));
+            for k in 0..3 {
+                assert!((got[k] - want[k]).abs() < 1e-9, "{got:?} {want:?}");
+            }
+        }
+    }
 }

@@ -84,6 +84,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         ))
     })?;
     let init = fine_tune_from(a, &cache, &architecture)?;
+    let hand_loss = hand_loss(a, &architecture)?;
     let options = TrainOptions {
         architecture,
         epochs: a.epochs,
@@ -97,6 +98,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         joint_noise_rad: a.joint_noise_rad,
         arrived_rad: a.arrived_rad,
         operator_balance: a.operator_balance,
+        hand_loss,
         task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -106,6 +108,25 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     progress.bar.finish_and_clear();
     let wall_s = t0.elapsed().as_secs_f64();
     ship(a, &cache, &state, &seeds, wall_s, init.map(|(_, p)| p))
+}
+
+/// `--hand-loss`: its weight and the chain of the scene's robot from base to TCP, or none
+/// at 0. Refused for a model whose answer is not the arm's joints.
+fn hand_loss(a: &TrainArgs, architecture: &VtcnConfig) -> Result<Option<train::HandLoss>> {
+    if a.hand_loss == 0.0 {
+        return Ok(None);
+    }
+    if !architecture.kind.predicts_joints() || architecture.residual {
+        return Err(Refused::new(
+            "--hand-loss needs an absolute joint answer (motion or single, not --residual)",
+        )
+        .into());
+    }
+    let chain = arm_chain(&robot_of(&a.data)?)?;
+    Ok(Some(train::HandLoss {
+        weight_per_m2: a.hand_loss,
+        chain,
+    }))
 }
 
 /// The goal of each task the cache's episodes demonstrate, as bits over the cache's fact
@@ -147,8 +168,9 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(0.0..=1.0).contains(&a.joint_noise_rad)
         || !(0.0..=std::f64::consts::PI).contains(&a.arrived_rad)
         || !(0.0..=1.0).contains(&a.operator_balance)
+        || !(a.hand_loss.is_finite() && a.hand_loss >= 0.0)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1]")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --hand-loss at least 0")
         .into());
     }
     let probe = VtcnConfig::shipped(1);
@@ -289,7 +311,9 @@ impl TrainProgress {
             } => {
                 bar.set_prefix(format!("{epoch}/{epochs}"));
                 bar.set_position(step as u64);
-                let main = if loss.joints > 0.0 {
+                let main = if loss.hand > 0.0 {
+                    format!("joints {:.4} hand {:.4} m²", loss.joints, loss.hand)
+                } else if loss.joints > 0.0 {
                     format!("joints {:.4}", loss.joints)
                 } else if loss.pose > 0.0 {
                     format!("pose {:.4} detections {:.4}", loss.pose, loss.pred)

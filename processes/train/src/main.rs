@@ -81,7 +81,19 @@ fn evaluate(
     let all: Vec<usize> = (0..cache.header.episodes.len()).collect();
     let samples = train::samples_of(&cache, &all, kind);
     let ones = vec![1.0; cache.header.facts.len()];
-    let v = train::validate(&net, &cache, &samples, 32, &ones, &Default::default());
+    // The hand's error needs the arm's kinematics (the base at the origin: a distance
+    // between two hands of one arm does not depend on where the arm stands).
+    let panda = kind
+        .predicts_joints()
+        .then(|| data::robot_of(data))
+        .transpose()?;
+    let tcp = |q: &[f64; 9]| {
+        panda
+            .as_ref()
+            .map_or([0.0; 3], |p| p.tcp_position_in_base(q))
+    };
+    let hand: Option<train::HandPosition> = panda.is_some().then_some(&tcp);
+    let v = train::validate(&net, &cache, &samples, 32, &ones, &Default::default(), hand);
     let mut seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     seeds.sort();
     println!(
@@ -138,7 +150,22 @@ fn print_motion(m: &train::MotionMetrics) {
         m.arm_mean_abs_rad,
         joints.join(", ")
     );
-    println!("| operator | samples | arm mean, rad | joints 1-7, rad |\n|---|---|---|---|");
+    let cm = |h: &Option<train::HandError>| {
+        h.as_ref().map_or("-".to_string(), |h| {
+            format!(
+                "{:.1} / {:.1} / {:.1}",
+                100.0 * h.mean_m,
+                100.0 * h.p50_m,
+                100.0 * h.p90_m
+            )
+        })
+    };
+    if m.hand.is_some() {
+        println!("hand |error| mean / p50 / p90, cm: {}", cm(&m.hand));
+    }
+    println!(
+        "| operator | samples | arm mean, rad | hand mean / p50 / p90, cm | joints 1-7, rad |\n|---|---|---|---|---|"
+    );
     for o in &m.per_operator {
         let j: Vec<String> = o
             .per_joint_abs_rad
@@ -146,10 +173,11 @@ fn print_motion(m: &train::MotionMetrics) {
             .map(|e| format!("{e:.3}"))
             .collect();
         println!(
-            "| {} | {} | {:.3} | {} |",
+            "| {} | {} | {:.3} | {} | {} |",
             o.operator,
             o.samples,
             o.arm_mean_abs_rad,
+            cm(&o.hand),
             j.join(", ")
         );
     }
