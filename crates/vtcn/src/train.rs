@@ -1197,6 +1197,8 @@ pub fn train(
         }
         let train_s = t0.elapsed().as_secs_f64();
         on(Event::Validating { epoch });
+        // With a hand loss the chain is known, and the validation says the hand's error.
+        let hand_of = (options.hand_loss.as_ref()).map(|h| |q: &[f64; 9]| h.chain.position(q));
         let validation = validate(
             &model.valid(),
             cache,
@@ -1204,7 +1206,7 @@ pub fn train(
             options.batch.max(1) * 2,
             &pos_weight,
             &options.task_goals,
-            None,
+            hand_of.as_ref().map(|f| f as HandPosition),
         );
         let mut train = Loss::default();
         train.add(&sum, 1.0 / train_samples.len().max(1) as f64);

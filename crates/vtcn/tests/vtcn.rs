@@ -557,9 +557,15 @@ fn a_low_level_with_a_hand_loss_learns_where_the_hand_goes_and_a_residual_one_is
     .unwrap();
     let (h0, h1) = (state.history[0].train.hand, state.history[29].train.hand);
     assert!(h0 > 0.0 && h1 < 0.5 * h0, "hand loss {h0} -> {h1}");
-    // The total counts it at its weight.
+    // The total counts it at its weight, and the validation says the hand's error.
     let t = &state.history[29].train;
     assert!(t.total > 5.0 * t.hand, "{t:?}");
+    let v = state.history[29]
+        .validation
+        .motion
+        .as_ref()
+        .expect("motion");
+    assert!(v.hand.as_ref().is_some_and(|h| h.mean_m > 0.0), "{v:?}");
     let residual = VtcnConfig {
         residual: true,
         ..arch.clone()
