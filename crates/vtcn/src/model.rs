@@ -230,6 +230,24 @@ impl VtcnConfig {
         }
     }
 
+    /// Whether `target` is this shape with one addition that a trained network of this
+    /// shape can be given with its weights kept ([`Vtcn::widened_to`]): the symmetric
+    /// wrist, the hold gate, or keypoints where it had none.
+    pub fn widens_to(&self, target: &VtcnConfig) -> bool {
+        let with = |c: VtcnConfig| *target == c && c != *self;
+        with(VtcnConfig {
+            wrist_symmetric: true,
+            ..self.clone()
+        }) || with(VtcnConfig {
+            hold_gate: true,
+            ..self.clone()
+        }) || (self.keypoints == 0
+            && with(VtcnConfig {
+                keypoints: target.keypoints,
+                ..self.clone()
+            }))
+    }
+
     /// Width of the output head: the facts, the joints, or the pose vector.
     pub fn outputs(&self) -> usize {
         match self.kind {
@@ -592,6 +610,52 @@ impl Vtcn {
             )
         });
         Some(self.with_head(config, weight, bias))
+    }
+
+    /// This network with `keypoints` spatial-softmax keypoints ([`VtcnConfig::keypoints`])
+    /// where it had none: every weight kept, the keypoints' convolution new, and the
+    /// temporal layer's weights on their coordinates zero, so it answers as before until
+    /// training finds a use for them (to fine-tune a model trained without them). `None`
+    /// if it has keypoints already or `keypoints` is 0.
+    pub fn with_keypoints(self, keypoints: usize) -> Option<Self> {
+        if self.config.keypoints > 0 || keypoints == 0 {
+            return None;
+        }
+        let config = VtcnConfig {
+            keypoints,
+            ..self.config.clone()
+        };
+        let weight = self.temporal.weight.val();
+        let [out, _, kernel] = weight.dims();
+        let device = weight.device();
+        let weight = Tensor::cat(
+            vec![weight, Tensor::zeros([out, 2 * keypoints, kernel], &device)],
+            1,
+        );
+        let mut temporal = self.temporal;
+        temporal.weight = Param::from_tensor(weight);
+        Some(Self {
+            temporal,
+            keypoints: Vtcn::new(&config, &device).keypoints,
+            config,
+            ..self
+        })
+    }
+
+    /// This network grown to `target` ([`VtcnConfig::widens_to`]), its weights kept;
+    /// `None` if `target` is not such a shape.
+    pub fn widened_to(self, target: &VtcnConfig) -> Option<Self> {
+        let c = self.config.clone();
+        if !c.widens_to(target) {
+            return None;
+        }
+        if target.keypoints != c.keypoints {
+            self.with_keypoints(target.keypoints)
+        } else if target.hold_gate != c.hold_gate {
+            self.with_hold_gate()
+        } else {
+            self.with_symmetric_wrist()
+        }
     }
 
     /// This network as `config`, its output layer's weights `[in, out]` and bias replaced.

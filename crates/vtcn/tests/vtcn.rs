@@ -636,6 +636,51 @@ fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns
     );
 }
 
+#[test]
+fn a_low_level_given_keypoints_answers_as_before_and_learns() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let with_keypoints = VtcnConfig {
+        keypoints: 4,
+        ..arch.clone()
+    };
+    // Which shapes a trained network grows to: one addition, never a removal or two.
+    assert!(arch.widens_to(&with_keypoints));
+    assert!(!with_keypoints.widens_to(&arch));
+    assert!(!arch.widens_to(&arch));
+    let two = VtcnConfig {
+        hold_gate: true,
+        ..with_keypoints.clone()
+    };
+    assert!(!arch.widens_to(&two) && with_keypoints.widens_to(&two));
+    let net = Vtcn::new(&arch, &device);
+    let wide = reloaded(&net, "keypoints")
+        .widened_to(&with_keypoints)
+        .expect("a network without keypoints gets them");
+    assert_eq!(wide.config(), &with_keypoints);
+    assert!(
+        reloaded(&wide, "keypoints-again")
+            .with_keypoints(4)
+            .is_none(),
+        "only once"
+    );
+    let (rgb, _, _) = image(0, 3);
+    let joints = [0.3; 9];
+    let frame = |k: u64| frame_at(&rgb, &joints, k * 200_000_000);
+    let mut a = Predictor::new(net, device.clone(), 0.2);
+    let mut b = Predictor::new(wide, device, 0.2);
+    for k in 0..4 {
+        let (qa, qb) = (
+            a.predict_target(&frame(k), 1),
+            b.predict_target(&frame(k), 1),
+        );
+        for j in 0..9 {
+            assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
+        }
+    }
+    assert_the_joint_loss_halves("motion-keypoints", with_keypoints);
+}
+
 /// A tiny low level of shape `architecture` trained 30 epochs on 6 synthetic episodes:
 /// its joint loss falls to under half of the first epoch's.
 fn assert_the_joint_loss_halves(name: &str, architecture: VtcnConfig) {

@@ -208,20 +208,9 @@ pub fn fine_tune_from(
         Some(dir) => {
             let m = Manifest::load(dir).with_context(|| format!("--init {}", dir.display()))?;
             check_tables(&m, cache, dir).map_err(|e| Refused::new(e.to_string()))?;
-            // A model trained before the wrist's half-turn pair or the hold gate: its
-            // weights, the new outputs added.
-            let widened = (architecture.wrist_symmetric
-                && m.architecture
-                    == VtcnConfig {
-                        wrist_symmetric: false,
-                        ..architecture.clone()
-                    })
-                || (architecture.hold_gate
-                    && m.architecture
-                        == VtcnConfig {
-                            hold_gate: false,
-                            ..architecture.clone()
-                        });
+            // A model trained before the wrist's half-turn pair, the hold gate or the
+            // keypoints: its weights, the new parts added.
+            let widened = m.architecture.widens_to(architecture);
             if m.architecture != *architecture && !widened {
                 return Err(Refused::new(format!(
                     "--init {}: its architecture {:?} is not the one trained here {:?}",
@@ -238,12 +227,9 @@ pub fn fine_tune_from(
                 let device = dpdl_vtcn::device();
                 let (_, net) = dpdl_vtcn::load_model(dir, &device)
                     .with_context(|| format!("loading --init {}", dir.display()))?;
-                let net = if architecture.hold_gate {
-                    net.with_hold_gate().context("adding the hold gate")?
-                } else {
-                    net.with_symmetric_wrist()
-                        .context("widening the wrist's output")?
-                };
+                let net = net
+                    .widened_to(architecture)
+                    .context("adding the wrist's pair, the hold gate or the keypoints")?;
                 dpdl_vtcn::save_weights(&net, &copy)
                     .with_context(|| format!("writing {}", copy.display()))?;
             } else if !(a.resume && copy.exists()) {
