@@ -56,6 +56,12 @@ impl ArmChain {
 
     /// The tool centre point's position in the base frame, m, for joints `q` (rad).
     pub fn position(&self, q: &[f64; 9]) -> [f64; 3] {
+        self.pose(q).0
+    }
+
+    /// The tool centre point's position (m) and rotation (row-major; its columns the
+    /// tool's axes) in the base frame, for joints `q` (rad).
+    pub fn pose(&self, q: &[f64; 9]) -> ([f64; 3], [[f64; 3]; 3]) {
         let mut r = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         let mut t = [0.0; 3];
         for s in &self.steps {
@@ -67,12 +73,18 @@ impl ArmChain {
                 r = mul(&r, &rotation(axis, q.get(joint).copied().unwrap_or(0.0)));
             }
         }
-        t
+        (t, r)
     }
 
     /// [`ArmChain::position`] of a batch: joints `[B, J]` (rad, `J` at least
     /// [`ArmChain::joints_read`]) -> positions `[B, 3]`, m, differentiable in the joints.
     pub fn positions(&self, q: Tensor<2>) -> Tensor<2> {
+        self.poses(q).0
+    }
+
+    /// [`ArmChain::pose`] of a batch: joints `[B, J]` -> positions `[B, 3]` (m) and
+    /// rotations `[B, 3, 3]`, differentiable in the joints.
+    pub fn poses(&self, q: Tensor<2>) -> (Tensor<2>, Tensor<3>) {
         let [b, _] = q.dims();
         let device = q.device();
         let constant = |m: &[[f64; 3]; 3], device: &Device| {
@@ -97,8 +109,18 @@ impl ArmChain {
                 r = r.matmul(turn);
             }
         }
-        t.reshape([b, 3])
+        (t.reshape([b, 3]), r)
     }
+}
+
+/// The angle between two tool rotations (row-major), degrees, the second also taken
+/// turned half a turn about the tool's z (the fingers are symmetric: the same grasp).
+pub fn grasp_angle_deg(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> f64 {
+    // trace(aᵀ b) is the sum of the dot products of the same columns.
+    let dot = |c: usize| (0..3).map(|r| a[r][c] * b[r][c]).sum::<f64>();
+    let (x, y, z) = (dot(0), dot(1), dot(2));
+    let angle = |trace: f64| ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+    angle(x + y + z).min(angle(z - x - y))
 }
 
 #[cfg(test)]
@@ -150,6 +172,29 @@ mod tests {
     }
 
     #[test]
+    fn the_grasp_angle_is_the_rotation_between_modulo_a_half_turn_about_z() {
+        let a = rotation([0.0, 0.6, 0.8], 0.7);
+        let turned = |axis, angle| mul(&a, &rotation(axis, angle));
+        let pi = std::f64::consts::PI;
+        let near = |got: f64, want_rad: f64| (got - want_rad.to_degrees()).abs() < 1e-6;
+        assert!(near(grasp_angle_deg(&a, &a), 0.0));
+        assert!(near(
+            grasp_angle_deg(&a, &turned([1.0, 0.0, 0.0], 0.3)),
+            0.3
+        ));
+        // Half a turn about the tool's z is the same grasp; about x it is not.
+        assert!(near(grasp_angle_deg(&a, &turned([0.0, 0.0, 1.0], pi)), 0.0));
+        assert!(near(
+            grasp_angle_deg(&a, &turned([0.0, 0.0, 1.0], 2.8)),
+            pi - 2.8
+        ));
+        assert!(near(
+            grasp_angle_deg(&a, &turned([1.0, 0.0, 0.0], 3.0)),
+            3.0
+        ));
+    }
+
+    #[test]
     fn the_batched_positions_are_the_plain_ones() {
         // A chain with tilted offsets and axes, so that every entry of the rotations counts.
         let tilt = rotation([0.0, 0.6, 0.8], 0.7);
@@ -175,19 +220,23 @@ mod tests {
         let qs = [[0.3, 9.0, -1.2], [-2.0, 0.0, 0.5]];
         let data: Vec<f32> = qs.iter().flatten().map(|&v| v as f32).collect();
         let q = Tensor::<2>::from_data(TensorData::new(data, [2, 3]), &crate::device());
-        let got = arm
-            .positions(q)
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("f32");
+        let (p, r) = arm.poses(q);
+        let got = p.into_data().try_to_vec::<f32>().expect("f32");
+        let got_r = r.into_data().try_to_vec::<f32>().expect("f32");
         for (n, row) in qs.iter().enumerate() {
             let mut q9 = [0.0; 9];
             q9[..3].copy_from_slice(row);
-            let want = arm.position(&q9);
+            let (want, want_r) = arm.pose(&q9);
             for k in 0..3 {
                 assert!(
                     (got[3 * n + k] as f64 - want[k]).abs() < 1e-5,
                     "{got:?} {want:?}"
+                );
+            }
+            for (k, w) in want_r.iter().flatten().enumerate() {
+                assert!(
+                    (got_r[9 * n + k] as f64 - w).abs() < 1e-5,
+                    "{got_r:?} {want_r:?}"
                 );
             }
         }

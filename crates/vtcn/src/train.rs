@@ -8,7 +8,7 @@
 
 use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
-use crate::kinematics::ArmChain;
+use crate::kinematics::{ArmChain, grasp_angle_deg};
 use crate::manifest::{load_weights, save_weights};
 use crate::model::{WRIST, hold_gated};
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
@@ -110,6 +110,13 @@ pub struct HandLoss {
     pub weight_per_m2: f64,
     /// Base to tool centre point, reading the answer's arm joints (rad).
     pub chain: ArmChain,
+    /// The grasp's orientation counts too: two more points of the hand, this far from
+    /// the tool centre point along the tool's z (the approach) and its y (the fingers'
+    /// line, either way: the fingers are symmetric), m. Why: a position alone let the
+    /// hand come at the handle turned (measured, README "The hand's error"). 0: the
+    /// tool centre point alone.
+    #[serde(default)]
+    pub lever_m: f64,
 }
 
 /// The loss and its terms (means over a batch or an epoch).
@@ -127,7 +134,8 @@ pub struct Loss {
     #[serde(default)]
     pub pose: f64,
     /// The low level's hand loss: the mean squared distance between the hands of the
-    /// answer and of the target, m² ([`TrainOptions::hand_loss`]; 0 without it).
+    /// answer and of the target (the tool centre point's, plus two more points' with a
+    /// lever, [`HandLoss::lever_m`]), m² ([`TrainOptions::hand_loss`]; 0 without it).
     #[serde(default)]
     pub hand: f64,
 }
@@ -156,37 +164,50 @@ pub struct MotionMetrics {
     /// The arm's mean absolute error per operator (the action schema, arguments merged).
     pub per_operator: Vec<OperatorError>,
     /// How far the answer puts the hand from where the demonstration's puts it (only
-    /// when the validation was given the arm's kinematics, [`HandPosition`]).
+    /// when the validation was given the arm's kinematics, an [`ArmChain`]). Why beside
+    /// the joints' error: a move to an object must end within centimetres of it, and a
+    /// joint error says that only through the arm's redundancy.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hand: Option<HandError>,
 }
 
-/// Where a joint vector puts the hand: the tool centre point's position in the robot's
-/// base frame, m (dpdl-kitchen's `Panda::tcp_pose`; this crate has no kinematics). Why a
-/// hand error beside the joints': a move to an object must end within centimetres of
-/// it, and a joint error says that only through the arm's redundancy.
-pub type HandPosition<'a> = &'a (dyn Fn(&[f64; 9]) -> [f64; 3] + Sync);
-
-/// The distance between the hand where the answer puts it and where the demonstration's
-/// target puts it, m, over a set of samples.
+/// Over a set of samples, how far the hand where the answer puts it is from where the
+/// demonstration's target puts it: the tool centre point's distance, m, and the angle
+/// between the two grasps (a half turn about the tool's axis is the same grasp), degrees.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HandError {
     pub mean_m: f64,
     pub p50_m: f64,
     pub p90_m: f64,
+    #[serde(default)]
+    pub angle_mean_deg: f64,
+    #[serde(default)]
+    pub angle_p50_deg: f64,
+    #[serde(default)]
+    pub angle_p90_deg: f64,
 }
 
 impl HandError {
-    fn of(mut distances_m: Vec<f64>) -> Option<Self> {
-        if distances_m.is_empty() {
+    /// From each sample's (distance m, angle deg).
+    fn of(errors: &[(f64, f64)]) -> Option<Self> {
+        if errors.is_empty() {
             return None;
         }
-        distances_m.sort_by(f64::total_cmp);
-        let at = |q: f64| distances_m[((distances_m.len() - 1) as f64 * q).round() as usize];
+        let stats = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+            (v.iter().sum::<f64>() / v.len() as f64, at(0.5), at(0.9))
+        };
+        let (mean_m, p50_m, p90_m) = stats(errors.iter().map(|e| e.0).collect());
+        let (angle_mean_deg, angle_p50_deg, angle_p90_deg) =
+            stats(errors.iter().map(|e| e.1).collect());
         Some(Self {
-            mean_m: distances_m.iter().sum::<f64>() / distances_m.len() as f64,
-            p50_m: at(0.5),
-            p90_m: at(0.9),
+            mean_m,
+            p50_m,
+            p90_m,
+            angle_mean_deg,
+            angle_p50_deg,
+            angle_p90_deg,
         })
     }
 }
@@ -531,14 +552,31 @@ fn loss(
                 // An absolute answer's arm joints are in rad (their scale is 1; `train`
                 // refuses a residual head with a hand loss).
                 let [b, _] = answer.dims();
-                let said = h
-                    .chain
-                    .positions(answer.clone().slice([0..b, 0..h.chain.joints_read()]));
-                let truth: Vec<f32> = (batch.target_raw.iter())
-                    .flat_map(|(_, q, _)| h.chain.position(q).map(|v| v as f32))
-                    .collect();
+                let (said, said_r) =
+                    (h.chain).poses(answer.clone().slice([0..b, 0..h.chain.joints_read()]));
+                let (mut truth, mut truth_r) = (Vec::new(), Vec::new());
+                for (_, q, _) in &batch.target_raw {
+                    let (p, r) = h.chain.pose(q);
+                    truth.extend(p.map(|v| v as f32));
+                    truth_r.extend(r.iter().flatten().map(|&v| v as f32));
+                }
                 let truth = Tensor::<2>::from_data(TensorData::new(truth, [b, 3]), &device);
-                hand = weighed((said - truth).square().sum_dim(1)).mean();
+                let mut squared = (said - truth).square().sum_dim(1);
+                if h.lever_m > 0.0 {
+                    let truth_r =
+                        Tensor::<3>::from_data(TensorData::new(truth_r, [b, 3, 3]), &device);
+                    // Column k of a rotation is the tool's k-th axis; a point `lever_m`
+                    // along it moves by lever_m times the axis' change.
+                    let axis = |r: &Tensor<3>, k: usize| r.clone().slice([0..b, 0..3, k..k + 1]);
+                    let apart = |a: Tensor<3>, c: Tensor<3>| {
+                        (a - c).square().sum_dim(1).reshape([b, 1]) * (h.lever_m * h.lever_m) as f32
+                    };
+                    let approach = apart(axis(&said_r, 2), axis(&truth_r, 2));
+                    let fingers = apart(axis(&said_r, 1), axis(&truth_r, 1))
+                        .min_pair(apart(axis(&said_r, 1), axis(&truth_r, 1).neg()));
+                    squared = squared + approach + fingers;
+                }
+                hand = weighed(squared).mean();
             }
             let squared = weighed((answer - q.clone()).square());
             (zero(), squared.mean(), zero())
@@ -761,7 +799,7 @@ pub fn validate(
     batch: usize,
     pos_weight: &[f32],
     goals: &TaskGoals,
-    hand: Option<HandPosition>,
+    hand: Option<&ArmChain>,
 ) -> Validation {
     let device = crate::device();
     let weights = Tensor::<2>::from_data(
@@ -920,19 +958,19 @@ struct MotionSums<'a> {
     samples: usize,
     /// Per ground operator: (samples, sum of each arm joint's absolute error).
     per_operator: Vec<(usize, [f64; 7])>,
-    hand: Option<HandPosition<'a>>,
-    /// Per ground operator: each sample's hand error, m (empty without `hand`).
-    hand_m: Vec<Vec<f64>>,
+    hand: Option<&'a ArmChain>,
+    /// Per ground operator: each sample's hand error, (m, deg) (empty without `hand`).
+    hand_errors: Vec<Vec<(f64, f64)>>,
 }
 
 impl<'a> MotionSums<'a> {
-    fn new(operators: usize, hand: Option<HandPosition<'a>>) -> Self {
+    fn new(operators: usize, hand: Option<&'a ArmChain>) -> Self {
         Self {
             per_joint: [0.0; 9],
             samples: 0,
             per_operator: vec![(0, [0.0; 7]); operators],
             hand,
-            hand_m: vec![Vec::new(); operators],
+            hand_errors: vec![Vec::new(); operators],
         }
     }
 
@@ -950,9 +988,10 @@ impl<'a> MotionSums<'a> {
                 *sum += a;
             }
         }
-        if let (Some(hand), Some(d)) = (self.hand, self.hand_m.get_mut(op)) {
-            let (a, b) = (hand(said), hand(truth));
-            d.push((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt());
+        if let (Some(chain), Some(e)) = (self.hand, self.hand_errors.get_mut(op)) {
+            let ((pa, ra), (pb, rb)) = (chain.pose(said), chain.pose(truth));
+            let distance_m = (0..3).map(|k| (pa[k] - pb[k]).powi(2)).sum::<f64>().sqrt();
+            e.push((distance_m, grasp_angle_deg(&ra, &rb)));
         }
     }
 
@@ -961,9 +1000,11 @@ impl<'a> MotionSums<'a> {
     fn metrics(&self, operators: &[String]) -> MotionMetrics {
         let n = self.samples.max(1) as f64;
         let per_joint_abs: Vec<f64> = self.per_joint.iter().map(|s| s / n).collect();
-        let mut schemas: Vec<(String, usize, [f64; 7], Vec<f64>)> = Vec::new();
-        for ((name, &(count, sum)), hand_m) in
-            operators.iter().zip(&self.per_operator).zip(&self.hand_m)
+        let mut schemas: Vec<(String, usize, [f64; 7], Vec<(f64, f64)>)> = Vec::new();
+        for ((name, &(count, sum)), hand) in operators
+            .iter()
+            .zip(&self.per_operator)
+            .zip(&self.hand_errors)
         {
             if count == 0 {
                 continue;
@@ -980,18 +1021,18 @@ impl<'a> MotionSums<'a> {
                     for (total, add) in s.2.iter_mut().zip(sum) {
                         *total += add;
                     }
-                    s.3.extend(hand_m);
+                    s.3.extend(hand);
                 }
-                None => schemas.push((schema, count, sum, hand_m.clone())),
+                None => schemas.push((schema, count, sum, hand.clone())),
             }
         }
         MotionMetrics {
-            hand: HandError::of(self.hand_m.concat()),
+            hand: HandError::of(&self.hand_errors.concat()),
             arm_mean_abs_rad: per_joint_abs[..7].iter().sum::<f64>() / 7.0,
             per_joint_abs,
             per_operator: schemas
                 .into_iter()
-                .map(|(operator, samples, sum, hand_m)| {
+                .map(|(operator, samples, sum, hand)| {
                     let per_joint_abs_rad: Vec<f64> =
                         sum.iter().map(|s| s / samples.max(1) as f64).collect();
                     OperatorError {
@@ -999,7 +1040,7 @@ impl<'a> MotionSums<'a> {
                         samples,
                         arm_mean_abs_rad: per_joint_abs_rad.iter().sum::<f64>() / 7.0,
                         per_joint_abs_rad,
-                        hand: HandError::of(hand_m),
+                        hand: HandError::of(&hand),
                     }
                 })
                 .collect(),
@@ -1197,8 +1238,6 @@ pub fn train(
         }
         let train_s = t0.elapsed().as_secs_f64();
         on(Event::Validating { epoch });
-        // With a hand loss the chain is known, and the validation says the hand's error.
-        let hand_of = (options.hand_loss.as_ref()).map(|h| |q: &[f64; 9]| h.chain.position(q));
         let validation = validate(
             &model.valid(),
             cache,
@@ -1206,7 +1245,8 @@ pub fn train(
             options.batch.max(1) * 2,
             &pos_weight,
             &options.task_goals,
-            hand_of.as_ref().map(|f| f as HandPosition),
+            // With a hand loss the chain is known: the validation says the hand's error.
+            options.hand_loss.as_ref().map(|h| &h.chain),
         );
         let mut train = Loss::default();
         train.add(&sum, 1.0 / train_samples.len().max(1) as f64);

@@ -475,14 +475,28 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
     let samples: usize = m.per_operator.iter().map(|o| o.samples).sum();
     assert!((weighted / samples as f64 - m.arm_mean_abs_rad).abs() < 1e-9);
     assert!(m.hand.is_none(), "training's validation has no kinematics");
-    // Given kinematics, the hand's error is the distance between the hands of the answer
-    // and of the target: with a hand that stands at the first joint's angle (m) on x,
-    // it is that joint's error, overall and per operator.
+    // Given kinematics, the hand's error: with a hand 1 m out along y from a joint that
+    // turns it about x, the grasp's angle is that joint's error (its half turn about the
+    // tool's z is another rotation), and the hand's distance the chord, never more.
     let mut model = Vtcn::new(&motion(1).architecture, &dpdl_vtcn::device());
     load_weights(&mut model, &out.join("best.bpk")).unwrap();
     let all: Vec<usize> = (0..c.header.episodes.len()).collect();
     let samples = train::samples_of(&c, &all, dpdl_vtcn::ModelKind::Motion);
-    let hand = |q: &[f64; 9]| [q[0], 0.0, 0.0];
+    let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let swing = ArmChain {
+        steps: vec![
+            ChainStep {
+                rotation: identity,
+                translation_m: [0.0; 3],
+                revolute: Some((0, [1.0, 0.0, 0.0])),
+            },
+            ChainStep {
+                rotation: identity,
+                translation_m: [0.0, 1.0, 0.0],
+                revolute: None,
+            },
+        ],
+    };
     let v = train::validate(
         &model,
         &c,
@@ -490,16 +504,24 @@ fn a_tiny_low_level_model_learns_the_joints_at_its_operators_end() {
         8,
         &[],
         &Default::default(),
-        Some(&hand),
+        Some(&swing),
     );
     let m = v.motion.expect("motion metrics");
     let h = m.hand.as_ref().expect("the hand's error");
-    assert!((h.mean_m - m.per_joint_abs[0]).abs() < 1e-9, "{h:?} {m:?}");
-    assert!(h.p50_m <= h.p90_m && h.mean_m > 0.0, "{h:?}");
+    let deg = |rad: f64| rad.to_degrees();
+    assert!(
+        (h.angle_mean_deg - deg(m.per_joint_abs[0])).abs() < 1e-6,
+        "{h:?} {m:?}"
+    );
+    assert!(h.mean_m > 0.0 && h.mean_m <= m.per_joint_abs[0], "{h:?}");
+    assert!(
+        h.p50_m <= h.p90_m && h.angle_p50_deg <= h.angle_p90_deg,
+        "{h:?}"
+    );
     for o in &m.per_operator {
         let h = o.hand.as_ref().expect("each operator's hand error");
         assert!(
-            (h.mean_m - o.per_joint_abs_rad[0]).abs() < 1e-9,
+            (h.angle_mean_deg - deg(o.per_joint_abs_rad[0])).abs() < 1e-6,
             "{}",
             o.operator
         );
@@ -543,6 +565,8 @@ fn a_low_level_with_a_hand_loss_learns_where_the_hand_goes_and_a_residual_one_is
         hand_loss: Some(HandLoss {
             weight_per_m2: 5.0,
             chain: planar_arm(),
+            // The grasp's orientation through two more points.
+            lever_m: 0.2,
         }),
         ..options(epochs)
     };
@@ -586,6 +610,7 @@ fn a_low_level_with_a_hand_loss_learns_where_the_hand_goes_and_a_residual_one_is
         hand_loss: Some(HandLoss {
             weight_per_m2: 5.0,
             chain: long,
+            lever_m: 0.0,
         }),
         ..with_hand(arch, 1)
     };

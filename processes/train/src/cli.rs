@@ -187,6 +187,11 @@ pub struct TrainArgs {
     /// per rad²).
     #[arg(long, default_value_t = 0.0)]
     pub hand_loss: f64,
+    /// With --hand-loss: the grasp's orientation counts too, through two more points of
+    /// the hand this far (m) from the tool centre point, along the approach and along the
+    /// fingers' line (0: the tool centre point alone).
+    #[arg(long, default_value_t = 0.0)]
+    pub hand_lever_m: f64,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

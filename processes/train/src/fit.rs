@@ -126,6 +126,7 @@ fn hand_loss(a: &TrainArgs, architecture: &VtcnConfig) -> Result<Option<train::H
     Ok(Some(train::HandLoss {
         weight_per_m2: a.hand_loss,
         chain,
+        lever_m: a.hand_lever_m,
     }))
 }
 
@@ -169,8 +170,9 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(0.0..=std::f64::consts::PI).contains(&a.arrived_rad)
         || !(0.0..=1.0).contains(&a.operator_balance)
         || !(a.hand_loss.is_finite() && a.hand_loss >= 0.0)
+        || !(0.0..=1.0).contains(&a.hand_lever_m)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --hand-loss at least 0")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1]")
         .into());
     }
     let probe = VtcnConfig::shipped(1);

@@ -83,17 +83,18 @@ fn evaluate(
     let ones = vec![1.0; cache.header.facts.len()];
     // The hand's error needs the arm's kinematics (the base at the origin: a distance
     // between two hands of one arm does not depend on where the arm stands).
-    let panda = kind
-        .predicts_joints()
-        .then(|| data::robot_of(data))
+    let chain = (kind.predicts_joints())
+        .then(|| data::robot_of(data).and_then(|p| data::arm_chain(&p)))
         .transpose()?;
-    let tcp = |q: &[f64; 9]| {
-        panda
-            .as_ref()
-            .map_or([0.0; 3], |p| p.tcp_position_in_base(q))
-    };
-    let hand: Option<train::HandPosition> = panda.is_some().then_some(&tcp);
-    let v = train::validate(&net, &cache, &samples, 32, &ones, &Default::default(), hand);
+    let v = train::validate(
+        &net,
+        &cache,
+        &samples,
+        32,
+        &ones,
+        &Default::default(),
+        chain.as_ref(),
+    );
     let mut seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     seeds.sort();
     println!(
@@ -151,20 +152,26 @@ fn print_motion(m: &train::MotionMetrics) {
         joints.join(", ")
     );
     let cm = |h: &Option<train::HandError>| {
-        h.as_ref().map_or("-".to_string(), |h| {
+        h.as_ref().map_or("- | -".to_string(), |h| {
             format!(
-                "{:.1} / {:.1} / {:.1}",
+                "{:.1} / {:.1} / {:.1} | {:.0} / {:.0} / {:.0}",
                 100.0 * h.mean_m,
                 100.0 * h.p50_m,
-                100.0 * h.p90_m
+                100.0 * h.p90_m,
+                h.angle_mean_deg,
+                h.angle_p50_deg,
+                h.angle_p90_deg
             )
         })
     };
     if m.hand.is_some() {
-        println!("hand |error| mean / p50 / p90, cm: {}", cm(&m.hand));
+        println!(
+            "hand |error| mean / p50 / p90, cm | its grasp's angle, deg: {}",
+            cm(&m.hand)
+        );
     }
     println!(
-        "| operator | samples | arm mean, rad | hand mean / p50 / p90, cm | joints 1-7, rad |\n|---|---|---|---|---|"
+        "| operator | samples | arm mean, rad | hand mean / p50 / p90, cm | grasp angle mean / p50 / p90, deg | joints 1-7, rad |\n|---|---|---|---|---|---|"
     );
     for o in &m.per_operator {
         let j: Vec<String> = o
