@@ -959,9 +959,12 @@ struct MotionSums<'a> {
     /// Per ground operator: (samples, sum of each arm joint's absolute error).
     per_operator: Vec<(usize, [f64; 7])>,
     hand: Option<&'a ArmChain>,
-    /// Per ground operator: each sample's hand error, (m, deg) (empty without `hand`).
-    hand_errors: Vec<Vec<(f64, f64)>>,
+    /// Per ground operator: its samples' hand errors (empty without `hand`).
+    hand_errors: Vec<HandErrors>,
 }
+
+/// Each sample's hand error: the distance, m, and the grasp's angle, deg.
+type HandErrors = Vec<(f64, f64)>;
 
 impl<'a> MotionSums<'a> {
     fn new(operators: usize, hand: Option<&'a ArmChain>) -> Self {
@@ -1000,7 +1003,7 @@ impl<'a> MotionSums<'a> {
     fn metrics(&self, operators: &[String]) -> MotionMetrics {
         let n = self.samples.max(1) as f64;
         let per_joint_abs: Vec<f64> = self.per_joint.iter().map(|s| s / n).collect();
-        let mut schemas: Vec<(String, usize, [f64; 7], Vec<(f64, f64)>)> = Vec::new();
+        let mut schemas: Vec<(String, usize, [f64; 7], HandErrors)> = Vec::new();
         for ((name, &(count, sum)), hand) in operators
             .iter()
             .zip(&self.per_operator)
