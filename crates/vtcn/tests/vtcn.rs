@@ -629,17 +629,9 @@ fn a_low_level_widened_to_the_symmetric_wrist_keeps_its_other_answers_and_learns
     assert!(wide.with_symmetric_wrist().is_none(), "only once");
     // The same weights: load the plain network's into a copy of it, then widen.
     let wide = reloaded(&net, "widen").with_symmetric_wrist().unwrap();
-    let (rgb, _, _) = image(0, 3);
     let mut joints = [0.3; 9];
     joints[6] = 0.2;
-    let frame = |k: u64| frame_at(&rgb, &joints, k * 200_000_000);
-    let mut a = Predictor::new(net, device.clone(), 0.2);
-    let mut b = Predictor::new(wide, device, 0.2);
-    for k in 0..4 {
-        let (qa, qb) = (
-            a.predict_target(&frame(k), 1),
-            b.predict_target(&frame(k), 1),
-        );
+    for (qa, qb) in answers_side_by_side(net, wide, &joints) {
         for j in (0..9).filter(|&j| j != 6) {
             assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
         }
@@ -689,21 +681,30 @@ fn a_low_level_given_keypoints_answers_as_before_and_learns() {
             .is_none(),
         "only once"
     );
-    let (rgb, _, _) = image(0, 3);
-    let joints = [0.3; 9];
-    let frame = |k: u64| frame_at(&rgb, &joints, k * 200_000_000);
-    let mut a = Predictor::new(net, device.clone(), 0.2);
-    let mut b = Predictor::new(wide, device, 0.2);
-    for k in 0..4 {
-        let (qa, qb) = (
-            a.predict_target(&frame(k), 1),
-            b.predict_target(&frame(k), 1),
-        );
+    for (qa, qb) in answers_side_by_side(net, wide, &[0.3; 9]) {
         for j in 0..9 {
             assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
         }
     }
     assert_the_joint_loss_halves("motion-keypoints", with_keypoints);
+}
+
+/// What two low levels answer for operator 1 on the same four synthetic frames (one
+/// image, the arm at `joints`), side by side.
+fn answers_side_by_side(a: Vtcn, b: Vtcn, joints: &[f64; 9]) -> Vec<([f64; 9], [f64; 9])> {
+    let device = dpdl_vtcn::device();
+    let (rgb, _, _) = image(0, 3);
+    let frame = |k: u64| frame_at(&rgb, joints, k * 200_000_000);
+    let mut a = Predictor::new(a, device.clone(), 0.2);
+    let mut b = Predictor::new(b, device, 0.2);
+    (0..4)
+        .map(|k| {
+            (
+                a.predict_target(&frame(k), 1),
+                b.predict_target(&frame(k), 1),
+            )
+        })
+        .collect()
 }
 
 /// A tiny low level of shape `architecture` trained 30 epochs on 6 synthetic episodes:
