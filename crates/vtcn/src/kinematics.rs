@@ -3,10 +3,10 @@
 //! with respect to the joints. The chain itself comes from the robot's URDF
 //! (dpdl-kitchen's `Panda::path_to_tcp`); this crate has no robot model of its own.
 
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use burn::tensor::Device;
+const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 /// One link of a serial chain: the child frame in the parent's at zero, then (if any) the
 /// revolute joint that turns it.
@@ -62,7 +62,7 @@ impl ArmChain {
     /// The tool centre point's position (m) and rotation (row-major; its columns the
     /// tool's axes) in the base frame, for joints `q` (rad).
     pub fn pose(&self, q: &[f64; 9]) -> ([f64; 3], [[f64; 3]; 3]) {
-        let mut r = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let mut r = IDENTITY;
         let mut t = [0.0; 3];
         for s in &self.steps {
             let offset: [f64; 3] =
@@ -91,8 +91,7 @@ impl ArmChain {
             let data: Vec<f32> = m.iter().flatten().map(|&v| v as f32).collect();
             Tensor::<3>::from_data(TensorData::new(data, [1, 3, 3]), device).expand([b, 3, 3])
         };
-        let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        let mut r = constant(&identity, &device);
+        let mut r = constant(&IDENTITY, &device);
         let mut t = Tensor::<3>::zeros([b, 3, 1], &device);
         for s in &self.steps {
             let offset: Vec<f32> = s.translation_m.iter().map(|&v| v as f32).collect();
@@ -103,7 +102,7 @@ impl ArmChain {
             if let Some((joint, axis)) = s.revolute {
                 let k = skew(axis);
                 let angle = q.clone().slice([0..b, joint..joint + 1]).reshape([b, 1, 1]);
-                let turn = constant(&identity, &device)
+                let turn = constant(&IDENTITY, &device)
                     + constant(&k, &device) * angle.clone().sin()
                     + constant(&mul(&k, &k), &device) * (angle.cos().neg() + 1.0);
                 r = r.matmul(turn);
@@ -129,22 +128,21 @@ mod tests {
 
     /// A planar two-link arm: 1 m then 0.5 m, both joints about z.
     fn planar() -> ArmChain {
-        let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         let z = [0.0, 0.0, 1.0];
         ArmChain {
             steps: vec![
                 ChainStep {
-                    rotation: identity,
+                    rotation: IDENTITY,
                     translation_m: [0.0; 3],
                     revolute: Some((0, z)),
                 },
                 ChainStep {
-                    rotation: identity,
+                    rotation: IDENTITY,
                     translation_m: [1.0, 0.0, 0.0],
                     revolute: Some((1, z)),
                 },
                 ChainStep {
-                    rotation: identity,
+                    rotation: IDENTITY,
                     translation_m: [0.5, 0.0, 0.0],
                     revolute: None,
                 },

@@ -119,6 +119,18 @@ pub struct HandLoss {
     pub lever_m: f64,
 }
 
+impl HandLoss {
+    /// Whether it fits a network of shape `arch`: an absolute joint answer (motion or
+    /// single, not residual; the first 7 columns of every such head are the arm's joints,
+    /// rad) and a chain of those joints alone.
+    pub fn check(&self, arch: &VtcnConfig) -> Result<(), String> {
+        if !arch.kind.predicts_joints() || arch.residual || self.chain.joints_read() > 7 {
+            return Err("a hand loss needs an absolute joint-predicting model (motion, single, not residual) and a chain of its arm joints".into());
+        }
+        Ok(())
+    }
+}
+
 /// The loss and its terms (means over a batch or an epoch).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Loss {
@@ -1079,12 +1091,7 @@ pub fn train(
     let arch = &options.architecture;
     arch.validate().map_err(VtcnError::Model)?;
     if let Some(h) = &options.hand_loss {
-        // The first 7 columns of every absolute joint head are the arm's joints.
-        if !arch.kind.predicts_joints() || arch.residual || h.chain.joints_read() > 7 {
-            return Err(VtcnError::Model(
-                "a hand loss needs an absolute joint-predicting model (motion, single, not residual) and a chain of its arm joints".into(),
-            ));
-        }
+        h.check(arch).map_err(VtcnError::Model)?;
     }
     let (theirs, ours) = match arch.kind {
         ModelKind::Perception => (cache.header.facts.len(), arch.facts),

@@ -116,18 +116,15 @@ fn hand_loss(a: &TrainArgs, architecture: &VtcnConfig) -> Result<Option<train::H
     if a.hand_loss == 0.0 {
         return Ok(None);
     }
-    if !architecture.kind.predicts_joints() || architecture.residual {
-        return Err(Refused::new(
-            "--hand-loss needs an absolute joint answer (motion or single, not --residual)",
-        )
-        .into());
-    }
-    let chain = arm_chain(&robot_of(&a.data)?)?;
-    Ok(Some(train::HandLoss {
+    let loss = train::HandLoss {
         weight_per_m2: a.hand_loss,
-        chain,
+        chain: arm_chain(&robot_of(&a.data)?)?,
         lever_m: a.hand_lever_m,
-    }))
+    };
+    // The rule is the library's; refused here, before any weights are read or written.
+    loss.check(architecture)
+        .map_err(|e| Refused::new(format!("--hand-loss: {e}")))?;
+    Ok(Some(loss))
 }
 
 /// The goal of each task the cache's episodes demonstrate, as bits over the cache's fact

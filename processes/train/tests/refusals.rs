@@ -40,6 +40,11 @@ fn impossible_numbers_and_an_empty_data_directory_are_refused() {
             "--channels takes five widths",
         ),
         (vec!["--latent", "0"], "--latent one size, each at least 1"),
+        (vec!["--hand-loss=-1"], "--hand-loss at least 0"),
+        (
+            vec!["--hand-loss", "1", "--hand-lever-m", "2"],
+            "--hand-lever-m in [0, 1]",
+        ),
         (vec![], "has no .mcap episodes"),
     ] {
         let mut args = vec!["perception", "--data", data, "--out", model, "--quick"];
