@@ -424,6 +424,15 @@ fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
         .init(device)
 }
 
+/// The keypoints' 3x3 convolution of the second convolution's map ([`VtcnConfig::keypoints`]
+/// channels, not strided).
+fn keypoint_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
+    Conv2dConfig::new([config.conv_channels[1], config.keypoints], [3, 3])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .with_initializer(he())
+        .init(device)
+}
+
 fn linear(d_in: usize, d_out: usize, device: &Device) -> Linear {
     LinearConfig::new(d_in, d_out)
         .with_initializer(he())
@@ -534,12 +543,7 @@ impl Vtcn {
             dec3: deconv(c[1], c[0], device),
             depth_out: Conv2dConfig::new([c[0], 1], [1, 1]).init(device),
             seg_out: Conv2dConfig::new([c[0], SEG_CLASSES], [1, 1]).init(device),
-            keypoints: (config.keypoints > 0).then(|| {
-                Conv2dConfig::new([c[1], config.keypoints], [3, 3])
-                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-                    .with_initializer(he())
-                    .init(device)
-            }),
+            keypoints: (config.keypoints > 0).then(|| keypoint_conv(config, device)),
             config: config.clone(),
         }
     }
@@ -636,7 +640,7 @@ impl Vtcn {
         temporal.weight = Param::from_tensor(weight);
         Some(Self {
             temporal,
-            keypoints: Vtcn::new(&config, &device).keypoints,
+            keypoints: Some(keypoint_conv(&config, &device)),
             config,
             ..self
         })

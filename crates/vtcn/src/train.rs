@@ -112,9 +112,9 @@ pub struct HandLoss {
     pub chain: ArmChain,
     /// The grasp's orientation counts too: two more points of the hand, this far from
     /// the tool centre point along the tool's z (the approach) and its y (the fingers'
-    /// line, either way: the fingers are symmetric), m. Why: a position alone let the
-    /// hand come at the handle turned (measured, README "The hand's error"). 0: the
-    /// tool centre point alone.
+    /// line, either way: the fingers are symmetric), m. Why: a move must end with the
+    /// fingers across the handle or the object, not only at its place. 0: the tool
+    /// centre point alone.
     #[serde(default)]
     pub lever_m: f64,
 }
@@ -584,8 +584,9 @@ fn loss(
                         (a - c).square().sum_dim(1).reshape([b, 1]) * (h.lever_m * h.lever_m) as f32
                     };
                     let approach = apart(axis(&said_r, 2), axis(&truth_r, 2));
-                    let fingers = apart(axis(&said_r, 1), axis(&truth_r, 1))
-                        .min_pair(apart(axis(&said_r, 1), axis(&truth_r, 1).neg()));
+                    let (said_y, truth_y) = (axis(&said_r, 1), axis(&truth_r, 1));
+                    let fingers = apart(said_y.clone(), truth_y.clone())
+                        .min_pair(apart(said_y, truth_y.neg()));
                     squared = squared + approach + fingers;
                 }
                 hand = weighed(squared).mean();
