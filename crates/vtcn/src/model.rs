@@ -148,6 +148,16 @@ pub struct VtcnConfig {
     /// false: every model before it.
     #[serde(default)]
     pub hold_gate: bool,
+    /// A joint-predicting model's auxiliary head: from the joint head's hidden layer, the
+    /// newest frame's first `pose_aux` pose-vector entries (`dpdl_kitchen::pose_estimate`:
+    /// the base's, the drawer's opening, each object's position and heading), trained
+    /// beside the joints and never read at run time. Why: the low level's moves to an
+    /// object follow half of where the objects stand (README, "Where the objects are"),
+    /// and the joints' loss says where an object is only through the arm's redundancy; a
+    /// loss on the object's pose itself makes the layer the joints are read from carry
+    /// it. 0: none (every model before it).
+    #[serde(default)]
+    pub pose_aux: usize,
 }
 
 impl VtcnConfig {
@@ -170,6 +180,7 @@ impl VtcnConfig {
             keypoints: 0,
             wrist_symmetric: false,
             hold_gate: false,
+            pose_aux: 0,
         }
     }
 
@@ -192,6 +203,7 @@ impl VtcnConfig {
             keypoints: 0,
             wrist_symmetric: false,
             hold_gate: false,
+            pose_aux: 0,
         }
     }
 
@@ -232,7 +244,7 @@ impl VtcnConfig {
 
     /// Whether `target` is this shape with one addition that a trained network of this
     /// shape can be given with its weights kept ([`Vtcn::widened_to`]): the symmetric
-    /// wrist, the hold gate, or keypoints where it had none.
+    /// wrist, the hold gate, or keypoints or the pose head where it had none.
     pub fn widens_to(&self, target: &VtcnConfig) -> bool {
         let with = |c: VtcnConfig| *target == c && c != *self;
         with(VtcnConfig {
@@ -246,6 +258,11 @@ impl VtcnConfig {
                 keypoints: target.keypoints,
                 ..self.clone()
             }))
+            || (self.pose_aux == 0
+                && with(VtcnConfig {
+                    pose_aux: target.pose_aux,
+                    ..self.clone()
+                }))
     }
 
     /// Width of the output head: the facts, the joints, or the pose vector.
@@ -376,6 +393,11 @@ impl VtcnConfig {
                 "only an absolute joint-predicting model (motion, single, not residual, not wrist_symmetric) can have a hold gate".into(),
             );
         }
+        if self.pose_aux > 0 && !self.kind.predicts_joints() {
+            return Err(
+                "only a joint-predicting model (motion, single) has an auxiliary pose head".into(),
+            );
+        }
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
         }
@@ -424,6 +446,11 @@ fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
         .init(device)
 }
 
+/// The auxiliary pose head ([`VtcnConfig::pose_aux`]), on the joint head's hidden layer.
+fn pose_aux_head(config: &VtcnConfig, device: &Device) -> Linear {
+    LinearConfig::new(config.dense, config.pose_aux).init(device)
+}
+
 /// The keypoints' 3x3 convolution of the second convolution's map ([`VtcnConfig::keypoints`]
 /// channels, not strided).
 fn keypoint_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
@@ -470,6 +497,8 @@ pub struct Vtcn {
     seg_out: Conv2d,
     /// The keypoints' convolution (`VtcnConfig::keypoints`; none when 0).
     keypoints: Option<Conv2d>,
+    /// The auxiliary pose head (`VtcnConfig::pose_aux`; none when 0).
+    pose_aux: Option<Linear>,
     #[module(skip)]
     config: VtcnConfig,
 }
@@ -513,6 +542,8 @@ pub struct VtcnOutput {
     pub depth_logits: Tensor<4>,
     /// Segmentation class logits `[B, SEG_CLASSES, T, T]`.
     pub seg_logits: Tensor<4>,
+    /// The auxiliary pose head's entries `[B, pose_aux]` (none without one).
+    pub pose_aux: Option<Tensor<2>>,
 }
 
 impl Vtcn {
@@ -544,6 +575,7 @@ impl Vtcn {
             depth_out: Conv2dConfig::new([c[0], 1], [1, 1]).init(device),
             seg_out: Conv2dConfig::new([c[0], SEG_CLASSES], [1, 1]).init(device),
             keypoints: (config.keypoints > 0).then(|| keypoint_conv(config, device)),
+            pose_aux: (config.pose_aux > 0).then(|| pose_aux_head(config, device)),
             config: config.clone(),
         }
     }
@@ -646,6 +678,26 @@ impl Vtcn {
         })
     }
 
+    /// This joint-predicting network with an auxiliary pose head of `entries` outputs
+    /// ([`VtcnConfig::pose_aux`]) where it had none: every weight kept and the head new,
+    /// so its joints answer exactly as before. `None` for any other network or 0.
+    pub fn with_pose_aux(self, entries: usize) -> Option<Self> {
+        let c = &self.config;
+        if c.pose_aux > 0 || entries == 0 || !c.kind.predicts_joints() {
+            return None;
+        }
+        let config = VtcnConfig {
+            pose_aux: entries,
+            ..c.clone()
+        };
+        let device = self.pred_out.weight.val().device();
+        Some(Self {
+            pose_aux: Some(pose_aux_head(&config, &device)),
+            config,
+            ..self
+        })
+    }
+
     /// This network grown to `target` ([`VtcnConfig::widens_to`]), its weights kept;
     /// `None` if `target` is not such a shape.
     pub fn widened_to(self, target: &VtcnConfig) -> Option<Self> {
@@ -655,6 +707,8 @@ impl Vtcn {
         }
         if target.keypoints != c.keypoints {
             self.with_keypoints(target.keypoints)
+        } else if target.pose_aux != c.pose_aux {
+            self.with_pose_aux(target.pose_aux)
         } else if target.hold_gate != c.hold_gate {
             self.with_hold_gate()
         } else {
@@ -801,7 +855,9 @@ impl Vtcn {
         let b = bh / self.config.history;
         let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]), condition);
         let z = mean.clone() + (log_var.clone() * 0.5).exp() * noise;
-        let logits = self.predicate_logits(z.clone());
+        let hidden = relu(self.pred_hidden.forward(z.clone()));
+        let logits = self.pred_out.forward(hidden.clone());
+        let pose_aux = self.pose_aux.as_ref().map(|head| head.forward(hidden));
         let (depth_logits, seg_logits) = self.decode(z);
         VtcnOutput {
             logits,
@@ -809,6 +865,7 @@ impl Vtcn {
             log_var,
             depth_logits,
             seg_logits,
+            pose_aux,
         }
     }
 }

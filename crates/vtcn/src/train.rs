@@ -96,10 +96,19 @@ pub struct TrainOptions {
     /// to an object end 10 cm (median) from the demonstration's. None: no such term.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hand_loss: Option<HandLoss>,
+    /// The weight of the auxiliary pose head's MSE ([`VtcnConfig::pose_aux`]; the pose
+    /// vector's entries are dm and shares of a range, about 1 each; the joints' term
+    /// weighs [`LAMBDA_JOINTS`]). 0: the head, if any, is not trained.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub pose_aux: f64,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub task_goals: TaskGoals,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// The hand loss's weight and the chain it goes through ([`TrainOptions::hand_loss`]).
@@ -181,6 +190,10 @@ pub struct MotionMetrics {
     /// joint error says that only through the arm's redundancy.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hand: Option<HandError>,
+    /// The auxiliary pose head's error per entry ([`VtcnConfig::pose_aux`]; none
+    /// without one): how well the layer the joints are read from knows where things are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_aux: Option<PoseMetrics>,
 }
 
 /// Over a set of samples, how far the hand where the answer puts it is from where the
@@ -197,22 +210,59 @@ pub struct HandError {
     pub angle_p50_deg: f64,
     #[serde(default)]
     pub angle_p90_deg: f64,
+    /// How far the targets' hands lie from their mean, root mean square, m: the spread
+    /// an answer must follow (for a move to an object, where the objects stand).
+    #[serde(default)]
+    pub target_spread_m: f64,
+    /// The share of that spread the answers follow: 1 - (mean squared distance) /
+    /// (mean squared spread). 1 is a perfect answer; 0 is an answer no better than
+    /// always the targets' mean hand, as a network that does not see the object gives.
+    /// None where the targets do not spread (one scene): nothing to explain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub explained: Option<f64>,
+}
+
+/// One sample's hand: where the answer puts the tool centre point and where the
+/// demonstration's target does (m, in the arm's base), and the grasps' angle (deg).
+#[derive(Debug, Clone, Copy)]
+struct HandSample {
+    said_m: [f64; 3],
+    truth_m: [f64; 3],
+    angle_deg: f64,
+}
+
+impl HandSample {
+    fn distance_m(&self) -> f64 {
+        distance_m(&self.said_m, &self.truth_m)
+    }
+}
+
+fn distance_m(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
 impl HandError {
-    /// From each sample's (distance m, angle deg).
-    fn of(errors: &[(f64, f64)]) -> Option<Self> {
+    fn of(errors: &[HandSample]) -> Option<Self> {
         if errors.is_empty() {
             return None;
         }
+        let n = errors.len() as f64;
+        let mean: [f64; 3] =
+            std::array::from_fn(|k| errors.iter().map(|e| e.truth_m[k]).sum::<f64>() / n);
+        let spread_sq = errors
+            .iter()
+            .map(|e| distance_m(&e.truth_m, &mean).powi(2))
+            .sum::<f64>()
+            / n;
+        let error_sq = errors.iter().map(|e| e.distance_m().powi(2)).sum::<f64>() / n;
         let stats = |mut v: Vec<f64>| {
             v.sort_by(f64::total_cmp);
             let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
             (v.iter().sum::<f64>() / v.len() as f64, at(0.5), at(0.9))
         };
-        let (mean_m, p50_m, p90_m) = stats(errors.iter().map(|e| e.0).collect());
+        let (mean_m, p50_m, p90_m) = stats(errors.iter().map(HandSample::distance_m).collect());
         let (angle_mean_deg, angle_p50_deg, angle_p90_deg) =
-            stats(errors.iter().map(|e| e.1).collect());
+            stats(errors.iter().map(|e| e.angle_deg).collect());
         Some(Self {
             mean_m,
             p50_m,
@@ -220,6 +270,8 @@ impl HandError {
             angle_mean_deg,
             angle_p50_deg,
             angle_p90_deg,
+            target_spread_m: spread_sq.sqrt(),
+            explained: (spread_sq > 0.0).then(|| 1.0 - error_sq / spread_sq),
         })
     }
 }
@@ -401,6 +453,11 @@ struct Batch {
     /// Each sample's weight in the joint loss `[B, 1]` ([`TrainOptions::operator_balance`];
     /// none: all alike).
     joint_weights: Option<Tensor<2>>,
+    /// An auxiliary pose head's targets ([`VtcnConfig::pose_aux`]): the newest frame's
+    /// first entries `[B, pose_aux]` and their mask (1 where the frame has the truth, the
+    /// entry there 0 otherwise), and the same as numbers (NaN where the frame has none).
+    pose_aux: Option<(Tensor<2>, Tensor<2>)>,
+    aux_raw: Vec<f32>,
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -440,6 +497,8 @@ fn make_batch(
     let mut seg = vec![0f32; b * SEG_CLASSES * t * t];
     let pose = arch.kind == ModelKind::Pose;
     let mut pose_raw = Vec::new();
+    let aux = if motion { arch.pose_aux } else { 0 };
+    let (mut aux_values, mut aux_mask, mut aux_raw) = (Vec::new(), Vec::new(), Vec::new());
     for (n, &(e, i)) in items.iter().enumerate() {
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
@@ -457,6 +516,15 @@ fn make_batch(
         if pose {
             // Only samples with finite targets are given to it (`samples_of`).
             pose_raw.extend(&v.pose);
+        }
+        if aux > 0 {
+            // `train` checked that the cache has this many entries.
+            for k in 0..aux {
+                let x = v.pose.get(k).copied().unwrap_or(f32::NAN);
+                aux_values.push(if x.is_finite() { x } else { 0.0 });
+                aux_mask.push(x.is_finite() as u8 as f32);
+                aux_raw.push(x);
+            }
         }
         // Only samples with a target are given to the low level (`samples_of`).
         let (op, q) = v.target.unwrap_or((0, v.joints));
@@ -519,6 +587,13 @@ fn make_batch(
             Tensor::from_data(TensorData::new(now, [b, 9]), device)
         }),
         target_raw,
+        pose_aux: (aux > 0).then(|| {
+            (
+                Tensor::from_data(TensorData::new(aux_values, [b, aux]), device),
+                Tensor::from_data(TensorData::new(aux_mask, [b, aux]), device),
+            )
+        }),
+        aux_raw,
         pose: pose.then(|| {
             let width = arch.pose_outputs;
             Tensor::from_data(TensorData::new(pose_raw.clone(), [b, width]), device)
@@ -529,16 +604,18 @@ fn make_batch(
 }
 
 /// The loss of `model` on `batch` (`noise`: the latent's reparameterization noise;
-/// `pos_weight` `[1, facts]`: the weight of each fact's positives), as a tensor (for the
-/// backward pass), its terms, and the predicate probabilities (the low level: its scaled
-/// joints).
+/// `pos_weight` `[1, facts]`: the weight of each fact's positives; `pose_aux_weight`: the
+/// auxiliary pose head's, [`TrainOptions::pose_aux`]), as a tensor (for the backward
+/// pass), its terms, the predicate probabilities (the low level: its scaled joints), and
+/// the auxiliary pose head's answers if it has one.
 fn loss(
     model: &Vtcn,
     batch: &Batch,
     noise: Tensor<2>,
     pos_weight: &Tensor<2>,
     hand_loss: Option<&HandLoss>,
-) -> (Tensor<1>, Loss, Tensor<2>) {
+    pose_aux_weight: f32,
+) -> (Tensor<1>, Loss, Tensor<2>, Option<Tensor<2>>) {
     let out = model.forward(
         batch.rgb.clone(),
         batch.joints.clone(),
@@ -549,6 +626,15 @@ fn loss(
     let device = x.device();
     let zero = || Tensor::<1>::zeros([1], &device);
     let mut hand = zero();
+    // The auxiliary pose head's MSE over the entries the frames have (reported as the
+    // pose term: a joint-predicting model has no other).
+    let aux = match (&out.pose_aux, &batch.pose_aux) {
+        (Some(said), Some((truth, mask))) => {
+            let known = mask.clone().sum().clamp_min(1.0);
+            Some(((said.clone() - truth.clone()).square() * mask.clone()).sum() / known)
+        }
+        _ => None,
+    };
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
         (Some(q), _) => {
@@ -592,7 +678,7 @@ fn loss(
                 hand = weighed(squared).mean();
             }
             let squared = weighed((answer - q.clone()).square());
-            (zero(), squared.mean(), zero())
+            (zero(), squared.mean(), aux.clone().unwrap_or_else(zero))
         }
         // The pose estimator: MSE on the regressed entries, cross-entropy on the
         // detections (the last `pose_binary`).
@@ -634,8 +720,13 @@ fn loss(
         + seg.clone() * LAMBDA_SEG
         + pred.clone() * LAMBDA_PRED
         + joints.clone() * LAMBDA_JOINTS
-        + pose.clone() * LAMBDA_POSE
+        + if batch.pose.is_some() {
+            pose.clone() * LAMBDA_POSE
+        } else {
+            zero()
+        }
         + hand.clone() * hand_loss.map_or(0.0, |h| h.weight_per_m2 as f32)
+        + aux.map_or_else(zero, |a| a * pose_aux_weight)
         + kl.clone() * LAMBDA_KL;
     let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let terms = Loss {
@@ -648,12 +739,12 @@ fn loss(
         pose: scalar(&pose),
         hand: scalar(&hand),
     };
-    let out = if batch.targets.is_some() || batch.pose.is_some() {
+    let answers = if batch.targets.is_some() || batch.pose.is_some() {
         x
     } else {
         sigmoid(x)
     };
-    (total, terms, out)
+    (total, terms, answers, out.pose_aux)
 }
 
 /// Binary cross-entropy of logits `x` against 0/1 targets `y`, positives weighted by
@@ -824,7 +915,8 @@ pub fn validate(
     let latent = arch.latent;
     let motion = arch.kind.predicts_joints();
     let mut joint_err = MotionSums::new(cache.header.operators.len(), hand);
-    let mut pose_err = PoseSums::new(&arch);
+    let mut pose_err = PoseSums::new(arch.pose_outputs, arch.pose_binary);
+    let mut aux_err = PoseSums::new(arch.pose_aux, 0);
     let (mut tp, mut fp, mut tn, mut fneg) = (
         vec![0usize; f],
         vec![0usize; f],
@@ -836,9 +928,13 @@ pub fn validate(
     for chunk in samples.chunks(batch.max(1)) {
         let b = make_batch(cache, chunk, &arch, &[], None, goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
-        let (_, terms, probs) = loss(model, &b, noise, &weights, None);
+        let (_, terms, probs, aux) = loss(model, &b, noise, &weights, None, 0.0);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
+        if let Some(aux) = aux {
+            let said = aux.into_data().try_to_vec::<f32>().unwrap_or_default();
+            aux_err.add(&said, &b.aux_raw);
+        }
         if motion {
             let width = arch.outputs();
             for (n, (op, q, now)) in b.target_raw.iter().enumerate() {
@@ -898,26 +994,32 @@ pub fn validate(
         frame_accuracy: all_right as f64 / frames as f64,
         frames: samples.len(),
         per_fact,
-        motion: motion.then(|| joint_err.metrics(&cache.header.operators)),
+        motion: motion.then(|| MotionMetrics {
+            pose_aux: (arch.pose_aux > 0).then(|| aux_err.metrics(&cache.header.pose)),
+            ..joint_err.metrics(&cache.header.operators)
+        }),
         pose: (arch.kind == ModelKind::Pose).then(|| pose_err.metrics(&cache.header.pose)),
     }
 }
 
-/// Sums of the pose estimator's absolute errors per entry (detections: wrong ones).
+/// Sums of the pose estimator's absolute errors per entry (detections: wrong ones), over
+/// the frames that have each entry's truth.
 struct PoseSums {
     width: usize,
     binary: usize,
     per_entry: Vec<f64>,
-    samples: usize,
+    /// Per entry, the frames with its truth.
+    counts: Vec<usize>,
 }
 
 impl PoseSums {
-    fn new(arch: &VtcnConfig) -> Self {
+    /// For `width` entries, the last `binary` of them detections.
+    fn new(width: usize, binary: usize) -> Self {
         Self {
-            width: arch.pose_outputs,
-            binary: arch.pose_binary,
-            per_entry: vec![0.0; arch.pose_outputs],
-            samples: 0,
+            width,
+            binary,
+            per_entry: vec![0.0; width],
+            counts: vec![0; width],
         }
     }
 
@@ -928,21 +1030,22 @@ impl PoseSums {
             .chunks_exact(self.width)
             .zip(truth.chunks_exact(self.width))
         {
-            for k in 0..self.width {
+            for k in (0..self.width).filter(|&k| t[k].is_finite()) {
                 self.per_entry[k] += if k < c {
                     (s[k] - t[k]).abs() as f64
                 } else {
                     ((s[k] >= 0.0) != (t[k] >= 0.5)) as u8 as f64
                 };
+                self.counts[k] += 1;
             }
-            self.samples += 1;
         }
     }
 
     fn metrics(&self, names: &[String]) -> PoseMetrics {
-        let n = self.samples.max(1) as f64;
         let c = self.width - self.binary;
-        let mean: Vec<f64> = self.per_entry.iter().map(|s| s / n).collect();
+        let mean: Vec<f64> = (self.per_entry.iter().zip(&self.counts))
+            .map(|(s, &n)| s / n.max(1) as f64)
+            .collect();
         PoseMetrics {
             regression_mean_abs: mean[..c].iter().sum::<f64>() / c.max(1) as f64,
             detection_accuracy: 1.0 - mean[c..].iter().sum::<f64>() / self.binary.max(1) as f64,
@@ -976,8 +1079,8 @@ struct MotionSums<'a> {
     hand_errors: Vec<HandErrors>,
 }
 
-/// Each sample's hand error: the distance, m, and the grasp's angle, deg.
-type HandErrors = Vec<(f64, f64)>;
+/// Each sample's hands.
+type HandErrors = Vec<HandSample>;
 
 impl<'a> MotionSums<'a> {
     fn new(operators: usize, hand: Option<&'a ArmChain>) -> Self {
@@ -1005,9 +1108,12 @@ impl<'a> MotionSums<'a> {
             }
         }
         if let (Some(chain), Some(e)) = (self.hand, self.hand_errors.get_mut(op)) {
-            let ((pa, ra), (pb, rb)) = (chain.pose(said), chain.pose(truth));
-            let distance_m = (0..3).map(|k| (pa[k] - pb[k]).powi(2)).sum::<f64>().sqrt();
-            e.push((distance_m, grasp_angle_deg(&ra, &rb)));
+            let ((said_m, ra), (truth_m, rb)) = (chain.pose(said), chain.pose(truth));
+            e.push(HandSample {
+                said_m,
+                truth_m,
+                angle_deg: grasp_angle_deg(&ra, &rb),
+            });
         }
     }
 
@@ -1044,6 +1150,7 @@ impl<'a> MotionSums<'a> {
         }
         MotionMetrics {
             hand: HandError::of(&self.hand_errors.concat()),
+            pose_aux: None,
             arm_mean_abs_rad: per_joint_abs[..7].iter().sum::<f64>() / 7.0,
             per_joint_abs,
             per_operator: schemas
@@ -1106,6 +1213,18 @@ pub fn train(
             theirs,
             ours,
         });
+    }
+    if arch.pose_aux > cache.header.pose.len() {
+        return Err(VtcnError::Model(format!(
+            "the auxiliary pose head has {} entries; the cache's frames have {} pose entries",
+            arch.pose_aux,
+            cache.header.pose.len()
+        )));
+    }
+    if options.pose_aux > 0.0 && arch.pose_aux == 0 {
+        return Err(VtcnError::Model(
+            "an auxiliary pose loss needs a network with an auxiliary pose head".into(),
+        ));
     }
     if arch.kind == ModelKind::Single {
         let f = cache.header.facts.len();
@@ -1236,7 +1355,14 @@ pub fn train(
                 Distribution::Normal(0.0, 1.0),
                 &device,
             );
-            let (total, terms, _) = loss(&model, &b, noise, &weights, options.hand_loss.as_ref());
+            let (total, terms, _, _) = loss(
+                &model,
+                &b,
+                noise,
+                &weights,
+                options.hand_loss.as_ref(),
+                options.pose_aux as f32,
+            );
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(options.lr, model, grads);
             sum.add(&terms, b.size as f64);

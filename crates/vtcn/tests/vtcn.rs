@@ -172,6 +172,7 @@ fn options(epochs: usize) -> TrainOptions {
         arrived_rad: 0.0,
         operator_balance: 0.0,
         hand_loss: None,
+        pose_aux: 0.0,
         task_goals: BTreeMap::new(),
     }
 }
@@ -899,6 +900,83 @@ fn square_share(s: &dpdl_dataset::Sample<'_>) -> Option<f32> {
     let row = &f.rgb[(24 * W * 3) as usize..(25 * W * 3) as usize];
     let x = row.chunks_exact(3).position(|p| p[0] == 250)?;
     Some(x as f32 / W as f32)
+}
+
+#[test]
+fn a_low_level_given_a_pose_head_answers_as_before_and_learns_where_the_square_is() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let with_pose = VtcnConfig {
+        pose_aux: 1,
+        ..arch.clone()
+    };
+    assert_eq!(with_pose.validate(), Ok(()));
+    assert!(arch.widens_to(&with_pose) && !with_pose.widens_to(&arch));
+    // Only a joint-predicting model has one.
+    let perception = VtcnConfig {
+        pose_aux: 1,
+        ..VtcnConfig::tiny(2)
+    };
+    assert!(perception.validate().is_err());
+    // Added to a trained network, its joints answer exactly as before.
+    let net = Vtcn::new(&arch, &device);
+    let wide = reloaded(&net, "pose-aux")
+        .widened_to(&with_pose)
+        .expect("a low level without a pose head gets one");
+    assert_eq!(wide.config(), &with_pose);
+    assert!(reloaded(&wide, "pose-aux-again").with_pose_aux(1).is_none());
+    for (qa, qb) in answers_side_by_side(net, wide, &[0.3; 9]) {
+        assert_eq!(qa, qb);
+    }
+    // Trained on where the square is (the first pose entry; the frames without one are
+    // masked out), its pose term falls and its joints are still learned.
+    let (dir, files) = data("pose-aux", 6);
+    let names = ["square.x".to_string(), "square.left".to_string()];
+    let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
+        let t = s.frames.last()?.header.header.sim_time_ns;
+        (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
+    };
+    build_cache_with_poses(&files, &dir, (&names, &poser));
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let aux = |weight, epochs| TrainOptions {
+        architecture: with_pose.clone(),
+        pose_aux: weight,
+        ..options(epochs)
+    };
+    let state = train::train(&c, &dir.join("run"), &aux(10.0, 30), false, &mut |_| {}).unwrap();
+    let (first, last) = (&state.history[0].train, &state.history[29].train);
+    assert!(
+        first.pose > 0.0 && last.pose < 0.5 * first.pose,
+        "pose term {} -> {}",
+        first.pose,
+        last.pose
+    );
+    assert!(
+        last.joints < 0.5 * first.joints,
+        "joints {} -> {}",
+        first.joints,
+        last.joints
+    );
+    // Its validation says each entry's error, over the frames with the truth.
+    let m = (state.history[29].validation.motion.as_ref()).expect("motion metrics");
+    let head = m.pose_aux.as_ref().expect("the pose head's error");
+    assert_eq!(head.per_entry.len(), 1);
+    assert_eq!(head.per_entry[0].entry, "square.x");
+    assert!(head.per_entry[0].mean_abs.is_finite());
+    // Refused: a pose loss without a head, a head wider than the cache's pose vector.
+    let headless = TrainOptions {
+        architecture: arch.clone(),
+        ..aux(1.0, 1)
+    };
+    assert!(train::train(&c, &dir.join("headless"), &headless, false, &mut |_| {}).is_err());
+    let too_wide = TrainOptions {
+        architecture: VtcnConfig {
+            pose_aux: 3,
+            ..arch
+        },
+        ..aux(1.0, 1)
+    };
+    assert!(train::train(&c, &dir.join("too-wide"), &too_wide, false, &mut |_| {}).is_err());
 }
 
 #[test]

@@ -192,6 +192,13 @@ pub struct TrainArgs {
     /// fingers' line (0: the tool centre point alone).
     #[arg(long, default_value_t = 0.0)]
     pub hand_lever_m: f64,
+    /// `motion`, `single`: weight of an auxiliary pose head's MSE, the head reading the
+    /// joint head's hidden layer and answering the newest frame's pose vector (the
+    /// base's, the drawer's and each object's regressed entries, as `dpdl-train pose`
+    /// learns them; 0: none; the joints' term weighs 10). With --init of a model without
+    /// one, the head is added.
+    #[arg(long, default_value_t = 0.0)]
+    pub pose_aux: f64,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

@@ -75,11 +75,22 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     architecture.keypoints = a.keypoints;
     architecture.wrist_symmetric = a.wrist_symmetric;
     architecture.hold_gate = a.hold_gate;
+    if a.pose_aux > 0.0 {
+        if cache.header.pose.is_empty() {
+            return Err(Refused::new(
+                "--pose-aux: the cache has no pose targets (they come from the recorded truth: --labels truth)",
+            )
+            .into());
+        }
+        // The regressed entries: the detections (the layout's last) are left out.
+        architecture.pose_aux =
+            (cache.header.pose.len()).saturating_sub(pose_layout(&a.data)?.binary());
+    }
     // The head's flags combine as the network allows (one rule, VtcnConfig::validate),
     // refused before any weights are read or written.
     architecture.validate().map_err(|e| {
         Refused::new(format!(
-            "{}: --residual, --wrist-symmetric and --hold-gate: {e}",
+            "{}: --residual, --wrist-symmetric, --hold-gate and --pose-aux: {e}",
             kind.name()
         ))
     })?;
@@ -99,6 +110,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         arrived_rad: a.arrived_rad,
         operator_balance: a.operator_balance,
         hand_loss,
+        pose_aux: a.pose_aux,
         task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -168,8 +180,9 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(0.0..=1.0).contains(&a.operator_balance)
         || !(a.hand_loss.is_finite() && a.hand_loss >= 0.0)
         || !(0.0..=1.0).contains(&a.hand_lever_m)
+        || !(a.pose_aux.is_finite() && a.pose_aux >= 0.0)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1]")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1], --pose-aux at least 0")
         .into());
     }
     let probe = VtcnConfig::shipped(1);
@@ -296,10 +309,16 @@ impl TrainProgress {
             } => {
                 bar.set_prefix(format!("{epoch}/{epochs}"));
                 bar.set_position(step as u64);
-                let main = if loss.hand > 0.0 {
-                    format!("joints {:.4} hand {:.4} m²", loss.joints, loss.hand)
-                } else if loss.joints > 0.0 {
-                    format!("joints {:.4}", loss.joints)
+                let main = if loss.joints > 0.0 {
+                    // A low level's hand and auxiliary pose terms, where it has them.
+                    let mut m = format!("joints {:.4}", loss.joints);
+                    if loss.hand > 0.0 {
+                        m += &format!(" hand {:.4} m²", loss.hand);
+                    }
+                    if loss.pose > 0.0 {
+                        m += &format!(" pose {:.4}", loss.pose);
+                    }
+                    m
                 } else if loss.pose > 0.0 {
                     format!("pose {:.4} detections {:.4}", loss.pose, loss.pred)
                 } else {
@@ -326,8 +345,13 @@ impl TrainProgress {
                     let ops: Vec<String> = (m.per_operator.iter())
                         .map(|o| format!("{} {:.3}", o.operator, o.arm_mean_abs_rad))
                         .collect();
+                    let pose = if r.validation.loss.pose > 0.0 {
+                        format!(", auxiliary pose {:.4}", r.validation.loss.pose)
+                    } else {
+                        String::new()
+                    };
                     format!(
-                        "epoch {}: train loss {:.4}, validation loss {:.4}, joints {:.4}, arm mean |error| {:.4} rad, {:.1} samples/s; per operator (rad): {}",
+                        "epoch {}: train loss {:.4}, validation loss {:.4}, joints {:.4}{pose}, arm mean |error| {:.4} rad, {:.1} samples/s; per operator (rad): {}",
                         r.epoch,
                         r.train.total,
                         r.validation.loss.total,

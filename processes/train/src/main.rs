@@ -152,12 +152,14 @@ fn print_motion(m: &train::MotionMetrics) {
         joints.join(", ")
     );
     let cm = |h: &Option<train::HandError>| {
-        h.as_ref().map_or("- | -".to_string(), |h| {
+        h.as_ref().map_or("- | - | - | -".to_string(), |h| {
             format!(
-                "{:.1} / {:.1} / {:.1} | {:.0} / {:.0} / {:.0}",
+                "{:.1} / {:.1} / {:.1} | {:.1} | {} | {:.0} / {:.0} / {:.0}",
                 100.0 * h.mean_m,
                 100.0 * h.p50_m,
                 100.0 * h.p90_m,
+                100.0 * h.target_spread_m,
+                h.explained.map_or("-".to_string(), |e| format!("{e:.2}")),
                 h.angle_mean_deg,
                 h.angle_p50_deg,
                 h.angle_p90_deg
@@ -166,12 +168,21 @@ fn print_motion(m: &train::MotionMetrics) {
     };
     if m.hand.is_some() {
         println!(
-            "hand |error| mean / p50 / p90, cm | its grasp's angle, deg: {}",
+            "hand |error| mean / p50 / p90, cm | targets' spread, cm | share explained | its grasp's angle, deg: {}",
             cm(&m.hand)
         );
     }
+    if let Some(p) = &m.pose_aux {
+        let entries: Vec<String> = (p.per_entry.iter())
+            .map(|e| format!("{} {:.3}", e.entry, e.mean_abs))
+            .collect();
+        println!(
+            "auxiliary pose head, mean |error| per entry: {}",
+            entries.join(", ")
+        );
+    }
     println!(
-        "| operator | samples | arm mean, rad | hand mean / p50 / p90, cm | grasp angle mean / p50 / p90, deg | joints 1-7, rad |\n|---|---|---|---|---|---|"
+        "| operator | samples | arm mean, rad | hand mean / p50 / p90, cm | targets' spread, cm | share explained | grasp angle mean / p50 / p90, deg | joints 1-7, rad |\n|---|---|---|---|---|---|---|---|"
     );
     for o in &m.per_operator {
         let j: Vec<String> = o
