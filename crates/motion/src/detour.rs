@@ -32,6 +32,10 @@ pub const DETOUR_WHAT: &str = "a detour (missing the end on purpose)";
 /// How far short of the end a miss stops: a uniform share of the way there (from, to).
 const SHORT_OF_END: (f64, f64) = (0.1, 0.5);
 
+/// How far past the end a miss past it stops ([`Detours::with_past_share`]): a uniform
+/// share of the way there, beyond it (from, to).
+const PAST_END: (f64, f64) = (0.1, 0.4);
+
 /// A detour stays this far inside each joint's limits (rad), so that it is never refused.
 const LIMIT_MARGIN_RAD: f64 = 0.05;
 
@@ -44,6 +48,9 @@ pub enum DetourError {
     /// The share is not a probability.
     #[error("detour share {0} is not within 0..=1")]
     Share(f64),
+    /// The share past the end is not a probability.
+    #[error("the share of detours past the end {0} is not within 0..=1")]
+    PastShare(f64),
 }
 
 /// A policy whose plans, now and then, miss their end once before reaching it.
@@ -51,6 +58,8 @@ pub struct Detours<P> {
     inner: P,
     amplitude_rad: f64,
     share: f64,
+    /// Of the detours, the share that stop past the end instead of short of it.
+    past_share: f64,
     limits: JointLimits,
     rng: ChaCha8Rng,
 }
@@ -75,19 +84,44 @@ impl<P: Policy> Detours<P> {
             inner,
             amplitude_rad,
             share,
+            past_share: 0.0,
             limits,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xde70_0a5e_ed00_0001),
         })
     }
 
+    /// These detours with `share` of them stopping past the end (10 to 40 % of the way
+    /// beyond it, then the same offsets) instead of short of it. Why: a learned arm that
+    /// answers from where its own arm is going creeps on past an object it did not place
+    /// (README, "Where the objects are"), and the demonstrations that stop short never
+    /// show an arm past its end with the way back as its label. The way to a stop past
+    /// the end may cross the approach region, which ends the operator there (its frames
+    /// then labelled with where it entered the region, within the region's few cm).
+    pub fn with_past_share(self, share: f64) -> Result<Self, DetourError> {
+        if !(share.is_finite() && (0.0..=1.0).contains(&share)) {
+            return Err(DetourError::PastShare(share));
+        }
+        Ok(Self {
+            past_share: share,
+            ..self
+        })
+    }
+
     /// A stop short of `end` on the way from `from` (a uniform share of the way), each arm
     /// joint then offset by a uniform draw within the amplitude, kept inside the limits; the
-    /// fingers as at the end. Short of the end rather than around it, because a way to a
-    /// point beyond the approach's end crosses the approach region, which ends the operator
-    /// there (and because a learned arm comes to rest short of where it should go).
+    /// fingers as at the end. Short of the end by default, because a way to a point beyond
+    /// the approach's end may cross the approach region, which ends the operator there (and
+    /// because a learned arm comes to rest short of where it should go); past it on
+    /// [`Detours::with_past_share`]'s share.
     fn miss(&mut self, from: &[f64; 9], end: &[f64; 9]) -> [f64; 9] {
         let mut q = *end;
-        let short = self.rng.random_range(SHORT_OF_END.0..=SHORT_OF_END.1);
+        // Drawn only when asked for, so that detours without it repeat those of before.
+        let past = self.past_share > 0.0 && self.rng.random_bool(self.past_share);
+        let short = if past {
+            -self.rng.random_range(PAST_END.0..=PAST_END.1)
+        } else {
+            self.rng.random_range(SHORT_OF_END.0..=SHORT_OF_END.1)
+        };
         for (i, qi) in q.iter_mut().enumerate().take(7) {
             let offset =
                 self.rng.random_range(-1.0..=1.0) * self.amplitude_rad - short * (end[i] - from[i]);
@@ -242,6 +276,52 @@ mod tests {
         let spread =
             shares.iter().cloned().fold(0.0, f64::max) - shares.iter().cloned().fold(1.0, f64::min);
         assert!(spread > 0.2, "the stops spread: {spread}");
+    }
+
+    #[test]
+    fn a_detour_past_the_end_stops_beyond_it_as_often_as_asked() {
+        let mut from = END;
+        from[0] = -1.0;
+        let mut d = Detours::new(Fixed, 0.0, 1.0, limits(), 4)
+            .unwrap()
+            .with_past_share(0.5)
+            .unwrap();
+        let shares: Vec<f64> = (0..200)
+            .map(|_| {
+                let miss = plan_from(&mut d, "approach-obj", true, from)[0].joints;
+                (END[0] - miss[0]) / (END[0] - from[0])
+            })
+            .collect();
+        let past: Vec<f64> = shares.iter().copied().filter(|s| *s < 0.0).collect();
+        for s in &shares {
+            assert!(
+                (-0.4 - 1e-12..=-0.1 + 1e-12).contains(s)
+                    || (0.1 - 1e-12..=0.5 + 1e-12).contains(s),
+                "{s} of the way short"
+            );
+        }
+        assert!(
+            (70..130).contains(&past.len()),
+            "{} of 200 past at 0.5",
+            past.len()
+        );
+        // Without it, the detours of before, draw for draw.
+        let plain = |past: Option<f64>| {
+            let d = Detours::new(Fixed, 0.2, 1.0, limits(), 9).unwrap();
+            let mut d = match past {
+                Some(p) => d.with_past_share(p).unwrap(),
+                None => d,
+            };
+            plan_from(&mut d, "approach-obj", true, from)[0].joints
+        };
+        assert_eq!(plain(None), plain(Some(0.0)));
+        assert_eq!(
+            Detours::new(Fixed, 0.1, 1.0, limits(), 0)
+                .unwrap()
+                .with_past_share(-0.1)
+                .err(),
+            Some(DetourError::PastShare(-0.1))
+        );
     }
 
     #[test]

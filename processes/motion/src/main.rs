@@ -79,6 +79,11 @@ struct Cli {
     /// With --detour-rad: the share of the approaches that detour.
     #[arg(long, default_value_t = 0.5, requires = "detour_rad")]
     detour_share: f64,
+    /// With --detour-rad: the share of the detours that stop 10 to 40 % of the way past
+    /// the approach's end instead of short of it (the arm past its end, the way back as
+    /// its label).
+    #[arg(long, default_value_t = 0.0, requires = "detour_rad")]
+    detour_past_share: f64,
     /// With --detour-rad: the detours' seed (`scripts/collect --role` can pass `{seed}`, the
     /// scene's).
     #[arg(long, default_value_t = 0, requires = "detour_rad")]
@@ -152,6 +157,7 @@ fn run(cli: &Cli) -> Result<()> {
                     None => Box::new(expert),
                     Some(rad) => Box::new(
                         Detours::new(expert, rad, cli.detour_share, limits, cli.detour_seed)
+                            .and_then(|d| d.with_past_share(cli.detour_past_share))
                             .map_err(|e| dpdl_rt::Refused::new(format!("--detour-rad: {e}")))?,
                     ),
                 }
