@@ -894,6 +894,21 @@ fn a_tiny_residual_single_model_learns_the_joints_from_the_goal_alone() {
     assert!(q.iter().all(|v| v.is_finite()), "{q:?}");
 }
 
+/// 6 synthetic episodes in `tmp(name)` and their cache with two pose entries: where the
+/// square is (`square.x`) and its first label (`square.left`), on every frame but each
+/// episode's first (left NaN: no truth there).
+fn square_pose_cache(name: &str) -> (PathBuf, Cache) {
+    let (dir, files) = data(name, 6);
+    let names = ["square.x".to_string(), "square.left".to_string()];
+    let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
+        let t = s.frames.last()?.header.header.sim_time_ns;
+        (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
+    };
+    build_cache_with_poses(&files, &dir, (&names, &poser));
+    let c = Cache::open(dir.join("cache")).unwrap();
+    (dir, c)
+}
+
 /// The synthetic square's left edge as a share of the width, read off the frame.
 fn square_share(s: &dpdl_dataset::Sample<'_>) -> Option<f32> {
     let f = s.frames.last()?;
@@ -930,14 +945,7 @@ fn a_low_level_given_a_pose_head_answers_as_before_and_learns_where_the_square_i
     }
     // Trained on where the square is (the first pose entry; the frames without one are
     // masked out), its pose term falls and its joints are still learned.
-    let (dir, files) = data("pose-aux", 6);
-    let names = ["square.x".to_string(), "square.left".to_string()];
-    let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
-        let t = s.frames.last()?.header.header.sim_time_ns;
-        (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
-    };
-    build_cache_with_poses(&files, &dir, (&names, &poser));
-    let c = Cache::open(dir.join("cache")).unwrap();
+    let (dir, c) = square_pose_cache("pose-aux");
     let aux = |weight, epochs| TrainOptions {
         architecture: with_pose.clone(),
         pose_aux: weight,
@@ -981,16 +989,8 @@ fn a_low_level_given_a_pose_head_answers_as_before_and_learns_where_the_square_i
 
 #[test]
 fn a_tiny_pose_model_learns_where_the_square_is_and_whether_it_is_left() {
-    let (dir, files) = data("pose", 6);
-    let names = ["square.x".to_string(), "square.left".to_string()];
-    // The pose of every frame but each episode's first (left NaN: no truth there).
-    let poser = |s: &dpdl_dataset::Sample<'_>, labels: &[bool]| {
-        let t = s.frames.last()?.header.header.sim_time_ns;
-        (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
-    };
-    build_cache_with_poses(&files, &dir, (&names, &poser));
-    let c = Cache::open(dir.join("cache")).unwrap();
-    assert_eq!(c.header.pose, names);
+    let (dir, c) = square_pose_cache("pose");
+    assert_eq!(c.header.pose, ["square.x", "square.left"]);
     let first = c.frame(0);
     assert!(first.pose.iter().all(|x| x.is_nan()), "no pose at t = 0");
     let samples = train::samples_of(&c, &[0], dpdl_vtcn::ModelKind::Pose);
