@@ -1537,3 +1537,34 @@ pub fn plot_curves(history: &[EpochRecord], path: &Path) -> Result<(), VtcnError
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(said_x: f64, truth_x: f64) -> HandSample {
+        HandSample {
+            said_m: [said_x, 0.0, 0.5],
+            truth_m: [truth_x, 0.0, 0.5],
+            angle_deg: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_share_followed_is_one_for_exact_answers_and_zero_for_the_targets_mean() {
+        // Two targets 0.2 m apart: they spread 0.1 m about their mean.
+        let exact = HandError::of(&[at(0.0, 0.0), at(0.2, 0.2)]).unwrap();
+        assert!((exact.target_spread_m - 0.1).abs() < 1e-12);
+        assert!((exact.explained.unwrap() - 1.0).abs() < 1e-12);
+        // Always the mean hand: no better than not looking.
+        let mean = HandError::of(&[at(0.1, 0.0), at(0.1, 0.2)]).unwrap();
+        assert!(mean.explained.unwrap().abs() < 1e-12);
+        assert!((mean.mean_m - 0.1).abs() < 1e-12);
+        // Half the way from the mean to each target: three quarters of the spread.
+        let half = HandError::of(&[at(0.05, 0.0), at(0.15, 0.2)]).unwrap();
+        assert!((half.explained.unwrap() - 0.75).abs() < 1e-12);
+        // One target (one scene): nothing to explain.
+        assert_eq!(HandError::of(&[at(0.3, 0.0)]).unwrap().explained, None);
+        assert_eq!(HandError::of(&[]), None);
+    }
+}
