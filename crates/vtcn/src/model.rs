@@ -244,7 +244,8 @@ impl VtcnConfig {
 
     /// Whether `target` is this shape with one addition that a trained network of this
     /// shape can be given with its weights kept ([`Vtcn::widened_to`]): the symmetric
-    /// wrist, the hold gate, or keypoints or the pose head where it had none.
+    /// wrist, the hold gate, or keypoints or the pose head where it had none; or the same
+    /// network on one frame instead of several ([`Vtcn::on_one_frame`]).
     pub fn widens_to(&self, target: &VtcnConfig) -> bool {
         let with = |c: VtcnConfig| *target == c && c != *self;
         with(VtcnConfig {
@@ -261,6 +262,11 @@ impl VtcnConfig {
             || (self.pose_aux == 0
                 && with(VtcnConfig {
                     pose_aux: target.pose_aux,
+                    ..self.clone()
+                }))
+            || (self.history > 1
+                && with(VtcnConfig {
+                    history: 1,
                     ..self.clone()
                 }))
     }
@@ -698,6 +704,35 @@ impl Vtcn {
         })
     }
 
+    /// This network on the newest frame alone (`history` 1): the temporal layer's kernel
+    /// the sum of its slices, so that it answers a still scene (every frame of the history
+    /// alike) exactly as before. Why: over several frames a low level sees where its own
+    /// arm is going, and the demonstrations make that a good answer (the arm goes straight
+    /// to its end); in closed loop the answer ran a little ahead of the arm and the arm
+    /// crept after it (README, "Where the objects are"). One frame shows no motion. `None`
+    /// if it has one frame already.
+    pub fn on_one_frame(self) -> Option<Self> {
+        if self.config.history == 1 {
+            return None;
+        }
+        let config = VtcnConfig {
+            history: 1,
+            ..self.config.clone()
+        };
+        let weight = self.temporal.weight.val();
+        let [out, input, kernel] = weight.dims();
+        let summed = weight.sum_dim(2).reshape([out, input, 1]);
+        debug_assert!(kernel > 1);
+        let mut temporal = self.temporal;
+        temporal.weight = Param::from_tensor(summed);
+        temporal.kernel_size = 1;
+        Some(Self {
+            temporal,
+            config,
+            ..self
+        })
+    }
+
     /// This network grown to `target` ([`VtcnConfig::widens_to`]), its weights kept;
     /// `None` if `target` is not such a shape.
     pub fn widened_to(self, target: &VtcnConfig) -> Option<Self> {
@@ -705,7 +740,9 @@ impl Vtcn {
         if !c.widens_to(target) {
             return None;
         }
-        if target.keypoints != c.keypoints {
+        if target.history != c.history {
+            self.on_one_frame()
+        } else if target.keypoints != c.keypoints {
             self.with_keypoints(target.keypoints)
         } else if target.pose_aux != c.pose_aux {
             self.with_pose_aux(target.pose_aux)

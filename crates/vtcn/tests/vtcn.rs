@@ -690,6 +690,35 @@ fn a_low_level_given_keypoints_answers_as_before_and_learns() {
     assert_the_joint_loss_halves("motion-keypoints", with_keypoints);
 }
 
+#[test]
+fn a_low_level_on_one_frame_answers_a_still_scene_as_before_and_learns() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let one = VtcnConfig {
+        history: 1,
+        ..arch.clone()
+    };
+    assert!(arch.widens_to(&one) && !one.widens_to(&arch));
+    let net = Vtcn::new(&arch, &device);
+    let narrow = reloaded(&net, "one-frame")
+        .widened_to(&one)
+        .expect("a low level of three frames goes to one");
+    assert_eq!(narrow.config(), &one);
+    assert!(
+        reloaded(&narrow, "one-frame-again")
+            .on_one_frame()
+            .is_none()
+    );
+    // The frames shown are one image with the arm still: the sum of the kernel's slices
+    // on one frame is the kernel on three alike.
+    for (qa, qb) in answers_side_by_side(net, narrow, &[0.3; 9]) {
+        for j in 0..9 {
+            assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
+        }
+    }
+    assert_the_joint_loss_halves("motion-one-frame", one);
+}
+
 /// What two low levels answer for operator 1 on the same four synthetic frames (one
 /// image, the arm at `joints`), side by side.
 fn answers_side_by_side(a: Vtcn, b: Vtcn, joints: &[f64; 9]) -> Vec<([f64; 9], [f64; 9])> {

@@ -162,6 +162,11 @@ pub struct TrainArgs {
     /// Size of the Gaussian latent (default: the shipped 64; 16 with --quick).
     #[arg(long)]
     pub latent: Option<usize>,
+    /// Frames in the input, 0.2 s apart (default: the paper's 3). With --init of a model
+    /// of several, `--history 1` keeps its weights, the temporal kernel summed (the
+    /// network answers a still scene as before and sees no motion).
+    #[arg(long)]
+    pub history: Option<usize>,
     /// Cap of the weight on a fact's positive frames (1: unweighted).
     #[arg(long, default_value_t = 8.0)]
     pub pos_weight_max: f64,

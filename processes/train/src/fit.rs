@@ -52,6 +52,9 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     if let Some(latent) = a.latent {
         architecture.latent = latent;
     }
+    if let Some(history) = a.history {
+        architecture.history = history;
+    }
     let mut task_goals = train::TaskGoals::new();
     match kind {
         ModelKind::Perception => {}
@@ -199,9 +202,10 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         .as_ref()
         .is_some_and(|c| c.len() != 5 || c.contains(&0))
         || a.latent == Some(0)
+        || a.history == Some(0)
     {
         return Err(Refused::new(
-            "--channels takes five widths and --latent one size, each at least 1",
+            "--channels takes five widths and --latent and --history one size, each at least 1",
         )
         .into());
     }
@@ -241,7 +245,7 @@ pub fn fine_tune_from(
                     .with_context(|| format!("loading --init {}", dir.display()))?;
                 let net = net
                     .widened_to(architecture)
-                    .context("adding the wrist's pair, the hold gate or the keypoints")?;
+                    .context("adding the wrist's pair, the hold gate, the keypoints or the pose head, or going to one frame")?;
                 dpdl_vtcn::save_weights(&net, &copy)
                     .with_context(|| format!("writing {}", copy.display()))?;
             } else if !(a.resume && copy.exists()) {

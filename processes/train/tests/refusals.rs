@@ -33,13 +33,20 @@ fn impossible_numbers_and_an_empty_data_directory_are_refused() {
         ),
         (
             vec!["--channels", "8,0,16,16,16"],
-            "--channels takes five widths and --latent one size, each at least 1",
+            "--channels takes five widths and --latent and --history one size, each at least 1",
         ),
         (
             vec!["--channels", "8,8,16,16"],
             "--channels takes five widths",
         ),
-        (vec!["--latent", "0"], "--latent one size, each at least 1"),
+        (
+            vec!["--latent", "0"],
+            "--latent and --history one size, each at least 1",
+        ),
+        (
+            vec!["--history", "0"],
+            "--latent and --history one size, each at least 1",
+        ),
         (vec!["--hand-loss=-1"], "--hand-loss at least 0"),
         (
             vec!["--hand-loss", "1", "--hand-lever-m", "2"],
