@@ -97,6 +97,8 @@ impl<P: Policy> Detours<P> {
     /// show an arm past its end with the way back as its label. The way to a stop past
     /// the end may cross the approach region, which ends the operator there (its frames
     /// then labelled with where it entered the region, within the region's few cm).
+    /// Measured (q1, README): a low level trained with them crept further, to the joint
+    /// limits.
     pub fn with_past_share(self, share: f64) -> Result<Self, DetourError> {
         if !(share.is_finite() && (0.0..=1.0).contains(&share)) {
             return Err(DetourError::PastShare(share));

@@ -154,8 +154,10 @@ pub struct VtcnConfig {
     /// beside the joints and never read at run time. Why: the low level's moves to an
     /// object follow half of where the objects stand (README, "Where the objects are"),
     /// and the joints' loss says where an object is only through the arm's redundancy; a
-    /// loss on the object's pose itself makes the layer the joints are read from carry
-    /// it. 0: none (every model before it).
+    /// loss on the object's pose itself asks the layer the joints are read from to carry
+    /// it. Measured (p1, README): two epochs of it from a trained low level made every
+    /// operator worse and localized no better than the pose estimator. 0: none (every
+    /// model before it).
     #[serde(default)]
     pub pose_aux: usize,
 }
@@ -709,8 +711,9 @@ impl Vtcn {
     /// alike) exactly as before. Why: over several frames a low level sees where its own
     /// arm is going, and the demonstrations make that a good answer (the arm goes straight
     /// to its end); in closed loop the answer ran a little ahead of the arm and the arm
-    /// crept after it (README, "Where the objects are"). One frame shows no motion. `None`
-    /// if it has one frame already.
+    /// crept after it (README, "Where the objects are"). One frame shows no motion
+    /// (measured, f1: the creep stopped, the arm came to rest short of the object
+    /// instead). `None` if it has one frame already.
     pub fn on_one_frame(self) -> Option<Self> {
         if self.config.history == 1 {
             return None;
@@ -720,9 +723,8 @@ impl Vtcn {
             ..self.config.clone()
         };
         let weight = self.temporal.weight.val();
-        let [out, input, kernel] = weight.dims();
+        let [out, input, _] = weight.dims();
         let summed = weight.sum_dim(2).reshape([out, input, 1]);
-        debug_assert!(kernel > 1);
         let mut temporal = self.temporal;
         temporal.weight = Param::from_tensor(summed);
         temporal.kernel_size = 1;
@@ -862,7 +864,13 @@ impl Vtcn {
     /// The output head on a latent sample `[B, latent]`: predicate logits `[B, facts]`,
     /// or for the low level the scaled joints `[B, 9]`.
     pub fn predicate_logits(&self, z: Tensor<2>) -> Tensor<2> {
-        self.pred_out.forward(relu(self.pred_hidden.forward(z)))
+        self.pred_out.forward(self.head_hidden(z))
+    }
+
+    /// The output head's hidden layer on a latent sample (read by the head and by the
+    /// auxiliary pose head).
+    fn head_hidden(&self, z: Tensor<2>) -> Tensor<2> {
+        relu(self.pred_hidden.forward(z))
     }
 
     /// Depth and segmentation logits at `target_px` from a latent sample.
@@ -892,7 +900,7 @@ impl Vtcn {
         let b = bh / self.config.history;
         let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]), condition);
         let z = mean.clone() + (log_var.clone() * 0.5).exp() * noise;
-        let hidden = relu(self.pred_hidden.forward(z.clone()));
+        let hidden = self.head_hidden(z.clone());
         let logits = self.pred_out.forward(hidden.clone());
         let pose_aux = self.pose_aux.as_ref().map(|head| head.forward(hidden));
         let (depth_logits, seg_logits) = self.decode(z);
