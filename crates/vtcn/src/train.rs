@@ -159,6 +159,10 @@ pub struct Loss {
     /// lever, [`HandLoss::lever_m`]), m² ([`TrainOptions::hand_loss`]; 0 without it).
     #[serde(default)]
     pub hand: f64,
+    /// The low level's auxiliary pose head's MSE over the entries the frames have
+    /// ([`VtcnConfig::pose_aux`]; 0 without one).
+    #[serde(default)]
+    pub pose_aux: f64,
 }
 
 impl Loss {
@@ -171,6 +175,7 @@ impl Loss {
         self.joints += o.joints * w;
         self.pose += o.pose * w;
         self.hand += o.hand * w;
+        self.pose_aux += o.pose_aux * w;
     }
 }
 
@@ -254,13 +259,14 @@ impl HandError {
             .map(|e| distance_m(&e.truth_m, &mean).powi(2))
             .sum::<f64>()
             / n;
-        let error_sq = errors.iter().map(|e| e.distance_m().powi(2)).sum::<f64>() / n;
+        let distances: Vec<f64> = errors.iter().map(HandSample::distance_m).collect();
+        let error_sq = distances.iter().map(|d| d * d).sum::<f64>() / n;
         let stats = |mut v: Vec<f64>| {
             v.sort_by(f64::total_cmp);
             let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
             (v.iter().sum::<f64>() / v.len() as f64, at(0.5), at(0.9))
         };
-        let (mean_m, p50_m, p90_m) = stats(errors.iter().map(HandSample::distance_m).collect());
+        let (mean_m, p50_m, p90_m) = stats(distances);
         let (angle_mean_deg, angle_p50_deg, angle_p90_deg) =
             stats(errors.iter().map(|e| e.angle_deg).collect());
         Some(Self {
@@ -498,7 +504,7 @@ fn make_batch(
     let pose = arch.kind == ModelKind::Pose;
     let mut pose_raw = Vec::new();
     let aux = if motion { arch.pose_aux } else { 0 };
-    let (mut aux_values, mut aux_mask, mut aux_raw) = (Vec::new(), Vec::new(), Vec::new());
+    let mut aux_raw = Vec::new();
     for (n, &(e, i)) in items.iter().enumerate() {
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
@@ -519,12 +525,7 @@ fn make_batch(
         }
         if aux > 0 {
             // `train` checked that the cache has this many entries.
-            for k in 0..aux {
-                let x = v.pose.get(k).copied().unwrap_or(f32::NAN);
-                aux_values.push(if x.is_finite() { x } else { 0.0 });
-                aux_mask.push(x.is_finite() as u8 as f32);
-                aux_raw.push(x);
-            }
+            aux_raw.extend((0..aux).map(|k| v.pose.get(k).copied().unwrap_or(f32::NAN)));
         }
         // Only samples with a target are given to the low level (`samples_of`).
         let (op, q) = v.target.unwrap_or((0, v.joints));
@@ -588,9 +589,12 @@ fn make_batch(
         }),
         target_raw,
         pose_aux: (aux > 0).then(|| {
+            let known = |x: &f32| x.is_finite();
+            let values = aux_raw.iter().map(|x| if known(x) { *x } else { 0.0 });
+            let mask = aux_raw.iter().map(|x| known(x) as u8 as f32);
             (
-                Tensor::from_data(TensorData::new(aux_values, [b, aux]), device),
-                Tensor::from_data(TensorData::new(aux_mask, [b, aux]), device),
+                Tensor::from_data(TensorData::new(values.collect(), [b, aux]), device),
+                Tensor::from_data(TensorData::new(mask.collect(), [b, aux]), device),
             )
         }),
         aux_raw,
@@ -626,14 +630,13 @@ fn loss(
     let device = x.device();
     let zero = || Tensor::<1>::zeros([1], &device);
     let mut hand = zero();
-    // The auxiliary pose head's MSE over the entries the frames have (reported as the
-    // pose term: a joint-predicting model has no other).
+    // The auxiliary pose head's MSE over the entries the frames have.
     let aux = match (&out.pose_aux, &batch.pose_aux) {
         (Some(said), Some((truth, mask))) => {
             let known = mask.clone().sum().clamp_min(1.0);
-            Some(((said.clone() - truth.clone()).square() * mask.clone()).sum() / known)
+            ((said.clone() - truth.clone()).square() * mask.clone()).sum() / known
         }
-        _ => None,
+        _ => zero(),
     };
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
@@ -678,7 +681,7 @@ fn loss(
                 hand = weighed(squared).mean();
             }
             let squared = weighed((answer - q.clone()).square());
-            (zero(), squared.mean(), aux.clone().unwrap_or_else(zero))
+            (zero(), squared.mean(), zero())
         }
         // The pose estimator: MSE on the regressed entries, cross-entropy on the
         // detections (the last `pose_binary`).
@@ -720,13 +723,9 @@ fn loss(
         + seg.clone() * LAMBDA_SEG
         + pred.clone() * LAMBDA_PRED
         + joints.clone() * LAMBDA_JOINTS
-        + if batch.pose.is_some() {
-            pose.clone() * LAMBDA_POSE
-        } else {
-            zero()
-        }
+        + pose.clone() * LAMBDA_POSE
         + hand.clone() * hand_loss.map_or(0.0, |h| h.weight_per_m2 as f32)
-        + aux.map_or_else(zero, |a| a * pose_aux_weight)
+        + aux.clone() * pose_aux_weight
         + kl.clone() * LAMBDA_KL;
     let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let terms = Loss {
@@ -738,6 +737,7 @@ fn loss(
         joints: scalar(&joints),
         pose: scalar(&pose),
         hand: scalar(&hand),
+        pose_aux: scalar(&aux),
     };
     let answers = if batch.targets.is_some() || batch.pose.is_some() {
         x

@@ -983,10 +983,10 @@ fn a_low_level_given_a_pose_head_answers_as_before_and_learns_where_the_square_i
     let state = train::train(&c, &dir.join("run"), &aux(10.0, 30), false, &mut |_| {}).unwrap();
     let (first, last) = (&state.history[0].train, &state.history[29].train);
     assert!(
-        first.pose > 0.0 && last.pose < 0.5 * first.pose,
+        first.pose_aux > 0.0 && last.pose_aux < 0.5 * first.pose_aux,
         "pose term {} -> {}",
-        first.pose,
-        last.pose
+        first.pose_aux,
+        last.pose_aux
     );
     assert!(
         last.joints < 0.5 * first.joints,

@@ -319,8 +319,8 @@ impl TrainProgress {
                     if loss.hand > 0.0 {
                         m += &format!(" hand {:.4} m²", loss.hand);
                     }
-                    if loss.pose > 0.0 {
-                        m += &format!(" pose {:.4}", loss.pose);
+                    if loss.pose_aux > 0.0 {
+                        m += &format!(" pose {:.4}", loss.pose_aux);
                     }
                     m
                 } else if loss.pose > 0.0 {
@@ -349,8 +349,8 @@ impl TrainProgress {
                     let ops: Vec<String> = (m.per_operator.iter())
                         .map(|o| format!("{} {:.3}", o.operator, o.arm_mean_abs_rad))
                         .collect();
-                    let pose = if r.validation.loss.pose > 0.0 {
-                        format!(", auxiliary pose {:.4}", r.validation.loss.pose)
+                    let pose = if r.validation.loss.pose_aux > 0.0 {
+                        format!(", auxiliary pose {:.4}", r.validation.loss.pose_aux)
                     } else {
                         String::new()
                     };
