@@ -13,7 +13,7 @@
 //! and in frame order, so a sample's history is the records before it.
 
 use crate::VtcnError;
-use crate::frame::{depth_target, resample_rgb, seg_target};
+use crate::frame::{Crop, depth_target, resample_rgb, seg_target};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -93,6 +93,9 @@ pub struct CacheHeader {
     /// Input side, px, and the depth/segmentation targets' side.
     pub input_px: usize,
     pub target_px: usize,
+    /// The part of each image resampled ([`Crop`]; caches before it: the whole image).
+    #[serde(default)]
+    pub crop: Crop,
     /// Ground facts in wire order (every episode's table must be this one).
     pub facts: Vec<String>,
     /// Ground operators in wire order (likewise).
@@ -251,8 +254,7 @@ impl Cache {
 pub fn build(
     episodes: &[(PathBuf, usize)],
     out: impl AsRef<Path>,
-    input_px: usize,
-    target_px: usize,
+    (input_px, target_px, crop): (usize, usize, Crop),
     (labels_from, labeler): (&str, Labeler),
     (pose_names, poser): (&[String], PoseLabeler),
     (targets_from, targeter): (&str, Targeter),
@@ -266,6 +268,7 @@ pub fn build(
         version: CACHE_VERSION,
         input_px,
         target_px,
+        crop,
         facts: Vec::new(),
         operators: Vec::new(),
         labels: labels_from.to_string(),
@@ -328,7 +331,7 @@ pub fn build(
                 (Some(_), None) => times.len() - 1,
                 (Some(_), Some(end)) => times.partition_point(|&t| t <= end).max(1) - 1,
             };
-            let mut rec = record(s, labels, input_px, target_px, target_record)?;
+            let mut rec = record(s, labels, (input_px, target_px, crop), target_record)?;
             let pose = poser(s, labels).filter(|p| p.len() == pose_names.len());
             match pose {
                 Some(p) => p.iter().for_each(|x| rec.extend(x.to_le_bytes())),
@@ -370,14 +373,13 @@ pub fn build(
 pub fn record(
     s: &dpdl_dataset::Sample<'_>,
     labels: &[bool],
-    input_px: usize,
-    target_px: usize,
+    (input_px, target_px, crop): (usize, usize, Crop),
     target_record: usize,
 ) -> Result<Vec<u8>, VtcnError> {
     let f = s.frames[s.frames.len() - 1];
     let (w, h) = (f.header.width as usize, f.header.height as usize);
     let stride = (f.header.row_stride_bytes as usize).max(3 * w);
-    let mut rec = resample_rgb(&f.rgb, w, h, stride, input_px);
+    let mut rec = resample_rgb(&f.rgb, w, h, stride, &crop, input_px);
     let depth_m: Vec<f32> = f
         .depth
         .as_deref()
@@ -385,8 +387,14 @@ pub fn record(
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect();
-    rec.extend(depth_target(&depth_m, w, h, target_px));
-    rec.extend(seg_target(f.seg.as_deref().unwrap_or(&[]), w, h, target_px));
+    rec.extend(depth_target(&depth_m, w, h, &crop, target_px));
+    rec.extend(seg_target(
+        f.seg.as_deref().unwrap_or(&[]),
+        w,
+        h,
+        &crop,
+        target_px,
+    ));
     let joints = s.joints[s.joints.len() - 1];
     for q in joints {
         rec.extend((q as f32).to_le_bytes());

@@ -16,31 +16,115 @@ pub const SEG_CLASSES: usize = SEG_IDS.len() + 1;
 /// finger joints metres (0-0.04), so the fingers are scaled to the arm's range.
 pub const JOINT_SCALE: [f32; 9] = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 25.0, 25.0];
 
-/// Source pixel span `[x0, x1)` (fractional) covered by output pixel `i` of `n_out`.
-fn span(i: usize, n_in: usize, n_out: usize) -> (f32, f32) {
-    let s = n_in as f32 / n_out as f32;
-    (i as f32 * s, (i + 1) as f32 * s)
+/// The part of the camera image the network sees, as fractions of the image's width
+/// (`left`, `right`) and height (`top`, `bottom`); resampled to the square input like the
+/// whole image is. Why: at 96 px the whole 256 px image gives an object of the counter
+/// 4-8 px and a centimetre a third of a pixel, and the low level must put the hand within
+/// about 3 cm of it (README, "A closer look"). The default is the whole image (every model
+/// and cache before it).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Crop {
+    pub left: f32,
+    pub top: f32,
+    pub right: f32,
+    pub bottom: f32,
 }
 
-/// Area-average resampling of an interleaved RGB8 image (rows `stride` bytes apart) to
-/// `out x out` RGB8, channel-major (`[c][y][x]`): exact box filtering (fractional edge
-/// weights), so any input size maps to any output. The cache stores exactly these bytes and
+/// [`Crop::parse`] and [`Crop::check`] admit finite values only, so equality is total.
+impl Eq for Crop {}
+
+impl Default for Crop {
+    fn default() -> Self {
+        Self::WHOLE
+    }
+}
+
+impl Crop {
+    /// The whole image.
+    pub const WHOLE: Crop = Crop {
+        left: 0.0,
+        top: 0.0,
+        right: 1.0,
+        bottom: 1.0,
+    };
+
+    /// `left,top,right,bottom` (fractions of the image), checked.
+    pub fn parse(text: &str) -> Result<Crop, String> {
+        let v: Vec<f32> = text
+            .split(',')
+            .map(|t| t.trim().parse::<f32>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("crop {text:?}: {e}"))?;
+        let [left, top, right, bottom] = v[..] else {
+            return Err(format!(
+                "crop {text:?}: four fractions left,top,right,bottom"
+            ));
+        };
+        let crop = Crop {
+            left,
+            top,
+            right,
+            bottom,
+        };
+        crop.check()?;
+        Ok(crop)
+    }
+
+    /// Within the image and not empty (every value finite).
+    pub fn check(&self) -> Result<(), String> {
+        let inside =
+            |a: f32, b: f32| a.is_finite() && b.is_finite() && 0.0 <= a && a < b && b <= 1.0;
+        if inside(self.left, self.right) && inside(self.top, self.bottom) {
+            Ok(())
+        } else {
+            Err(format!(
+                "crop {self:?}: needs 0 <= left < right <= 1 and 0 <= top < bottom <= 1"
+            ))
+        }
+    }
+
+    /// Whether this is the whole image.
+    pub fn is_whole(&self) -> bool {
+        *self == Self::WHOLE
+    }
+
+    /// The source pixels `[start, end)` of the crop along an axis of `n` pixels.
+    fn along(a: f32, b: f32, n: usize) -> (f32, f32) {
+        (a * n as f32, b * n as f32)
+    }
+}
+
+/// Source pixel span `[x0, x1)` (fractional) covered by output pixel `i` of `n_out` when
+/// the source `[start, end)` maps onto the output.
+fn span(i: usize, (start, end): (f32, f32), n_out: usize) -> (f32, f32) {
+    let s = (end - start) / n_out as f32;
+    (start + i as f32 * s, start + (i + 1) as f32 * s)
+}
+
+/// Area-average resampling of `crop` of an interleaved RGB8 image (rows `stride` bytes
+/// apart) to `out x out` RGB8, channel-major (`[c][y][x]`): exact box filtering
+/// (fractional edge weights), so any input size maps to any output. The cache stores exactly these bytes and
 /// a running backend computes the same ones.
 pub fn resample_rgb(
     pixels: &[u8],
     width: usize,
     height: usize,
     stride: usize,
+    crop: &Crop,
     out: usize,
 ) -> Vec<u8> {
     let mut dst = vec![0u8; 3 * out * out];
     if width == 0 || height == 0 || pixels.len() < stride * (height - 1) + 3 * width {
         return dst;
     }
+    let (along_x, along_y) = (
+        Crop::along(crop.left, crop.right, width),
+        Crop::along(crop.top, crop.bottom, height),
+    );
     for oy in 0..out {
-        let (y0, y1) = span(oy, height, out);
+        let (y0, y1) = span(oy, along_y, out);
         for ox in 0..out {
-            let (x0, x1) = span(ox, width, out);
+            let (x0, x1) = span(ox, along_x, out);
             let mut acc = [0f32; 3];
             let mut total = 0f32;
             let mut y = y0.floor() as usize;
@@ -67,20 +151,27 @@ pub fn resample_rgb(
     dst
 }
 
-/// Metric depth (f32 per pixel, row-major) to `out x out` in [0, 1] of [`DEPTH_MAX_M`],
+/// Metric depth (f32 per pixel, row-major) of `crop` to `out x out` in [0, 1] of [`DEPTH_MAX_M`],
 /// quantized to u8 for the cache: nearest sample at each output pixel's centre (averaging
 /// across an object's edge would invent depths that exist nowhere).
-pub fn depth_target(depth_m: &[f32], width: usize, height: usize, out: usize) -> Vec<u8> {
-    sample_nearest(width, height, out, |x, y| {
+pub fn depth_target(
+    depth_m: &[f32],
+    width: usize,
+    height: usize,
+    crop: &Crop,
+    out: usize,
+) -> Vec<u8> {
+    sample_nearest(width, height, crop, out, |x, y| {
         let d = depth_m.get(y * width + x).copied().unwrap_or(0.0);
         let d = if d.is_finite() { d } else { DEPTH_MAX_M };
         (d.clamp(0.0, DEPTH_MAX_M) / DEPTH_MAX_M * 255.0).round() as u8
     })
 }
 
-/// Segmentation ids to classes at `out x out` (nearest sample at each pixel's centre).
-pub fn seg_target(ids: &[u8], width: usize, height: usize, out: usize) -> Vec<u8> {
-    sample_nearest(width, height, out, |x, y| {
+/// Segmentation ids of `crop` to classes at `out x out` (nearest sample at each pixel's
+/// centre).
+pub fn seg_target(ids: &[u8], width: usize, height: usize, crop: &Crop, out: usize) -> Vec<u8> {
+    sample_nearest(width, height, crop, out, |x, y| {
         seg_class(ids.get(y * width + x).copied().unwrap_or(0))
     })
 }
@@ -96,6 +187,7 @@ pub fn seg_class(id: u8) -> u8 {
 fn sample_nearest(
     width: usize,
     height: usize,
+    crop: &Crop,
     out: usize,
     at: impl Fn(usize, usize) -> u8,
 ) -> Vec<u8> {
@@ -103,10 +195,18 @@ fn sample_nearest(
     if width == 0 || height == 0 {
         return dst;
     }
+    // The whole image computes exactly what it did before crops existed.
+    let centre = |i: usize, (start, end): (f32, f32), n: usize| {
+        ((start + (i as f32 + 0.5) * (end - start) / out as f32) as usize).min(n - 1)
+    };
+    let (along_x, along_y) = (
+        Crop::along(crop.left, crop.right, width),
+        Crop::along(crop.top, crop.bottom, height),
+    );
     for oy in 0..out {
-        let y = (((oy as f32 + 0.5) * height as f32 / out as f32) as usize).min(height - 1);
+        let y = centre(oy, along_y, height);
         for ox in 0..out {
-            let x = (((ox as f32 + 0.5) * width as f32 / out as f32) as usize).min(width - 1);
+            let x = centre(ox, along_x, width);
             dst[oy * out + ox] = at(x, y);
         }
     }
@@ -137,11 +237,11 @@ mod tests {
                 }
             }
         }
-        let out = resample_rgb(&px, 4, 2, 12, 2);
+        let out = resample_rgb(&px, 4, 2, 12, &Crop::WHOLE, 2);
         assert_eq!(&out[0..4], &[0, 255, 0, 255]);
         // A non-integer ratio (3 -> 2) weights the middle column half to each side.
         let px = [0u8, 0, 0, 255, 255, 255, 0, 0, 0];
-        let out = resample_rgb(&px, 3, 1, 9, 2);
+        let out = resample_rgb(&px, 3, 1, 9, &Crop::WHOLE, 2);
         assert_eq!(out[0], 85, "{out:?}");
     }
 
@@ -151,7 +251,51 @@ mod tests {
         assert_eq!(seg_class(1), 1);
         assert_eq!(seg_class(104), 7);
         assert_eq!(seg_class(57), 0);
-        let d = depth_target(&[0.0, DEPTH_MAX_M, f32::NAN, 10.0], 2, 2, 2);
+        let d = depth_target(&[0.0, DEPTH_MAX_M, f32::NAN, 10.0], 2, 2, &Crop::WHOLE, 2);
         assert_eq!(d, vec![0, 255, 255, 255]);
+    }
+
+    #[test]
+    fn a_crop_is_resampled_alone() {
+        // 4x4 image, pixel value = 10 * x + y on every channel; its right bottom quarter
+        // (x, y in 2..4) to 2x2 is exactly those four pixels, and to 1x1 their mean.
+        let mut px = vec![0u8; 4 * 4 * 3];
+        for y in 0..4 {
+            for x in 0..4 {
+                for c in 0..3 {
+                    px[y * 12 + 3 * x + c] = (10 * x + y) as u8;
+                }
+            }
+        }
+        let quarter = Crop::parse("0.5, 0.5, 1, 1").unwrap();
+        let out = resample_rgb(&px, 4, 4, 12, &quarter, 2);
+        assert_eq!(&out[0..4], &[22, 32, 23, 33]);
+        let out = resample_rgb(&px, 4, 4, 12, &quarter, 1);
+        assert_eq!(out[0], 28, "{out:?}");
+        let ids: Vec<u8> = (0..16).collect();
+        assert_eq!(seg_target(&ids, 4, 4, &quarter, 2), vec![0; 4]);
+        let classes: Vec<u8> = (0..16).map(|i| if i == 10 { 1 } else { 0 }).collect();
+        assert_eq!(seg_target(&classes, 4, 4, &quarter, 2), vec![1, 0, 0, 0]);
+        // The whole image samples as before the crop existed.
+        assert_eq!(
+            seg_target(&classes, 4, 4, &Crop::WHOLE, 2),
+            vec![0, 0, 0, 0]
+        );
+        assert_eq!(seg_target(&classes, 4, 4, &Crop::WHOLE, 4)[10], 1);
+    }
+
+    #[test]
+    fn crops_outside_the_image_or_empty_are_refused() {
+        for bad in [
+            "0,0,1",
+            "0,0,1,1.5",
+            "0.5,0,0.5,1",
+            "0,0.6,1,0.2",
+            "nan,0,1,1",
+            "a,0,1,1",
+        ] {
+            assert!(Crop::parse(bad).is_err(), "{bad}");
+        }
+        assert!(Crop::parse("0,0,1,1").unwrap().is_whole());
     }
 }

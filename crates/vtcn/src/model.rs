@@ -33,7 +33,7 @@ use burn::tensor::activation::{leaky_relu, relu, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::frame::{JOINT_SCALE, SEG_CLASSES};
+use crate::frame::{Crop, JOINT_SCALE, SEG_CLASSES};
 
 /// What a V-TCN predicts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -160,6 +160,12 @@ pub struct VtcnConfig {
     /// model before it).
     #[serde(default)]
     pub pose_aux: usize,
+    /// The part of the camera image resampled to the input ([`Crop`]; default the whole
+    /// image, every model before it). The cache is built with the same crop, and `--init`
+    /// may change it: the weights keep their shapes, and fine-tuning relearns what the
+    /// pixels now show.
+    #[serde(default)]
+    pub crop: Crop,
 }
 
 impl VtcnConfig {
@@ -183,6 +189,7 @@ impl VtcnConfig {
             wrist_symmetric: false,
             hold_gate: false,
             pose_aux: 0,
+            crop: Crop::WHOLE,
         }
     }
 
@@ -206,6 +213,7 @@ impl VtcnConfig {
             wrist_symmetric: false,
             hold_gate: false,
             pose_aux: 0,
+            crop: Crop::WHOLE,
         }
     }
 
@@ -271,6 +279,10 @@ impl VtcnConfig {
                     history: 1,
                     ..self.clone()
                 }))
+            || with(VtcnConfig {
+                crop: target.crop,
+                ..self.clone()
+            })
     }
 
     /// Width of the output head: the facts, the joints, or the pose vector.
@@ -367,6 +379,7 @@ impl VtcnConfig {
 
     /// Checks that the sizes fit together.
     pub fn validate(&self) -> Result<(), String> {
+        self.crop.check()?;
         if self.input_px < 32 || !self.input_px.is_multiple_of(32) {
             return Err(format!(
                 "input_px {} must be a multiple of 32",
@@ -742,7 +755,13 @@ impl Vtcn {
         if !c.widens_to(target) {
             return None;
         }
-        if target.history != c.history {
+        if target.crop != c.crop {
+            // Same weights, other pixels.
+            Some(Self {
+                config: target.clone(),
+                ..self
+            })
+        } else if target.history != c.history {
             self.on_one_frame()
         } else if target.keypoints != c.keypoints {
             self.with_keypoints(target.keypoints)

@@ -113,9 +113,10 @@ impl Predictor {
         {
             self.reset();
         }
-        let s = self.model.config().input_px;
-        let rgb: Vec<f32> = resample_rgb(frame.rgb, frame.width, frame.height, frame.stride, s)
-            .into_iter()
+        let (s, crop) = (self.model.config().input_px, self.model.config().crop);
+        let rgb: Vec<f32> =
+            (resample_rgb(frame.rgb, frame.width, frame.height, frame.stride, &crop, s)
+                .into_iter())
             .map(|v| v as f32 / 255.0)
             .collect();
         let rgb = Tensor::<4>::from_data(TensorData::new(rgb, [1, 3, s, s]), &self.device);
@@ -147,13 +148,13 @@ impl Predictor {
     /// The whole network on `history` frames at once (oldest first), without the kept
     /// encodings and without touching them: what a prediction costs with no cache.
     pub fn predict_cold(&self, frames: &[FrameIn]) -> Vec<f32> {
-        let s = self.model.config().input_px;
+        let (s, crop) = (self.model.config().input_px, self.model.config().crop);
         let h = frames.len();
         let mut rgb = Vec::with_capacity(h * 3 * s * s);
         let mut joints = Vec::with_capacity(h * 9);
         for f in frames {
             rgb.extend(
-                resample_rgb(f.rgb, f.width, f.height, f.stride, s)
+                resample_rgb(f.rgb, f.width, f.height, f.stride, &crop, s)
                     .into_iter()
                     .map(|v| v as f32 / 255.0),
             );

@@ -1247,12 +1247,17 @@ pub fn train(
             }
         }
     }
-    if arch.input_px != cache.header.input_px || arch.target_px() != cache.header.target_px {
+    if arch.input_px != cache.header.input_px
+        || arch.target_px() != cache.header.target_px
+        || arch.crop != cache.header.crop
+    {
         return Err(VtcnError::Model(format!(
-            "the cache holds {} px frames with {} px targets; the network wants {} and {}",
+            "the cache holds {} px frames of {:?} with {} px targets; the network wants {} of {:?} and {}",
             cache.header.input_px,
+            cache.header.crop,
             cache.header.target_px,
             arch.input_px,
+            arch.crop,
             arch.target_px()
         )));
     }

@@ -6,7 +6,7 @@
 use burn::tensor::{Tensor, TensorData};
 use dpdl_dataset::{Camera, Episode, EpisodeInfo, EpisodeWriter, ImageKind};
 use dpdl_vtcn::cache::{self, Cache};
-use dpdl_vtcn::frame::JOINT_SCALE;
+use dpdl_vtcn::frame::{Crop, JOINT_SCALE};
 use dpdl_vtcn::kinematics::{ArmChain, ChainStep};
 use dpdl_vtcn::train::{self, Event, HandLoss, TrainOptions};
 use dpdl_vtcn::{
@@ -134,21 +134,21 @@ fn data(name: &str, episodes: u64) -> (PathBuf, Vec<PathBuf>) {
 
 /// A 32 px cache of `files` (one group, their recorded labels) in `dir/cache`.
 fn build_cache(files: &[PathBuf], dir: &Path) -> cache::CacheHeader {
-    build_cache_with_poses(files, dir, (&[], &cache::no_poses))
+    build_cache_with_poses(files, dir, Crop::WHOLE, (&[], &cache::no_poses))
 }
 
-/// The same with the pose targets `poses` makes.
+/// The same of `crop` of each image, with the pose targets `poses` makes.
 fn build_cache_with_poses(
     files: &[PathBuf],
     dir: &Path,
+    crop: Crop,
     poses: (&[String], cache::PoseLabeler),
 ) -> cache::CacheHeader {
     let grouped: Vec<(PathBuf, usize)> = files.iter().map(|f| (f.clone(), 0)).collect();
     cache::build(
         &grouped,
         dir.join("cache"),
-        32,
-        16,
+        (32, 16, crop),
         ("recorded", &cache::recorded_labels),
         poses,
         (cache::REACHED, &cache::reached_targets),
@@ -193,7 +193,7 @@ fn the_cache_holds_what_the_episode_reader_gives() {
         assert_eq!(singles.len(), FRAMES as usize);
         for (i, s) in singles.iter().enumerate() {
             let v = c.frame(c.header.episodes[e].first + i);
-            let rec = cache::record(s, &s.labels, 32, 16, v.target_record).unwrap();
+            let rec = cache::record(s, &s.labels, (32, 16, Crop::WHOLE), v.target_record).unwrap();
             let mine = [v.rgb, v.depth, v.seg].concat();
             assert_eq!(&rec[..mine.len()], &mine[..], "episode {e} frame {i}");
             assert_eq!(
@@ -933,7 +933,7 @@ fn square_pose_cache(name: &str) -> (PathBuf, Cache) {
         let t = s.frames.last()?.header.header.sim_time_ns;
         (t > 0).then_some(vec![square_share(s)?, labels[0] as u8 as f32])
     };
-    build_cache_with_poses(&files, &dir, (&names, &poser));
+    build_cache_with_poses(&files, &dir, Crop::WHOLE, (&names, &poser));
     let c = Cache::open(dir.join("cache")).unwrap();
     (dir, c)
 }
@@ -1093,4 +1093,64 @@ fn reloaded(model: &Vtcn, name: &str) -> Vtcn {
     let mut again = Vtcn::new(model.config(), &dpdl_vtcn::device());
     load_weights(&mut again, &path).unwrap();
     again
+}
+
+#[test]
+fn a_low_level_given_a_crop_keeps_its_weights_and_sees_only_the_crop() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    let centre = Crop::parse("0.25,0.25,0.75,0.75").unwrap();
+    let cropped = VtcnConfig {
+        crop: centre,
+        ..arch.clone()
+    };
+    assert!(arch.widens_to(&cropped) && cropped.widens_to(&arch));
+    let net = Vtcn::new(&arch, &device);
+    let refocused = reloaded(&net, "crop")
+        .widened_to(&cropped)
+        .expect("any crop from any other");
+    assert_eq!(refocused.config(), &cropped);
+    // The frame's centre half, cut out as an image of its own, is what the cropped
+    // network sees of the whole frame (pixel for pixel: 32 px of a 64 px frame to a 32 px
+    // input), so the original weights answer alike.
+    let (rgb, _, _) = image(0, 3);
+    let (side, from) = (W as usize / 2, W as usize / 4);
+    let centre_rgb: Vec<u8> = (from..from + side)
+        .flat_map(|y| rgb[3 * (y * W as usize + from)..3 * (y * W as usize + from + side)].to_vec())
+        .collect();
+    let joints = [0.3; 9];
+    let mut whole = Predictor::new(net, device.clone(), 0.2);
+    let mut refocused = Predictor::new(refocused, device, 0.2);
+    let cut = FrameIn {
+        rgb: &centre_rgb,
+        width: side,
+        height: side,
+        stride: 3 * side,
+        joints: &joints,
+        sim_time_ns: 0,
+    };
+    let (qa, qb) = (
+        whole.predict_target(&cut, 1),
+        refocused.predict_target(&frame_at(&rgb, &joints, 0), 1),
+    );
+    for j in 0..9 {
+        assert!((qa[j] - qb[j]).abs() < 1e-6, "joint {j}: {qa:?} {qb:?}");
+    }
+    // Trained on a cache of that crop (the cache refuses another).
+    let (dir, files) = data("motion-crop", 2);
+    let header = build_cache_with_poses(&files, &dir, centre, (&[], &cache::no_poses));
+    assert_eq!(header.crop, centre);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let whole_image = TrainOptions {
+        architecture: arch,
+        ..options(1)
+    };
+    let err = train::train(&c, &dir.join("run-whole"), &whole_image, false, &mut |_| {})
+        .expect_err("a whole-image network on a cropped cache");
+    assert!(err.to_string().contains("Crop"), "{err}");
+    let on_crop = TrainOptions {
+        architecture: cropped,
+        ..options(1)
+    };
+    train::train(&c, &dir.join("run-crop"), &on_crop, false, &mut |_| {}).unwrap();
 }

@@ -5,6 +5,7 @@ use anyhow::{Context, Result};
 use dpdl_kitchen::FactTable;
 use dpdl_rt::Refused;
 use dpdl_vtcn::cache::{self, Cache};
+use dpdl_vtcn::frame::Crop;
 use dpdl_vtcn::train::{self};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -28,7 +29,7 @@ pub fn check_tables(
 
 /// The cache of one data directory is in it; the cache of several is in the first, named
 /// after the others; recorded labels are a cache of their own.
-pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
+pub fn cache_dir(data: &DataArgs, input_px: usize, crop: &Crop) -> PathBuf {
     let others: String = data
         .data
         .iter()
@@ -48,7 +49,15 @@ pub fn cache_dir(data: &DataArgs, input_px: usize) -> PathBuf {
         Targets::Reached => String::new(),
         Targets::Expert => format!("-{}", data.targets.word()),
     };
-    data.data[0].join(format!("cache-{input_px}px{others}{labels}{targets}"))
+    let crop = if crop.is_whole() {
+        String::new()
+    } else {
+        format!(
+            "-crop{}-{}-{}-{}",
+            crop.left, crop.top, crop.right, crop.bottom
+        )
+    };
+    data.data[0].join(format!("cache-{input_px}px{crop}{others}{labels}{targets}"))
 }
 
 /// The episode files of a data directory, sorted, less the failed episodes of an oracle
@@ -108,12 +117,17 @@ pub fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
 
 /// The cache of `data`, built first when it is missing or stale (other episodes, labels or
 /// sizes).
-pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<Cache> {
+pub fn open_cache(
+    data: &DataArgs,
+    input_px: usize,
+    target_px: usize,
+    crop: &Crop,
+) -> Result<Cache> {
     let mut files: Vec<(PathBuf, usize)> = Vec::new();
     for (group, dir) in data.data.iter().enumerate() {
         files.extend(episodes(dir)?.into_iter().map(|f| (f, group)));
     }
-    let dir = cache_dir(data, input_px);
+    let dir = cache_dir(data, input_px, crop);
     // The pose estimator's targets come from the recorded truth, beside its labels.
     let pose_names = match data.labels {
         Labels::Truth => pose_layout(data)?.names(),
@@ -122,6 +136,7 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
     if let Ok(c) = Cache::open(&dir)
         && c.header.episodes.len() == files.len()
         && c.header.target_px == target_px
+        && c.header.crop == *crop
         && c.header.labels == data.labels.word()
         && c.header.pose == pose_names
         && c.header.targets == data.targets.word()
@@ -178,8 +193,7 @@ pub fn open_cache(data: &DataArgs, input_px: usize, target_px: usize) -> Result<
     let header = cache::build(
         &files,
         &dir,
-        input_px,
-        target_px,
+        (input_px, target_px, *crop),
         (data.labels.word(), &labeler),
         (&pose_names, &poser),
         (data.targets.word(), &targeter),

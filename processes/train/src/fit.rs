@@ -22,7 +22,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
     }
     let input_px = checked_input_px(a)?;
-    let cache = open_cache(&a.data, input_px, input_px / 2)?;
+    let cache = open_cache(&a.data, input_px, input_px / 2, &a.crop)?;
     let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     if let Some(e) = cache
         .header
@@ -43,6 +43,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         VtcnConfig::shipped(facts)
     };
     architecture.input_px = input_px;
+    architecture.crop = a.crop;
     if let Some(c) = &a.channels {
         architecture.conv_channels = c
             .as_slice()

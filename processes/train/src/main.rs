@@ -41,10 +41,14 @@ fn main() -> std::process::ExitCode {
             json,
             threads,
         } => evaluate(model, data, json.as_deref(), *threads),
-        Command::Cache { data, input_px } => open_cache(data, *input_px, *input_px / 2).map(|c| {
+        Command::Cache {
+            data,
+            input_px,
+            crop,
+        } => open_cache(data, *input_px, *input_px / 2, crop).map(|c| {
             println!(
                 "{}: {} episodes, {} frames ({} labels, {} frames unlabelled)",
-                cache_dir(data, *input_px).display(),
+                cache_dir(data, *input_px, crop).display(),
                 c.header.episodes.len(),
                 c.header.frames(),
                 c.header.labels,
@@ -69,7 +73,12 @@ fn evaluate(
     let (manifest, net) = dpdl_vtcn::load_model(model, &device)
         .with_context(|| format!("loading {}", model.display()))?;
     let px = manifest.architecture.input_px;
-    let cache = open_cache(data, px, manifest.architecture.target_px())?;
+    let cache = open_cache(
+        data,
+        px,
+        manifest.architecture.target_px(),
+        &manifest.architecture.crop,
+    )?;
     let kind = manifest.architecture.kind;
     if kind == ModelKind::Single {
         anyhow::bail!(

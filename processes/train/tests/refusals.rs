@@ -54,6 +54,14 @@ fn impossible_numbers_and_an_empty_data_directory_are_refused() {
         ),
         (vec!["--pose-aux=-1"], "--pose-aux at least 0"),
         (vec!["--pose-aux=NaN"], "--pose-aux at least 0"),
+        (
+            vec!["--crop", "0,0,1"],
+            "four fractions left,top,right,bottom",
+        ),
+        (
+            vec!["--crop", "0.5,0,0.4,1"],
+            "needs 0 <= left < right <= 1",
+        ),
         (vec![], "has no .mcap episodes"),
     ] {
         let mut args = vec!["perception", "--data", data, "--out", model, "--quick"];
