@@ -77,8 +77,10 @@ pub const JOINTS: usize = 9;
 pub const WRIST: usize = 6;
 
 /// The network's shape. Stored in every model's manifest: a model is loaded by building
-/// this architecture and filling in its weights.
+/// this architecture and filling in its weights. A field this build does not know is
+/// refused: read without it, a newer model (a crop, say) would run as another network.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VtcnConfig {
     /// Square input size, px (the camera image is area-resampled to it).
     pub input_px: usize,
@@ -938,6 +940,26 @@ impl Vtcn {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    #[test]
+    fn an_architecture_reads_back_and_an_unknown_field_is_refused() {
+        let arch = VtcnConfig {
+            crop: Crop::parse("0.1,0.2,0.9,1").unwrap(),
+            ..VtcnConfig::tiny(0).motion(3)
+        };
+        let mut text = serde_json::to_value(&arch).unwrap();
+        assert_eq!(
+            serde_json::from_value::<VtcnConfig>(text.clone()).unwrap(),
+            arch
+        );
+        // A model from before the crop reads as the whole image.
+        text.as_object_mut().unwrap().remove("crop");
+        let old: VtcnConfig = serde_json::from_value(text.clone()).unwrap();
+        assert!(old.crop.is_whole());
+        text["zoom"] = serde_json::json!(2);
+        let err = serde_json::from_value::<VtcnConfig>(text).unwrap_err();
+        assert!(err.to_string().contains("zoom"), "{err}");
+    }
 
     #[test]
     fn the_wrist_modulo_a_half_turn_goes_there_and_back() {
