@@ -88,6 +88,15 @@ pub struct TrainOptions {
     /// loss, and a long move's many frames outweigh a short grasp's few.
     #[serde(default)]
     pub operator_balance: f64,
+    /// A joint-predicting model trains and validates on the frames whose arm has covered
+    /// at most this share of its operator's move ([`early_in_their_run`]; 1: every
+    /// frame). Why: later in a move the arm's own progress tells where it is going (the
+    /// demonstrations go straight to the target), and the networks trained on every
+    /// frame learned that instead of where the object is: before the arm has moved,
+    /// their reaches to an object follow at most a quarter of where the objects stand
+    /// (README, "Before the arm moves").
+    #[serde(default = "every_frame")]
+    pub max_progress: f64,
     /// The low level's hand loss: beside the joints' squared error, the squared distance
     /// between where the answer and where the target put the hand, through the arm's
     /// kinematics. Why: the joints' error weighs every joint alike, but the hand moves
@@ -815,6 +824,10 @@ pub fn operator_weights(cache: &Cache, samples: &[(usize, usize)], balance: f64)
     raw.iter().map(|&w| (w * scale) as f32).collect()
 }
 
+fn every_frame() -> f64 {
+    1.0
+}
+
 /// `samples` less those whose arm has arrived at its operator's end (see
 /// [`TrainOptions::arrived_rad`]; `arrived_rad <= 0` keeps all). An operator's run is its
 /// episode's frames with the same end record; its start distance is that of its first
@@ -827,7 +840,30 @@ pub fn leave_out_arrived(
     if arrived_rad <= 0.0 {
         return samples.to_vec();
     }
-    // Each sample's operator run (its end record) and the arm's distance left to its end.
+    (samples.iter().zip(distances_left(cache, samples)))
+        .filter(|&(_, (d, start))| !(d < arrived_rad && d < 0.5 * start))
+        .map(|(&s, _)| s)
+        .collect()
+}
+
+/// `samples` whose arm has covered at most `max_progress` of the way its operator's run
+/// started at (the distance left at least `1 - max_progress` of the first frame's; runs
+/// as in [`leave_out_arrived`]): 0 keeps each run's frames before the arm has moved
+/// towards its end, which show where the target is only in the image; 1 keeps all.
+pub fn early_in_their_run(
+    cache: &Cache,
+    samples: &[(usize, usize)],
+    max_progress: f64,
+) -> Vec<(usize, usize)> {
+    (samples.iter().zip(distances_left(cache, samples)))
+        .filter(|&(_, (d, start))| d >= (1.0 - max_progress) * start)
+        .map(|(&s, _)| s)
+        .collect()
+}
+
+/// Per sample: the arm's distance left to its operator's end (the largest of the 7 arm
+/// joints' differences, rad; 0 without a target) and that of its run's first sample.
+fn distances_left(cache: &Cache, samples: &[(usize, usize)]) -> Vec<(f64, f64)> {
     let left: Vec<(usize, f64)> = samples
         .iter()
         .map(|&(e, i)| {
@@ -844,11 +880,8 @@ pub fn leave_out_arrived(
     for (&(e, _), &(run, d)) in samples.iter().zip(&left) {
         start.entry((e, run)).or_insert(d);
     }
-    samples
-        .iter()
-        .zip(&left)
-        .filter(|&(&(e, _), &(run, d))| !(d < arrived_rad && d < 0.5 * start[&(e, run)]))
-        .map(|(&s, _)| s)
+    (samples.iter().zip(&left))
+        .map(|(&(e, _), &(run, d))| (d, start[&(e, run)]))
         .collect()
 }
 
@@ -1310,7 +1343,11 @@ pub fn train(
     if arch.kind.predicts_joints() {
         train_samples = leave_out_arrived(cache, &train_samples, options.arrived_rad);
     }
-    let val_samples = samples_of(cache, &val_eps, arch.kind);
+    let mut val_samples = samples_of(cache, &val_eps, arch.kind);
+    if arch.kind.predicts_joints() && options.max_progress < 1.0 {
+        train_samples = early_in_their_run(cache, &train_samples, options.max_progress);
+        val_samples = early_in_their_run(cache, &val_samples, options.max_progress);
+    }
     let operator_weights = (arch.kind.predicts_joints() && options.operator_balance > 0.0)
         .then(|| operator_weights(cache, &train_samples, options.operator_balance));
     let pos_weight = positive_weights(cache, &train_samples, options.pos_weight_max);

@@ -171,6 +171,7 @@ fn options(epochs: usize) -> TrainOptions {
         joint_noise_rad: 0.0,
         arrived_rad: 0.0,
         operator_balance: 0.0,
+        max_progress: 1.0,
         hand_loss: None,
         pose_aux: 0.0,
         task_goals: BTreeMap::new(),
@@ -844,6 +845,15 @@ fn the_frames_where_the_arm_has_arrived_are_left_out_of_the_low_levels_training(
     // Without frames 0 and 1 the first run starts at frame 2, 0.25 rad away: only its
     // frame 3 (0 rad) is past half of it.
     assert_eq!(kept, [2, 4, 5, 6, 7, 8, 9, 12, 13, 14]);
+    // The frames early in their run: at most a share of the start's 0.75 rad covered.
+    let early = |share: f64| -> Vec<usize> {
+        (train::early_in_their_run(&c, &all, share).into_iter())
+            .map(|(_, i)| i)
+            .collect()
+    };
+    assert_eq!(early(0.0), [0, 5, 8, 9, 13, 14], "none of the way");
+    assert_eq!(early(0.4), [0, 1, 5, 6, 8, 9, 12, 13, 14]);
+    assert_eq!(early(1.0), (0..FRAMES as usize).collect::<Vec<_>>());
 }
 
 #[test]

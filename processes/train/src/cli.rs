@@ -43,6 +43,11 @@ pub enum Command {
         json: Option<PathBuf>,
         #[arg(long)]
         threads: Option<usize>,
+        /// A low level's frames whose arm has covered at most this share of its
+        /// operator's move (0: before it has moved, where the image alone says where the
+        /// target is; 1: every frame).
+        #[arg(long, default_value_t = 1.0)]
+        max_progress: f64,
     },
     /// Only build the training cache of a data directory.
     Cache {
@@ -200,6 +205,10 @@ pub struct TrainArgs {
     /// training samples to the power -B (0: every frame alike, 1: every operator alike).
     #[arg(long, default_value_t = 0.0)]
     pub operator_balance: f64,
+    /// `motion`, `single`: train and validate on the frames whose arm has covered at most
+    /// this share of its operator's move (0: before it moves; 1: every frame).
+    #[arg(long, default_value_t = 1.0)]
+    pub max_progress: f64,
     /// `motion`, `single` (absolute): weight, per m², of a hand loss beside the joints':
     /// the mean squared distance between where the answer and where the target put the
     /// tool centre point, through the scene's robot (0: none; the joints' term weighs 10

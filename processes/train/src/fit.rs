@@ -113,6 +113,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         joint_noise_rad: a.joint_noise_rad,
         arrived_rad: a.arrived_rad,
         operator_balance: a.operator_balance,
+        max_progress: a.max_progress,
         hand_loss,
         pose_aux: a.pose_aux,
         task_goals,
@@ -182,11 +183,12 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(0.0..=1.0).contains(&a.joint_noise_rad)
         || !(0.0..=std::f64::consts::PI).contains(&a.arrived_rad)
         || !(0.0..=1.0).contains(&a.operator_balance)
+        || !(0.0..=1.0).contains(&a.max_progress)
         || !(a.hand_loss.is_finite() && a.hand_loss >= 0.0)
         || !(0.0..=1.0).contains(&a.hand_lever_m)
         || !(a.pose_aux.is_finite() && a.pose_aux >= 0.0)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1], --pose-aux at least 0")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --max-progress in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1], --pose-aux at least 0")
         .into());
     }
     let probe = VtcnConfig::shipped(1);

@@ -40,7 +40,8 @@ fn main() -> std::process::ExitCode {
             data,
             json,
             threads,
-        } => evaluate(model, data, json.as_deref(), *threads),
+            max_progress,
+        } => evaluate(model, data, json.as_deref(), *threads, *max_progress),
         Command::Cache {
             data,
             input_px,
@@ -64,7 +65,11 @@ fn evaluate(
     data: &DataArgs,
     json: Option<&Path>,
     threads: Option<usize>,
+    max_progress: f64,
 ) -> Result<()> {
+    if !(0.0..=1.0).contains(&max_progress) {
+        return Err(dpdl_rt::Refused::new("--max-progress in [0, 1]").into());
+    }
     if let Some(t) = threads {
         // SAFETY: before burn's first use, no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
@@ -88,7 +93,10 @@ fn evaluate(
     }
     data::check_tables(&manifest, &cache, model)?;
     let all: Vec<usize> = (0..cache.header.episodes.len()).collect();
-    let samples = train::samples_of(&cache, &all, kind);
+    let mut samples = train::samples_of(&cache, &all, kind);
+    if kind.predicts_joints() && max_progress < 1.0 {
+        samples = train::early_in_their_run(&cache, &samples, max_progress);
+    }
     let ones = vec![1.0; cache.header.facts.len()];
     // The hand's error needs the arm's kinematics (the base at the origin: a distance
     // between two hands of one arm does not depend on where the arm stands).
@@ -107,9 +115,14 @@ fn evaluate(
     let mut seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     seeds.sort();
     println!(
-        "{}: {} frames of {} episodes (seeds {}..={})",
+        "{}: {} frames{} of {} episodes (seeds {}..={})",
         model.display(),
         v.frames,
+        if max_progress < 1.0 {
+            format!(" (at most {max_progress} of the way)")
+        } else {
+            String::new()
+        },
         cache.header.episodes.len(),
         seeds.first().unwrap_or(&0),
         seeds.last().unwrap_or(&0),
@@ -143,7 +156,7 @@ fn evaluate(
     }
     if let Some(path) = json {
         let out = serde_json::json!({
-            "model": model, "data": data.data, "labels": data.labels.word(), "seeds": [seeds.first(), seeds.last()],
+            "model": model, "data": data.data, "labels": data.labels.word(), "seeds": [seeds.first(), seeds.last()], "max_progress": max_progress,
             "episodes": cache.header.episodes.len(), "validation": v,
         });
         std::fs::write(path, serde_json::to_string_pretty(&out)?)

@@ -52,6 +52,7 @@ fn impossible_numbers_and_an_empty_data_directory_are_refused() {
             vec!["--hand-loss", "1", "--hand-lever-m", "2"],
             "--hand-lever-m in [0, 1]",
         ),
+        (vec!["--max-progress", "1.5"], "--max-progress in [0, 1]"),
         (vec!["--pose-aux=-1"], "--pose-aux at least 0"),
         (vec!["--pose-aux=NaN"], "--pose-aux at least 0"),
         (
