@@ -40,6 +40,15 @@ pub struct Manifest {
     pub init: Option<serde_json::Value>,
 }
 
+impl Manifest {
+    /// The share of its operators' moves a joint-predicting model was trained on
+    /// (`dpdl-train --max-progress`; 1, every frame, for models before it): the frames it
+    /// knows, and so when a policy should ask it.
+    pub fn trained_max_progress(&self) -> f64 {
+        (self.training["options"]["max_progress"].as_f64()).unwrap_or(1.0)
+    }
+}
+
 /// FNV-1a over the fact names (each ended by a 0 byte), as 16 hex digits.
 pub fn facts_hash(facts: &[String]) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;

@@ -46,6 +46,51 @@ pub struct VtcnPolicy {
     log: Option<QueryLog>,
     /// `--temporal-ensemble`: the operator's answers so far, averaged.
     ensemble: Option<Ensemble>,
+    /// When to stop asking within an operator's run.
+    window: AskWindow,
+}
+
+/// Asks the network while the arm has covered at most `max_progress` of the way from where
+/// the operator's run started to its newest goal, then keeps that goal. Why: a model
+/// trained on the frames early in their run (`dpdl-train --max-progress`) knows only
+/// those; later frames show it an arm on its way, and the networks trained on them learned
+/// to answer from that instead of from the object (README, "Before the arm moves").
+/// 1 asks on every frame (every model before it).
+#[derive(Debug, Clone)]
+pub struct AskWindow {
+    max_progress: f64,
+    start: Option<[f64; 9]>,
+    goal: Option<[f64; 9]>,
+}
+
+impl AskWindow {
+    /// Refused unless `max_progress` is in [0, 1].
+    pub fn new(max_progress: f64) -> Result<Self> {
+        if !(0.0..=1.0).contains(&max_progress) {
+            anyhow::bail!("--ask-until-progress {max_progress}: a share in [0, 1]");
+        }
+        Ok(Self {
+            max_progress,
+            start: None,
+            goal: None,
+        })
+    }
+
+    /// A new operator run, the arm at `joints`.
+    fn restart(&mut self, joints: &[f64; 9]) {
+        self.start = Some(*joints);
+        self.goal = None;
+    }
+
+    /// Whether the arm at `joints` is still within the window (the arm joints' largest
+    /// distance to the goal at least `1 - max_progress` of the start's).
+    fn open(&self, joints: &[f64; 9]) -> bool {
+        let (Some(start), Some(goal)) = (self.start, self.goal) else {
+            return true;
+        };
+        let far = |q: &[f64; 9]| (0..7).map(|k| (goal[k] - q[k]).abs()).fold(0.0, f64::max);
+        self.max_progress >= 1.0 || far(joints) >= (1.0 - self.max_progress) * far(&start)
+    }
 }
 
 /// Temporal ensembling (Zhao et al. 2023, ACT): the goal is the weighted mean of the
@@ -190,7 +235,20 @@ impl VtcnPolicy {
             inference: dpdl_rt::LatencyHistogram::new(),
             log: None,
             ensemble: None,
+            window: AskWindow {
+                max_progress: manifest.trained_max_progress().clamp(0.0, 1.0),
+                start: None,
+                goal: None,
+            },
         }
+    }
+
+    /// Asks within `window` instead of the model's own (its training's `--max-progress`).
+    pub fn with_window(mut self, window: Option<AskWindow>) -> Self {
+        if let Some(w) = window {
+            self.window = w;
+        }
+        self
     }
 
     /// Averages each operator's answers ([`Ensemble`]) if given.
@@ -271,7 +329,10 @@ impl Policy for VtcnPolicy {
         let due = self
             .last_query_ns
             .is_none_or(|last| t >= last + self.spacing_ns);
-        if !started && !due {
+        if started {
+            self.window.restart(cam.joints);
+        }
+        if !started && (!due || !self.window.open(cam.joints)) {
             return Ok(None);
         }
         let frame = FrameIn {
@@ -304,6 +365,7 @@ impl Policy for VtcnPolicy {
             None => q,
         };
         let goal = self.clamped(answer);
+        self.window.goal = Some(goal);
         if let Some(log) = self.log.as_mut() {
             log.write(serde_json::json!({
                 "sim_time_ns": t,
@@ -344,6 +406,34 @@ mod tests {
             velocity: [1.0; 9],
             acceleration: [1.0; 9],
         }
+    }
+
+    #[test]
+    fn the_ask_window_closes_once_the_arm_has_covered_its_share_and_reopens_per_run() {
+        let mut w = AskWindow::new(0.3).unwrap();
+        let at = |x: f64| {
+            let mut q = [0.0; 9];
+            q[1] = x;
+            q
+        };
+        assert!(w.open(&at(0.0)), "nothing asked yet");
+        w.restart(&at(0.0));
+        w.goal = Some(at(1.0));
+        assert!(w.open(&at(0.2)) && w.open(&at(0.3)));
+        assert!(!w.open(&at(0.35)), "past 30 % of the way");
+        // A new goal further out: the way is measured to it.
+        w.goal = Some(at(2.0));
+        assert!(w.open(&at(0.35)));
+        w.restart(&at(0.9));
+        assert!(w.open(&at(0.95)), "a new run asks again");
+        // A run that need not move stays open, and 1 never closes.
+        w.goal = Some(at(0.9));
+        assert!(w.open(&at(0.9)), "no way to go");
+        let mut always = AskWindow::new(1.0).unwrap();
+        always.restart(&at(0.0));
+        always.goal = Some(at(1.0));
+        assert!(always.open(&at(1.0)));
+        assert!(AskWindow::new(1.5).is_err() && AskWindow::new(f64::NAN).is_err());
     }
 
     #[test]

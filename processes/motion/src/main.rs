@@ -70,6 +70,12 @@ struct Cli {
     /// is the whole episode.
     #[arg(long, value_name = "DECAY")]
     temporal_ensemble: Option<f64>,
+    /// A learned policy: ask the network while the arm has covered at most this share of
+    /// the way from where the operator's run started to its goal, then keep the goal
+    /// (default: the share the model was trained on, `dpdl-train --max-progress`; 1: ask
+    /// on every frame).
+    #[arg(long, value_name = "SHARE")]
+    ask_until_progress: Option<f64>,
     /// The expert, collecting: on a share of the approaches (to an object, to the handle)
     /// stop first 10 to 50 % of the way short of the approach's end, each arm joint offset
     /// by up to this much, then go on to the end (DART-style demonstrations of a miss and
@@ -133,6 +139,15 @@ fn run(cli: &Cli) -> Result<()> {
         let why = "--temporal-ensemble: only a learned policy (vtcn, single) is queried";
         return Err(dpdl_rt::Refused::new(why).into());
     }
+    if cli.ask_until_progress.is_some() && !learned {
+        let why = "--ask-until-progress: only a learned policy (vtcn, single) is queried";
+        return Err(dpdl_rt::Refused::new(why).into());
+    }
+    let window = cli
+        .ask_until_progress
+        .map(learned::AskWindow::new)
+        .transpose()
+        .map_err(|e| dpdl_rt::Refused::new(e.to_string()))?;
     if cli.detour_rad.is_some() && policy != PolicyKind::Expert {
         let why = "--detour-rad: only the expert's demonstrations detour";
         return Err(dpdl_rt::Refused::new(why).into());
@@ -168,7 +183,8 @@ fn run(cli: &Cli) -> Result<()> {
                 Box::new(
                     learned::VtcnPolicy::open(&dir, &names, limits)?
                         .with_log(query_log()?)
-                        .with_ensemble(ensemble.clone()),
+                        .with_ensemble(ensemble.clone())
+                        .with_window(window.clone()),
                 )
             }
             PolicyKind::Single => {
@@ -178,7 +194,8 @@ fn run(cli: &Cli) -> Result<()> {
                 Box::new(
                     learned::VtcnPolicy::open_single(&dir, &facts, goal, limits)?
                         .with_log(query_log()?)
-                        .with_ensemble(ensemble.clone()),
+                        .with_ensemble(ensemble.clone())
+                        .with_window(window.clone()),
                 )
             }
         },

@@ -75,6 +75,11 @@ fn write_head(
 /// A lockstep pick-sugar of 3 s of sim time with the learned policy over `model`:
 /// (the joints of the first and the last recorded joint state, motion's log).
 fn run_with(model: &Path, name: &str) -> ([f64; 9], [f64; 9], String) {
+    run_with_args(model, name, "")
+}
+
+/// The same with more arguments for the motion process.
+fn run_with_args(model: &Path, name: &str, extra: &str) -> ([f64; 9], [f64; 9], String) {
     for role in [
         "dpdl-sim",
         "dpdl-perception",
@@ -89,7 +94,7 @@ fn run_with(model: &Path, name: &str) -> ([f64; 9], [f64; 9], String) {
     std::fs::create_dir_all(&dir).unwrap();
     let record = dir.join("episode.mcap");
     let motion = format!(
-        "motion=target/release/dpdl-motion --config {{config}} --prefix {{prefix}} --mode {{mode}} --policy {{motion}} --model {}",
+        "motion=target/release/dpdl-motion --config {{config}} --prefix {{prefix}} --mode {{mode}} --policy {{motion}} --model {} {extra}",
         model.display()
     );
     let prefix = format!("dpdl-test-{}-learned-{name}", std::process::id());
@@ -149,6 +154,47 @@ fn the_learned_policys_goal_is_where_the_arm_goes() {
             "joint {k}: {last:?} vs {goal:?}"
         );
     }
+}
+
+#[test]
+fn a_model_trained_before_the_arm_moves_is_asked_once_a_run_and_its_goal_kept() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("dpdl-vtcn-window-{}", std::process::id()));
+    let mut goal = home();
+    goal[0] = 0.4;
+    let model = dir.join("early");
+    constant_model(&model, goal);
+    // Its manifest says it was trained on the frames before the arm moves.
+    let path = model.join("manifest.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    manifest["training"] = serde_json::json!({"options": {"max_progress": 0.0}});
+    std::fs::write(&path, manifest.to_string()).unwrap();
+    let queries = |name: &str, extra: &str| {
+        let log = dir.join(format!("{name}.jsonl"));
+        let (_, last, _) = run_with_args(
+            &model,
+            name,
+            &format!("--query-log {} {extra}", log.display()),
+        );
+        let ops: Vec<String> = std::fs::read_to_string(&log)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["operator"].to_string())
+            .collect();
+        let runs = 1 + ops.windows(2).filter(|w| w[0] != w[1]).count();
+        (ops.len(), runs, last)
+    };
+    let (asked, runs, last) = queries("window", "");
+    assert_eq!(asked, runs, "one query per operator run");
+    for k in 0..9 {
+        assert!(
+            (last[k] - goal[k]).abs() < 0.01,
+            "joint {k}: {last:?} vs {goal:?}"
+        );
+    }
+    let (asked, runs, _) = queries("every-frame", "--ask-until-progress 1");
+    assert!(asked > runs + 3, "{asked} queries in {runs} runs");
 }
 
 #[test]

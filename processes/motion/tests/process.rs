@@ -113,3 +113,23 @@ fn detours_are_refused_for_a_learned_policy_and_outside_their_range() {
         assert!(err.contains(says), "{err}");
     }
 }
+
+#[test]
+fn an_ask_window_is_refused_for_the_expert_and_outside_zero_to_one() {
+    for (policy, share, says) in [
+        (
+            "expert",
+            "0.3",
+            "--ask-until-progress: only a learned policy (vtcn, single) is queried",
+        ),
+        ("vtcn", "1.5", "--ask-until-progress 1.5: a share in [0, 1]"),
+    ] {
+        let out = motion()
+            .args(["--policy", policy, "--ask-until-progress", share])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{err}");
+    }
+}
