@@ -19,8 +19,8 @@ pub const JOINT_SCALE: [f32; 9] = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 25.0, 25.0
 /// The part of the camera image the network sees, as fractions of the image's width
 /// (`left`, `right`) and height (`top`, `bottom`); resampled to the square input like the
 /// whole image is. Why: at 96 px the whole 256 px image gives an object of the counter
-/// 4-8 px and a centimetre a third of a pixel, and the low level must put the hand within
-/// about 3 cm of it (README, "A closer look"). The default is the whole image (every model
+/// 4-8 px and a centimetre half a pixel, and the low level must put the hand within
+/// about 3 cm of it (README, "Before the arm moves"). The default is the whole image (every model
 /// and cache before it).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Crop {
