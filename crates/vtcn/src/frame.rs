@@ -20,8 +20,8 @@ pub const JOINT_SCALE: [f32; 9] = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 25.0, 25.0
 /// (`left`, `right`) and height (`top`, `bottom`); resampled to the square input like the
 /// whole image is. Why: at 96 px the whole 256 px image gives an object of the counter
 /// 4-8 px and a centimetre half a pixel, and the low level must put the hand within
-/// about 3 cm of it (README, "Before the arm moves"). The default is the whole image (every model
-/// and cache before it).
+/// about 3 cm of it (README, "Before the arm moves"). The default is the whole image
+/// (every model and cache before it).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Crop {
     pub left: f32,
@@ -30,7 +30,8 @@ pub struct Crop {
     pub bottom: f32,
 }
 
-/// [`Crop::parse`] and [`Crop::check`] admit finite values only, so equality is total.
+/// A crop from input is checked finite ([`Crop::parse`]; a model's by
+/// `VtcnConfig::validate`), so equality is total where it is compared.
 impl Eq for Crop {}
 
 impl Default for Crop {
@@ -88,9 +89,14 @@ impl Crop {
         *self == Self::WHOLE
     }
 
-    /// The source pixels `[start, end)` of the crop along an axis of `n` pixels.
-    fn along(a: f32, b: f32, n: usize) -> (f32, f32) {
-        (a * n as f32, b * n as f32)
+    /// The source pixels `[start, end)` of the crop along x and along y of a
+    /// `width x height` image.
+    fn pixels(&self, width: usize, height: usize) -> ((f32, f32), (f32, f32)) {
+        let (w, h) = (width as f32, height as f32);
+        (
+            (self.left * w, self.right * w),
+            (self.top * h, self.bottom * h),
+        )
     }
 }
 
@@ -103,8 +109,8 @@ fn span(i: usize, (start, end): (f32, f32), n_out: usize) -> (f32, f32) {
 
 /// Area-average resampling of `crop` of an interleaved RGB8 image (rows `stride` bytes
 /// apart) to `out x out` RGB8, channel-major (`[c][y][x]`): exact box filtering
-/// (fractional edge weights), so any input size maps to any output. The cache stores exactly these bytes and
-/// a running backend computes the same ones.
+/// (fractional edge weights), so any input size maps to any output. The cache stores
+/// exactly these bytes and a running backend computes the same ones.
 pub fn resample_rgb(
     pixels: &[u8],
     width: usize,
@@ -117,10 +123,7 @@ pub fn resample_rgb(
     if width == 0 || height == 0 || pixels.len() < stride * (height - 1) + 3 * width {
         return dst;
     }
-    let (along_x, along_y) = (
-        Crop::along(crop.left, crop.right, width),
-        Crop::along(crop.top, crop.bottom, height),
-    );
+    let (along_x, along_y) = crop.pixels(width, height);
     for oy in 0..out {
         let (y0, y1) = span(oy, along_y, out);
         for ox in 0..out {
@@ -151,9 +154,9 @@ pub fn resample_rgb(
     dst
 }
 
-/// Metric depth (f32 per pixel, row-major) of `crop` to `out x out` in [0, 1] of [`DEPTH_MAX_M`],
-/// quantized to u8 for the cache: nearest sample at each output pixel's centre (averaging
-/// across an object's edge would invent depths that exist nowhere).
+/// Metric depth (f32 per pixel, row-major) of `crop` to `out x out` in [0, 1] of
+/// [`DEPTH_MAX_M`], quantized to u8 for the cache: nearest sample at each output pixel's
+/// centre (averaging across an object's edge would invent depths that exist nowhere).
 pub fn depth_target(
     depth_m: &[f32],
     width: usize,
@@ -199,10 +202,7 @@ fn sample_nearest(
     let centre = |i: usize, (start, end): (f32, f32), n: usize| {
         ((start + (i as f32 + 0.5) * (end - start) / out as f32) as usize).min(n - 1)
     };
-    let (along_x, along_y) = (
-        Crop::along(crop.left, crop.right, width),
-        Crop::along(crop.top, crop.bottom, height),
-    );
+    let (along_x, along_y) = crop.pixels(width, height);
     for oy in 0..out {
         let y = centre(oy, along_y, height);
         for ox in 0..out {

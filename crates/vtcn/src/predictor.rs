@@ -114,11 +114,8 @@ impl Predictor {
             self.reset();
         }
         let (s, crop) = (self.model.config().input_px, self.model.config().crop);
-        let rgb: Vec<f32> =
-            (resample_rgb(frame.rgb, frame.width, frame.height, frame.stride, &crop, s)
-                .into_iter())
-            .map(|v| v as f32 / 255.0)
-            .collect();
+        let pixels = resample_rgb(frame.rgb, frame.width, frame.height, frame.stride, &crop, s);
+        let rgb: Vec<f32> = pixels.into_iter().map(|v| v as f32 / 255.0).collect();
         let rgb = Tensor::<4>::from_data(TensorData::new(rgb, [1, 3, s, s]), &self.device);
         let joints = Tensor::<2>::from_data(
             TensorData::new(joints_input(frame.joints).to_vec(), [1, 9]),

@@ -69,11 +69,15 @@ impl AskWindow {
         if !(0.0..=1.0).contains(&max_progress) {
             anyhow::bail!("--ask-until-progress {max_progress}: a share in [0, 1]");
         }
-        Ok(Self {
+        Ok(Self::at(max_progress))
+    }
+
+    fn at(max_progress: f64) -> Self {
+        Self {
             max_progress,
             start: None,
             goal: None,
-        })
+        }
     }
 
     /// A new operator run, the arm at `joints`.
@@ -235,11 +239,9 @@ impl VtcnPolicy {
             inference: dpdl_rt::LatencyHistogram::new(),
             log: None,
             ensemble: None,
-            window: AskWindow {
-                max_progress: manifest.trained_max_progress().clamp(0.0, 1.0),
-                start: None,
-                goal: None,
-            },
+            // A manifest's share outside [0, 1] (never written by dpdl-train): every frame.
+            window: AskWindow::new(manifest.trained_max_progress())
+                .unwrap_or_else(|_| AskWindow::at(1.0)),
         }
     }
 

@@ -28,7 +28,7 @@ pub fn check_tables(
 }
 
 /// The cache of one data directory is in it; the cache of several is in the first, named
-/// after the others; recorded labels are a cache of their own.
+/// after the others; recorded labels and each crop are a cache of their own.
 pub fn cache_dir(data: &DataArgs, input_px: usize, crop: &Crop) -> PathBuf {
     let others: String = data
         .data
