@@ -131,32 +131,32 @@ fn run(cli: &Cli) -> Result<()> {
     let model_dir = |shipped: &str| {
         (cli.model.clone()).unwrap_or_else(|| config.resolve(std::path::Path::new(shipped)))
     };
-    if cli.query_log.is_some() && !learned {
-        let why = "--query-log: only a learned policy (vtcn, single) is queried";
-        return Err(dpdl_rt::Refused::new(why).into());
+    // The flags that tune how a network is asked, refused for the expert.
+    for (given, flag) in [
+        (cli.query_log.is_some(), "--query-log"),
+        (cli.temporal_ensemble.is_some(), "--temporal-ensemble"),
+        (cli.ask_until_progress.is_some(), "--ask-until-progress"),
+    ] {
+        if given && !learned {
+            let why = format!("{flag}: only a learned policy (vtcn, single) is queried");
+            return Err(dpdl_rt::Refused::new(why).into());
+        }
     }
-    if cli.temporal_ensemble.is_some() && !learned {
-        let why = "--temporal-ensemble: only a learned policy (vtcn, single) is queried";
-        return Err(dpdl_rt::Refused::new(why).into());
-    }
-    if cli.ask_until_progress.is_some() && !learned {
-        let why = "--ask-until-progress: only a learned policy (vtcn, single) is queried";
-        return Err(dpdl_rt::Refused::new(why).into());
-    }
-    let window = cli
-        .ask_until_progress
-        .map(learned::AskWindow::new)
-        .transpose()
-        .map_err(|e| dpdl_rt::Refused::new(e.to_string()))?;
     if cli.detour_rad.is_some() && policy != PolicyKind::Expert {
         let why = "--detour-rad: only the expert's demonstrations detour";
         return Err(dpdl_rt::Refused::new(why).into());
     }
-    let ensemble = cli
+    let refused = |e: anyhow::Error| dpdl_rt::Refused::new(e.to_string());
+    let ensemble = (cli
         .temporal_ensemble
         .map(learned::Ensemble::new)
-        .transpose()
-        .map_err(|e| dpdl_rt::Refused::new(e.to_string()))?;
+        .transpose())
+    .map_err(refused)?;
+    let window = (cli
+        .ask_until_progress
+        .map(learned::AskWindow::new)
+        .transpose())
+    .map_err(refused)?;
     // Created once the model is open, so that a refused model leaves no empty log.
     let query_log = || {
         cli.query_log
