@@ -315,6 +315,11 @@ impl Policy for VtcnPolicy {
         started: bool,
         input: &PolicyInput,
     ) -> Result<Option<Vec<Waypoint>>, PolicyError> {
+        // Before the camera is looked at, so that a run starting without a frame does
+        // not keep the last run's window.
+        if started {
+            self.window.restart(input.joints);
+        }
         let Some(cam) = input.camera else {
             return if started {
                 Err(PolicyError::NoCamera)
@@ -331,9 +336,6 @@ impl Policy for VtcnPolicy {
         let due = self
             .last_query_ns
             .is_none_or(|last| t >= last + self.spacing_ns);
-        if started {
-            self.window.restart(cam.joints);
-        }
         if !started && (!due || !self.window.open(cam.joints)) {
             return Ok(None);
         }
