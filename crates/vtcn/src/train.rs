@@ -837,13 +837,7 @@ pub fn leave_out_arrived(
     samples: &[(usize, usize)],
     arrived_rad: f64,
 ) -> Vec<(usize, usize)> {
-    if arrived_rad <= 0.0 {
-        return samples.to_vec();
-    }
-    (samples.iter().zip(distances_left(cache, samples)))
-        .filter(|&(_, (d, start))| !(d < arrived_rad && d < 0.5 * start))
-        .map(|(&s, _)| s)
-        .collect()
+    low_level_frames(cache, samples, arrived_rad, 1.0)
 }
 
 /// `samples` whose arm has covered at most `max_progress` of the way its operator's run
@@ -855,8 +849,25 @@ pub fn early_in_their_run(
     samples: &[(usize, usize)],
     max_progress: f64,
 ) -> Vec<(usize, usize)> {
+    low_level_frames(cache, samples, 0.0, max_progress)
+}
+
+/// [`leave_out_arrived`] and [`early_in_their_run`] in one pass over the cache (the
+/// distances read once); either off (`arrived_rad <= 0`, `max_progress >= 1`) keeps what
+/// it would, both off copies `samples`.
+fn low_level_frames(
+    cache: &Cache,
+    samples: &[(usize, usize)],
+    arrived_rad: f64,
+    max_progress: f64,
+) -> Vec<(usize, usize)> {
+    if arrived_rad <= 0.0 && max_progress >= 1.0 {
+        return samples.to_vec();
+    }
+    let arrived = |d: f64, start: f64| d < arrived_rad && d < 0.5 * start;
+    let early = |d: f64, start: f64| d >= (1.0 - max_progress) * start;
     (samples.iter().zip(distances_left(cache, samples)))
-        .filter(|&(_, (d, start))| d >= (1.0 - max_progress) * start)
+        .filter(|&(_, (d, start))| !arrived(d, start) && early(d, start))
         .map(|(&s, _)| s)
         .collect()
 }
@@ -1340,13 +1351,13 @@ pub fn train(
         };
     }
     let mut train_samples = samples_of(cache, &train_eps, arch.kind);
-    if arch.kind.predicts_joints() {
-        train_samples = leave_out_arrived(cache, &train_samples, options.arrived_rad);
-    }
     let mut val_samples = samples_of(cache, &val_eps, arch.kind);
-    if arch.kind.predicts_joints() && options.max_progress < 1.0 {
-        train_samples = early_in_their_run(cache, &train_samples, options.max_progress);
-        val_samples = early_in_their_run(cache, &val_samples, options.max_progress);
+    if arch.kind.predicts_joints() {
+        let (arrived, early) = (options.arrived_rad, options.max_progress);
+        train_samples = low_level_frames(cache, &train_samples, arrived, early);
+        // Validation keeps the arrived frames, but not the late ones of a model that is
+        // asked only early.
+        val_samples = early_in_their_run(cache, &val_samples, early);
     }
     let operator_weights = (arch.kind.predicts_joints() && options.operator_balance > 0.0)
         .then(|| operator_weights(cache, &train_samples, options.operator_balance));

@@ -147,16 +147,10 @@ fn run(cli: &Cli) -> Result<()> {
         return Err(dpdl_rt::Refused::new(why).into());
     }
     let refused = |e: anyhow::Error| dpdl_rt::Refused::new(e.to_string());
-    let ensemble = (cli
-        .temporal_ensemble
-        .map(learned::Ensemble::new)
-        .transpose())
-    .map_err(refused)?;
-    let window = (cli
-        .ask_until_progress
-        .map(learned::AskWindow::new)
-        .transpose())
-    .map_err(refused)?;
+    let ensemble = cli.temporal_ensemble.map(learned::Ensemble::new);
+    let ensemble = ensemble.transpose().map_err(refused)?;
+    let window = cli.ask_until_progress.map(learned::AskWindow::new);
+    let window = window.transpose().map_err(refused)?;
     // Created once the model is open, so that a refused model leaves no empty log.
     let query_log = || {
         cli.query_log

@@ -57,14 +57,9 @@ pub enum Command {
         #[arg(long, default_value_t = 96)]
         input_px: usize,
         /// The part of each image resampled, as for training (`--crop`).
-        #[arg(long, value_parser = parse_crop, default_value = "0,0,1,1")]
+        #[arg(long, value_parser = Crop::parse, default_value = "0,0,1,1")]
         crop: Crop,
     },
-}
-
-/// `left,top,right,bottom`, fractions of the camera image.
-pub fn parse_crop(text: &str) -> Result<Crop, String> {
-    Crop::parse(text)
 }
 
 /// Where a frame's labels come from.
@@ -172,7 +167,7 @@ pub struct TrainArgs {
     /// The part of the camera image the network sees, `left,top,right,bottom` as
     /// fractions of its width and height, resampled to the input (default the whole
     /// image; with --init, a model's crop may change: same weights, other pixels).
-    #[arg(long, value_parser = parse_crop, default_value = "0,0,1,1")]
+    #[arg(long, value_parser = Crop::parse, default_value = "0,0,1,1")]
     pub crop: Crop,
     /// Channels of the frame encoder's five strided convolutions, comma-separated
     /// (default: the shipped 32,32,64,64,64; the tiny 8,8,16,16,16 with --quick).

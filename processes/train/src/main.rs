@@ -94,7 +94,7 @@ fn evaluate(
     data::check_tables(&manifest, &cache, model)?;
     let all: Vec<usize> = (0..cache.header.episodes.len()).collect();
     let mut samples = train::samples_of(&cache, &all, kind);
-    if kind.predicts_joints() && max_progress < 1.0 {
+    if kind.predicts_joints() {
         samples = train::early_in_their_run(&cache, &samples, max_progress);
     }
     let ones = vec![1.0; cache.header.facts.len()];
