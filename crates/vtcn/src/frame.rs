@@ -179,6 +179,34 @@ pub fn seg_target(ids: &[u8], width: usize, height: usize, crop: &Crop, out: usi
     })
 }
 
+/// The segmentation classes' names, by class (0 the background): the kitchen's objects in
+/// config order, then the renderer's fixed parts ([`SEG_IDS`]).
+pub const SEG_CLASS_NAMES: [&str; SEG_CLASSES] = [
+    "background",
+    "object1",
+    "object2",
+    "robot",
+    "drawer",
+    "handle",
+    "counter",
+    "pedestal",
+];
+
+/// The class of a name in [`SEG_CLASS_NAMES`] (not the background); an error names them.
+pub fn seg_class_of_name(name: &str) -> Result<u8, String> {
+    SEG_CLASS_NAMES
+        .iter()
+        .skip(1)
+        .position(|&n| n == name)
+        .map(|i| (i + 1) as u8)
+        .ok_or_else(|| {
+            format!(
+                "{name:?} is not a segmentation class ({})",
+                SEG_CLASS_NAMES[1..].join(", ")
+            )
+        })
+}
+
 /// The class of a renderer segmentation id.
 pub fn seg_class(id: u8) -> u8 {
     SEG_IDS
@@ -225,6 +253,17 @@ pub fn joints_input(position: &[f64; 9]) -> [f32; 9] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_segmentation_class_is_named_as_the_table_says() {
+        assert_eq!(seg_class_of_name("object1"), Ok(1));
+        assert_eq!(seg_class_of_name("handle"), Ok(5));
+        assert_eq!(seg_class(SEG_IDS[4]), 5, "the renderer's handle id");
+        for bad in ["background", "sugar_box", ""] {
+            let err = seg_class_of_name(bad).unwrap_err();
+            assert!(err.contains("object1, object2, robot"), "{err}");
+        }
+    }
 
     #[test]
     fn resampling_averages_areas_exactly() {

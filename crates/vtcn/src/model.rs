@@ -29,7 +29,7 @@ use burn::nn::conv::{
     Conv1d, Conv1dConfig, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
 };
 use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
-use burn::tensor::activation::{leaky_relu, relu, softmax};
+use burn::tensor::activation::{leaky_relu, log_softmax, relu, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
@@ -168,6 +168,20 @@ pub struct VtcnConfig {
     /// pixels now show.
     #[serde(default)]
     pub crop: Crop,
+    /// Supervised object points: for each segmentation class here (`frame::SEG_IDS` order
+    /// plus one: 1 and 2 the kitchen's objects, 5 the drawer's handle), one channel of a
+    /// 3x3 convolution of the first convolution's map (half the input: the size of the
+    /// cache's segmentation targets), softmaxed over the map and trained to be where that
+    /// class is drawn in its own frame (cross-entropy against the class's pixels, spread
+    /// evenly). The frame's encoding gets, per class, the distribution's mean (x, y in
+    /// [-1, 1], CoordConv's) and its elongation's direction in the image,
+    /// `((σxx - σyy), 2 σxy) / (σxx + σyy)`, a cos 2θ and sin 2θ of the drawn blob. Why:
+    /// neither unsupervised keypoints nor a pose loss behind the 3x3 map taught the
+    /// networks where the objects are to a grasp's centimetres, or their heading at all
+    /// (README, "Supervised object points"); the segmentation says both per pixel. Empty:
+    /// none (every model before them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub object_points: Vec<u8>,
 }
 
 impl VtcnConfig {
@@ -192,6 +206,7 @@ impl VtcnConfig {
             hold_gate: false,
             pose_aux: 0,
             crop: Crop::WHOLE,
+            object_points: Vec::new(),
         }
     }
 
@@ -216,6 +231,7 @@ impl VtcnConfig {
             hold_gate: false,
             pose_aux: 0,
             crop: Crop::WHOLE,
+            object_points: Vec::new(),
         }
     }
 
@@ -256,7 +272,7 @@ impl VtcnConfig {
 
     /// Whether `target` is this shape with one addition that a trained network of this
     /// shape can be given with its weights kept ([`Vtcn::widened_to`]): the symmetric
-    /// wrist, the hold gate, or keypoints or the pose head where it had none; or the same
+    /// wrist, the hold gate, or keypoints, object points or the pose head where it had none; or the same
     /// network on one frame instead of several ([`Vtcn::on_one_frame`]).
     pub fn widens_to(&self, target: &VtcnConfig) -> bool {
         let with = |c: VtcnConfig| *target == c && c != *self;
@@ -274,6 +290,11 @@ impl VtcnConfig {
             || (self.pose_aux == 0
                 && with(VtcnConfig {
                     pose_aux: target.pose_aux,
+                    ..self.clone()
+                }))
+            || (self.object_points.is_empty()
+                && with(VtcnConfig {
+                    object_points: target.object_points.clone(),
                     ..self.clone()
                 }))
             || (self.history > 1
@@ -369,9 +390,12 @@ impl VtcnConfig {
         self.input_px >> 5
     }
 
-    /// Floats in one frame's encoding: the last map, then each keypoint's x and y.
+    /// Floats in one frame's encoding: the last map, each keypoint's x and y, then each
+    /// object point's x, y and direction pair.
     pub fn encoding_len(&self) -> usize {
-        self.conv_channels[4] * self.final_px() * self.final_px() + 2 * self.keypoints
+        self.conv_channels[4] * self.final_px() * self.final_px()
+            + 2 * self.keypoints
+            + OBJECT_POINT_FEATURES * self.object_points.len()
     }
 
     /// Side of the depth and segmentation targets (half the input).
@@ -423,6 +447,17 @@ impl VtcnConfig {
         }
         if self.conv_channels.contains(&0) {
             return Err("every conv_channels entry must be at least 1".into());
+        }
+        for (k, &class) in self.object_points.iter().enumerate() {
+            if class == 0 || class as usize >= SEG_CLASSES {
+                return Err(format!(
+                    "object point class {class} is not a segmentation class (1 to {})",
+                    SEG_CLASSES - 1
+                ));
+            }
+            if self.object_points[..k].contains(&class) {
+                return Err(format!("object point class {class} is given twice"));
+            }
         }
         Ok(())
     }
@@ -483,6 +518,27 @@ fn keypoint_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
         .init(device)
 }
 
+/// Floats an object point adds to a frame's encoding ([`VtcnConfig::object_points`]):
+/// x, y and the direction pair.
+pub const OBJECT_POINT_FEATURES: usize = 4;
+
+/// Added to a blob's spread before it divides its direction pair, in CoordConv's units²
+/// (about a twentieth of a cell at 48 px): a point-like blob's direction is then near
+/// zero, not noise divided by noise.
+const SPREAD_FLOOR: f32 = 1e-4;
+
+/// The object points' 3x3 convolution of the first convolution's map (one channel per
+/// class of [`VtcnConfig::object_points`], not strided).
+fn object_point_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
+    Conv2dConfig::new(
+        [config.conv_channels[0], config.object_points.len()],
+        [3, 3],
+    )
+    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+    .with_initializer(he())
+    .init(device)
+}
+
 fn linear(d_in: usize, d_out: usize, device: &Device) -> Linear {
     LinearConfig::new(d_in, d_out)
         .with_initializer(he())
@@ -495,6 +551,31 @@ fn deconv(c_in: usize, c_out: usize, device: &Device) -> ConvTranspose2d {
         .with_stride([2, 2])
         .with_padding([1, 1])
         .init(device)
+}
+
+/// A temporal layer given `count` more inputs at input `at`, their weights zero (a
+/// widened encoding answers as before), and the device its weights are on.
+trait WithZeroInputs: Sized {
+    fn with_zero_inputs(self, at: usize, count: usize) -> (Self, Device);
+}
+
+impl WithZeroInputs for Conv1d {
+    fn with_zero_inputs(mut self, at: usize, count: usize) -> (Self, Device) {
+        let weight = self.weight.val();
+        let [out, inputs, kernel] = weight.dims();
+        let device = weight.device();
+        let mut parts = vec![
+            weight.clone().slice([0..out, 0..at, 0..kernel]),
+            Tensor::zeros([out, count, kernel], &device),
+        ];
+        // No empty slice: a tensor of no elements is not every backend's.
+        if at < inputs {
+            parts.push(weight.slice([0..out, at..inputs, 0..kernel]));
+        }
+        let weight = Tensor::cat(parts, 1);
+        self.weight = Param::from_tensor(weight);
+        (self, device)
+    }
 }
 
 /// The network. Build with [`Vtcn::new`]; weights load through burn-store.
@@ -522,6 +603,8 @@ pub struct Vtcn {
     keypoints: Option<Conv2d>,
     /// The auxiliary pose head (`VtcnConfig::pose_aux`; none when 0).
     pose_aux: Option<Linear>,
+    /// The object points' convolution (`VtcnConfig::object_points`; none when empty).
+    object_points: Option<Conv2d>,
     #[module(skip)]
     config: VtcnConfig,
 }
@@ -567,6 +650,9 @@ pub struct VtcnOutput {
     pub seg_logits: Tensor<4>,
     /// The auxiliary pose head's entries `[B, pose_aux]` (none without one).
     pub pose_aux: Option<Tensor<2>>,
+    /// Each frame's object points' log-probabilities over the first map `[B * history,
+    /// P, H * W]` (none without them): what their cross-entropy is taken of.
+    pub object_log_probs: Option<Tensor<3>>,
 }
 
 impl Vtcn {
@@ -599,6 +685,8 @@ impl Vtcn {
             seg_out: Conv2dConfig::new([c[0], SEG_CLASSES], [1, 1]).init(device),
             keypoints: (config.keypoints > 0).then(|| keypoint_conv(config, device)),
             pose_aux: (config.pose_aux > 0).then(|| pose_aux_head(config, device)),
+            object_points: (!config.object_points.is_empty())
+                .then(|| object_point_conv(config, device)),
             config: config.clone(),
         }
     }
@@ -684,18 +772,37 @@ impl Vtcn {
             keypoints,
             ..self.config.clone()
         };
-        let weight = self.temporal.weight.val();
-        let [out, _, kernel] = weight.dims();
-        let device = weight.device();
-        let weight = Tensor::cat(
-            vec![weight, Tensor::zeros([out, 2 * keypoints, kernel], &device)],
-            1,
-        );
-        let mut temporal = self.temporal;
-        temporal.weight = Param::from_tensor(weight);
+        // The keypoints' coordinates follow the last map, before any object points.
+        let map = self.config.encoding_len() - OBJECT_POINT_FEATURES * config.object_points.len();
+        let (temporal, device) = self.temporal.with_zero_inputs(map, 2 * keypoints);
         Some(Self {
             temporal,
             keypoints: Some(keypoint_conv(&config, &device)),
+            config,
+            ..self
+        })
+    }
+
+    /// This network with supervised object points of `classes`
+    /// ([`VtcnConfig::object_points`]) where it had none: every weight kept, their
+    /// convolution new, and the temporal layer's weights on their features zero, so it
+    /// answers as before until training finds a use for them. `None` if it has object
+    /// points already or `classes` is empty.
+    pub fn with_object_points(self, classes: &[u8]) -> Option<Self> {
+        if !self.config.object_points.is_empty() || classes.is_empty() {
+            return None;
+        }
+        let config = VtcnConfig {
+            object_points: classes.to_vec(),
+            ..self.config.clone()
+        };
+        let (temporal, device) = (self.temporal).with_zero_inputs(
+            self.config.encoding_len(),
+            OBJECT_POINT_FEATURES * classes.len(),
+        );
+        Some(Self {
+            temporal,
+            object_points: Some(object_point_conv(&config, &device)),
             config,
             ..self
         })
@@ -769,6 +876,8 @@ impl Vtcn {
             self.with_keypoints(target.keypoints)
         } else if target.pose_aux != c.pose_aux {
             self.with_pose_aux(target.pose_aux)
+        } else if target.object_points != c.object_points {
+            self.with_object_points(&target.object_points)
         } else if target.hold_gate != c.hold_gate {
             self.with_hold_gate()
         } else {
@@ -815,6 +924,16 @@ impl Vtcn {
     /// One encoding per frame: `rgb` `[N, 3, S, S]` in [0, 1], `joints` `[N, 9]` (scaled
     /// by `frame::joints_input`) -> `[N, encoding_len]`.
     pub fn encode(&self, rgb: Tensor<4>, joints: Tensor<2>) -> Tensor<2> {
+        self.encode_with_points(rgb, joints).0
+    }
+
+    /// [`Vtcn::encode`], and the object points' log-probabilities over the first map
+    /// `[N, P, H * W]` if it has any (training's cross-entropy reads them).
+    pub fn encode_with_points(
+        &self,
+        rgb: Tensor<4>,
+        joints: Tensor<2>,
+    ) -> (Tensor<2>, Option<Tensor<3>>) {
         let act = |x: Tensor<4>| {
             if self.config.leaky_encoder {
                 leaky_relu(x, 0.1)
@@ -823,6 +942,11 @@ impl Vtcn {
             }
         };
         let x = act(self.conv1.forward(Self::with_coords(rgb)));
+        let objects = self.object_points.as_ref().map(|k| {
+            let logits = k.forward(x.clone());
+            let [n, p, h, w] = logits.dims();
+            log_softmax(logits.reshape([n * p, h * w]), 1).reshape([n, p, h * w])
+        });
         let x = act(self.conv2.forward(Self::with_coords(x)));
         let points = self
             .keypoints
@@ -835,11 +959,38 @@ impl Vtcn {
         let x = act(self.conv4.forward(x));
         let x = act(self.conv5.forward(x));
         let [_, c, h, w] = x.dims();
-        let x = x.reshape([n, c * h * w]);
-        match points {
-            Some(p) => Tensor::cat(vec![x, p], 1),
-            None => x,
+        let mut parts = vec![x.reshape([n, c * h * w])];
+        parts.extend(points);
+        let side = self.config.target_px();
+        parts.extend(objects.clone().map(|l| Self::blob_features(l, side)));
+        (Tensor::cat(parts, 1), objects)
+    }
+
+    /// Each object point's features from its log-probabilities `[N, P, side * side]`:
+    /// `[N, 4P]`, per point x, y (CoordConv's [-1, 1]) and the direction pair of its
+    /// spread ([`VtcnConfig::object_points`]).
+    fn blob_features(log_probs: Tensor<3>, side: usize) -> Tensor<2> {
+        let [n, p, cells] = log_probs.dims();
+        // Each cell's x, y, x², xy, y²: the distribution's moments are one product.
+        let mut moments = Vec::with_capacity(5 * cells);
+        for y in 0..side {
+            for x in 0..side {
+                let (x, y) = (centre(x, side), centre(y, side));
+                moments.extend([x, y, x * x, x * y, y * y]);
+            }
         }
+        let device = log_probs.device();
+        let moments = Tensor::<2>::from_data(TensorData::new(moments, [cells, 5]), &device);
+        let m = log_probs.reshape([n * p, cells]).exp().matmul(moments);
+        let col = |k: usize| m.clone().slice([0..n * p, k..k + 1]);
+        let (x, y) = (col(0), col(1));
+        let xx = col(2) - x.clone().square();
+        let xy = col(3) - x.clone() * y.clone();
+        let yy = col(4) - y.clone().square();
+        let spread = xx.clone() + yy.clone() + SPREAD_FLOOR;
+        let c2 = (xx - yy) / spread.clone();
+        let s2 = xy * 2.0 / spread;
+        Tensor::cat(vec![x, y, c2, s2], 1).reshape([n, p * OBJECT_POINT_FEATURES])
     }
 
     /// Each channel of `x` `[N, K, H, W]` softmaxed over the map, and the expected position
@@ -916,7 +1067,7 @@ impl Vtcn {
         condition: Option<Tensor<2>>,
         noise: Tensor<2>,
     ) -> VtcnOutput {
-        let e = self.encode(rgb, joints);
+        let (e, object_log_probs) = self.encode_with_points(rgb, joints);
         let [bh, len] = e.dims();
         let b = bh / self.config.history;
         let (mean, log_var) = self.latent(e.reshape([b, self.config.history, len]), condition);
@@ -932,6 +1083,7 @@ impl Vtcn {
             depth_logits,
             seg_logits,
             pose_aux,
+            object_log_probs,
         }
     }
 }
@@ -1079,5 +1231,42 @@ mod tests {
         for (got, want) in p.iter().zip(want) {
             assert!((got - want).abs() < 1e-4, "{p:?}");
         }
+    }
+
+    #[test]
+    fn an_object_point_lies_on_its_blob_and_points_along_it() {
+        let device = crate::device();
+        let side = 8;
+        // Blobs of cells (column, row) on an 8x8 map, each as log-probabilities (its
+        // cells alike, the others impossible).
+        let blob = |cells: &[(usize, usize)]| {
+            let mut l = vec![-1e4f32; side * side];
+            for &(x, y) in cells {
+                l[y * side + x] = 0.0;
+            }
+            let l = Tensor::<1>::from_data(TensorData::new(l, [side * side]), &device);
+            burn::tensor::activation::log_softmax(l.unsqueeze::<2>(), 1).unsqueeze::<3>()
+        };
+        let features = |cells: &[(usize, usize)]| -> Vec<f32> {
+            (Vtcn::blob_features(blob(cells), side).into_data())
+                .try_to_vec()
+                .unwrap()
+        };
+        // Along x: at the mean of its cells, cos 2θ near 1.
+        let f = features(&[(1, 2), (2, 2), (3, 2), (4, 2)]);
+        let cell = |i: f32| 2.0 * (i + 0.5) / side as f32 - 1.0;
+        assert!((f[0] - cell(2.5)).abs() < 1e-4 && (f[1] - cell(2.0)).abs() < 1e-4);
+        assert!(f[2] > 0.95 && f[3].abs() < 1e-3, "{f:?}");
+        // Along y: cos 2θ near -1.
+        let f = features(&[(5, 1), (5, 2), (5, 3), (5, 4)]);
+        assert!(f[2] < -0.95 && f[3].abs() < 1e-3, "{f:?}");
+        // The diagonals (y grows downwards): sin 2θ near 1 and -1.
+        let f = features(&[(1, 1), (2, 2), (3, 3), (4, 4)]);
+        assert!(f[2].abs() < 1e-3 && f[3] > 0.95, "{f:?}");
+        let f = features(&[(4, 1), (3, 2), (2, 3), (1, 4)]);
+        assert!(f[2].abs() < 1e-3 && f[3] < -0.95, "{f:?}");
+        // A single cell has no direction (the spread's floor, not noise over noise).
+        let f = features(&[(6, 6)]);
+        assert!(f[2].abs() < 1e-3 && f[3].abs() < 1e-3, "{f:?}");
     }
 }

@@ -110,6 +110,10 @@ pub struct TrainOptions {
     /// weighs [`LAMBDA_JOINTS`]). 0: the head, if any, is not trained.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub pose_aux: f64,
+    /// The weight of the object points' cross-entropy ([`VtcnConfig::object_points`],
+    /// [`Loss::object_points`]; the joints' term weighs [`LAMBDA_JOINTS`]). 0: the points,
+    /// if any, are learned through the main loss alone.
+    pub object_points: f64,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -172,6 +176,11 @@ pub struct Loss {
     /// ([`VtcnConfig::pose_aux`]; 0 without one).
     #[serde(default)]
     pub pose_aux: f64,
+    /// The object points' cross-entropy less their targets' entropy (the KL divergence of
+    /// the points' distributions from the classes' drawn pixels, 0 a perfect fit), over
+    /// the frames where the class is drawn ([`VtcnConfig::object_points`]; 0 without them).
+    #[serde(default)]
+    pub object_points: f64,
 }
 
 impl Loss {
@@ -185,6 +194,7 @@ impl Loss {
         self.pose += o.pose * w;
         self.hand += o.hand * w;
         self.pose_aux += o.pose_aux * w;
+        self.object_points += o.object_points * w;
     }
 }
 
@@ -473,6 +483,64 @@ struct Batch {
     /// entry there 0 otherwise), and the same as numbers (NaN where the frame has none).
     pose_aux: Option<(Tensor<2>, Tensor<2>)>,
     aux_raw: Vec<f32>,
+    /// The object points' targets ([`VtcnConfig::object_points`]), one row per frame as
+    /// `rgb`'s.
+    object_masks: Option<ObjectMasks>,
+}
+
+/// Where each object point's class is drawn in each frame of a batch.
+struct ObjectMasks {
+    /// The class's pixels of the segmentation target, each `1 / count`: `[N, P, T * T]`.
+    spread: Tensor<3>,
+    /// 1 where the frame shows the class at all: `[N, P]`.
+    drawn: Tensor<2>,
+    /// The mean entropy of `spread` over the drawn rows (its cross-entropy's floor), nats.
+    entropy: f32,
+}
+
+impl ObjectMasks {
+    /// The targets of `classes` in `frames` (the records' segmentation targets, `t x t`
+    /// classes each).
+    fn of(frames: &[&[u8]], classes: &[u8], t: usize, device: &Device) -> Self {
+        let (n, p) = (frames.len(), classes.len());
+        let mut spread = vec![0f32; n * p * t * t];
+        let mut drawn = vec![0f32; n * p];
+        let mut entropy = 0f64;
+        for (f, seg) in frames.iter().enumerate() {
+            for (k, &class) in classes.iter().enumerate() {
+                let count = seg.iter().filter(|&&c| c == class).count();
+                if count == 0 {
+                    continue;
+                }
+                let row = &mut spread[(f * p + k) * t * t..(f * p + k + 1) * t * t];
+                for (x, &c) in row.iter_mut().zip(seg.iter()) {
+                    if c == class {
+                        *x = 1.0 / count as f32;
+                    }
+                }
+                drawn[f * p + k] = 1.0;
+                entropy += (count as f64).ln();
+            }
+        }
+        let rows = drawn.iter().sum::<f32>().max(1.0);
+        Self {
+            spread: Tensor::from_data(TensorData::new(spread, [n, p, t * t]), device),
+            drawn: Tensor::from_data(TensorData::new(drawn, [n, p]), device),
+            entropy: (entropy / rows as f64) as f32,
+        }
+    }
+
+    /// The points' mean cross-entropy less [`ObjectMasks::entropy`] (their KL divergence
+    /// from the targets) over the drawn rows, from `log_probs` `[N, P, T * T]`.
+    fn divergence(&self, log_probs: Tensor<3>) -> Tensor<1> {
+        let [n, p, _] = log_probs.dims();
+        let ce = (self.spread.clone() * log_probs)
+            .sum_dim(2)
+            .reshape([n, p])
+            .neg();
+        let rows = self.drawn.clone().sum().clamp_min(1.0);
+        (ce * self.drawn.clone()).sum() / rows - self.entropy
+    }
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -514,10 +582,14 @@ fn make_batch(
     let mut pose_raw = Vec::new();
     let aux = if motion { arch.pose_aux } else { 0 };
     let mut aux_raw = Vec::new();
+    let mut frame_segs: Vec<&[u8]> = Vec::new();
     for (n, &(e, i)) in items.iter().enumerate() {
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
             rgb.extend(v.rgb.iter().map(|&p| p as f32 / 255.0));
+            if !arch.object_points.is_empty() {
+                frame_segs.push(v.seg);
+            }
             let a = augment.get(n).copied().unwrap_or_default();
             joints.extend((0..9).map(|k| {
                 let q = v.joints[k] as f32 + if k < 7 { a.offset_rad[k] } else { 0.0 };
@@ -607,6 +679,8 @@ fn make_batch(
             )
         }),
         aux_raw,
+        object_masks: (!arch.object_points.is_empty())
+            .then(|| ObjectMasks::of(&frame_segs, &arch.object_points, t, device)),
         pose: pose.then(|| {
             let width = arch.pose_outputs;
             Tensor::from_data(TensorData::new(pose_raw.clone(), [b, width]), device)
@@ -628,6 +702,7 @@ fn loss(
     pos_weight: &Tensor<2>,
     hand_loss: Option<&HandLoss>,
     pose_aux_weight: f32,
+    object_points_weight: f32,
 ) -> (Tensor<1>, Loss, Tensor<2>, Option<Tensor<2>>) {
     let out = model.forward(
         batch.rgb.clone(),
@@ -645,6 +720,10 @@ fn loss(
             let known = mask.clone().sum().clamp_min(1.0);
             ((said.clone() - truth.clone()).square() * mask.clone()).sum() / known
         }
+        _ => zero(),
+    };
+    let points = match (&out.object_log_probs, &batch.object_masks) {
+        (Some(said), Some(masks)) => masks.divergence(said.clone()),
         _ => zero(),
     };
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
@@ -735,6 +814,7 @@ fn loss(
         + pose.clone() * LAMBDA_POSE
         + hand.clone() * hand_loss.map_or(0.0, |h| h.weight_per_m2 as f32)
         + aux.clone() * pose_aux_weight
+        + points.clone() * object_points_weight
         + kl.clone() * LAMBDA_KL;
     let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let terms = Loss {
@@ -747,6 +827,7 @@ fn loss(
         pose: scalar(&pose),
         hand: scalar(&hand),
         pose_aux: scalar(&aux),
+        object_points: scalar(&points),
     };
     let answers = if batch.targets.is_some() || batch.pose.is_some() {
         x
@@ -972,7 +1053,7 @@ pub fn validate(
     for chunk in samples.chunks(batch.max(1)) {
         let b = make_batch(cache, chunk, &arch, &[], None, goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
-        let (_, terms, probs, aux) = loss(model, &b, noise, &weights, None, 0.0);
+        let (_, terms, probs, aux) = loss(model, &b, noise, &weights, None, 0.0, 0.0);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
         if let Some(aux) = aux {
@@ -1265,6 +1346,18 @@ pub fn train(
             cache.header.pose.len()
         )));
     }
+    if options.object_points > 0.0 && arch.object_points.is_empty() {
+        return Err(VtcnError::Model(
+            "an object points' loss needs a network with object points".into(),
+        ));
+    }
+    if !arch.object_points.is_empty() && cache.header.target_px != arch.target_px() {
+        return Err(VtcnError::Model(format!(
+            "object points are learned from segmentation targets of {} px (half the input); the cache's are {} px",
+            arch.target_px(),
+            cache.header.target_px
+        )));
+    }
     if options.pose_aux > 0.0 && arch.pose_aux == 0 {
         return Err(VtcnError::Model(
             "an auxiliary pose loss needs a network with an auxiliary pose head".into(),
@@ -1415,6 +1508,7 @@ pub fn train(
                 &weights,
                 options.hand_loss.as_ref(),
                 options.pose_aux as f32,
+                options.object_points as f32,
             );
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(options.lr, model, grads);

@@ -6,7 +6,7 @@
 use burn::tensor::{Tensor, TensorData};
 use dpdl_dataset::{Camera, Episode, EpisodeInfo, EpisodeWriter, ImageKind};
 use dpdl_vtcn::cache::{self, Cache};
-use dpdl_vtcn::frame::{Crop, JOINT_SCALE};
+use dpdl_vtcn::frame::{Crop, JOINT_SCALE, SEG_CLASSES};
 use dpdl_vtcn::kinematics::{ArmChain, ChainStep};
 use dpdl_vtcn::train::{self, Event, HandLoss, TrainOptions};
 use dpdl_vtcn::{
@@ -174,6 +174,7 @@ fn options(epochs: usize) -> TrainOptions {
         max_progress: 1.0,
         hand_loss: None,
         pose_aux: 0.0,
+        object_points: 0.0,
         task_goals: BTreeMap::new(),
     }
 }
@@ -692,6 +693,99 @@ fn a_low_level_given_keypoints_answers_as_before_and_learns() {
 }
 
 #[test]
+fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square_is_drawn() {
+    let device = dpdl_vtcn::device();
+    let arch = VtcnConfig::tiny(0).motion(operators().len());
+    // The synthetic square is drawn as segmentation class 1.
+    let with_points = VtcnConfig {
+        object_points: vec![1],
+        ..arch.clone()
+    };
+    assert_eq!(with_points.validate(), Ok(()));
+    assert!(arch.widens_to(&with_points) && !with_points.widens_to(&arch));
+    for bad in [vec![0], vec![SEG_CLASSES as u8], vec![1, 1]] {
+        let c = VtcnConfig {
+            object_points: bad.clone(),
+            ..arch.clone()
+        };
+        assert!(c.validate().is_err(), "{bad:?}");
+    }
+    // Added to a trained network, it answers exactly as before.
+    let net = Vtcn::new(&arch, &device);
+    let wide = reloaded(&net, "object-points")
+        .widened_to(&with_points)
+        .expect("a network without object points gets them");
+    assert_eq!(wide.config(), &with_points);
+    assert!(
+        reloaded(&wide, "object-points-again")
+            .with_object_points(&[2])
+            .is_none()
+    );
+    assert_the_same_answers(net, wide);
+    // Trained on where the square is drawn, the point's divergence falls, the joints are
+    // still learned, and the point lies on the square.
+    let (dir, files) = data("object-points", 6);
+    build_cache(&files, &dir);
+    let c = Cache::open(dir.join("cache")).unwrap();
+    let points = |weight, epochs| TrainOptions {
+        architecture: with_points.clone(),
+        object_points: weight,
+        ..options(epochs)
+    };
+    let run = dir.join("run");
+    let state = train::train(&c, &run, &points(1.0, 30), false, &mut |_| {}).unwrap();
+    let (first, last) = (&state.history[0].train, &state.history[29].train);
+    assert!(
+        first.object_points > 0.0 && last.object_points < 0.5 * first.object_points,
+        "points {} -> {}",
+        first.object_points,
+        last.object_points
+    );
+    assert!(
+        last.joints < 0.5 * first.joints,
+        "joints {} -> {}",
+        first.joints,
+        last.joints
+    );
+    assert!(state.history[29].validation.loss.object_points > 0.0);
+    let mut model = Vtcn::new(&with_points, &device);
+    load_weights(&mut model, &run.join("best.bpk")).unwrap();
+    for (e, k) in [(0, 3), (4, 9)] {
+        let (rgb, _, _) = image(e, k);
+        let w = W as usize;
+        let small = dpdl_vtcn::frame::resample_rgb(&rgb, w, w, 3 * w, &Crop::WHOLE, 32);
+        let small: Vec<f32> = small.iter().map(|&p| p as f32 / 255.0).collect();
+        let rgb = Tensor::<4>::from_data(TensorData::new(small, [1, 3, 32, 32]), &device);
+        let code = model.encode(rgb, Tensor::<2>::zeros([1, 9], &device));
+        let code = code.into_data().try_to_vec::<f32>().unwrap();
+        let (x, y) = (code[code.len() - 4], code[code.len() - 3]);
+        // The square's centre in CoordConv's [-1, 1] (rows 24 to 40 of 64: y 0); a cell
+        // of the 16 px map is 0.125.
+        let want_x = 2.0 * (square_x(e, k) as f32 + 8.0) / W as f32 - 1.0;
+        assert!(
+            (x - want_x).abs() < 0.15 && y.abs() < 0.15,
+            "episode {e} frame {k}: point at ({x}, {y}), the square's centre at ({want_x}, 0)"
+        );
+    }
+    // Keypoints added to it take their place before the points in the encoding: the
+    // trained weights on the points' features still read the points.
+    let both = VtcnConfig {
+        keypoints: 4,
+        ..with_points.clone()
+    };
+    let wider = reloaded(&model, "object-points-keypoints")
+        .widened_to(&both)
+        .expect("then keypoints");
+    assert_the_same_answers(model, wider);
+    // Refused: a points' loss without them.
+    let pointless = TrainOptions {
+        architecture: arch,
+        ..points(1.0, 1)
+    };
+    assert!(train::train(&c, &dir.join("pointless"), &pointless, false, &mut |_| {}).is_err());
+}
+
+#[test]
 fn a_low_level_on_one_frame_answers_a_still_scene_as_before_and_learns() {
     let device = dpdl_vtcn::device();
     let arch = VtcnConfig::tiny(0).motion(operators().len());
@@ -718,6 +812,15 @@ fn a_low_level_on_one_frame_answers_a_still_scene_as_before_and_learns() {
         }
     }
     assert_the_joint_loss_halves("motion-one-frame", one);
+}
+
+/// Two low levels answer alike (to 1e-5) on the frames of [`answers_side_by_side`].
+fn assert_the_same_answers(a: Vtcn, b: Vtcn) {
+    for (qa, qb) in answers_side_by_side(a, b, &[0.3; 9]) {
+        for j in 0..9 {
+            assert!((qa[j] - qb[j]).abs() < 1e-5, "joint {j}: {qa:?} {qb:?}");
+        }
+    }
 }
 
 /// What two low levels answer for operator 1 on the same four synthetic frames (one

@@ -222,6 +222,17 @@ pub struct TrainArgs {
     /// one, the head is added.
     #[arg(long, default_value_t = 0.0)]
     pub pose_aux: f64,
+    /// Supervised object points beside each frame's encoding: for each segmentation class
+    /// named (object1, object2: the kitchen's objects in config order; robot, drawer,
+    /// handle, counter, pedestal), a spatial softmax over the first convolution's map
+    /// trained to lie where that class is drawn; the encoding gets its x, y and the
+    /// direction of its elongation. With --init of a model without them, they are added.
+    #[arg(long, value_delimiter = ',', value_parser = dpdl_vtcn::frame::seg_class_of_name)]
+    pub object_points: Vec<u8>,
+    /// Weight of the object points' cross-entropy (its floor subtracted: 0 a perfect fit;
+    /// the joints' term weighs 10).
+    #[arg(long, default_value_t = 0.1)]
+    pub object_points_weight: f64,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

@@ -79,6 +79,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     architecture.keypoints = a.keypoints;
     architecture.wrist_symmetric = a.wrist_symmetric;
     architecture.hold_gate = a.hold_gate;
+    architecture.object_points = a.object_points.clone();
     if a.pose_aux > 0.0 {
         if cache.header.pose.is_empty() {
             return Err(Refused::new(
@@ -94,7 +95,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     // refused before any weights are read or written.
     architecture.validate().map_err(|e| {
         Refused::new(format!(
-            "{}: --residual, --wrist-symmetric, --hold-gate and --pose-aux: {e}",
+            "{}: --residual, --wrist-symmetric, --hold-gate, --pose-aux and --object-points: {e}",
             kind.name()
         ))
     })?;
@@ -116,6 +117,11 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         max_progress: a.max_progress,
         hand_loss,
         pose_aux: a.pose_aux,
+        object_points: if a.object_points.is_empty() {
+            0.0
+        } else {
+            a.object_points_weight
+        },
         task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -187,8 +193,9 @@ pub fn checked_input_px(a: &TrainArgs) -> Result<usize> {
         || !(a.hand_loss.is_finite() && a.hand_loss >= 0.0)
         || !(0.0..=1.0).contains(&a.hand_lever_m)
         || !(a.pose_aux.is_finite() && a.pose_aux >= 0.0)
+        || !(a.object_points_weight.is_finite() && a.object_points_weight >= 0.0)
     {
-        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --max-progress in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1], --pose-aux at least 0")
+        return Err(Refused::new("--epochs and --batch must be at least 1, --lr above 0, --validation in [0, 1), --joint-dropout in [0, 1], --joint-noise-rad in [0, 1], --arrived-rad in [0, pi], --operator-balance in [0, 1], --max-progress in [0, 1], --hand-loss at least 0, --hand-lever-m in [0, 1], --pose-aux at least 0, --object-points-weight at least 0")
         .into());
     }
     let probe = VtcnConfig::shipped(1);
@@ -248,7 +255,7 @@ pub fn fine_tune_from(
                     .with_context(|| format!("loading --init {}", dir.display()))?;
                 let net = net
                     .widened_to(architecture)
-                    .context("adding the wrist's pair, the hold gate, the keypoints or the pose head, or going to one frame")?;
+                    .context("adding the wrist's pair, the hold gate, the keypoints, the object points or the pose head, or going to one frame")?;
                 dpdl_vtcn::save_weights(&net, &copy)
                     .with_context(|| format!("writing {}", copy.display()))?;
             } else if !(a.resume && copy.exists()) {
@@ -331,8 +338,13 @@ impl TrainProgress {
                 } else {
                     format!("pred {:.4}", loss.pred)
                 };
+                let points = if loss.object_points > 0.0 {
+                    format!(" points {:.3}", loss.object_points)
+                } else {
+                    String::new()
+                };
                 let msg = format!(
-                    "loss {:.3} (depth {:.4} seg {:.3} {main} kl {:.1})",
+                    "loss {:.3} (depth {:.4} seg {:.3} {main}{points} kl {:.1})",
                     loss.total, loss.depth, loss.seg, loss.kl
                 );
                 // Not a terminal (a log file): a line every tenth of an epoch instead of a bar.
@@ -348,6 +360,11 @@ impl TrainProgress {
                 let worst: Vec<String> = (r.validation.worst(3).iter())
                     .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
                     .collect();
+                let points = if r.validation.loss.object_points > 0.0 {
+                    format!(" (object points {:.3})", r.validation.loss.object_points)
+                } else {
+                    String::new()
+                };
                 let line = if let Some(m) = &r.validation.motion {
                     let ops: Vec<String> = (m.per_operator.iter())
                         .map(|o| format!("{} {:.3}", o.operator, o.arm_mean_abs_rad))
@@ -394,6 +411,7 @@ impl TrainProgress {
                         worst.join(", ")
                     )
                 };
+                let line = line + &points;
                 // println draws above the bar, and not at all when the bar is hidden (a log).
                 if bar.is_hidden() {
                     eprintln!("{line}")

@@ -56,6 +56,14 @@ fn impossible_numbers_and_an_empty_data_directory_are_refused() {
         (vec!["--pose-aux=-1"], "--pose-aux at least 0"),
         (vec!["--pose-aux=NaN"], "--pose-aux at least 0"),
         (
+            vec!["--object-points", "object1,sugar_box"],
+            "\"sugar_box\" is not a segmentation class (object1, object2, robot",
+        ),
+        (
+            vec!["--object-points", "object1", "--object-points-weight=-1"],
+            "--object-points-weight at least 0",
+        ),
+        (
             vec!["--crop", "0,0,1"],
             "four fractions left,top,right,bottom",
         ),
