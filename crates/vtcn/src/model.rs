@@ -492,7 +492,7 @@ fn he() -> Initializer {
 
 /// The centre of cell `i` of `n` along one side of a map, in [-1, 1] (CoordConv's and
 /// the keypoints' coordinates).
-fn centre(i: usize, n: usize) -> f32 {
+pub(crate) fn centre(i: usize, n: usize) -> f32 {
     2.0 * (i as f32 + 0.5) / n as f32 - 1.0
 }
 

@@ -10,7 +10,7 @@ use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 use crate::kinematics::{ArmChain, grasp_angle_deg};
 use crate::manifest::{load_weights, save_weights};
-use crate::model::{WRIST, hold_gated};
+use crate::model::{WRIST, centre as cell_centre, hold_gated};
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -181,6 +181,10 @@ pub struct Loss {
     /// the frames where the class is drawn ([`VtcnConfig::object_points`]; 0 without them).
     #[serde(default)]
     pub object_points: f64,
+    /// How far each object point's mean lies from the centre of its class's drawn pixels,
+    /// px of the network's input, over the same frames (0 without object points).
+    #[serde(default)]
+    pub object_points_px: f64,
 }
 
 impl Loss {
@@ -195,6 +199,7 @@ impl Loss {
         self.hand += o.hand * w;
         self.pose_aux += o.pose_aux * w;
         self.object_points += o.object_points * w;
+        self.object_points_px += o.object_points_px * w;
     }
 }
 
@@ -541,6 +546,30 @@ impl ObjectMasks {
         let rows = self.drawn.clone().sum().clamp_min(1.0);
         (ce * self.drawn.clone()).sum() / rows - self.entropy
     }
+
+    /// The mean distance between each point's mean under `log_probs` `[N, P, T * T]` and
+    /// its class's drawn centre, over the drawn rows, px of an input of `input_px`.
+    fn centre_error(&self, log_probs: Tensor<3>, input_px: usize) -> Tensor<1> {
+        let [n, p, cells] = log_probs.dims();
+        let t = (cells as f64).sqrt().round() as usize;
+        let mut coords = Vec::with_capacity(2 * cells);
+        for y in 0..t {
+            for x in 0..t {
+                coords.extend([cell_centre(x, t), cell_centre(y, t)]);
+            }
+        }
+        let coords =
+            Tensor::<2>::from_data(TensorData::new(coords, [cells, 2]), &log_probs.device());
+        let mean = |d: Tensor<3>| d.reshape([n * p, cells]).matmul(coords.clone());
+        let apart = (mean(log_probs.exp()) - mean(self.spread.clone()))
+            .square()
+            .sum_dim(1)
+            .sqrt()
+            .reshape([n, p]);
+        let rows = self.drawn.clone().sum().clamp_min(1.0);
+        // CoordConv's [-1, 1] spans the input.
+        (apart * self.drawn.clone()).sum() / rows * (input_px as f32 / 2.0)
+    }
 }
 
 /// How a training sample's joint input is altered (none for validation).
@@ -722,9 +751,12 @@ fn loss(
         }
         _ => zero(),
     };
-    let points = match (&out.object_log_probs, &batch.object_masks) {
-        (Some(said), Some(masks)) => masks.divergence(said.clone()),
-        _ => zero(),
+    let (points, points_px) = match (&out.object_log_probs, &batch.object_masks) {
+        (Some(said), Some(masks)) => (
+            masks.divergence(said.clone()),
+            masks.centre_error(said.clone(), model.config().input_px),
+        ),
+        _ => (zero(), zero()),
     };
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
@@ -828,6 +860,7 @@ fn loss(
         hand: scalar(&hand),
         pose_aux: scalar(&aux),
         object_points: scalar(&points),
+        object_points_px: scalar(&points_px),
     };
     let answers = if batch.targets.is_some() || batch.pose.is_some() {
         x

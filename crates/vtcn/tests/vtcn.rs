@@ -747,7 +747,12 @@ fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square
         first.joints,
         last.joints
     );
+    // Its validation says how far the points are from the square's centre (a cell of the
+    // 16 px map is 2 px of the 32 px input).
+    let off_px = state.history[29].validation.loss.object_points_px;
     assert!(state.history[29].validation.loss.object_points > 0.0);
+    assert!(off_px > 0.0 && off_px < 2.0, "{off_px} px");
+    assert!(state.history[0].validation.loss.object_points_px > off_px);
     let mut model = Vtcn::new(&with_points, &device);
     load_weights(&mut model, &run.join("best.bpk")).unwrap();
     for (e, k) in [(0, 3), (4, 9)] {

@@ -361,7 +361,10 @@ impl TrainProgress {
                     .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
                     .collect();
                 let points = if r.validation.loss.object_points > 0.0 {
-                    format!(" (object points {:.3})", r.validation.loss.object_points)
+                    format!(
+                        " (object points {:.3}, {:.2} px off)",
+                        r.validation.loss.object_points, r.validation.loss.object_points_px
+                    )
                 } else {
                     String::new()
                 };

@@ -145,6 +145,12 @@ fn evaluate(
     if let Some(m) = &v.motion {
         print_motion(m);
     }
+    if !manifest.architecture.object_points.is_empty() {
+        println!(
+            "object points: divergence {:.3} nats, {:.2} px of the {px} px input from their classes' drawn centres",
+            v.loss.object_points, v.loss.object_points_px
+        );
+    }
     if let Some(m) = &v.pose {
         println!(
             "regressed entries' mean |error| {:.3}, detections right {:.3}",
