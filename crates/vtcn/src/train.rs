@@ -368,6 +368,11 @@ pub struct Validation {
     /// The pose estimator's figures (`None` for the V-TCNs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose: Option<PoseMetrics>,
+    /// Per object point ([`VtcnConfig::object_points`], in its order), how far its mean
+    /// lies from its class's drawn centre, px of the input, over every frame the class is
+    /// drawn in (each sample's history included).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub object_points_px: Vec<f64>,
 }
 
 impl Validation {
@@ -550,6 +555,14 @@ impl ObjectMasks {
     /// The mean distance between each point's mean under `log_probs` `[N, P, T * T]` and
     /// its class's drawn centre, over the drawn rows, px of an input of `input_px`.
     fn centre_error(&self, log_probs: Tensor<3>, input_px: usize) -> Tensor<1> {
+        let rows = self.drawn.clone().sum().clamp_min(1.0);
+        // CoordConv's [-1, 1] spans the input.
+        (self.distances(log_probs) * self.drawn.clone()).sum() / rows * (input_px as f32 / 2.0)
+    }
+
+    /// Each row's distance between the point's mean and its class's drawn centre, in
+    /// CoordConv's units `[N, P]` (meaningless where the class is not drawn).
+    fn distances(&self, log_probs: Tensor<3>) -> Tensor<2> {
         let [n, p, cells] = log_probs.dims();
         let t = (cells as f64).sqrt().round() as usize;
         let mut coords = Vec::with_capacity(2 * cells);
@@ -561,14 +574,11 @@ impl ObjectMasks {
         let coords =
             Tensor::<2>::from_data(TensorData::new(coords, [cells, 2]), &log_probs.device());
         let mean = |d: Tensor<3>| d.reshape([n * p, cells]).matmul(coords.clone());
-        let apart = (mean(log_probs.exp()) - mean(self.spread.clone()))
+        (mean(log_probs.exp()) - mean(self.spread.clone()))
             .square()
             .sum_dim(1)
             .sqrt()
-            .reshape([n, p]);
-        let rows = self.drawn.clone().sum().clamp_min(1.0);
-        // CoordConv's [-1, 1] spans the input.
-        (apart * self.drawn.clone()).sum() / rows * (input_px as f32 / 2.0)
+            .reshape([n, p])
     }
 }
 
@@ -723,7 +733,8 @@ fn make_batch(
 /// `pos_weight` `[1, facts]`: the weight of each fact's positives; `pose_aux_weight`: the
 /// auxiliary pose head's, [`TrainOptions::pose_aux`]), as a tensor (for the backward
 /// pass), its terms, the predicate probabilities (the low level: its scaled joints), and
-/// the auxiliary pose head's answers if it has one.
+/// the auxiliary pose head's answers and the object points' log-probabilities if it has
+/// them.
 fn loss(
     model: &Vtcn,
     batch: &Batch,
@@ -732,7 +743,7 @@ fn loss(
     hand_loss: Option<&HandLoss>,
     pose_aux_weight: f32,
     object_points_weight: f32,
-) -> (Tensor<1>, Loss, Tensor<2>, Option<Tensor<2>>) {
+) -> (Tensor<1>, Loss, Tensor<2>, Heads) {
     let out = model.forward(
         batch.rgb.clone(),
         batch.joints.clone(),
@@ -867,7 +878,17 @@ fn loss(
     } else {
         sigmoid(x)
     };
-    (total, terms, answers, out.pose_aux)
+    let heads = Heads {
+        pose_aux: out.pose_aux,
+        object_log_probs: out.object_log_probs,
+    };
+    (total, terms, answers, heads)
+}
+
+/// The outputs of a network's auxiliary parts that validation measures.
+struct Heads {
+    pose_aux: Option<Tensor<2>>,
+    object_log_probs: Option<Tensor<3>>,
 }
 
 /// Binary cross-entropy of logits `x` against 0/1 targets `y`, positives weighted by
@@ -1083,15 +1104,27 @@ pub fn validate(
     );
     let mut all_right = 0usize;
     let mut sum = Loss::default();
+    // Per object point: the distance sum, px, and the frames drawn.
+    let mut points_px = vec![(0f64, 0f64); arch.object_points.len()];
     for chunk in samples.chunks(batch.max(1)) {
         let b = make_batch(cache, chunk, &arch, &[], None, goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
-        let (_, terms, probs, aux) = loss(model, &b, noise, &weights, None, 0.0, 0.0);
+        let (_, terms, probs, heads) = loss(model, &b, noise, &weights, None, 0.0, 0.0);
         sum.add(&terms, b.size as f64);
         let p = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
-        if let Some(aux) = aux {
+        if let Some(aux) = heads.pose_aux {
             let said = aux.into_data().try_to_vec::<f32>().unwrap_or_default();
             aux_err.add(&said, &b.aux_raw);
+        }
+        if let (Some(l), Some(masks)) = (heads.object_log_probs, &b.object_masks) {
+            let vec = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let (apart, drawn) = (vec(masks.distances(l)), vec(masks.drawn.clone()));
+            let classes = points_px.len();
+            for (i, (d, w)) in apart.iter().zip(&drawn).enumerate() {
+                // CoordConv's [-1, 1] spans the input.
+                points_px[i % classes].0 += (d * w) as f64 * arch.input_px as f64 / 2.0;
+                points_px[i % classes].1 += *w as f64;
+            }
         }
         if motion {
             let width = arch.outputs();
@@ -1157,6 +1190,7 @@ pub fn validate(
             ..joint_err.metrics(&cache.header.operators)
         }),
         pose: (arch.kind == ModelKind::Pose).then(|| pose_err.metrics(&cache.header.pose)),
+        object_points_px: points_px.iter().map(|(d, n)| d / n.max(1.0)).collect(),
     }
 }
 

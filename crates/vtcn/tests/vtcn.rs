@@ -753,6 +753,12 @@ fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square
     assert!(state.history[29].validation.loss.object_points > 0.0);
     assert!(off_px > 0.0 && off_px < 2.0, "{off_px} px");
     assert!(state.history[0].validation.loss.object_points_px > off_px);
+    let per_class = &state.history[29].validation.object_points_px;
+    assert_eq!(per_class.len(), 1);
+    assert!(
+        (per_class[0] - off_px).abs() < 1e-3 * off_px.max(1.0),
+        "{per_class:?} {off_px}"
+    );
     let mut model = Vtcn::new(&with_points, &device);
     load_weights(&mut model, &run.join("best.bpk")).unwrap();
     for (e, k) in [(0, 3), (4, 9)] {

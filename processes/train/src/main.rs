@@ -146,9 +146,18 @@ fn evaluate(
         print_motion(m);
     }
     if !manifest.architecture.object_points.is_empty() {
+        let each: Vec<String> = (manifest.architecture.object_points.iter())
+            .zip(&v.object_points_px)
+            .map(|(&c, px)| {
+                let name = dpdl_vtcn::frame::SEG_CLASS_NAMES.get(c as usize);
+                format!("{} {px:.2}", name.unwrap_or(&"?"))
+            })
+            .collect();
         println!(
-            "object points: divergence {:.3} nats, {:.2} px of the {px} px input from their classes' drawn centres",
-            v.loss.object_points, v.loss.object_points_px
+            "object points: divergence {:.3} nats, {:.2} px of the {px} px input from their classes' drawn centres ({})",
+            v.loss.object_points,
+            v.loss.object_points_px,
+            each.join(", ")
         );
     }
     if let Some(m) = &v.pose {
