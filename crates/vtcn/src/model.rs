@@ -527,15 +527,25 @@ pub const OBJECT_POINT_FEATURES: usize = 4;
 /// zero, not noise divided by noise.
 const SPREAD_FLOOR: f32 = 1e-4;
 
+/// The object points' logits are their convolution's output times this. Why: a point's
+/// mean is pulled towards the map's centre by whatever share of its mass lies off its
+/// object, so the softmax must be sharp (logit gaps of ten and more over 2,304 cells);
+/// Adam moves each weight about the learning rate a step whatever the gradient, and at
+/// gain 1 two epochs left the points 2.4-3.1 px of 96 off their classes (README,
+/// "Supervised object points").
+const OBJECT_POINT_GAIN: f32 = 10.0;
+
 /// The object points' 3x3 convolution of the first convolution's map (one channel per
-/// class of [`VtcnConfig::object_points`], not strided).
+/// class of [`VtcnConfig::object_points`], not strided), starting at zero: every point
+/// at first the map's centre, no cell preferred (at [`OBJECT_POINT_GAIN`], a random
+/// start would pick cells at random).
 fn object_point_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
     Conv2dConfig::new(
         [config.conv_channels[0], config.object_points.len()],
         [3, 3],
     )
     .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-    .with_initializer(he())
+    .with_initializer(Initializer::Zeros)
     .init(device)
 }
 
@@ -943,7 +953,7 @@ impl Vtcn {
         };
         let x = act(self.conv1.forward(Self::with_coords(rgb)));
         let objects = self.object_points.as_ref().map(|k| {
-            let logits = k.forward(x.clone());
+            let logits = k.forward(x.clone()) * OBJECT_POINT_GAIN;
             let [n, p, h, w] = logits.dims();
             log_softmax(logits.reshape([n * p, h * w]), 1).reshape([n, p, h * w])
         });
