@@ -113,6 +113,7 @@ pub struct TrainOptions {
     /// The weight of the object points' cross-entropy ([`VtcnConfig::object_points`],
     /// [`Loss::object_points`]; the joints' term weighs [`LAMBDA_JOINTS`]). 0: the points,
     /// if any, are learned through the main loss alone.
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub object_points: f64,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
