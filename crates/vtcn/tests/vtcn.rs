@@ -735,18 +735,8 @@ fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square
     let run = dir.join("run");
     let state = train::train(&c, &run, &points(1.0, 30), false, &mut |_| {}).unwrap();
     let (first, last) = (&state.history[0].train, &state.history[29].train);
-    assert!(
-        first.object_points > 0.0 && last.object_points < 0.5 * first.object_points,
-        "points {} -> {}",
-        first.object_points,
-        last.object_points
-    );
-    assert!(
-        last.joints < 0.5 * first.joints,
-        "joints {} -> {}",
-        first.joints,
-        last.joints
-    );
+    assert_halves("points", first.object_points, last.object_points);
+    assert_halves("joints", first.joints, last.joints);
     // Its validation says how far the points are from the square's centre (a cell of the
     // 16 px map is 2 px of the 32 px input).
     let off_px = state.history[29].validation.loss.object_points_px;
@@ -823,6 +813,14 @@ fn a_low_level_on_one_frame_answers_a_still_scene_as_before_and_learns() {
         }
     }
     assert_the_joint_loss_halves("motion-one-frame", one);
+}
+
+/// A loss term that was there at first has fallen to under half of it.
+fn assert_halves(term: &str, first: f64, last: f64) {
+    assert!(
+        first > 0.0 && last < 0.5 * first,
+        "{term} {first} -> {last}"
+    );
 }
 
 /// Two low levels answer alike (to 1e-5) on the frames of [`answers_side_by_side`].
@@ -1106,18 +1104,8 @@ fn a_low_level_given_a_pose_head_answers_as_before_and_learns_where_the_square_i
     };
     let state = train::train(&c, &dir.join("run"), &aux(10.0, 30), false, &mut |_| {}).unwrap();
     let (first, last) = (&state.history[0].train, &state.history[29].train);
-    assert!(
-        first.pose_aux > 0.0 && last.pose_aux < 0.5 * first.pose_aux,
-        "pose term {} -> {}",
-        first.pose_aux,
-        last.pose_aux
-    );
-    assert!(
-        last.joints < 0.5 * first.joints,
-        "joints {} -> {}",
-        first.joints,
-        last.joints
-    );
+    assert_halves("pose term", first.pose_aux, last.pose_aux);
+    assert_halves("joints", first.joints, last.joints);
     // Its validation says each entry's error, over the frames with the truth.
     let m = (state.history[29].validation.motion.as_ref()).expect("motion metrics");
     let head = m.pose_aux.as_ref().expect("the pose head's error");
