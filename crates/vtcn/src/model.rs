@@ -272,8 +272,8 @@ impl VtcnConfig {
 
     /// Whether `target` is this shape with one addition that a trained network of this
     /// shape can be given with its weights kept ([`Vtcn::widened_to`]): the symmetric
-    /// wrist, the hold gate, or keypoints, object points or the pose head where it had none; or the same
-    /// network on one frame instead of several ([`Vtcn::on_one_frame`]).
+    /// wrist, the hold gate, or keypoints, object points or the pose head where it had
+    /// none; or the same network on one frame instead of several ([`Vtcn::on_one_frame`]).
     pub fn widens_to(&self, target: &VtcnConfig) -> bool {
         let with = |c: VtcnConfig| *target == c && c != *self;
         with(VtcnConfig {
@@ -492,8 +492,20 @@ fn he() -> Initializer {
 
 /// The centre of cell `i` of `n` along one side of a map, in [-1, 1] (CoordConv's and
 /// the keypoints' coordinates).
-pub(crate) fn centre(i: usize, n: usize) -> f32 {
+fn centre(i: usize, n: usize) -> f32 {
     2.0 * (i as f32 + 0.5) / n as f32 - 1.0
+}
+
+/// Each cell's centre (x, y) of an `h x w` map, one row per cell in the map's order
+/// `[h * w, 2]`: a distribution over the map times this is its mean.
+pub(crate) fn cell_centres(h: usize, w: usize, device: &Device) -> Tensor<2> {
+    let mut cells = Vec::with_capacity(2 * h * w);
+    for y in 0..h {
+        for x in 0..w {
+            cells.extend([centre(x, w), centre(y, h)]);
+        }
+    }
+    Tensor::from_data(TensorData::new(cells, [h * w, 2]), device)
 }
 
 fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
@@ -982,15 +994,18 @@ impl Vtcn {
     fn blob_features(log_probs: Tensor<3>, side: usize) -> Tensor<2> {
         let [n, p, cells] = log_probs.dims();
         // Each cell's x, y, x², xy, y²: the distribution's moments are one product.
-        let mut moments = Vec::with_capacity(5 * cells);
-        for y in 0..side {
-            for x in 0..side {
-                let (x, y) = (centre(x, side), centre(y, side));
-                moments.extend([x, y, x * x, x * y, y * y]);
-            }
-        }
-        let device = log_probs.device();
-        let moments = Tensor::<2>::from_data(TensorData::new(moments, [cells, 5]), &device);
+        let c = cell_centres(side, side, &log_probs.device());
+        let (cx, cy) = (c.clone().slice([0..cells, 0..1]), c.slice([0..cells, 1..2]));
+        let moments = Tensor::cat(
+            vec![
+                cx.clone(),
+                cy.clone(),
+                cx.clone().square(),
+                cx * cy.clone(),
+                cy.square(),
+            ],
+            1,
+        );
         let m = log_probs.reshape([n * p, cells]).exp().matmul(moments);
         let col = |k: usize| m.clone().slice([0..n * p, k..k + 1]);
         let (x, y) = (col(0), col(1));
@@ -1008,14 +1023,7 @@ impl Vtcn {
     fn spatial_softmax(x: Tensor<4>) -> Tensor<2> {
         let [n, k, h, w] = x.dims();
         let weights = softmax(x.reshape([n * k, h * w]), 1);
-        // Each cell's (x, y), one row per cell: the expectation is one product.
-        let mut cells = Vec::with_capacity(2 * h * w);
-        for y in 0..h {
-            for xx in 0..w {
-                cells.extend([centre(xx, w), centre(y, h)]);
-            }
-        }
-        let cells = Tensor::<2>::from_data(TensorData::new(cells, [h * w, 2]), &weights.device());
+        let cells = cell_centres(h, w, &weights.device());
         weights
             .matmul(cells)
             .reshape([n, k, 2])

@@ -10,7 +10,7 @@ use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 use crate::kinematics::{ArmChain, grasp_angle_deg};
 use crate::manifest::{load_weights, save_weights};
-use crate::model::{WRIST, centre as cell_centre, hold_gated};
+use crate::model::{WRIST, cell_centres, hold_gated};
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -507,6 +507,8 @@ struct ObjectMasks {
     drawn: Tensor<2>,
     /// The mean entropy of `spread` over the drawn rows (its cross-entropy's floor), nats.
     entropy: f32,
+    /// The targets' side, cells.
+    side: usize,
 }
 
 impl ObjectMasks {
@@ -538,6 +540,7 @@ impl ObjectMasks {
             spread: Tensor::from_data(TensorData::new(spread, [n, p, t * t]), device),
             drawn: Tensor::from_data(TensorData::new(drawn, [n, p]), device),
             entropy: (entropy / rows as f64) as f32,
+            side: t,
         }
     }
 
@@ -565,15 +568,7 @@ impl ObjectMasks {
     /// CoordConv's units `[N, P]` (meaningless where the class is not drawn).
     fn distances(&self, log_probs: Tensor<3>) -> Tensor<2> {
         let [n, p, cells] = log_probs.dims();
-        let t = (cells as f64).sqrt().round() as usize;
-        let mut coords = Vec::with_capacity(2 * cells);
-        for y in 0..t {
-            for x in 0..t {
-                coords.extend([cell_centre(x, t), cell_centre(y, t)]);
-            }
-        }
-        let coords =
-            Tensor::<2>::from_data(TensorData::new(coords, [cells, 2]), &log_probs.device());
+        let coords = cell_centres(self.side, self.side, &log_probs.device());
         let mean = |d: Tensor<3>| d.reshape([n * p, cells]).matmul(coords.clone());
         (mean(log_probs.exp()) - mean(self.spread.clone()))
             .square()
