@@ -183,7 +183,8 @@ pub struct Loss {
     #[serde(default)]
     pub object_points: f64,
     /// How far each object point's mean lies from the centre of its class's drawn pixels,
-    /// px of the network's input, over the same frames (0 without object points).
+    /// px of the network's input, over the same frames: validation's (0 in training's
+    /// and without object points).
     #[serde(default)]
     pub object_points_px: f64,
 }
@@ -556,14 +557,6 @@ impl ObjectMasks {
         (ce * self.drawn.clone()).sum() / rows - self.entropy
     }
 
-    /// The mean distance between each point's mean under `log_probs` `[N, P, T * T]` and
-    /// its class's drawn centre, over the drawn rows, px of an input of `input_px`.
-    fn centre_error(&self, log_probs: Tensor<3>, input_px: usize) -> Tensor<1> {
-        let rows = self.drawn.clone().sum().clamp_min(1.0);
-        // CoordConv's [-1, 1] spans the input.
-        (self.distances(log_probs) * self.drawn.clone()).sum() / rows * (input_px as f32 / 2.0)
-    }
-
     /// Each row's distance between the point's mean and its class's drawn centre, in
     /// CoordConv's units `[N, P]` (meaningless where the class is not drawn).
     fn distances(&self, log_probs: Tensor<3>) -> Tensor<2> {
@@ -758,12 +751,9 @@ fn loss(
         }
         _ => zero(),
     };
-    let (points, points_px) = match (&out.object_log_probs, &batch.object_masks) {
-        (Some(said), Some(masks)) => (
-            masks.divergence(said.clone()),
-            masks.centre_error(said.clone(), model.config().input_px),
-        ),
-        _ => (zero(), zero()),
+    let points = match (&out.object_log_probs, &batch.object_masks) {
+        (Some(said), Some(masks)) => masks.divergence(said.clone()),
+        _ => zero(),
     };
     let (pred, joints, pose) = match (&batch.targets, &batch.pose) {
         // The low level: the joints at the operator's end.
@@ -867,7 +857,8 @@ fn loss(
         hand: scalar(&hand),
         pose_aux: scalar(&aux),
         object_points: scalar(&points),
-        object_points_px: scalar(&points_px),
+        // Validation's alone, from its per-point sums.
+        object_points_px: 0.0,
     };
     let answers = if batch.targets.is_some() || batch.pose.is_some() {
         x
@@ -1173,6 +1164,9 @@ pub fn validate(
     let with_positives: Vec<&FactMetrics> = per_fact.iter().filter(|m| m.positives > 0).collect();
     let mut mean = Loss::default();
     mean.add(&sum, 1.0 / frames as f64);
+    // Every point's distance over every frame its class is drawn in.
+    let (apart, drawn) = (points_px.iter()).fold((0.0, 0.0), |(a, n), (d, k)| (a + d, n + k));
+    mean.object_points_px = apart / f64::max(drawn, 1.0);
     Validation {
         loss: mean,
         accuracy: per_fact.iter().map(|m| m.accuracy).sum::<f64>() / f.max(1) as f64,
