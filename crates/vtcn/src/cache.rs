@@ -5,12 +5,13 @@
 //! A cache is a directory with `cache.json` ([`CacheHeader`]: sizes, the fact table, one
 //! entry per episode) and `frames.bin`: records of [`CacheHeader::record_len`] bytes, each
 //! RGB (`3 x S x S`, channel-major), depth and segmentation targets (`T x T` u8 each), the
-//! 9 joints (f32 LE, raw units), one label byte per fact, then the low level's targets: the
-//! 9 joints reached when the running operator ended (f32 LE; NaN with no operator), the
-//! operator's index in the ground operator table (u16 LE, `u16::MAX` for none) and the
-//! episode-relative index of the record at the operator's end (u32 LE: its depth and
-//! segmentation are the low level's auxiliary targets). Episodes' records are contiguous
-//! and in frame order, so a sample's history is the records before it.
+//! segmentation again at `points_px` unless it is 0 (`P x P` u8), the 9 joints (f32 LE,
+//! raw units), one label byte per fact, then the low level's targets: the 9 joints reached
+//! when the running operator ended (f32 LE; NaN with no operator), the operator's index in
+//! the ground operator table (u16 LE, `u16::MAX` for none) and the episode-relative index
+//! of the record at the operator's end (u32 LE: its depth and segmentation are the low
+//! level's auxiliary targets). Episodes' records are contiguous and in frame order, so a
+//! sample's history is the records before it.
 
 use crate::VtcnError;
 use crate::frame::{Crop, depth_target, resample_rgb, seg_target};
@@ -93,6 +94,11 @@ pub struct CacheHeader {
     /// Input side, px, and the depth/segmentation targets' side.
     pub input_px: usize,
     pub target_px: usize,
+    /// Side of a second segmentation of each frame, px: the object points' targets when
+    /// they are learned at the input's resolution (`VtcnConfig::fine_object_points`); 0:
+    /// none (every cache before them).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub points_px: usize,
     /// The part of each image resampled ([`Crop`]; caches before it: the whole image).
     #[serde(default)]
     pub crop: Crop,
@@ -120,6 +126,7 @@ impl CacheHeader {
     pub fn record_len(&self) -> usize {
         3 * self.input_px * self.input_px
             + 2 * self.target_px * self.target_px
+            + self.points_px * self.points_px
             + 9 * 4
             + self.facts.len()
             + LOW_LEVEL_BYTES
@@ -140,6 +147,8 @@ pub struct FrameView<'a> {
     pub depth: &'a [u8],
     /// Segmentation classes, `T x T`.
     pub seg: &'a [u8],
+    /// Segmentation classes at the header's `points_px` (empty when 0).
+    pub points_seg: &'a [u8],
     /// Joint positions, raw units (rad, m).
     pub joints: [f64; 9],
     /// One 0/1 byte per fact.
@@ -206,6 +215,7 @@ impl Cache {
         let (rgb, r) = r.split_at(3 * h.input_px * h.input_px);
         let (depth, r) = r.split_at(h.target_px * h.target_px);
         let (seg, r) = r.split_at(h.target_px * h.target_px);
+        let (points_seg, r) = r.split_at(h.points_px * h.points_px);
         let (j, r) = r.split_at(36);
         let (labels, r) = r.split_at(h.facts.len());
         let (tj, r) = r.split_at(36);
@@ -224,6 +234,7 @@ impl Cache {
             rgb,
             depth,
             seg,
+            points_seg,
             joints: f32s(j),
             labels,
             target: (operator != NO_OPERATOR).then(|| (operator as usize, f32s(tj))),
@@ -254,7 +265,7 @@ impl Cache {
 pub fn build(
     episodes: &[(PathBuf, usize)],
     out: impl AsRef<Path>,
-    (input_px, target_px, crop): (usize, usize, Crop),
+    sizes: (usize, usize, usize, Crop),
     (labels_from, labeler): (&str, Labeler),
     (pose_names, poser): (&[String], PoseLabeler),
     (targets_from, targeter): (&str, Targeter),
@@ -264,10 +275,12 @@ pub fn build(
     std::fs::create_dir_all(out).map_err(io(out))?;
     let bin = out.join("frames.bin");
     let mut w = std::io::BufWriter::new(std::fs::File::create(&bin).map_err(io(&bin))?);
+    let (input_px, target_px, points_px, crop) = sizes;
     let mut header = CacheHeader {
         version: CACHE_VERSION,
         input_px,
         target_px,
+        points_px,
         crop,
         facts: Vec::new(),
         operators: Vec::new(),
@@ -331,7 +344,7 @@ pub fn build(
                 (Some(_), None) => times.len() - 1,
                 (Some(_), Some(end)) => times.partition_point(|&t| t <= end).max(1) - 1,
             };
-            let mut rec = record(s, labels, (input_px, target_px, crop), target_record)?;
+            let mut rec = record(s, labels, sizes, target_record)?;
             let pose = poser(s, labels).filter(|p| p.len() == pose_names.len());
             match pose {
                 Some(p) => p.iter().for_each(|x| rec.extend(x.to_le_bytes())),
@@ -369,11 +382,12 @@ pub fn build(
 }
 
 /// One sample's newest frame with its labels and low-level targets as a cache record
-/// (`target_record`: the episode-relative record at its operator's end).
+/// (`target_record`: the episode-relative record at its operator's end; `points_px` 0: no
+/// second segmentation).
 pub fn record(
     s: &dpdl_dataset::Sample<'_>,
     labels: &[bool],
-    (input_px, target_px, crop): (usize, usize, Crop),
+    (input_px, target_px, points_px, crop): (usize, usize, usize, Crop),
     target_record: usize,
 ) -> Result<Vec<u8>, VtcnError> {
     let f = s.frames[s.frames.len() - 1];
@@ -388,13 +402,11 @@ pub fn record(
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect();
     rec.extend(depth_target(&depth_m, w, h, &crop, target_px));
-    rec.extend(seg_target(
-        f.seg.as_deref().unwrap_or(&[]),
-        w,
-        h,
-        &crop,
-        target_px,
-    ));
+    let ids = f.seg.as_deref().unwrap_or(&[]);
+    rec.extend(seg_target(ids, w, h, &crop, target_px));
+    if points_px > 0 {
+        rec.extend(seg_target(ids, w, h, &crop, points_px));
+    }
     let joints = s.joints[s.joints.len() - 1];
     for q in joints {
         rec.extend((q as f32).to_le_bytes());
@@ -410,4 +422,8 @@ pub fn record(
     rec.extend(operator.to_le_bytes());
     rec.extend((target_record as u32).to_le_bytes());
     Ok(rec)
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }

@@ -182,6 +182,16 @@ pub struct VtcnConfig {
     /// none (every model before them).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub object_points: Vec<u8>,
+    /// The object points at the input's resolution: softmaxed over the map of a
+    /// convolution of the input itself (two 3x3 layers, [`FINE_POINT_CHANNELS`] between
+    /// them) instead of the first convolution's half-size map, and trained on the cache's
+    /// segmentation at the input's size (`CacheHeader::points_px`). Why: the heading the
+    /// points' spread gives is that of the drawn blob, and at half the input a box of 8 by
+    /// 4 px is 4 by 2 cells; the segmentation's own moments give the kitchen's objects'
+    /// heading to 9 degrees (median) at 48 px and 4 at 96 (README, "Object points at the
+    /// input's resolution"). false: on the first map (every model before it).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fine_object_points: bool,
 }
 
 impl VtcnConfig {
@@ -207,6 +217,7 @@ impl VtcnConfig {
             pose_aux: 0,
             crop: Crop::WHOLE,
             object_points: Vec::new(),
+            fine_object_points: false,
         }
     }
 
@@ -232,6 +243,7 @@ impl VtcnConfig {
             pose_aux: 0,
             crop: Crop::WHOLE,
             object_points: Vec::new(),
+            fine_object_points: false,
         }
     }
 
@@ -295,6 +307,7 @@ impl VtcnConfig {
             || (self.object_points.is_empty()
                 && with(VtcnConfig {
                     object_points: target.object_points.clone(),
+                    fine_object_points: target.fine_object_points,
                     ..self.clone()
                 }))
             || (self.history > 1
@@ -403,6 +416,16 @@ impl VtcnConfig {
         self.input_px / 2
     }
 
+    /// Side of the map the object points are softmaxed over, and of their targets: the
+    /// input's with [`Self::fine_object_points`], else the targets'.
+    pub fn points_px(&self) -> usize {
+        if self.fine_object_points {
+            self.input_px
+        } else {
+            self.target_px()
+        }
+    }
+
     /// Checks that the sizes fit together.
     pub fn validate(&self) -> Result<(), String> {
         self.crop.check()?;
@@ -458,6 +481,9 @@ impl VtcnConfig {
             if self.object_points[..k].contains(&class) {
                 return Err(format!("object point class {class} is given twice"));
             }
+        }
+        if self.fine_object_points && self.object_points.is_empty() {
+            return Err("object points at the input's resolution need object points".into());
         }
         Ok(())
     }
@@ -530,6 +556,36 @@ fn keypoint_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
         .init(device)
 }
 
+/// Each object point's features from its distribution over the map `probs` `[N, P, side
+/// * side]`: `[N, 4P]`, per point x, y (CoordConv's [-1, 1]) and the direction pair of its
+/// spread ([`VtcnConfig::object_points`]). Validation reads the targets' own the same way.
+pub(crate) fn blob_features(probs: Tensor<3>, side: usize) -> Tensor<2> {
+    let [n, p, cells] = probs.dims();
+    // Each cell's x, y, x², xy, y²: the distribution's moments are one product.
+    let c = cell_centres(side, side, &probs.device());
+    let (cx, cy) = (c.clone().slice([0..cells, 0..1]), c.slice([0..cells, 1..2]));
+    let moments = Tensor::cat(
+        vec![
+            cx.clone(),
+            cy.clone(),
+            cx.clone().square(),
+            cx * cy.clone(),
+            cy.square(),
+        ],
+        1,
+    );
+    let m = probs.reshape([n * p, cells]).matmul(moments);
+    let col = |k: usize| m.clone().slice([0..n * p, k..k + 1]);
+    let (x, y) = (col(0), col(1));
+    let xx = col(2) - x.clone().square();
+    let xy = col(3) - x.clone() * y.clone();
+    let yy = col(4) - y.clone().square();
+    let spread = xx.clone() + yy.clone() + SPREAD_FLOOR;
+    let c2 = (xx - yy) / spread.clone();
+    let s2 = xy * 2.0 / spread;
+    Tensor::cat(vec![x, y, c2, s2], 1).reshape([n, p * OBJECT_POINT_FEATURES])
+}
+
 /// Floats an object point adds to a frame's encoding ([`VtcnConfig::object_points`]):
 /// x, y and the direction pair.
 pub const OBJECT_POINT_FEATURES: usize = 4;
@@ -547,18 +603,35 @@ const SPREAD_FLOOR: f32 = 1e-4;
 /// "Supervised object points").
 const OBJECT_POINT_GAIN: f32 = 10.0;
 
-/// The object points' 3x3 convolution of the first convolution's map (one channel per
-/// class of [`VtcnConfig::object_points`], not strided), starting at zero: every point
-/// at first the map's centre, no cell preferred (at [`OBJECT_POINT_GAIN`], a random
-/// start would pick cells at random).
+/// Channels of the first layer of the object points at the input's resolution
+/// ([`VtcnConfig::fine_object_points`]): enough for a colour and an edge or two per
+/// class, at a sixth of the first convolution's cost per pixel.
+pub const FINE_POINT_CHANNELS: usize = 16;
+
+/// The object points' 3x3 convolution (one channel per class of
+/// [`VtcnConfig::object_points`], not strided) of the first convolution's map, or at the
+/// input's resolution of [`fine_point_conv`]'s, starting at zero: every point at first
+/// the map's centre, no cell preferred (at [`OBJECT_POINT_GAIN`], a random start would
+/// pick cells at random).
 fn object_point_conv(config: &VtcnConfig, device: &Device) -> Conv2d {
-    Conv2dConfig::new(
-        [config.conv_channels[0], config.object_points.len()],
-        [3, 3],
-    )
-    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-    .with_initializer(Initializer::Zeros)
-    .init(device)
+    let input = if config.fine_object_points {
+        FINE_POINT_CHANNELS
+    } else {
+        config.conv_channels[0]
+    };
+    Conv2dConfig::new([input, config.object_points.len()], [3, 3])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .with_initializer(Initializer::Zeros)
+        .init(device)
+}
+
+/// The first layer of the object points at the input's resolution: a 3x3 convolution of
+/// the input and its coordinates, not strided.
+fn fine_point_conv(device: &Device) -> Conv2d {
+    Conv2dConfig::new([3 + 2, FINE_POINT_CHANNELS], [3, 3])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .with_initializer(he())
+        .init(device)
 }
 
 fn linear(d_in: usize, d_out: usize, device: &Device) -> Linear {
@@ -627,6 +700,8 @@ pub struct Vtcn {
     pose_aux: Option<Linear>,
     /// The object points' convolution (`VtcnConfig::object_points`; none when empty).
     object_points: Option<Conv2d>,
+    /// Their first layer at the input's resolution (`VtcnConfig::fine_object_points`).
+    fine_points: Option<Conv2d>,
     #[module(skip)]
     config: VtcnConfig,
 }
@@ -709,6 +784,7 @@ impl Vtcn {
             pose_aux: (config.pose_aux > 0).then(|| pose_aux_head(config, device)),
             object_points: (!config.object_points.is_empty())
                 .then(|| object_point_conv(config, device)),
+            fine_points: config.fine_object_points.then(|| fine_point_conv(device)),
             config: config.clone(),
         }
     }
@@ -808,14 +884,16 @@ impl Vtcn {
     /// This network with supervised object points of `classes`
     /// ([`VtcnConfig::object_points`]) where it had none: every weight kept, their
     /// convolution new, and the temporal layer's weights on their features zero, so it
-    /// answers as before until training finds a use for them. `None` if it has object
-    /// points already or `classes` is empty.
-    pub fn with_object_points(self, classes: &[u8]) -> Option<Self> {
+    /// answers as before until training finds a use for them. `fine`: at the input's
+    /// resolution ([`VtcnConfig::fine_object_points`]). `None` if it has object points
+    /// already or `classes` is empty.
+    pub fn with_object_points(self, classes: &[u8], fine: bool) -> Option<Self> {
         if !self.config.object_points.is_empty() || classes.is_empty() {
             return None;
         }
         let config = VtcnConfig {
             object_points: classes.to_vec(),
+            fine_object_points: fine,
             ..self.config.clone()
         };
         let (temporal, device) = (self.temporal).with_zero_inputs(
@@ -825,6 +903,7 @@ impl Vtcn {
         Some(Self {
             temporal,
             object_points: Some(object_point_conv(&config, &device)),
+            fine_points: fine.then(|| fine_point_conv(&device)),
             config,
             ..self
         })
@@ -899,7 +978,7 @@ impl Vtcn {
         } else if target.pose_aux != c.pose_aux {
             self.with_pose_aux(target.pose_aux)
         } else if target.object_points != c.object_points {
-            self.with_object_points(&target.object_points)
+            self.with_object_points(&target.object_points, target.fine_object_points)
         } else if target.hold_gate != c.hold_gate {
             self.with_hold_gate()
         } else {
@@ -963,9 +1042,14 @@ impl Vtcn {
                 relu(x)
             }
         };
-        let x = act(self.conv1.forward(Self::with_coords(rgb)));
+        let input = Self::with_coords(rgb);
+        let x = act(self.conv1.forward(input.clone()));
         let objects = self.object_points.as_ref().map(|k| {
-            let logits = k.forward(x.clone()) * OBJECT_POINT_GAIN;
+            let map = match &self.fine_points {
+                Some(fine) => act(fine.forward(input)),
+                None => x.clone(),
+            };
+            let logits = k.forward(map) * OBJECT_POINT_GAIN;
             let [n, p, h, w] = logits.dims();
             log_softmax(logits.reshape([n * p, h * w]), 1).reshape([n, p, h * w])
         });
@@ -983,39 +1067,9 @@ impl Vtcn {
         let [_, c, h, w] = x.dims();
         let mut parts = vec![x.reshape([n, c * h * w])];
         parts.extend(points);
-        let side = self.config.target_px();
-        parts.extend(objects.clone().map(|l| Self::blob_features(l, side)));
+        let side = self.config.points_px();
+        parts.extend((objects.clone()).map(|l| blob_features(l.exp(), side)));
         (Tensor::cat(parts, 1), objects)
-    }
-
-    /// Each object point's features from its log-probabilities `[N, P, side * side]`:
-    /// `[N, 4P]`, per point x, y (CoordConv's [-1, 1]) and the direction pair of its
-    /// spread ([`VtcnConfig::object_points`]).
-    fn blob_features(log_probs: Tensor<3>, side: usize) -> Tensor<2> {
-        let [n, p, cells] = log_probs.dims();
-        // Each cell's x, y, x², xy, y²: the distribution's moments are one product.
-        let c = cell_centres(side, side, &log_probs.device());
-        let (cx, cy) = (c.clone().slice([0..cells, 0..1]), c.slice([0..cells, 1..2]));
-        let moments = Tensor::cat(
-            vec![
-                cx.clone(),
-                cy.clone(),
-                cx.clone().square(),
-                cx * cy.clone(),
-                cy.square(),
-            ],
-            1,
-        );
-        let m = log_probs.reshape([n * p, cells]).exp().matmul(moments);
-        let col = |k: usize| m.clone().slice([0..n * p, k..k + 1]);
-        let (x, y) = (col(0), col(1));
-        let xx = col(2) - x.clone().square();
-        let xy = col(3) - x.clone() * y.clone();
-        let yy = col(4) - y.clone().square();
-        let spread = xx.clone() + yy.clone() + SPREAD_FLOOR;
-        let c2 = (xx - yy) / spread.clone();
-        let s2 = xy * 2.0 / spread;
-        Tensor::cat(vec![x, y, c2, s2], 1).reshape([n, p * OBJECT_POINT_FEATURES])
     }
 
     /// Each channel of `x` `[N, K, H, W]` softmaxed over the map, and the expected position
@@ -1266,7 +1320,7 @@ mod tests {
             burn::tensor::activation::log_softmax(l.unsqueeze::<2>(), 1).unsqueeze::<3>()
         };
         let features = |cells: &[(usize, usize)]| -> Vec<f32> {
-            (Vtcn::blob_features(blob(cells), side).into_data())
+            (blob_features(blob(cells).exp(), side).into_data())
                 .try_to_vec()
                 .unwrap()
         };

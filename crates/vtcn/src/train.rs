@@ -375,7 +375,17 @@ pub struct Validation {
     /// drawn in (each sample's history included).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub object_points_px: Vec<f64>,
+    /// Per object point, the median angle, degrees, between the direction of its spread
+    /// and that of its class's drawn pixels, over the frames where the drawn blob is
+    /// elongated ([`ELONGATED`]): how well the point's direction pair shows a box's heading
+    /// in the image. `None` where no such frame was seen.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub object_points_heading_deg: Vec<Option<f64>>,
 }
+
+/// A drawn blob whose direction pair ([`crate::model::blob_features`]) is at least this
+/// long counts as elongated (a 2:1 ellipse's is 0.6).
+pub const ELONGATED: f32 = 0.3;
 
 impl Validation {
     /// Higher is better: the mean F1 of the high level, minus the arm's mean error of the
@@ -557,6 +567,35 @@ impl ObjectMasks {
         (ce * self.drawn.clone()).sum() / rows - self.entropy
     }
 
+    /// Each row's angle, degrees, between the direction of the point's spread and that of
+    /// its class's drawn pixels, where the class is drawn elongated ([`ELONGATED`]); `None`
+    /// elsewhere. Row-major `[N, P]`.
+    fn heading_deg(&self, log_probs: Tensor<3>) -> Vec<Option<f32>> {
+        let [n, p, _] = log_probs.dims();
+        let pairs = |probs: Tensor<3>| -> Vec<f32> {
+            (crate::model::blob_features(probs, self.side).reshape([n * p, 4]))
+                .slice([0..n * p, 2..4])
+                .into_data()
+                .try_to_vec()
+                .unwrap_or_default()
+        };
+        let (said, drawn) = (pairs(log_probs.exp()), pairs(self.spread.clone()));
+        let shown: Vec<f32> = (self.drawn.clone().into_data().try_to_vec()).unwrap_or_default();
+        (0..n * p)
+            .map(|i| {
+                let (a, b) = (
+                    (said[2 * i], said[2 * i + 1]),
+                    (drawn[2 * i], drawn[2 * i + 1]),
+                );
+                (shown.get(i) == Some(&1.0) && b.0.hypot(b.1) >= ELONGATED).then(|| {
+                    // The pairs are of 2θ: half their angle apart is the blobs'.
+                    let d = (a.1.atan2(a.0) - b.1.atan2(b.0)).rem_euclid(std::f32::consts::TAU);
+                    d.min(std::f32::consts::TAU - d).to_degrees() / 2.0
+                })
+            })
+            .collect()
+    }
+
     /// Each row's distance between the point's mean and its class's drawn centre, in
     /// CoordConv's units `[N, P]` (meaningless where the class is not drawn).
     fn distances(&self, log_probs: Tensor<3>) -> Tensor<2> {
@@ -615,7 +654,9 @@ fn make_batch(
         for r in cache.history(e, i, history) {
             let v = cache.frame(r);
             rgb.extend(v.rgb.iter().map(|&p| p as f32 / 255.0));
-            if !arch.object_points.is_empty() {
+            if arch.fine_object_points {
+                frame_segs.push(v.points_seg);
+            } else if !arch.object_points.is_empty() {
                 frame_segs.push(v.seg);
             }
             let a = augment.get(n).copied().unwrap_or_default();
@@ -708,7 +749,7 @@ fn make_batch(
         }),
         aux_raw,
         object_masks: (!arch.object_points.is_empty())
-            .then(|| ObjectMasks::of(&frame_segs, &arch.object_points, t, device)),
+            .then(|| ObjectMasks::of(&frame_segs, &arch.object_points, arch.points_px(), device)),
         pose: pose.then(|| {
             let width = arch.pose_outputs;
             Tensor::from_data(TensorData::new(pose_raw.clone(), [b, width]), device)
@@ -1091,8 +1132,9 @@ pub fn validate(
     );
     let mut all_right = 0usize;
     let mut sum = Loss::default();
-    // Per object point: the distance sum, px, and the frames drawn.
+    // Per object point: the distance sum, px, and the frames drawn; the heading angles.
     let mut points_px = vec![(0f64, 0f64); arch.object_points.len()];
+    let mut headings = vec![Vec::<f32>::new(); arch.object_points.len()];
     for chunk in samples.chunks(batch.max(1)) {
         let b = make_batch(cache, chunk, &arch, &[], None, goals, &device);
         let noise = Tensor::<2>::zeros([b.size, latent], &device);
@@ -1105,8 +1147,11 @@ pub fn validate(
         }
         if let (Some(l), Some(masks)) = (heads.object_log_probs, &b.object_masks) {
             let vec = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-            let (apart, drawn) = (vec(masks.distances(l)), vec(masks.drawn.clone()));
             let classes = points_px.len();
+            for (i, a) in masks.heading_deg(l.clone()).into_iter().enumerate() {
+                headings[i % classes].extend(a);
+            }
+            let (apart, drawn) = (vec(masks.distances(l)), vec(masks.drawn.clone()));
             for (i, (d, w)) in apart.iter().zip(&drawn).enumerate() {
                 // CoordConv's [-1, 1] spans the input.
                 points_px[i % classes].0 += (d * w) as f64 * arch.input_px as f64 / 2.0;
@@ -1181,6 +1226,12 @@ pub fn validate(
         }),
         pose: (arch.kind == ModelKind::Pose).then(|| pose_err.metrics(&cache.header.pose)),
         object_points_px: points_px.iter().map(|(d, n)| d / n.max(1.0)).collect(),
+        object_points_heading_deg: (headings.iter_mut())
+            .map(|a| {
+                a.sort_by(f32::total_cmp);
+                a.get(a.len() / 2).map(|&d| d as f64)
+            })
+            .collect(),
     }
 }
 
@@ -1408,7 +1459,16 @@ pub fn train(
             "an object points' loss needs a network with object points".into(),
         ));
     }
-    if !arch.object_points.is_empty() && cache.header.target_px != arch.target_px() {
+    if arch.fine_object_points && cache.header.points_px != arch.input_px {
+        return Err(VtcnError::Model(format!(
+            "object points at the input's resolution are learned from a segmentation of {} px; the cache's is {} px (0: none)",
+            arch.input_px, cache.header.points_px
+        )));
+    }
+    if !arch.object_points.is_empty()
+        && !arch.fine_object_points
+        && cache.header.target_px != arch.target_px()
+    {
         return Err(VtcnError::Model(format!(
             "object points are learned from segmentation targets of {} px (half the input); the cache's are {} px",
             arch.target_px(),
@@ -1770,5 +1830,27 @@ mod tests {
         // One target (one scene): nothing to explain.
         assert_eq!(HandError::of(&[at(0.3, 0.0)]).unwrap().explained, None);
         assert_eq!(HandError::of(&[]), None);
+    }
+
+    #[test]
+    fn a_points_heading_is_measured_against_its_drawn_elongated_blob_only() {
+        let device = crate::device();
+        let side = 8;
+        // Frame 0: a bar along x (row 3, columns 1 to 6); frame 1: a single cell (no
+        // direction); frame 2: the class not drawn.
+        let mut seg = vec![vec![0u8; side * side]; 3];
+        (1..7).for_each(|x| seg[0][3 * side + x] = 1);
+        seg[1][2 * side + 2] = 1;
+        let frames: Vec<&[u8]> = seg.iter().map(|s| s.as_slice()).collect();
+        let masks = ObjectMasks::of(&frames, &[1], side, &device);
+        // Points: along the bar's diagonal (45 degrees off it), then anything.
+        let mut l = vec![-1e4f32; 3 * side * side];
+        (1..5).for_each(|k| l[k * side + k] = 0.0);
+        l[side * side..].iter_mut().for_each(|x| *x = 0.0);
+        let l = Tensor::<3>::from_data(TensorData::new(l, [3, 1, side * side]), &device);
+        let said = masks.heading_deg(burn::tensor::activation::log_softmax(l, 2));
+        assert_eq!(said.len(), 3);
+        assert!((said[0].unwrap() - 45.0).abs() < 0.5, "{said:?}");
+        assert_eq!(&said[1..], &[None, None]);
     }
 }

@@ -144,11 +144,21 @@ fn build_cache_with_poses(
     crop: Crop,
     poses: (&[String], cache::PoseLabeler),
 ) -> cache::CacheHeader {
+    build_cache_of(files, &dir.join("cache"), (32, 16, 0, crop), poses)
+}
+
+/// A cache of `files` in `out` of `sizes` (input, targets, second segmentation, crop).
+fn build_cache_of(
+    files: &[PathBuf],
+    out: &Path,
+    sizes: (usize, usize, usize, Crop),
+    poses: (&[String], cache::PoseLabeler),
+) -> cache::CacheHeader {
     let grouped: Vec<(PathBuf, usize)> = files.iter().map(|f| (f.clone(), 0)).collect();
     cache::build(
         &grouped,
-        dir.join("cache"),
-        (32, 16, crop),
+        out,
+        sizes,
         ("recorded", &cache::recorded_labels),
         poses,
         (cache::REACHED, &cache::reached_targets),
@@ -195,7 +205,8 @@ fn the_cache_holds_what_the_episode_reader_gives() {
         assert_eq!(singles.len(), FRAMES as usize);
         for (i, s) in singles.iter().enumerate() {
             let v = c.frame(c.header.episodes[e].first + i);
-            let rec = cache::record(s, &s.labels, (32, 16, Crop::WHOLE), v.target_record).unwrap();
+            let sizes = (32, 16, 0, Crop::WHOLE);
+            let rec = cache::record(s, &s.labels, sizes, v.target_record).unwrap();
             let mine = [v.rgb, v.depth, v.seg].concat();
             assert_eq!(&rec[..mine.len()], &mine[..], "episode {e} frame {i}");
             assert_eq!(
@@ -222,6 +233,31 @@ fn the_cache_holds_what_the_episode_reader_gives() {
                 );
             }
         }
+    }
+    // With a second segmentation at the input's size: the same records, that beside.
+    let fine = build_cache_of(
+        &files,
+        &dir.join("cache-seg32"),
+        (32, 16, 32, Crop::WHOLE),
+        (&[], &cache::no_poses),
+    );
+    assert_eq!(fine.points_px, 32);
+    assert_eq!(fine.record_len(), header.record_len() + 32 * 32);
+    let f = Cache::open(dir.join("cache-seg32")).unwrap();
+    for i in [0, FRAMES as usize + 3] {
+        let (a, b) = (c.frame(i), f.frame(i));
+        assert_eq!((a.rgb, a.seg, a.labels), (b.rgb, b.seg, b.labels));
+        assert_eq!(
+            (a.joints, a.target, a.target_record),
+            (b.joints, b.target, b.target_record)
+        );
+        assert!(a.points_seg.is_empty());
+        // The square (class 1) is 16 px of 64: 8 px of 32 each way.
+        assert_eq!(
+            b.points_seg.iter().filter(|&&k| k == 1).count(),
+            64,
+            "frame {i}"
+        );
     }
     // A cache whose data file was cut is refused, naming the file.
     let bin = dir.join("cache/frames.bin");
@@ -694,15 +730,32 @@ fn a_low_level_given_keypoints_answers_as_before_and_learns() {
 
 #[test]
 fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square_is_drawn() {
+    object_points_learn_the_square(false);
+}
+
+#[test]
+fn object_points_at_the_inputs_resolution_learn_where_the_square_is_drawn() {
+    object_points_learn_the_square(true);
+}
+
+/// Object points on the first map (`fine` false) or at the input's resolution: added to a
+/// network they answer as before; trained, they find the square.
+fn object_points_learn_the_square(fine: bool) {
     let device = dpdl_vtcn::device();
     let arch = VtcnConfig::tiny(0).motion(operators().len());
     // The synthetic square is drawn as segmentation class 1.
     let with_points = VtcnConfig {
         object_points: vec![1],
+        fine_object_points: fine,
         ..arch.clone()
     };
     assert_eq!(with_points.validate(), Ok(()));
     assert!(arch.widens_to(&with_points) && !with_points.widens_to(&arch));
+    let pointless_but_fine = VtcnConfig {
+        fine_object_points: true,
+        ..arch.clone()
+    };
+    assert!(pointless_but_fine.validate().is_err());
     for bad in [vec![0], vec![SEG_CLASSES as u8], vec![1, 1]] {
         let c = VtcnConfig {
             object_points: bad.clone(),
@@ -712,25 +765,46 @@ fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square
     }
     // Added to a trained network, it answers exactly as before.
     let net = Vtcn::new(&arch, &device);
-    let wide = reloaded(&net, "object-points")
+    let wide = reloaded(&net, &format!("object-points-{fine}"))
         .widened_to(&with_points)
         .expect("a network without object points gets them");
     assert_eq!(wide.config(), &with_points);
     assert!(
-        reloaded(&wide, "object-points-again")
-            .with_object_points(&[2])
+        reloaded(&wide, &format!("object-points-again-{fine}"))
+            .with_object_points(&[2], fine)
             .is_none()
     );
     assert_the_same_answers(net, wide);
     // Trained on where the square is drawn, the point's divergence falls, the joints are
     // still learned, and the point lies on the square.
-    let (dir, files) = data("object-points", 6);
+    let (dir, files) = data(&format!("object-points-data-{fine}"), 6);
     build_cache(&files, &dir);
     let c = Cache::open(dir.join("cache")).unwrap();
     let points = |weight, epochs| TrainOptions {
         architecture: with_points.clone(),
         object_points: weight,
         ..options(epochs)
+    };
+    let c = if fine {
+        // A cache without the segmentation at the input's size is refused.
+        let err = train::train(
+            &c,
+            &dir.join("no-fine"),
+            &points(1.0, 1),
+            false,
+            &mut |_| {},
+        );
+        assert!(err.is_err());
+        let sizes = (32, 16, 32, Crop::WHOLE);
+        build_cache_of(
+            &files,
+            &dir.join("cache-seg32"),
+            sizes,
+            (&[], &cache::no_poses),
+        );
+        Cache::open(dir.join("cache-seg32")).unwrap()
+    } else {
+        c
     };
     let run = dir.join("run");
     let state = train::train(&c, &run, &points(1.0, 30), false, &mut |_| {}).unwrap();
@@ -741,7 +815,9 @@ fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square
     // 16 px map is 2 px of the 32 px input).
     let off_px = state.history[29].validation.loss.object_points_px;
     assert!(state.history[29].validation.loss.object_points > 0.0);
-    assert!(off_px > 0.0 && off_px < 2.0, "{off_px} px");
+    // Measured: 0.50 px on the 16 px map, 0.10 at the input's 32.
+    let within_px = if fine { 0.3 } else { 2.0 };
+    assert!(off_px > 0.0 && off_px < within_px, "{off_px} px");
     assert!(state.history[0].validation.loss.object_points_px > off_px);
     let per_class = &state.history[29].validation.object_points_px;
     assert_eq!(per_class.len(), 1);
@@ -774,7 +850,7 @@ fn a_low_level_given_object_points_answers_as_before_and_learns_where_the_square
         keypoints: 4,
         ..with_points.clone()
     };
-    let wider = reloaded(&model, "object-points-keypoints")
+    let wider = reloaded(&model, &format!("object-points-keypoints-{fine}"))
         .widened_to(&both)
         .expect("then keypoints");
     assert_the_same_answers(model, wider);

@@ -59,6 +59,10 @@ pub enum Command {
         /// The part of each image resampled, as for training (`--crop`).
         #[arg(long, value_parser = Crop::parse, default_value = "0,0,1,1")]
         crop: Crop,
+        /// With the segmentation at the input's size, as training with
+        /// `--fine-object-points` reads it.
+        #[arg(long)]
+        fine_object_points: bool,
     },
 }
 
@@ -233,6 +237,11 @@ pub struct TrainArgs {
     /// the joints' term weighs 10).
     #[arg(long, default_value_t = 0.1)]
     pub object_points_weight: f64,
+    /// The object points at the input's resolution (a small convolution of the input
+    /// itself, trained on the segmentation at the input's size; its cache is one of its
+    /// own) instead of the first convolution's half-size map.
+    #[arg(long, requires = "object_points")]
+    pub fine_object_points: bool,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

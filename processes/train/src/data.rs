@@ -28,8 +28,9 @@ pub fn check_tables(
 }
 
 /// The cache of one data directory is in it; the cache of several is in the first, named
-/// after the others; recorded labels and each crop are a cache of their own.
-pub fn cache_dir(data: &DataArgs, input_px: usize, crop: &Crop) -> PathBuf {
+/// after the others; recorded labels, each crop and a second segmentation (`points_px`,
+/// 0: none) are a cache of their own.
+pub fn cache_dir(data: &DataArgs, input_px: usize, crop: &Crop, points_px: usize) -> PathBuf {
     let others: String = data
         .data
         .iter()
@@ -57,7 +58,14 @@ pub fn cache_dir(data: &DataArgs, input_px: usize, crop: &Crop) -> PathBuf {
             crop.left, crop.top, crop.right, crop.bottom
         )
     };
-    data.data[0].join(format!("cache-{input_px}px{crop}{others}{labels}{targets}"))
+    let points = if points_px > 0 {
+        format!("-seg{points_px}")
+    } else {
+        String::new()
+    };
+    data.data[0].join(format!(
+        "cache-{input_px}px{crop}{points}{others}{labels}{targets}"
+    ))
 }
 
 /// The episode files of a data directory, sorted, less the failed episodes of an oracle
@@ -116,18 +124,17 @@ pub fn episodes(data: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// The cache of `data`, built first when it is missing or stale (other episodes, labels or
-/// sizes).
+/// sizes); `points_px`: the side of a second segmentation of each frame (0: none).
 pub fn open_cache(
     data: &DataArgs,
-    input_px: usize,
-    target_px: usize,
+    (input_px, target_px, points_px): (usize, usize, usize),
     crop: &Crop,
 ) -> Result<Cache> {
     let mut files: Vec<(PathBuf, usize)> = Vec::new();
     for (group, dir) in data.data.iter().enumerate() {
         files.extend(episodes(dir)?.into_iter().map(|f| (f, group)));
     }
-    let dir = cache_dir(data, input_px, crop);
+    let dir = cache_dir(data, input_px, crop, points_px);
     // The pose estimator's targets come from the recorded truth, beside its labels.
     let pose_names = match data.labels {
         Labels::Truth => pose_layout(data)?.names(),
@@ -136,6 +143,7 @@ pub fn open_cache(
     if let Ok(c) = Cache::open(&dir)
         && c.header.episodes.len() == files.len()
         && c.header.target_px == target_px
+        && c.header.points_px == points_px
         && c.header.crop == *crop
         && c.header.labels == data.labels.word()
         && c.header.pose == pose_names
@@ -193,7 +201,7 @@ pub fn open_cache(
     let header = cache::build(
         &files,
         &dir,
-        (input_px, target_px, *crop),
+        (input_px, target_px, points_px, *crop),
         (data.labels.word(), &labeler),
         (&pose_names, &poser),
         (data.targets.word(), &targeter),

@@ -22,7 +22,8 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         unsafe { std::env::set_var("RAYON_NUM_THREADS", t.to_string()) };
     }
     let input_px = checked_input_px(a)?;
-    let cache = open_cache(&a.data, input_px, input_px / 2, &a.crop)?;
+    let points_px = if a.fine_object_points { input_px } else { 0 };
+    let cache = open_cache(&a.data, (input_px, input_px / 2, points_px), &a.crop)?;
     let seeds: Vec<u64> = cache.header.episodes.iter().map(|e| e.seed).collect();
     if let Some(e) = cache
         .header
@@ -80,6 +81,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
     architecture.wrist_symmetric = a.wrist_symmetric;
     architecture.hold_gate = a.hold_gate;
     architecture.object_points = a.object_points.clone();
+    architecture.fine_object_points = a.fine_object_points;
     if a.pose_aux > 0.0 {
         if cache.header.pose.is_empty() {
             return Err(Refused::new(
@@ -361,9 +363,14 @@ impl TrainProgress {
                     .map(|m| format!("{} F1 {:.2}", m.fact, m.f1))
                     .collect();
                 let points = if r.validation.loss.object_points > 0.0 {
+                    let deg: Vec<String> = (r.validation.object_points_heading_deg.iter())
+                        .map(|d| d.map_or("-".into(), |d| format!("{d:.0}")))
+                        .collect();
                     format!(
-                        " (object points {:.3}, {:.2} px off)",
-                        r.validation.loss.object_points, r.validation.loss.object_points_px
+                        " (object points {:.3}, {:.2} px off, their elongations {} deg off)",
+                        r.validation.loss.object_points,
+                        r.validation.loss.object_points_px,
+                        deg.join("/")
                     )
                 } else {
                     String::new()

@@ -46,16 +46,20 @@ fn main() -> std::process::ExitCode {
             data,
             input_px,
             crop,
-        } => open_cache(data, *input_px, *input_px / 2, crop).map(|c| {
-            println!(
-                "{}: {} episodes, {} frames ({} labels, {} frames unlabelled)",
-                cache_dir(data, *input_px, crop).display(),
-                c.header.episodes.len(),
-                c.header.frames(),
-                c.header.labels,
-                c.header.unlabelled
-            )
-        }),
+            fine_object_points,
+        } => {
+            let points_px = if *fine_object_points { *input_px } else { 0 };
+            open_cache(data, (*input_px, *input_px / 2, points_px), crop).map(|c| {
+                println!(
+                    "{}: {} episodes, {} frames ({} labels, {} frames unlabelled)",
+                    cache_dir(data, *input_px, crop, points_px).display(),
+                    c.header.episodes.len(),
+                    c.header.frames(),
+                    c.header.labels,
+                    c.header.unlabelled
+                )
+            })
+        }
     };
     dpdl_rt::exit::finish("dpdl-train", result.map(|()| true))
 }
@@ -78,12 +82,9 @@ fn evaluate(
     let (manifest, net) = dpdl_vtcn::load_model(model, &device)
         .with_context(|| format!("loading {}", model.display()))?;
     let px = manifest.architecture.input_px;
-    let cache = open_cache(
-        data,
-        px,
-        manifest.architecture.target_px(),
-        &manifest.architecture.crop,
-    )?;
+    let arch = &manifest.architecture;
+    let points_px = if arch.fine_object_points { px } else { 0 };
+    let cache = open_cache(data, (px, arch.target_px(), points_px), &arch.crop)?;
     let kind = manifest.architecture.kind;
     if kind == ModelKind::Single {
         anyhow::bail!(
@@ -148,13 +149,15 @@ fn evaluate(
     if !manifest.architecture.object_points.is_empty() {
         let each: Vec<String> = (manifest.architecture.object_points.iter())
             .zip(&v.object_points_px)
-            .map(|(&c, px)| {
+            .zip(&v.object_points_heading_deg)
+            .map(|((&c, px), deg)| {
                 let name = dpdl_vtcn::frame::SEG_CLASS_NAMES.get(c as usize);
-                format!("{} {px:.2}", name.unwrap_or(&"?"))
+                let deg = deg.map_or("-".into(), |d| format!("{d:.0}"));
+                format!("{} {px:.2} px, {deg} deg", name.unwrap_or(&"?"))
             })
             .collect();
         println!(
-            "object points: divergence {:.3} nats, {:.2} px of the {px} px input from their classes' drawn centres ({})",
+            "object points: divergence {:.3} nats, {:.2} px of the {px} px input from their classes' drawn centres; per class, that and the median angle between the point's spread and its class's drawn elongation ({})",
             v.loss.object_points,
             v.loss.object_points_px,
             each.join(", ")
