@@ -1035,24 +1035,10 @@ impl Vtcn {
         rgb: Tensor<4>,
         joints: Tensor<2>,
     ) -> (Tensor<2>, Option<Tensor<3>>) {
-        let act = |x: Tensor<4>| {
-            if self.config.leaky_encoder {
-                leaky_relu(x, 0.1)
-            } else {
-                relu(x)
-            }
-        };
+        let act = |x: Tensor<4>| self.activation(x);
         let input = Self::with_coords(rgb);
         let x = act(self.conv1.forward(input.clone()));
-        let objects = self.object_points.as_ref().map(|k| {
-            let map = match &self.fine_points {
-                Some(fine) => act(fine.forward(input)),
-                None => x.clone(),
-            };
-            let logits = k.forward(map) * OBJECT_POINT_GAIN;
-            let [n, p, h, w] = logits.dims();
-            log_softmax(logits.reshape([n * p, h * w]), 1).reshape([n, p, h * w])
-        });
+        let objects = self.points_of(input, Some(&x));
         let x = act(self.conv2.forward(Self::with_coords(x)));
         let points = self
             .keypoints
@@ -1070,6 +1056,37 @@ impl Vtcn {
         let side = self.config.points_px();
         parts.extend((objects.clone()).map(|l| blob_features(l.exp(), side)));
         (Tensor::cat(parts, 1), objects)
+    }
+
+    /// The encoder's activation (leaky or not, `VtcnConfig::leaky_encoder`).
+    fn activation(&self, x: Tensor<4>) -> Tensor<4> {
+        if self.config.leaky_encoder {
+            leaky_relu(x, 0.1)
+        } else {
+            relu(x)
+        }
+    }
+
+    /// The object points' log-probabilities `[N, P, H * W]` of frames `rgb` `[N, 3, S, S]`
+    /// alone (none without them): at the input's resolution only their own convolutions
+    /// run.
+    pub fn object_log_probs(&self, rgb: Tensor<4>) -> Option<Tensor<3>> {
+        self.points_of(Self::with_coords(rgb), None)
+    }
+
+    /// The object points of `input` (the frames with their coordinates), on the first
+    /// convolution's map `first` if it was computed already.
+    fn points_of(&self, input: Tensor<4>, first: Option<&Tensor<4>>) -> Option<Tensor<3>> {
+        let k = self.object_points.as_ref()?;
+        let act = |x: Tensor<4>| self.activation(x);
+        let map = match (&self.fine_points, first) {
+            (Some(fine), _) => act(fine.forward(input)),
+            (None, Some(x)) => x.clone(),
+            (None, None) => act(self.conv1.forward(input)),
+        };
+        let logits = k.forward(map) * OBJECT_POINT_GAIN;
+        let [n, p, h, w] = logits.dims();
+        Some(log_softmax(logits.reshape([n * p, h * w]), 1).reshape([n, p, h * w]))
     }
 
     /// Each channel of `x` `[N, K, H, W]` softmaxed over the map, and the expected position

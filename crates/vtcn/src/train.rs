@@ -115,6 +115,13 @@ pub struct TrainOptions {
     /// if any, are learned through the main loss alone.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub object_points: f64,
+    /// Train the object points alone ([`VtcnConfig::object_points`]): each step's loss is
+    /// their divergence and nothing else of the network runs or changes, and every epoch
+    /// is kept as the best (the heads answer as they did, so validation's score cannot
+    /// choose). Why: trained with the heads, the points at the input's resolution still
+    /// lay 2 px off after an epoch; alone, a step costs a fraction of the network's.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub points_only: bool,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
     /// must be here); empty for the other kinds.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -757,6 +764,25 @@ fn make_batch(
         pose_raw,
         joint_weights,
     }
+}
+
+/// The object points' divergence alone ([`TrainOptions::points_only`]), its terms.
+fn points_loss(model: &Vtcn, batch: &Batch) -> (Tensor<1>, Loss) {
+    let device = batch.rgb.device();
+    let points = match (
+        model.object_log_probs(batch.rgb.clone()),
+        &batch.object_masks,
+    ) {
+        (Some(said), Some(masks)) => masks.divergence(said),
+        _ => Tensor::<1>::zeros([1], &device),
+    };
+    let value = points.clone().into_scalar::<f32>() as f64;
+    let terms = Loss {
+        total: value,
+        object_points: value,
+        ..Loss::default()
+    };
+    (points, terms)
 }
 
 /// The loss of `model` on `batch` (`noise`: the latent's reparameterization noise;
@@ -1454,6 +1480,11 @@ pub fn train(
             cache.header.pose.len()
         )));
     }
+    if options.points_only && (arch.object_points.is_empty() || options.object_points <= 0.0) {
+        return Err(VtcnError::Model(
+            "training the object points alone needs a network with them and their loss".into(),
+        ));
+    }
     if options.object_points > 0.0 && arch.object_points.is_empty() {
         return Err(VtcnError::Model(
             "an object points' loss needs a network with object points".into(),
@@ -1618,15 +1649,20 @@ pub fn train(
                 Distribution::Normal(0.0, 1.0),
                 &device,
             );
-            let (total, terms, _, _) = loss(
-                &model,
-                &b,
-                noise,
-                &weights,
-                options.hand_loss.as_ref(),
-                options.pose_aux as f32,
-                options.object_points as f32,
-            );
+            let (total, terms) = if options.points_only {
+                points_loss(&model, &b)
+            } else {
+                let (total, terms, _, _) = loss(
+                    &model,
+                    &b,
+                    noise,
+                    &weights,
+                    options.hand_loss.as_ref(),
+                    options.pose_aux as f32,
+                    options.object_points as f32,
+                );
+                (total, terms)
+            };
             let grads = GradientsParams::from_grads(total.backward(), &model);
             model = optim.step(options.lr, model, grads);
             sum.add(&terms, b.size as f64);
@@ -1658,10 +1694,8 @@ pub fn train(
             samples_per_s: train_samples.len() as f64 / train_s.max(1e-9),
             validation,
         };
-        let best_so_far = state
-            .history
-            .iter()
-            .all(|r| r.validation.score() < record.validation.score());
+        let best_so_far = options.points_only
+            || (state.history.iter()).all(|r| r.validation.score() < record.validation.score());
         if best_so_far {
             save_weights(&model, &out.join("best.bpk"))?;
             state.best_epoch = epoch;

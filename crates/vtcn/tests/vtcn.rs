@@ -185,6 +185,7 @@ fn options(epochs: usize) -> TrainOptions {
         hand_loss: None,
         pose_aux: 0.0,
         object_points: 0.0,
+        points_only: false,
         task_goals: BTreeMap::new(),
     }
 }
@@ -806,6 +807,36 @@ fn object_points_learn_the_square(fine: bool) {
     } else {
         c
     };
+    if fine {
+        // Trained alone, the points learn and the rest of the network does not change:
+        // added to a trained network, it still answers as that network did.
+        let before = Vtcn::new(&arch, &device);
+        let start = dir.join("start.bpk");
+        let wide = (reloaded(&before, &format!("object-points-alone-{fine}")))
+            .widened_to(&with_points)
+            .expect("points added");
+        save_weights(&wide, &start).unwrap();
+        let alone = TrainOptions {
+            init: Some(start),
+            points_only: true,
+            ..points(1.0, 10)
+        };
+        let state = train::train(&c, &dir.join("alone"), &alone, false, &mut |_| {}).unwrap();
+        let (first, last) = (&state.history[0].train, &state.history[9].train);
+        assert_halves("points alone", first.object_points, last.object_points);
+        assert_eq!((first.joints, last.joints), (0.0, 0.0));
+        let mut after = Vtcn::new(&with_points, &device);
+        load_weights(&mut after, &dir.join("alone/best.bpk")).unwrap();
+        assert_eq!(state.best_epoch, 10);
+        assert_the_same_answers(before, after);
+        // Refused: alone, without them.
+        let pointless = TrainOptions {
+            architecture: arch.clone(),
+            points_only: true,
+            ..points(1.0, 1)
+        };
+        assert!(train::train(&c, &dir.join("alone-none"), &pointless, false, &mut |_| {}).is_err());
+    }
     let run = dir.join("run");
     let state = train::train(&c, &run, &points(1.0, 30), false, &mut |_| {}).unwrap();
     let (first, last) = (&state.history[0].train, &state.history[29].train);

@@ -242,6 +242,11 @@ pub struct TrainArgs {
     /// own) instead of the first convolution's half-size map.
     #[arg(long, requires = "object_points")]
     pub fine_object_points: bool,
+    /// Train the object points alone: every step's loss is their cross-entropy, nothing
+    /// else of the network runs or changes (a start for them before the heads read
+    /// them; every epoch is kept).
+    #[arg(long, requires = "object_points")]
+    pub points_only: bool,
     /// `motion`, `single`: predict the target's offset from the newest frame's joints
     /// instead of the target (the answer shrinks to zero as the arm arrives).
     #[arg(long)]

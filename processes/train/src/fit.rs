@@ -124,6 +124,7 @@ pub fn train_model(a: &TrainArgs, kind: ModelKind) -> Result<()> {
         } else {
             a.object_points_weight
         },
+        points_only: a.points_only,
         task_goals,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
