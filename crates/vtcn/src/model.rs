@@ -605,7 +605,8 @@ const OBJECT_POINT_GAIN: f32 = 10.0;
 
 /// Channels of the first layer of the object points at the input's resolution
 /// ([`VtcnConfig::fine_object_points`]): enough for a colour and an edge or two per
-/// class, at a sixth of the first convolution's cost per pixel.
+/// class. At every pixel of the input it costs twice the (strided) first convolution;
+/// training ran at about half its speed without them (README).
 pub const FINE_POINT_CHANNELS: usize = 16;
 
 /// The object points' 3x3 convolution (one channel per class of

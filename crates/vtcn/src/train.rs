@@ -119,7 +119,8 @@ pub struct TrainOptions {
     /// their divergence and nothing else of the network runs or changes, and every epoch
     /// is kept as the best (the heads answer as they did, so validation's score cannot
     /// choose). Why: trained with the heads, the points at the input's resolution still
-    /// lay 2 px off after an epoch; alone, a step costs a fraction of the network's.
+    /// lay 2 px off after an epoch; alone, a step costs about half of the whole
+    /// network's (40 against 19 samples/s, README).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub points_only: bool,
     /// The single V-TCN's goal input: each task's goal facts (every cache episode's task
@@ -580,7 +581,8 @@ impl ObjectMasks {
     fn heading_deg(&self, log_probs: Tensor<3>) -> Vec<Option<f32>> {
         let [n, p, _] = log_probs.dims();
         let pairs = |probs: Tensor<3>| -> Vec<f32> {
-            (crate::model::blob_features(probs, self.side).reshape([n * p, 4]))
+            let width = crate::model::OBJECT_POINT_FEATURES;
+            (crate::model::blob_features(probs, self.side).reshape([n * p, width]))
                 .slice([0..n * p, 2..4])
                 .into_data()
                 .try_to_vec()
