@@ -351,6 +351,13 @@ pub fn eval(
         );
     }
     let rows = success_table(&tasks, &outcomes);
+    // An episode that could not be run has no outcome in the table: say why here.
+    if !errors.is_empty() {
+        println!("{} episode(s) could not be run:", errors.len());
+        for e in &errors {
+            println!("  error: {e}");
+        }
+    }
     let all_ok = errors.is_empty() && rows.iter().all(|r| r["episodes"] == r["successes"]);
     if let Some(path) = json {
         write_json(

@@ -178,6 +178,36 @@ fn bad_arguments_exit_2_and_start_nothing() {
 }
 
 #[test]
+fn an_eval_whose_episode_cannot_start_says_why_and_fails() {
+    bin("dpdl-sim");
+    bin("dpdl-perception");
+    bin("dpdl-arbiter");
+    let motion = bin("dpdl-motion");
+    let role = format!(
+        "motion={} --config {{config}} --prefix {{prefix}} --mode {{mode}} --policy {{motion}} --model /nonexistent/model",
+        motion.display()
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_dpdl-run"))
+        .current_dir(root())
+        .args([
+            "eval",
+            "--motion",
+            "vtcn",
+            "--tasks",
+            "pick-sugar",
+            "--seeds",
+            "1",
+        ])
+        .args(["--jobs", "1", "--max-sim-s", "5", "--role", &role])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(text.contains("1 episode(s) could not be run"), "{text}");
+    assert!(text.contains("/nonexistent/model"), "{text}");
+}
+
+#[test]
 fn a_bad_value_in_a_librarys_table_is_refused_before_any_role_starts() {
     // rt carries `[arbiter]` and `[motion]` unread; the supervisor reads both with their
     // owners' types before it starts anything.
