@@ -10,7 +10,7 @@ use crate::cache::Cache;
 use crate::frame::{JOINT_SCALE, SEG_CLASSES};
 use crate::kinematics::{ArmChain, grasp_angle_deg};
 use crate::manifest::{load_weights, save_weights};
-use crate::model::{WRIST, cell_centres, hold_gated};
+use crate::model::{WRIST, hold_gated};
 use crate::{ModelKind, Vtcn, VtcnConfig, VtcnError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -575,47 +575,36 @@ impl ObjectMasks {
         (ce * self.drawn.clone()).sum() / rows - self.entropy
     }
 
-    /// Each row's angle, degrees, between the direction of the point's spread and that of
-    /// its class's drawn pixels, where the class is drawn elongated ([`ELONGATED`]); `None`
-    /// elsewhere. Row-major `[N, P]`.
-    fn heading_deg(&self, log_probs: Tensor<3>) -> Vec<Option<f32>> {
+    /// Per row (row-major `[N, P]`), how the point of `log_probs` lies against its class's
+    /// drawn pixels, from the same features the encoding reads: the distance between the
+    /// point's mean and the pixels' centre in CoordConv's units (meaningless where the
+    /// class is not drawn), and the angle, degrees, between the directions of their
+    /// spreads where the class is drawn elongated ([`ELONGATED`]; `None` elsewhere).
+    fn apart(&self, log_probs: Tensor<3>) -> Vec<(f32, Option<f32>)> {
         let [n, p, _] = log_probs.dims();
-        let pairs = |probs: Tensor<3>| -> Vec<f32> {
-            let width = crate::model::OBJECT_POINT_FEATURES;
-            (crate::model::blob_features(probs, self.side).reshape([n * p, width]))
-                .slice([0..n * p, 2..4])
-                .into_data()
+        let features = |probs: Tensor<3>| -> Vec<f32> {
+            (crate::model::blob_features(probs, self.side).into_data())
                 .try_to_vec()
                 .unwrap_or_default()
         };
-        let (said, drawn) = (pairs(log_probs.exp()), pairs(self.spread.clone()));
+        let (said, drawn) = (features(log_probs.exp()), features(self.spread.clone()));
         let shown: Vec<f32> = (self.drawn.clone().into_data().try_to_vec()).unwrap_or_default();
-        (0..n * p)
-            .map(|i| {
-                let (a, b) = (
-                    (said[2 * i], said[2 * i + 1]),
-                    (drawn[2 * i], drawn[2 * i + 1]),
-                );
-                (shown.get(i) == Some(&1.0) && b.0.hypot(b.1) >= ELONGATED).then(|| {
-                    // The pairs are of 2θ: half their angle apart is the blobs'.
-                    let d = (a.1.atan2(a.0) - b.1.atan2(b.0)).rem_euclid(std::f32::consts::TAU);
-                    d.min(std::f32::consts::TAU - d).to_degrees() / 2.0
-                })
+        let width = crate::model::OBJECT_POINT_FEATURES;
+        (said.chunks_exact(width).zip(drawn.chunks_exact(width)))
+            .take(n * p)
+            .enumerate()
+            .map(|(i, (a, b))| {
+                let distance = (a[0] - b[0]).hypot(a[1] - b[1]);
+                let heading =
+                    (shown.get(i) == Some(&1.0) && b[2].hypot(b[3]) >= ELONGATED).then(|| {
+                        // The pairs are of 2θ: half their angle apart is the blobs'.
+                        let d =
+                            (a[3].atan2(a[2]) - b[3].atan2(b[2])).rem_euclid(std::f32::consts::TAU);
+                        d.min(std::f32::consts::TAU - d).to_degrees() / 2.0
+                    });
+                (distance, heading)
             })
             .collect()
-    }
-
-    /// Each row's distance between the point's mean and its class's drawn centre, in
-    /// CoordConv's units `[N, P]` (meaningless where the class is not drawn).
-    fn distances(&self, log_probs: Tensor<3>) -> Tensor<2> {
-        let [n, p, cells] = log_probs.dims();
-        let coords = cell_centres(self.side, self.side, &log_probs.device());
-        let mean = |d: Tensor<3>| d.reshape([n * p, cells]).matmul(coords.clone());
-        (mean(log_probs.exp()) - mean(self.spread.clone()))
-            .square()
-            .sum_dim(1)
-            .sqrt()
-            .reshape([n, p])
     }
 }
 
@@ -1174,16 +1163,13 @@ pub fn validate(
             aux_err.add(&said, &b.aux_raw);
         }
         if let (Some(l), Some(masks)) = (heads.object_log_probs, &b.object_masks) {
-            let vec = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let drawn = (masks.drawn.clone().into_data().try_to_vec::<f32>()).unwrap_or_default();
             let classes = points_px.len();
-            for (i, a) in masks.heading_deg(l.clone()).into_iter().enumerate() {
-                headings[i % classes].extend(a);
-            }
-            let (apart, drawn) = (vec(masks.distances(l)), vec(masks.drawn.clone()));
-            for (i, (d, w)) in apart.iter().zip(&drawn).enumerate() {
+            for (i, ((d, a), w)) in masks.apart(l).into_iter().zip(&drawn).enumerate() {
                 // CoordConv's [-1, 1] spans the input.
                 points_px[i % classes].0 += (d * w) as f64 * arch.input_px as f64 / 2.0;
                 points_px[i % classes].1 += *w as f64;
+                headings[i % classes].extend(a);
             }
         }
         if motion {
@@ -1884,7 +1870,10 @@ mod tests {
         (1..5).for_each(|k| l[k * side + k] = 0.0);
         l[side * side..].iter_mut().for_each(|x| *x = 0.0);
         let l = Tensor::<3>::from_data(TensorData::new(l, [3, 1, side * side]), &device);
-        let said = masks.heading_deg(burn::tensor::activation::log_softmax(l, 2));
+        let said: Vec<Option<f32>> = (masks.apart(burn::tensor::activation::log_softmax(l, 2)))
+            .into_iter()
+            .map(|(_, heading)| heading)
+            .collect();
         assert_eq!(said.len(), 3);
         assert!((said[0].unwrap() - 45.0).abs() < 0.5, "{said:?}");
         assert_eq!(&said[1..], &[None, None]);
